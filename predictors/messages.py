@@ -1,0 +1,106 @@
+"""Messages that cross module boundaries: frozen dataclasses, SI units, road
+coordinates (see :mod:`predictors.road`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+INTENT_LABELS: tuple[str, str, str] = ("left", "keep", "right")
+"""Order of every intent probability vector and class index in the project."""
+LEFT, KEEP, RIGHT = 0, 1, 2
+
+TRACK_STATE: tuple[str, ...] = ("s", "d", "s_dot", "d_dot")
+"""Layout of a track's state mean [m, m, m/s, m/s] and of its covariance rows."""
+
+TRACK_HISTORY: tuple[str, ...] = ("t", "s", "d", "s_dot", "d_dot")
+"""Layout of the rows of a track's history [s, m, m, m/s, m/s]."""
+
+
+def _check_finite(name: str, array: np.ndarray) -> None:
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} contains NaN or infinite values: {array!r}")
+
+
+@dataclass(frozen=True)
+class Track:
+    """A surrounding vehicle as the tracker (or ground truth) sees it.
+
+    mean: (4,) state in the TRACK_STATE layout.
+    covariance: (4, 4) covariance of ``mean``.
+    history: (n, 5) rows in the TRACK_HISTORY layout, oldest first, 10 Hz,
+        the last row the current estimate.
+    history_covariance: (n, 4, 4) covariance of each history row's state, or
+        None when the source (ground truth) has none.
+    acceleration_mps2: current longitudinal acceleration estimate [m/s^2].
+    lane_change_probability: the tracker's IMM lane-change mode probability,
+        or None when the tracker runs without an IMM.
+    """
+
+    track_id: int
+    mean: np.ndarray
+    covariance: np.ndarray
+    history: np.ndarray
+    length_m: float = 5.0
+    width_m: float = 2.0
+    acceleration_mps2: float = 0.0
+    history_covariance: np.ndarray | None = None
+    lane_change_probability: float | None = None
+
+    def __post_init__(self) -> None:
+        if np.shape(self.mean) != (4,):
+            raise ValueError(f"Track {self.track_id}: mean must have shape (4,), got "
+                             f"{np.shape(self.mean)}")
+        if np.shape(self.covariance) != (4, 4):
+            raise ValueError(f"Track {self.track_id}: covariance must have shape (4, 4), got "
+                             f"{np.shape(self.covariance)}")
+        history = np.asarray(self.history)
+        if history.ndim != 2 or history.shape[1] != len(TRACK_HISTORY) or history.shape[0] < 1:
+            raise ValueError(f"Track {self.track_id}: history must have shape (n>=1, "
+                             f"{len(TRACK_HISTORY)}), got {history.shape}")
+        _check_finite(f"Track {self.track_id} mean", np.asarray(self.mean))
+        _check_finite(f"Track {self.track_id} covariance", np.asarray(self.covariance))
+        _check_finite(f"Track {self.track_id} history", history)
+
+    @property
+    def s(self) -> float:
+        return float(self.mean[0])
+
+    @property
+    def d(self) -> float:
+        return float(self.mean[1])
+
+    @property
+    def speed_mps(self) -> float:
+        return float(self.mean[2])
+
+
+@dataclass(frozen=True)
+class IntentDistribution:
+    """What one surrounding vehicle is about to do.
+
+    probabilities: (3,) P(left), P(keep), P(right) in INTENT_LABELS order.
+    aggressiveness: driving-style estimate in [0, 1]; 0 = defensive (yields,
+        keeps long gaps), 1 = aggressive (does not yield); 0.5 = unknown.
+    """
+
+    vehicle_id: int
+    probabilities: np.ndarray
+    aggressiveness: float = 0.5
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.probabilities, dtype=float)
+        if p.shape != (3,):
+            raise ValueError(f"intent of vehicle {self.vehicle_id}: probabilities must have "
+                             f"shape (3,), got {p.shape}")
+        _check_finite(f"intent of vehicle {self.vehicle_id}", p)
+        if np.any(p < -1e-9) or abs(p.sum() - 1.0) > 1e-6:
+            raise ValueError(f"intent of vehicle {self.vehicle_id}: probabilities must be "
+                             f"non-negative and sum to 1, got {p}")
+        if not 0.0 <= self.aggressiveness <= 1.0:
+            raise ValueError(f"intent of vehicle {self.vehicle_id}: aggressiveness must lie "
+                             f"in [0, 1], got {self.aggressiveness}")
+
+    def probability(self, label: str) -> float:
+        return float(self.probabilities[INTENT_LABELS.index(label)])

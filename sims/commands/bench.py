@@ -1,0 +1,46 @@
+"""``lanechange bench NAME``: the speed and accuracy benchmarks under benchmarks/.
+
+Each benchmark module exposes ``add_arguments(parser)`` and ``run(args) -> dict``;
+the dict is printed as JSON with ``--json`` and as an aligned table otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+from typing import Any
+
+BENCHMARKS: dict[str, str] = {
+    "data": "benchmarks.data_pipeline",
+}
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser("bench", help="run a benchmark (see BENCHMARKS.md)")
+    names = parser.add_subparsers(dest="benchmark", required=True, metavar="BENCHMARK")
+    for name, module_name in BENCHMARKS.items():
+        module = importlib.import_module(module_name)
+        sub = names.add_parser(name, help=(module.__doc__ or "").strip().splitlines()[0])
+        sub.add_argument("--json", action="store_true", help="print the figures as JSON")
+        module.add_arguments(sub)
+        sub.set_defaults(handler=_handler(module_name))
+
+
+def _handler(module_name: str) -> Any:
+    def handle(args: argparse.Namespace) -> int:
+        figures = importlib.import_module(module_name).run(args)
+        print_figures(figures, as_json=args.json)
+        return 0
+
+    return handle
+
+
+def print_figures(figures: dict[str, Any], as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(figures, indent=2, sort_keys=False))
+        return
+    width = max((len(k) for k in figures), default=0)
+    for key, value in figures.items():
+        shown = f"{value:.4g}" if isinstance(value, float) else json.dumps(value)
+        print(f"{key:<{width}}  {shown}")
