@@ -1,0 +1,98 @@
+"""What goes into and comes out of a planner: frozen dataclasses, SI units, road
+coordinates (see :mod:`predictors.road`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from predictors.messages import IntentDistribution, Track
+from predictors.road import LaneLayout
+
+MANEUVERS: tuple[str, str, str] = ("left", "keep", "right")
+"""Candidate manoeuvres, in the same order as predictors.messages.INTENT_LABELS."""
+
+
+@dataclass(frozen=True)
+class EgoState:
+    """The ego vehicle's own state (known exactly; it is our car)."""
+
+    s_m: float
+    d_m: float
+    speed_mps: float
+    lane_id: int
+    acceleration_mps2: float = 0.0
+    heading_rad: float = 0.0
+    lateral_speed_mps: float = 0.0
+    length_m: float = 5.0
+    width_m: float = 2.0
+
+    def __post_init__(self) -> None:
+        values = (self.s_m, self.d_m, self.speed_mps, self.acceleration_mps2, self.heading_rad,
+                  self.lateral_speed_mps, self.length_m, self.width_m)
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"ego state contains NaN or infinite values: {self}")
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One planning step's input.
+
+    tracks: tracked (or true) surrounding vehicles with covariances.
+    intents: when given, the planner uses these intents instead of its own
+        intent model (the oracle baseline hands in the true ones).
+    """
+
+    ego: EgoState
+    tracks: tuple[Track, ...]
+    lanes: LaneLayout
+    time_s: float
+    intents: dict[int, IntentDistribution] | None = None
+
+    def __post_init__(self) -> None:
+        self.lanes.check_lane(self.ego.lane_id)
+        if not np.isfinite(self.time_s):
+            raise ValueError(f"observation time must be finite, got {self.time_s}")
+
+
+@dataclass(frozen=True)
+class PlannedTrajectory:
+    """The ego's planned motion: arrays of shape (n,), times from now [s]."""
+
+    t_s: np.ndarray
+    s_m: np.ndarray
+    d_m: np.ndarray
+    speed_mps: np.ndarray
+    acceleration_mps2: np.ndarray
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A planner's answer for one step.
+
+    action: one of MANEUVERS.
+    acceleration_mps2, target_d_m: the first controls (longitudinal
+        acceleration to apply now, lateral position to steer towards).
+    costs: per manoeuvre, its cost; ``inf`` where infeasible or not offered.
+    factors: per manoeuvre, the named factor values (incentive, safety,
+        tolerance, ...).
+    solver_status: per manoeuvre, the solver's status string.
+    solve_time_s: wall time of the whole decision.
+    """
+
+    action: str
+    target_lane_id: int
+    trajectory: PlannedTrajectory
+    acceleration_mps2: float
+    target_d_m: float
+    costs: dict[str, float] = field(default_factory=dict)
+    factors: dict[str, dict[str, float]] = field(default_factory=dict)
+    intents: dict[int, IntentDistribution] = field(default_factory=dict)
+    solver_status: dict[str, str] = field(default_factory=dict)
+    solve_time_s: float = 0.0
+    fallback: bool = False
+
+    def __post_init__(self) -> None:
+        if self.action not in MANEUVERS:
+            raise ValueError(f"unknown action {self.action!r}; expected one of {MANEUVERS}")
