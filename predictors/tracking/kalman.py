@@ -1,0 +1,184 @@
+"""Pure-function Kalman and IMM maths in road coordinates, batched over tracks.
+
+State layouts (the first four entries are always predictors.messages.TRACK_STATE):
+
+- constant velocity (CV): ``CV_STATE = (s, d, s_dot, d_dot)``
+- constant acceleration (CA): ``CA_STATE = (s, d, s_dot, d_dot, s_ddot, d_ddot)``
+
+Every function accepts leading batch dimensions (``...``): ``x`` is
+``(..., dim_x)`` and ``P`` is ``(..., dim_x, dim_x)``, so one call predicts or
+updates every track (and every IMM mode) at once. For a single filter the
+results equal filterpy's ``KalmanFilter.predict`` / ``update`` (Joseph form)
+and ``IMMEstimator`` (see tests/predictors/tracking/test_kalman.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+CV_STATE: tuple[str, ...] = ("s", "d", "s_dot", "d_dot")
+CA_STATE: tuple[str, ...] = ("s", "d", "s_dot", "d_dot", "s_ddot", "d_ddot")
+MEASUREMENT: tuple[str, ...] = ("s", "d", "s_dot", "d_dot")
+"""Layout of a detection vector z [m, m, m/s, m/s]."""
+
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def _check_dt(dt_s: float) -> None:
+    if not (np.isfinite(dt_s) and dt_s > 0):
+        raise ValueError(f"time step dt_s must be positive and finite, got {dt_s}")
+
+
+def cv_transition(dt_s: float) -> np.ndarray:
+    """(4, 4) constant-velocity transition F over ``dt_s`` [s] in CV_STATE layout."""
+    _check_dt(dt_s)
+    F = np.eye(4)
+    F[0, 2] = F[1, 3] = dt_s
+    return F
+
+
+def ca_transition(dt_s: float) -> np.ndarray:
+    """(6, 6) constant-acceleration transition F over ``dt_s`` [s] in CA_STATE layout."""
+    _check_dt(dt_s)
+    F = np.eye(6)
+    F[0, 2] = F[1, 3] = F[2, 4] = F[3, 5] = dt_s
+    F[0, 4] = F[1, 5] = 0.5 * dt_s**2
+    return F
+
+
+def cv_process_noise(dt_s: float, accel_var_s: float, accel_var_d: float) -> np.ndarray:
+    """(4, 4) piecewise white-acceleration process noise Q, CV_STATE layout.
+
+    accel_var_s, accel_var_d: variance [m^2/s^4] of the acceleration held constant
+    over one step, longitudinal and lateral. Per axis this is filterpy's
+    ``Q_discrete_white_noise(2, dt, var)``.
+    """
+    _check_dt(dt_s)
+    g = np.array([0.5 * dt_s**2, dt_s])
+    block = np.outer(g, g)
+    Q = np.zeros((4, 4))
+    for axis, var in ((0, accel_var_s), (1, accel_var_d)):
+        idx = np.array([axis, axis + 2])
+        Q[np.ix_(idx, idx)] = var * block
+    return Q
+
+
+def ca_process_noise(dt_s: float, jerk_var_s: float, jerk_var_d: float) -> np.ndarray:
+    """(6, 6) piecewise white-jerk process noise Q, CA_STATE layout.
+
+    jerk_var_s, jerk_var_d: variance of the acceleration increment per step,
+    per axis filterpy's ``Q_discrete_white_noise(3, dt, var)``.
+    """
+    _check_dt(dt_s)
+    g = np.array([0.5 * dt_s**2, dt_s, 1.0])
+    block = np.outer(g, g)
+    Q = np.zeros((6, 6))
+    for axis, var in ((0, jerk_var_s), (1, jerk_var_d)):
+        idx = np.array([axis, axis + 2, axis + 4])
+        Q[np.ix_(idx, idx)] = var * block
+    return Q
+
+
+def measurement_matrix(dim_x: int) -> np.ndarray:
+    """(4, dim_x) H picking (s, d, s_dot, d_dot) out of a CV or CA state."""
+    if dim_x not in (4, 6):
+        raise ValueError(f"dim_x must be 4 (CV) or 6 (CA), got {dim_x}")
+    return np.eye(4, dim_x)
+
+
+def predict(
+    x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Prior of a linear Gaussian step.
+
+    x: (..., dim_x); P: (..., dim_x, dim_x); F, Q: (dim_x, dim_x) or broadcastable
+    to P (e.g. (modes, dim_x, dim_x) against P of (tracks, modes, dim_x, dim_x)).
+    Returns x' = F x and P' = F P F^T + Q.
+    """
+    x_prior = np.einsum("...ij,...j->...i", F, x)
+    P_prior = F @ P @ np.swapaxes(F, -1, -2) + Q
+    return x_prior, P_prior
+
+
+def innovation(
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Residual y = z - H x (..., dim_z) and its covariance S = H P H^T + R (..., dim_z, dim_z)."""
+    y = z - np.einsum("ij,...j->...i", H, x)
+    S = H @ P @ H.T + R
+    return y, S
+
+
+def update(
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Posterior after measurement ``z`` (the optimal-gain covariance, symmetrised).
+
+    x: (..., dim_x); P: (..., dim_x, dim_x); z: (..., dim_z); R: (dim_z, dim_z);
+    H: (dim_z, dim_x). Returns (x_post, P_post, log_likelihood (...,)), the log
+    of the Gaussian density of ``z`` under the prior.
+    """
+    y, S = innovation(x, P, z, R, H)
+    S_inv = np.linalg.inv(S)
+    K = P @ H.T @ S_inv
+    x_post = x + np.einsum("...ij,...j->...i", K, y)
+    # P - K S K^T equals filterpy's Joseph form for the optimal gain and costs half.
+    P_post = P - K @ S @ np.swapaxes(K, -1, -2)
+    P_post = 0.5 * (P_post + np.swapaxes(P_post, -1, -2))
+    maha = np.einsum("...i,...ij,...j->...", y, S_inv, y)
+    _, logdet = np.linalg.slogdet(S)
+    log_likelihood = -0.5 * (maha + logdet + y.shape[-1] * _LOG_2PI)
+    return x_post, P_post, log_likelihood
+
+
+def mahalanobis_sq(
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray
+) -> np.ndarray:
+    """Squared Mahalanobis distance of every measurement to every track.
+
+    x: (n, dim_x) track means; P: (n, dim_x, dim_x); z: (m, dim_z) measurements.
+    Returns (n, m): (z_j - H x_i)^T S_i^-1 (z_j - H x_i), S_i = H P_i H^T + R.
+    """
+    S_inv = np.linalg.inv(H @ P @ H.T + R)  # (n, dz, dz)
+    y = z[None, :, :] - (x @ H.T)[:, None, :]  # (n, m, dz)
+    return ((y @ S_inv) * y).sum(axis=-1)
+
+
+def imm_mix(
+    x: np.ndarray, P: np.ndarray, mu: np.ndarray, M: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """IMM interaction step (filterpy IMMEstimator.predict before each filter's predict).
+
+    x: (n, k, dim_x) per-mode means; P: (n, k, dim_x, dim_x); mu: (n, k) mode
+    probabilities; M: (k, k) Markov matrix, M[i, j] = P(mode j next | mode i now).
+    Returns the mixed initial conditions (x0 (n, k, dim_x), P0 (n, k, dim_x, dim_x))
+    and the predicted mode probabilities cbar (n, k).
+    """
+    cbar = mu @ M  # (n, k)
+    omega = M[None, :, :] * mu[:, :, None] / cbar[:, None, :]  # (n, i, j)
+    x0 = np.einsum("nij,nid->njd", omega, x)
+    dev = x[:, :, None, :] - x0[:, None, :, :]  # (n, i, j, d)
+    spread = P[:, :, None, :, :] + dev[..., :, None] * dev[..., None, :]
+    P0 = np.einsum("nij,nijab->njab", omega, spread)
+    return x0, P0, cbar
+
+
+def imm_mode_probabilities(cbar: np.ndarray, log_likelihood: np.ndarray) -> np.ndarray:
+    """(n, k) posterior mode probabilities from cbar (n, k) and per-mode
+    measurement log-likelihoods (n, k); computed in log space so that far
+    measurements do not underflow to 0/0."""
+    log_w = np.log(cbar) + log_likelihood
+    log_w -= log_w.max(axis=-1, keepdims=True)
+    w = np.exp(log_w)
+    return w / w.sum(axis=-1, keepdims=True)
+
+
+def imm_combine(
+    x: np.ndarray, P: np.ndarray, mu: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Moment-matched estimate (n, dim_x), (n, dim_x, dim_x) of the per-mode
+    Gaussians x (n, k, dim_x), P (n, k, dim_x, dim_x) weighted by mu (n, k)."""
+    x_c = np.einsum("nk,nkd->nd", mu, x)
+    dev = x - x_c[:, None, :]
+    spread = P + dev[..., :, None] * dev[..., None, :]
+    return x_c, np.einsum("nk,nkab->nab", mu, spread)

@@ -1,0 +1,444 @@
+"""Multi-target tracker of the surrounding vehicles, in road coordinates.
+
+Every track carries a bank of Kalman filters (one per IMM mode; a single mode
+when the IMM is off) in a constant-velocity or constant-acceleration state.
+All tracks are predicted and updated together by the batched pure functions of
+:mod:`predictors.tracking.kalman`; :class:`Tracker` only holds the arrays and
+the track bookkeeping:
+
+- association: scipy's ``linear_sum_assignment`` on squared Mahalanobis
+  distances, pairs beyond the chi-square gate refused;
+- a track is born from a detection no track gates, is confirmed (and gets its
+  public, stable id) after ``confirm_hits`` hits, and is deleted after
+  ``delete_misses`` consecutive misses (``tentative_delete_misses`` before it
+  is confirmed);
+- each track keeps its last ``history_length`` 10 Hz rows with covariances.
+
+IMM modes: 0 = lane keep (lateral speed relaxes to zero with time constant
+``lane_keep_tau_s``, little lateral noise), 1 = lane change (lateral speed
+random walk with large noise). The lane-change mode probability is handed to
+the predictors as ``Track.lane_change_probability``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+from predictors.messages import TRACK_HISTORY, TRACK_STATE, Track
+from predictors.tracking import kalman
+from predictors.tracking._settings import settings_from_dict
+from predictors.tracking.sensing import Detections
+
+MOTION_MODELS: tuple[str, str] = ("cv", "ca")
+IMM_MODES: tuple[str, str] = ("lane_keep", "lane_change")
+LANE_KEEP, LANE_CHANGE = 0, 1
+_NO_MATCH_COST = 1e12  # assignment cost of a gated-out pair; never accepted
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """Tracker configuration (SI units; per-step probabilities are per 0.1 s scan)."""
+
+    motion_model: str = "cv"
+    """"cv" (constant velocity) or "ca" (constant acceleration)."""
+    imm: bool = True
+    """Run the lane-keep / lane-change IMM (else one filter with d_accel_std_mps2)."""
+    s_accel_std_mps2: float = 1.5
+    """CV: std of the longitudinal acceleration held over a step [m/s^2]."""
+    d_accel_std_mps2: float = 0.5
+    """CV without IMM: std of the lateral acceleration [m/s^2]."""
+    s_accel_step_std_mps2: float = 0.5
+    """CA: std of the change of longitudinal acceleration over one step [m/s^2]."""
+    d_accel_step_std_mps2: float = 0.2
+    """CA without IMM: std of the change of lateral acceleration over one step [m/s^2]."""
+    lane_keep_tau_s: float = 1.0
+    """IMM lane keep: time constant [s] of the decay of the lateral speed."""
+    lane_keep_d_accel_std_mps2: float = 0.1
+    """IMM lane keep: lateral process noise (acceleration std, also per step in CA) [m/s^2]."""
+    lane_change_d_accel_std_mps2: float = 1.0
+    """IMM lane change: lateral process noise (acceleration std, also per step in CA)."""
+    lane_change_start_probability: float = 0.01
+    """IMM: probability per step that a lane-keeping vehicle starts a lane change."""
+    lane_change_end_probability: float = 0.05
+    """IMM: probability per step that a lane change ends (mean duration 2 s at 10 Hz)."""
+    initial_lane_change_probability: float = 0.05
+    s_std_m: float = 1.0
+    """Measurement noise stds the filter assumes [m, m, m/s, m/s] (match the sensor)."""
+    d_std_m: float = 0.3
+    s_dot_std_mps: float = 1.0
+    d_dot_std_mps: float = 0.3
+    initial_accel_std_mps2: float = 1.0
+    """CA: std of the acceleration of a new track [m/s^2]."""
+    gate_probability: float = 0.999
+    """Chi-square (4 dof) gate: a true detection falls outside with 1 - this probability."""
+    confirm_hits: int = 3
+    delete_misses: int = 5
+    tentative_delete_misses: int = 2
+    history_length: int = 30
+    """Rows of history kept per track (3 s at 10 Hz)."""
+    acceleration_window: int = 10
+    """CV: history rows the longitudinal acceleration is regressed over."""
+
+    def __post_init__(self) -> None:
+        if self.motion_model not in MOTION_MODELS:
+            raise ValueError(
+                f"tracker motion_model must be one of {MOTION_MODELS}, got {self.motion_model!r}"
+            )
+        if not isinstance(self.imm, bool):
+            raise ValueError(f"tracker imm must be true or false, got {self.imm!r}")
+        positive = ("s_std_m", "d_std_m", "s_dot_std_mps", "d_dot_std_mps", "lane_keep_tau_s",
+                    "initial_accel_std_mps2")
+        non_negative = ("s_accel_std_mps2", "d_accel_std_mps2", "s_accel_step_std_mps2",
+                        "d_accel_step_std_mps2", "lane_keep_d_accel_std_mps2",
+                        "lane_change_d_accel_std_mps2")
+        for name in positive:
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"tracker {name} must be positive, got {value}")
+        for name in non_negative:
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"tracker {name} must be >= 0, got {value}")
+        for name in ("lane_change_start_probability", "lane_change_end_probability",
+                     "initial_lane_change_probability", "gate_probability"):
+            value = getattr(self, name)
+            if not 0.0 < value < 1.0:
+                raise ValueError(f"tracker {name} must lie in (0, 1), got {value}")
+        for name in ("confirm_hits", "delete_misses", "tentative_delete_misses",
+                     "history_length", "acceleration_window"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"tracker {name} must be an integer >= 1, got {value!r}")
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TrackerSettings:
+        """From the ``tracker:`` YAML section; an unknown key raises ValueError naming it."""
+        return settings_from_dict(cls, data, "tracker")
+
+    @property
+    def dim_x(self) -> int:
+        return 4 if self.motion_model == "cv" else 6
+
+    @property
+    def mode_count(self) -> int:
+        return len(IMM_MODES) if self.imm else 1
+
+    @property
+    def measurement_covariance(self) -> np.ndarray:
+        """(4, 4) R in the MEASUREMENT layout."""
+        return np.diag(np.array([self.s_std_m, self.d_std_m, self.s_dot_std_mps,
+                                 self.d_dot_std_mps]) ** 2)
+
+    @property
+    def markov_matrix(self) -> np.ndarray:
+        """(k, k) IMM mode transition matrix, M[i, j] = P(j next | i now)."""
+        if not self.imm:
+            return np.ones((1, 1))
+        start, end = self.lane_change_start_probability, self.lane_change_end_probability
+        return np.array([[1.0 - start, start], [end, 1.0 - end]])
+
+
+def mode_models(settings: TrackerSettings, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-mode transition and process noise over ``dt_s`` [s].
+
+    Returns F, Q of shape (k, dim_x, dim_x), k = settings.mode_count, in the CV_STATE
+    or CA_STATE layout.
+    """
+    ca = settings.motion_model == "ca"
+    if ca:
+        F = kalman.ca_transition(dt_s)
+        s_var = settings.s_accel_step_std_mps2**2
+
+        def noise(d_var: float) -> np.ndarray:
+            return kalman.ca_process_noise(dt_s, s_var, d_var)
+
+        free_d_var = settings.d_accel_step_std_mps2**2
+    else:
+        F = kalman.cv_transition(dt_s)
+        s_var = settings.s_accel_std_mps2**2
+
+        def noise(d_var: float) -> np.ndarray:
+            return kalman.cv_process_noise(dt_s, s_var, d_var)
+
+        free_d_var = settings.d_accel_std_mps2**2
+    if not settings.imm:
+        return F[None], noise(free_d_var)[None]
+
+    # Lane keep: the lateral speed relaxes to zero (Ornstein-Uhlenbeck, integrated exactly).
+    tau = settings.lane_keep_tau_s
+    decay = float(np.exp(-dt_s / tau))
+    F_keep = F.copy()
+    F_keep[1, 3], F_keep[3, 3] = tau * (1.0 - decay), decay
+    if ca:
+        F_keep[1, 5] = F_keep[3, 5] = 0.0
+        F_keep[5, 5] = decay
+    Q_keep = noise(settings.lane_keep_d_accel_std_mps2**2)
+    Q_change = noise(settings.lane_change_d_accel_std_mps2**2)
+    return np.stack([F_keep, F]), np.stack([Q_keep, Q_change])
+
+
+def _validated_measurements(detections: Detections | Any) -> Detections:
+    if isinstance(detections, Detections):
+        return detections
+    z = np.asarray(detections, dtype=float)
+    if z.size == 0:
+        z = z.reshape(0, len(kalman.MEASUREMENT))
+    if z.ndim != 2 or z.shape[1] != len(kalman.MEASUREMENT):
+        raise ValueError(
+            f"tracker measurements must have shape (m, {len(kalman.MEASUREMENT)}) in the "
+            f"layout {kalman.MEASUREMENT}, got {z.shape}"
+        )
+    return Detections.from_array(z)
+
+
+class Tracker:
+    """Thin stateful wrapper: holds the per-track arrays, calls the pure maths.
+
+    ``step`` must be called with strictly increasing times; it returns the
+    confirmed tracks, each with its covariance and 10 Hz history.
+    """
+
+    def __init__(self, settings: TrackerSettings | None = None) -> None:
+        self.settings = settings or TrackerSettings()
+        s = self.settings
+        self._H = kalman.measurement_matrix(s.dim_x)
+        self._R = s.measurement_covariance
+        self._M = s.markov_matrix
+        self._gate = float(chi2.ppf(s.gate_probability, len(kalman.MEASUREMENT)))
+        self._models: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        p_lc = s.initial_lane_change_probability
+        self._mu0 = np.array([1.0 - p_lc, p_lc]) if s.imm else np.ones(1)
+        self.reset()
+
+    @property
+    def gate(self) -> float:
+        """Squared-Mahalanobis gate (chi-square quantile, 4 dof)."""
+        return self._gate
+
+    def reset(self) -> None:
+        """Forget every track and the clock; the next id is 1 again."""
+        s = self.settings
+        k, dx, cap = s.mode_count, s.dim_x, 2 * s.history_length
+        self._t: float | None = None
+        self._next_id = 1
+        self._a: dict[str, np.ndarray] = {
+            "x": np.zeros((0, k, dx)),
+            "P": np.zeros((0, k, dx, dx)),
+            "mu": np.zeros((0, k)),
+            "xc": np.zeros((0, dx)),
+            "Pc": np.zeros((0, dx, dx)),
+            "hits": np.zeros(0, dtype=np.int64),
+            "misses": np.zeros(0, dtype=np.int64),
+            "id": np.zeros(0, dtype=np.int64),  # 0 while tentative
+            "length": np.zeros(0),
+            "width": np.zeros(0),
+            "hist": np.zeros((0, cap, len(TRACK_HISTORY))),
+            "hist_cov": np.zeros((0, cap, len(TRACK_STATE), len(TRACK_STATE))),
+            "start": np.zeros(0, dtype=np.int64),
+            "end": np.zeros(0, dtype=np.int64),
+        }
+        self.last_assignment: dict[int, int] = {}
+        """Confirmed track id -> index of the detection it was updated with, last step."""
+
+    @property
+    def track_count(self) -> int:
+        """Tentative and confirmed tracks alive."""
+        return int(self._a["hits"].shape[0])
+
+    def _mode_models(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        key = round(dt_s, 9)
+        if key not in self._models:
+            self._models[key] = mode_models(self.settings, dt_s)
+        return self._models[key]
+
+    def step(self, detections: Detections | Any, t_s: float) -> tuple[Track, ...]:
+        """Advance to time ``t_s`` [s] and fuse one scan.
+
+        detections: a :class:`Detections` scan or an (m, 4) array in the MEASUREMENT
+        layout (s, d, s_dot, d_dot). Raises ValueError for NaN, wrong shapes or a
+        time that does not increase. Returns the confirmed tracks.
+        """
+        scan = _validated_measurements(detections)
+        if not np.isfinite(t_s):
+            raise ValueError(f"tracker time t_s must be finite, got {t_s}")
+        if self._t is not None and not t_s > self._t:
+            raise ValueError(f"tracker time must increase: got t_s={t_s} after {self._t}")
+        a, s = self._a, self.settings
+        z, n, m = scan.z, self.track_count, len(scan)
+        k = s.mode_count
+
+        # Predict every track (IMM interaction first).
+        cbar = a["mu"]
+        if n and self._t is not None:
+            F, Q = self._mode_models(t_s - self._t)
+            if k > 1:
+                x0, P0, cbar = kalman.imm_mix(a["x"], a["P"], a["mu"], self._M)
+            else:
+                x0, P0 = a["x"], a["P"]
+            a["x"], a["P"] = kalman.predict(x0, P0, F, Q)
+            self._combine(cbar)
+
+        # Associate: globally optimal assignment among gated pairs.
+        rows = cols = np.zeros(0, dtype=np.int64)
+        gated_by_any: np.ndarray = np.zeros(m, dtype=bool)
+        if n and m:
+            d2 = kalman.mahalanobis_sq(a["xc"], a["Pc"], z, self._R, self._H)
+            inside = d2 <= self._gate
+            gated_by_any = inside.any(axis=0)
+            r, c = linear_sum_assignment(np.where(inside, d2, _NO_MATCH_COST))
+            ok = inside[r, c]
+            rows, cols = r[ok], c[ok]
+
+        # Update the assigned tracks; the others coast on their prior.
+        mu = cbar.copy()
+        if rows.size:
+            z_rows = np.broadcast_to(z[cols][:, None, :], (rows.size, k, z.shape[1]))
+            x_post, P_post, log_lik = kalman.update(a["x"][rows], a["P"][rows], z_rows,
+                                                    self._R, self._H)
+            a["x"][rows], a["P"][rows] = x_post, P_post
+            if k > 1:
+                mu[rows] = kalman.imm_mode_probabilities(cbar[rows], log_lik)
+            a["length"][rows], a["width"][rows] = scan.length_m[cols], scan.width_m[cols]
+        if n:
+            self._combine(mu)
+        hit = np.zeros(n, dtype=bool)
+        hit[rows] = True
+        a["hits"] += hit
+        a["misses"] = np.where(hit, 0, a["misses"] + 1)
+
+        # Confirm, then delete.
+        newly = (a["id"] == 0) & (a["hits"] >= s.confirm_hits)
+        count = int(newly.sum())
+        a["id"][newly] = np.arange(self._next_id, self._next_id + count)
+        self._next_id += count
+        confirmed = a["id"] > 0
+        dead = np.where(confirmed, a["misses"] >= s.delete_misses,
+                        a["misses"] >= s.tentative_delete_misses)
+        track_of_row = np.full(n, -1, dtype=np.int64)
+        track_of_row[rows] = cols
+        if dead.any():
+            keep = ~dead
+            for key in a:
+                a[key] = a[key][keep]
+            track_of_row = track_of_row[keep]
+
+        # Birth: detections that no existing track gates.
+        births = np.flatnonzero(~gated_by_any)
+        births = births[~np.isin(births, cols)]
+        if births.size:
+            self._birth(scan, births)
+
+        self._t = float(t_s)
+        self._append_history(self._t)
+        self.last_assignment = {
+            int(tid): int(det)
+            for tid, det in zip(a["id"][: track_of_row.size], track_of_row, strict=True)
+            if tid > 0 and det >= 0
+        }
+        return self._confirmed_tracks()
+
+    def _combine(self, mu: np.ndarray) -> None:
+        a = self._a
+        a["mu"] = mu
+        if self.settings.mode_count > 1:
+            a["xc"], a["Pc"] = kalman.imm_combine(a["x"], a["P"], mu)
+        else:
+            a["xc"], a["Pc"] = a["x"][:, 0], a["P"][:, 0]
+
+    def _birth(self, scan: Detections, idx: np.ndarray) -> None:
+        s, a = self.settings, self._a
+        b, k, dx = idx.size, s.mode_count, s.dim_x
+        x = np.zeros((b, dx))
+        x[:, :4] = scan.z[idx]
+        P = np.zeros((dx, dx))
+        P[:4, :4] = self._R
+        if dx == 6:
+            P[4, 4] = P[5, 5] = s.initial_accel_std_mps2**2
+        cap = a["hist"].shape[1]
+        new: dict[str, np.ndarray] = {
+            "x": np.repeat(x[:, None, :], k, axis=1),
+            "P": np.broadcast_to(P, (b, k, dx, dx)).copy(),
+            "mu": np.broadcast_to(self._mu0, (b, k)).copy(),
+            "xc": x,
+            "Pc": np.broadcast_to(P, (b, dx, dx)).copy(),
+            "hits": np.ones(b, dtype=np.int64),
+            "misses": np.zeros(b, dtype=np.int64),
+            "id": np.zeros(b, dtype=np.int64),
+            "length": scan.length_m[idx].copy(),
+            "width": scan.width_m[idx].copy(),
+            "hist": np.zeros((b, cap, len(TRACK_HISTORY))),
+            "hist_cov": np.zeros((b, cap, len(TRACK_STATE), len(TRACK_STATE))),
+            "start": np.zeros(b, dtype=np.int64),
+            "end": np.zeros(b, dtype=np.int64),
+        }
+        for key in a:
+            a[key] = np.concatenate([a[key], new[key]])
+
+    def _append_history(self, t_s: float) -> None:
+        a, cap = self._a, self.settings.history_length
+        n = self.track_count
+        if not n:
+            return
+        full = a["end"] == 2 * cap
+        for i in np.flatnonzero(full):  # amortised: once every history_length steps
+            a["hist"][i, : cap - 1] = a["hist"][i, cap + 1 :]
+            a["hist_cov"][i, : cap - 1] = a["hist_cov"][i, cap + 1 :]
+            a["start"][i], a["end"][i] = 0, cap - 1
+        rows = np.arange(n)
+        a["hist"][rows, a["end"], 0] = t_s
+        a["hist"][rows, a["end"], 1:] = a["xc"][:, :4]
+        a["hist_cov"][rows, a["end"]] = a["Pc"][:, :4, :4]
+        a["end"] += 1
+        a["start"] = np.maximum(a["start"], a["end"] - cap)
+
+    def _confirmed_tracks(self) -> tuple[Track, ...]:
+        a, s = self._a, self.settings
+        idx = np.flatnonzero(a["id"] > 0)
+        if not idx.size:
+            return ()
+        # Batch copies: the messages must not alias the tracker's buffers.
+        means = a["xc"][idx, :4]
+        covs = a["Pc"][idx, :4, :4]
+        accel = a["xc"][idx, 4] if s.motion_model == "ca" else self._regressed_acceleration(idx)
+        lane_change = a["mu"][idx, LANE_CHANGE] if s.imm else None
+        ids, starts, ends = a["id"][idx], a["start"][idx], a["end"][idx]
+        lengths, widths = a["length"][idx], a["width"][idx]
+        out = []
+        for j, i in enumerate(idx):
+            start, end = int(starts[j]), int(ends[j])
+            out.append(Track(
+                track_id=int(ids[j]),
+                mean=means[j],
+                covariance=covs[j],
+                history=a["hist"][i, start:end].copy(),
+                length_m=float(lengths[j]),
+                width_m=float(widths[j]),
+                acceleration_mps2=float(accel[j]),
+                history_covariance=a["hist_cov"][i, start:end].copy(),
+                lane_change_probability=None if lane_change is None else float(lane_change[j]),
+            ))
+        return tuple(out)
+
+    def _regressed_acceleration(self, idx: np.ndarray) -> np.ndarray:
+        """(len(idx),) least-squares slope of s_dot over the last acceleration_window
+        history rows of the tracks ``idx`` [m/s^2]; 0 with fewer than two rows."""
+        a, w = self._a, self.settings.acceleration_window
+        end = a["end"][idx][:, None]
+        rows = end - w + np.arange(w)[None, :]
+        valid = rows >= a["start"][idx][:, None]
+        rows = np.maximum(rows, 0)
+        t = a["hist"][idx[:, None], rows, 0]
+        v = a["hist"][idx[:, None], rows, 3]
+        count = valid.sum(axis=1)
+        t_mean = (t * valid).sum(axis=1) / count
+        v_mean = (v * valid).sum(axis=1) / count
+        dt = (t - t_mean[:, None]) * valid
+        sxx = (dt * dt).sum(axis=1)
+        sxy = (dt * (v - v_mean[:, None])).sum(axis=1)
+        return np.where(count >= 2, sxy / np.where(sxx > 0, sxx, 1.0), 0.0)
