@@ -1,0 +1,164 @@
+"""Per-frame features of every vehicle: the paper's a-l (section III.B) and the
+neighbour set E, P, PL, PR, FL, FR that the DSA-DLC factors (eq. 3-6) use.
+
+Neighbours are found for all rows at once by sorting the table on
+(frame, lane, s) and binary-searching each vehicle's position in its own and
+the adjacent lanes: no per-row Python loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from predictors.data.schema import Trajectories
+from predictors.labelling import Labels, LabellingSettings, lateral_kinematics
+
+EGO_FEATURES: tuple[str, ...] = (
+    "acceleration_mps2",        # a) vehicle acceleration
+    "heading_rad",              # b) heading relative to the road (+ = to the right)
+    "lateral_offset_m",         # c) lateral position relative to the lane centre (+ = right)
+    "longitudinal_position_m",  # d) longitudinal position along the road section
+)
+NEIGHBOUR_FEATURES: tuple[str, ...] = (
+    "left_lane_exists",   # e) 1 if there is a lane to the left, else 0
+    "right_lane_exists",  # f) 1 if there is a lane to the right, else 0
+    "gap_left_front_m",   # g) longitudinal distance to the left-front vehicle
+    "gap_front_m",        # h) ... to the vehicle in front
+    "gap_right_front_m",  # i) ... to the right-front vehicle
+    "gap_left_rear_m",    # j) ... to the left-rear vehicle
+    "gap_rear_m",         # k) ... to the rear vehicle
+    "gap_right_rear_m",   # l) ... to the right-rear vehicle
+)
+PAPER_FEATURES: tuple[str, ...] = EGO_FEATURES + NEIGHBOUR_FEATURES
+"""Features a-l in the paper's order."""
+
+EXTRA_FEATURES: tuple[str, ...] = (
+    "speed_mps",
+    "lateral_speed_mps",
+    "lane_width_m",
+    "lateral_offset_lanes",  # lateral_offset_m / lane width: transfers across lane widths
+    "front_speed_mps",
+    "rear_speed_mps",
+    "left_front_speed_mps",
+    "right_front_speed_mps",
+    "left_rear_speed_mps",
+    "right_rear_speed_mps",
+)
+"""Further per-frame quantities the models and the DSA-DLC factors draw on."""
+
+NO_VEHICLE_GAP_M = 100.0  # [m]
+"""Gap reported when there is no vehicle within this distance (or at all) in
+that direction; gaps are capped here, so a far vehicle and none look alike."""
+NO_LANE_GAP_M = 0.0  # [m]
+"""Gap reported towards a lane that does not exist: no room at all."""
+
+NEIGHBOUR_SLOTS: tuple[str, ...] = (
+    "front", "rear", "left_front", "left_rear", "right_front", "right_rear",
+)
+"""The paper's P, F(rear), PL, FL, PR, FR, in this order in :class:`Neighbours`."""
+
+
+@dataclass(frozen=True)
+class Neighbours:
+    """For every table row, the row of each neighbour at the same frame, -1 if none.
+
+    rows: dict slot name (NEIGHBOUR_SLOTS) -> (n_rows,) int64 row indices.
+    """
+
+    rows: dict[str, np.ndarray]
+
+    def ids(self, table: pd.DataFrame, slot: str) -> np.ndarray:
+        """Vehicle ids of a slot's neighbours, 0 where there is none (NGSIM convention)."""
+        rows = self.rows[slot]
+        vehicle = table["vehicle_id"].to_numpy()
+        return np.where(rows >= 0, vehicle[np.maximum(rows, 0)], 0)
+
+
+def find_neighbours(trajectories: Trajectories) -> Neighbours:
+    table = trajectories.table
+    frame = table["frame"].to_numpy(dtype=np.int64)
+    lane = table["lane_id"].to_numpy(dtype=np.int64)
+    s = table["s_m"].to_numpy(dtype=float)
+    lane_slots = trajectories.lanes.lane_count + 2  # room for lane 0 and lane_count + 1
+    group = (frame - frame.min()) * lane_slots + lane
+    span = float(s.max() - s.min()) + 1.0
+    # One sortable float key per row: group first, then position inside the group.
+    key = group.astype(float) * span + (s - s.min())
+    order = np.argsort(key, kind="stable")
+    sorted_key, sorted_group = key[order], group[order]
+
+    rows: dict[str, np.ndarray] = {}
+    for prefix, lane_step in (("", 0), ("left_", -1), ("right_", 1)):
+        target_group = group + lane_step
+        query = target_group.astype(float) * span + (s - s.min())
+        ahead = np.searchsorted(sorted_key, query, side="right")
+        behind = np.searchsorted(sorted_key, query, side="left") - 1
+        rows[prefix + "front"] = _row_in_group(ahead, order, sorted_group, target_group)
+        rows[prefix + "rear"] = _row_in_group(behind, order, sorted_group, target_group)
+    return Neighbours({slot: rows[slot] for slot in NEIGHBOUR_SLOTS})
+
+
+def _row_in_group(
+    position: np.ndarray, order: np.ndarray, sorted_group: np.ndarray, wanted: np.ndarray
+) -> np.ndarray:
+    valid = (position >= 0) & (position < order.size)
+    clipped = np.clip(position, 0, order.size - 1)
+    valid &= sorted_group[clipped] == wanted
+    return np.where(valid, order[clipped], -1)
+
+
+def compute_features(
+    trajectories: Trajectories,
+    labels: Labels | None = None,
+    neighbours: Neighbours | None = None,
+    settings: LabellingSettings | None = None,
+) -> pd.DataFrame:
+    """One row per table row: PAPER_FEATURES then EXTRA_FEATURES.
+
+    The heading comes from ``labels`` when given (so features and labels use
+    the same smoothing), otherwise it is computed with ``settings``.
+    """
+    table = trajectories.table
+    lanes = trajectories.lanes
+    neighbours = neighbours or find_neighbours(trajectories)
+    if labels is not None:
+        lateral_speed, heading = labels.lateral_speed_mps, labels.heading_rad
+    else:
+        lateral_speed, heading = lateral_kinematics(trajectories, settings or LabellingSettings())
+    lane = table["lane_id"].to_numpy()
+    s = table["s_m"].to_numpy()
+    speed = table["speed_mps"].to_numpy()
+    offset = table["d_m"].to_numpy() - lanes.lane_center_m(lane)
+    width = lanes.lane_width_m(lane)
+    has_left = lanes.has_left(lane)
+    has_right = lanes.has_right(lane)
+
+    columns: dict[str, np.ndarray] = {
+        "acceleration_mps2": table["acceleration_mps2"].to_numpy(),
+        "heading_rad": heading,
+        "lateral_offset_m": offset,
+        "longitudinal_position_m": s,
+        "left_lane_exists": has_left.astype(float),
+        "right_lane_exists": has_right.astype(float),
+    }
+    lane_exists = {"left_": has_left, "": np.ones(lane.size, dtype=bool), "right_": has_right}
+    for prefix in ("left_", "", "right_"):
+        for side in ("front", "rear"):
+            other = neighbours.rows[prefix + side]
+            present = other >= 0
+            gap = np.full(lane.size, NO_VEHICLE_GAP_M)
+            gap[present] = np.abs(s[other[present]] - s[present])
+            gap = np.minimum(gap, NO_VEHICLE_GAP_M)
+            columns[f"gap_{prefix}{side}_m"] = np.where(lane_exists[prefix], gap, NO_LANE_GAP_M)
+            # With no such vehicle, the neighbour 'drives' at our speed: no relative motion.
+            columns[f"{prefix}{side}_speed_mps"] = np.where(
+                present, speed[np.maximum(other, 0)], speed
+            )
+    columns["speed_mps"] = speed
+    columns["lateral_speed_mps"] = lateral_speed
+    columns["lane_width_m"] = width
+    columns["lateral_offset_lanes"] = offset / width
+    return pd.DataFrame({name: columns[name] for name in PAPER_FEATURES + EXTRA_FEATURES})

@@ -1,0 +1,75 @@
+"""``lanechange data simulate|stats``: record highway-env traffic, summarise a data file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+DEFAULT_HISTORY = 9  # [frames] the middle of the paper's 6 / 9 / 12
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser("data", help="record and inspect trajectory data")
+    verbs = parser.add_subparsers(dest="data_command", required=True, metavar="VERB")
+
+    simulate = verbs.add_parser(
+        "simulate", help="record highway-env traffic at 10 Hz into the NGSIM CSV layout")
+    simulate.add_argument("--out", required=True, help="CSV file to write")
+    simulate.add_argument("--minutes", type=float, required=True, help="simulated minutes")
+    simulate.add_argument("--seed", type=int, default=0)
+    simulate.add_argument("--scenario", default="nominal",
+                          help="scenario name (configs/scenarios) or path to a YAML file")
+    simulate.set_defaults(handler=simulate_command)
+
+    stats = verbs.add_parser("stats", help="vehicles, frames, lane changes and segments of a file")
+    stats.add_argument("--data", required=True, help="NGSIM-layout CSV file")
+    stats.add_argument("--history", type=int, default=DEFAULT_HISTORY,
+                       help="segment length n in frames (paper: 6, 9, 12)")
+    stats.add_argument("--location", default=None, help="NGSIM Location to keep")
+    stats.add_argument("--json", action="store_true", help="print JSON only")
+    stats.set_defaults(handler=stats_command)
+
+
+def simulate_command(args: argparse.Namespace) -> int:
+    from predictors.data.highway_recorder import record_highway_traffic
+    from predictors.data.ngsim import write_ngsim
+    from sims.scenarios import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    trajectories = record_highway_traffic(
+        scenario.recorder_settings(), args.minutes, args.seed, progress=sys.stderr.isatty())
+    path = write_ngsim(trajectories, args.out, location=f"highway-env:{scenario.name}")
+    print(f"wrote {len(trajectories)} rows, {trajectories.vehicle_count} vehicles to {path}",
+          file=sys.stderr)
+    return 0
+
+
+def data_stats(path: str, history: int, location: str | None = None) -> dict[str, Any]:
+    from predictors.data.ngsim import read_ngsim
+    from predictors.labelling import label_lane_changes, make_segments
+
+    trajectories = read_ngsim(path, location=location)
+    labels = label_lane_changes(trajectories)
+    changes = labels.lane_changes["direction"].value_counts()
+    return {
+        "vehicles": trajectories.vehicle_count,
+        "frames": trajectories.frame_count,
+        "lane_changes": {side: int(changes.get(side, 0)) for side in ("left", "right")},
+        "segments": make_segments(labels, history).counts(),
+    }
+
+
+def stats_command(args: argparse.Namespace) -> int:
+    stats = data_stats(args.data, args.history, args.location)
+    if args.json:
+        print(json.dumps(stats))
+        return 0
+    print(f"vehicles      {stats['vehicles']}")
+    print(f"frames        {stats['frames']}")
+    print(f"lane changes  left {stats['lane_changes']['left']}, "
+          f"right {stats['lane_changes']['right']}")
+    seg = stats["segments"]
+    print(f"segments n={args.history}  left {seg['left']}, keep {seg['keep']}, right {seg['right']}")
+    return 0

@@ -1,0 +1,86 @@
+"""Scenario files: one YAML schema for recorded traffic and closed-loop runs.
+
+    name: nominal                 # defaults to the file name
+    description: free text
+    env_id: highway-v0            # the highway-env environment of closed-loop runs
+    env_config: {...}             # highway-env config overrides (lanes_count, vehicles_density, ...)
+    traffic: {...}                # the other drivers: RecorderSettings keys (driver_mix, ...)
+    sensing: {...}                # sensing noise of closed-loop runs
+
+``--scenario`` takes a name of a file in configs/scenarios/ or a path to any
+YAML file in this schema. Unknown keys are errors that name the key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from predictors.data.highway_recorder import RecorderSettings
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
+SCENARIO_KEYS: tuple[str, ...] = ("name", "description", "env_id", "env_config", "traffic",
+                                  "sensing")
+DEFAULT_DENSITY_VEH_PER_KM_PER_LANE = 20.0
+"""Recorder density at highway-env's ``vehicles_density`` 1 [veh/km/lane]."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str = ""
+    env_id: str = "highway-v0"
+    env_config: dict[str, Any] = field(default_factory=dict)
+    traffic: dict[str, Any] = field(default_factory=dict)
+    sensing: dict[str, Any] = field(default_factory=dict)
+
+    def recorder_settings(self) -> RecorderSettings:
+        """The recorder's traffic: ``traffic`` keys, with lanes and density taken
+        from ``env_config`` where ``traffic`` leaves them out."""
+        values = dict(self.traffic)
+        if "lanes_count" in self.env_config:
+            values.setdefault("lanes_count", int(self.env_config["lanes_count"]))
+        if "vehicles_density" in self.env_config:
+            values.setdefault("density_veh_per_km_per_lane",
+                              DEFAULT_DENSITY_VEH_PER_KM_PER_LANE
+                              * float(self.env_config["vehicles_density"]))
+        try:
+            return RecorderSettings.from_dict(values)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"scenario {self.name!r}: {error}") from error
+
+
+def available_scenarios() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """A scenario by name (configs/scenarios/NAME.yaml) or by path to a YAML file."""
+    path = Path(name_or_path)
+    if path.suffix.lower() not in (".yaml", ".yml"):
+        path = SCENARIO_DIR / f"{name_or_path}.yaml"
+        if not path.exists():
+            raise ValueError(f"unknown scenario {name_or_path!r}; available: "
+                             f"{available_scenarios()} (or give a path to a YAML file)")
+    if not path.exists():
+        raise FileNotFoundError(f"no such scenario file: {path}")
+    with path.open() as handle:
+        try:
+            values = yaml.safe_load(handle)
+        except yaml.YAMLError as error:
+            raise ValueError(f"{path} is not valid YAML: {error}") from error
+    if not isinstance(values, dict):
+        raise ValueError(f"{path} must hold a mapping of scenario keys, got {type(values).__name__}")
+    unknown = sorted(set(values) - set(SCENARIO_KEYS))
+    if unknown:
+        raise ValueError(f"{path}: unknown scenario key(s) {unknown}; known: {list(SCENARIO_KEYS)}")
+    for key in ("env_config", "traffic", "sensing"):
+        if not isinstance(values.get(key, {}), dict):
+            raise ValueError(f"{path}: {key} must be a mapping")
+    values.setdefault("name", path.stem)
+    scenario = Scenario(**values)
+    scenario.recorder_settings()  # validate the traffic section now, not mid-run
+    return scenario
