@@ -290,7 +290,7 @@ class Tracker:
         if n and m:
             d2 = kalman.mahalanobis_sq(a["xc"], a["Pc"], z, self._R, self._H)
             inside = d2 <= self._gate
-            gated_by_any = inside.any(axis=0)
+            gated_by_any = np.asarray(inside.any(axis=0))
             r, c = linear_sum_assignment(np.where(inside, d2, _NO_MATCH_COST))
             ok = inside[r, c]
             rows, cols = r[ok], c[ok]
