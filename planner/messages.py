@@ -79,6 +79,10 @@ class Decision:
         tolerance, ...).
     solver_status: per manoeuvre, the solver's status string.
     solve_time_s: wall time of the whole decision.
+    fallback: no manoeuvre was feasible; the plan is keep lane and brake as
+        hard as allowed.
+    aborted: a lane change in progress was given up this step because it
+        became unsafe.
     """
 
     action: str
@@ -92,6 +96,7 @@ class Decision:
     solver_status: dict[str, str] = field(default_factory=dict)
     solve_time_s: float = 0.0
     fallback: bool = False
+    aborted: bool = False
 
     def __post_init__(self) -> None:
         if self.action not in MANEUVERS:

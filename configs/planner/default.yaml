@@ -1,0 +1,46 @@
+# Hybrid planner defaults (planner.settings.PlannerSettings); SI units.
+# Unknown keys are an error naming the key.
+mpc:
+  dt_s: 0.2                 # [s]
+  horizon_steps: 25         # 5 s
+  desired_speed_mps: 30.0
+  max_speed_mps: 40.0
+  max_acceleration_mps2: 2.0
+  max_braking_mps2: 6.0     # also the fallback's braking
+  max_jerk_mps3: 5.0
+  weight_speed: 1.0
+  weight_terminal_speed: 10.0
+  weight_acceleration: 0.5
+  weight_jerk: 0.2
+  weight_headway_slack: 2.0
+  min_gap_m: 2.0
+  min_time_headway_s: 0.4
+  comfort_time_headway_s: 1.2
+  follower_time_headway_s: 0.4
+motion:
+  lane_change_duration_s: 4.0
+  acceleration_noise_mps2: 0.5
+  lateral_noise_mps: 0.15
+  sensing_range_m: 150.0
+  free_gap_m: 150.0
+chance:
+  risk_budget: 0.05
+  mode_probability_floor: 0.02
+  lateral_margin_m: 0.3
+interaction:
+  enabled: true
+  reaction_time_s: 0.8
+  comfort_braking_mps2: 2.0
+  aggressive_acceleration_mps2: 1.0
+  style_margin: 0.5
+  desired_gap_m: 2.0
+  desired_time_headway_s: 1.0
+decision:
+  cost_scale: 300.0
+  lane_change_penalty: 0.3
+  weight_incentive: 1.0
+  weight_safety: 1.0
+  weight_tolerance: 0.3
+  time_headway_s: 1.5
+  hysteresis: 0.2
+  min_dwell_s: 2.0

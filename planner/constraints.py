@@ -1,0 +1,91 @@
+"""Chance-constraint tightening and risk allocation (pure functions).
+
+A gap constraint with vehicle i in intent mode m at step k,
+``gap_k >= g_min``, holds with probability at least ``1 - eps_im`` when the
+other vehicle's position is Gaussian with std ``sigma_im(k)`` if the
+deterministic constraint is tightened to
+
+    gap_k >= g_min + z_{1 - eps_im} * sigma_im(k),    z_q = Phi^{-1}(q).
+
+The risk budget ``epsilon`` of one manoeuvre is split over the (vehicle, mode)
+pairs that can come near the ego with Boole's inequality:
+
+    P(any violation) <= sum_i sum_m p_im P(violation_i | m) <= epsilon.
+
+Modes whose probability is below a floor get no constraint at all; their
+probability mass is charged to the budget as if they always violated it, and
+the rest is shared equally among the kept pairs, so a kept pair gets the
+conditional risk ``eps_im = (epsilon - charged) / (n_kept * p_im)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import ndtri
+
+MAX_CONDITIONAL_RISK = 0.5
+"""Conditional risks are capped here so that a tightening is never negative."""
+
+
+def gaussian_quantile(probability: np.ndarray | float) -> np.ndarray:
+    """z with Phi(z) = probability (the standard normal quantile)."""
+    p = np.asarray(probability, dtype=float)
+    if np.any((p <= 0.0) | (p >= 1.0)):
+        raise ValueError(f"quantile probability must lie in (0, 1), got {probability}")
+    return np.asarray(ndtri(p))
+
+
+def tightening(sigma_m: np.ndarray | float, risk: np.ndarray | float) -> np.ndarray:
+    """Back-off [m] so that P(violation) <= risk for a Gaussian error of std sigma_m:
+    ``z_{1 - risk} * sigma_m`` (broadcasts)."""
+    sigma = np.asarray(sigma_m, dtype=float)
+    if np.any(sigma < 0):
+        raise ValueError("sigma must be non-negative")
+    return gaussian_quantile(1.0 - np.asarray(risk, dtype=float)) * sigma
+
+
+@dataclass(frozen=True)
+class RiskAllocation:
+    """conditional_risk: (n, 3) P(violation | mode) allowed per kept pair, NaN where
+    the pair gets no constraint; kept: (n, 3) bool; charged: probability mass of
+    the dropped modes; budget: the manoeuvre's total risk."""
+
+    conditional_risk: np.ndarray
+    kept: np.ndarray
+    charged: float
+    budget: float
+
+
+def allocate_risk(
+    mode_probabilities: np.ndarray,
+    active: np.ndarray,
+    budget: float,
+    probability_floor: float,
+) -> RiskAllocation:
+    """Split ``budget`` over the active (vehicle, mode) pairs (Boole's inequality).
+
+    mode_probabilities: (n, 3) intent probabilities; active: (n, 3) bool, the
+    pairs that come laterally close to the ego within the horizon. Active pairs
+    with probability below ``probability_floor`` are dropped and charged; if the
+    dropped mass would eat more than half the budget nothing is dropped.
+    """
+    p = np.asarray(mode_probabilities, dtype=float)
+    act = np.asarray(active, dtype=bool) & (p > 0.0)
+    if p.shape != act.shape:
+        raise ValueError(f"mode_probabilities {p.shape} and active {act.shape} differ in shape")
+    if not 0.0 < budget < 1.0:
+        raise ValueError(f"risk budget must lie in (0, 1), got {budget}")
+    dropped = act & (p < probability_floor)
+    charged = float(p[dropped].sum())
+    if charged > 0.5 * budget:
+        dropped[:] = False
+        charged = 0.0
+    kept = act & ~dropped
+    risk = np.full(p.shape, np.nan)
+    n_kept = int(kept.sum())
+    if n_kept:
+        share = (budget - charged) / n_kept
+        risk[kept] = np.minimum(share / p[kept], MAX_CONDITIONAL_RISK)
+    return RiskAllocation(risk, kept, charged, budget)

@@ -1,0 +1,380 @@
+"""The hybrid planner: intents -> per-mode motion -> game-theoretic follower
+response -> one chance-constrained MPC per manoeuvre -> ranking with the
+paper's factors and commitment -> Decision.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.base import Planner
+from planner.constraints import allocate_risk, gaussian_quantile
+from planner.factors import factor_table, find_neighbours
+from planner.interaction import apply_acceleration, follower_response
+from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
+from planner.motion import ModePredictions, lane_change_duration, predict_modes, quintic_profile
+from planner.mpc import LongitudinalMPC, MPCSolution, braking_profile
+from planner.settings import PlannerSettings
+from predictors.intent import IntentModel, KeepLaneIntentModel
+from predictors.messages import IntentDistribution, Track
+from predictors.road import LaneLayout
+
+LANE_OFFSET: dict[str, int] = {"left": -1, "keep": 0, "right": 1}
+
+
+@dataclass(frozen=True)
+class CandidatePlan:
+    """One manoeuvre's outcome: its MPC solution, lateral profile (N+1,) and the
+    target-lane follower's assumed acceleration (NaN when there is none)."""
+
+    maneuver: str
+    target_lane_id: int
+    feasible: bool
+    status: str
+    cost: float
+    d_m: np.ndarray
+    solution: MPCSolution | None
+    follower_id: int | None = None
+    follower_acceleration_mps2: float = math.nan
+    constrained_pairs: int = 0
+
+
+class HybridPlanner(Planner):
+    """Chance-constrained, interaction-aware MPC lane-change planner.
+
+    settings: PlannerSettings (default: configs/planner/default.yaml values).
+    intent_model: anything with ``predict(tracks, lanes)``; called once per
+        scene (default: KeepLaneIntentModel).
+    use_observation_intents: use ``observation.intents`` when given (oracle).
+    """
+
+    name = "hybrid"
+
+    def __init__(
+        self,
+        settings: PlannerSettings | None = None,
+        intent_model: IntentModel | None = None,
+        *,
+        use_observation_intents: bool = True,
+        require_observation_intents: bool = False,
+    ) -> None:
+        super().__init__()
+        self.settings = settings if settings is not None else PlannerSettings()
+        self.intent_model: IntentModel = (
+            intent_model if intent_model is not None else KeepLaneIntentModel()
+        )
+        self.use_observation_intents = use_observation_intents
+        self.require_observation_intents = require_observation_intents
+        self._mpcs = {m: LongitudinalMPC(self.settings.mpc) for m in MANEUVERS}
+        mpc = self.settings.mpc
+        self._t = mpc.dt_s * np.arange(mpc.horizon_steps + 1)
+        self._committed_lane: int | None = None
+        self._changing = False
+        self._last_change_end_s = -math.inf
+
+    # -- state ---------------------------------------------------------------
+    def _reset(self, lanes: LaneLayout) -> None:
+        for mpc in self._mpcs.values():
+            mpc.reset()
+        self._committed_lane = None
+        self._changing = False
+        self._last_change_end_s = -math.inf
+
+    # -- one step ------------------------------------------------------------
+    def _plan(self, observation: Observation) -> Decision:
+        cfg = self.settings
+        lanes = observation.lanes
+        ego = observation.ego
+        _validate(observation)
+        tracks = tuple(t for t in observation.tracks
+                       if abs(t.s - ego.s_m) <= cfg.motion.sensing_range_m)
+        intents = self._intents(observation, tracks)
+        preds = predict_modes(tracks, lanes, self._t, cfg.motion.lane_change_duration_s,
+                              cfg.motion.acceleration_noise_mps2, cfg.motion.lateral_noise_mps)
+        probs, alpha = _mode_weights(preds, intents)
+
+        lane_now = ego.lane_id
+        centre_now = float(lanes.lane_center_m(lane_now))
+        in_lane = abs(ego.d_m - centre_now) <= cfg.decision.lane_tolerance_m
+        if self._committed_lane is None:
+            self._committed_lane = lane_now
+        if self._changing and in_lane and self._committed_lane == lane_now:
+            self._changing = False
+            self._last_change_end_s = observation.time_s
+
+        neighbours = find_neighbours(
+            ego.s_m, ego.speed_mps, lane_now, ego.length_m,
+            preds.s_m[:, 1, 0], preds.speed_mps[:, 1, 0], preds.lane_id, preds.length_m,
+            preds.track_ids, lanes.lane_count, cfg.motion.free_gap_m,
+            cfg.mpc.desired_speed_mps,
+        )
+        d = cfg.decision
+        factors = factor_table(neighbours, d.speed_scale_mps, d.gap_scale_m, d.time_headway_s,
+                               cfg.motion.free_gap_m)
+
+        plans: dict[str, CandidatePlan] = {}
+        for maneuver in MANEUVERS:
+            plans[maneuver] = self._candidate(maneuver, observation, preds, probs, alpha,
+                                              in_lane, intents)
+
+        scores: dict[str, float] = {}
+        for m, plan in plans.items():
+            f = factors[m]
+            if not plan.feasible:
+                scores[m] = math.inf
+                continue
+            score = plan.cost / d.cost_scale
+            if plan.target_lane_id != lane_now:
+                score += (d.lane_change_penalty - d.weight_incentive * f["incentive"]
+                          + d.weight_safety * (1.0 - f["safety"])
+                          + d.weight_tolerance * f["tolerance"])
+            scores[m] = score
+        for m in MANEUVERS:
+            factors[m] = {**factors[m], "score": scores[m], "mpc_cost": plans[m].cost,
+                          "follower_acceleration_mps2": plans[m].follower_acceleration_mps2,
+                          "constrained_pairs": float(plans[m].constrained_pairs)}
+        status = {m: p.status for m, p in plans.items()}
+        costs = {m: p.cost for m, p in plans.items()}
+
+        feasible = [m for m in MANEUVERS if plans[m].feasible]
+        committed = next((m for m in MANEUVERS
+                          if plans[m].target_lane_id == self._committed_lane), None)
+        was_changing = self._changing or not in_lane
+        if not feasible:
+            self._committed_lane = lane_now
+            self._changing = False
+            return self._fallback(ego, lanes, costs, factors, intents, status,
+                                  aborted=was_changing)
+        best = min(feasible, key=lambda m: scores[m])
+        if committed is not None and plans[committed].feasible and (
+            scores[committed] <= scores[best] + d.hysteresis
+        ):
+            chosen = committed
+        else:
+            chosen = best
+        aborted = was_changing and (committed is None or not plans[committed].feasible)
+        plan = plans[chosen]
+        assert plan.solution is not None
+        if plan.target_lane_id != lane_now:
+            self._changing = True
+        self._committed_lane = plan.target_lane_id
+        sol = plan.solution
+        trajectory = PlannedTrajectory(
+            t_s=self._t.copy(), s_m=ego.s_m + sol.s_m, d_m=plan.d_m,
+            speed_mps=sol.speed_mps, acceleration_mps2=sol.acceleration_mps2,
+        )
+        return Decision(
+            action=chosen, target_lane_id=plan.target_lane_id, trajectory=trajectory,
+            acceleration_mps2=float(sol.acceleration_mps2[1]), target_d_m=float(plan.d_m[1]),
+            costs=costs, factors=factors, intents=intents, solver_status=status,
+            fallback=False, aborted=aborted,
+        )
+
+    # -- pieces --------------------------------------------------------------
+    def _intents(self, observation: Observation, tracks: Sequence[Track]
+                 ) -> dict[int, IntentDistribution]:
+        given = observation.intents if self.use_observation_intents else None
+        if given is None and self.require_observation_intents:
+            raise ValueError(f"{type(self).__name__} ({self.name}) needs observation.intents "
+                             "(the true intents) but the observation has none")
+        if given is not None:
+            missing = [t for t in tracks if t.track_id not in given]
+            found = {t.track_id: given[t.track_id] for t in tracks if t.track_id in given}
+        else:
+            missing, found = list(tracks), {}
+        if missing:
+            found.update(self.intent_model.predict(missing, observation.lanes))
+        for t in missing:
+            if t.track_id not in found:
+                raise ValueError(f"intent model {type(self.intent_model).__name__} returned no "
+                                 f"intent for track {t.track_id}")
+        return found
+
+    def _candidate(
+        self,
+        maneuver: str,
+        observation: Observation,
+        preds: ModePredictions,
+        probs: np.ndarray,
+        alpha: np.ndarray,
+        in_lane: bool,
+        intents: dict[int, IntentDistribution],
+    ) -> CandidatePlan:
+        cfg = self.settings
+        lanes, ego, t = observation.lanes, observation.ego, self._t
+        lane_now = ego.lane_id
+        target = lane_now + LANE_OFFSET[maneuver]
+        if target < 1 or target > lanes.lane_count:
+            return CandidatePlan(maneuver, target, False, "no lane", math.inf,
+                                 np.full(t.size, ego.d_m), None)
+        if target != lane_now:
+            straddled = target if (target - lane_now) * (
+                ego.d_m - float(lanes.lane_center_m(lane_now))) > 0 else None
+            if not in_lane and straddled is None:
+                return CandidatePlan(maneuver, target, False, "lane change in progress",
+                                     math.inf, np.full(t.size, ego.d_m), None)
+            recent = observation.time_s - self._last_change_end_s < cfg.decision.min_dwell_s
+            if recent and target != self._committed_lane:
+                return CandidatePlan(maneuver, target, False, "dwell after lane change",
+                                     math.inf, np.full(t.size, ego.d_m), None)
+
+        centre = float(lanes.lane_center_m(target))
+        width = float(lanes.lane_width_m(target))
+        duration = lane_change_duration(centre - ego.d_m, width,
+                                        cfg.motion.lane_change_duration_s)
+        d_e = quintic_profile(ego.d_m, ego.lateral_speed_mps, centre, duration, t)
+        edges = np.asarray(lanes.boundaries_m)
+        half_w = 0.5 * ego.width_m
+        outside_origin = ((d_e - half_w < edges[lane_now - 1])
+                          | (d_e + half_w > edges[lane_now]))  # (N+1,)
+
+        mpc_cfg, chance = cfg.mpc, cfg.chance
+        x0 = np.array([0.0, ego.speed_mps,
+                       np.clip(ego.acceleration_mps2, -mpc_cfg.max_braking_mps2,
+                               mpc_cfg.max_acceleration_mps2)])
+        mpc = self._mpcs[maneuver]
+        if len(preds) == 0:
+            inf = np.full(mpc.N, math.inf)
+            sol = mpc.solve(x0, mpc_cfg.desired_speed_mps, inf, inf, -inf)
+            return CandidatePlan(maneuver, target, sol.feasible, sol.status, sol.cost, d_e, sol)
+
+        rel_s0 = preds.s_m[:, 1, 0] - ego.s_m  # (n,)
+        ahead = rel_s0 > 0.0
+        z_lat = float(gaussian_quantile(1.0 - chance.risk_budget))
+        reach = (0.5 * (ego.width_m + preds.width_m)[:, None, None] + chance.lateral_margin_m
+                 + z_lat * preds.sigma_d_m)
+        overlap = (np.abs(d_e[None, None, :] - preds.d_m) < reach) & preds.possible[:, :, None]
+        leader_rel = ahead[:, None, None] & overlap
+        follower_rel = ((~ahead) & (preds.lane_id != lane_now))[:, None, None] & overlap \
+            & outside_origin[None, None, :]
+        # index 0 is "now": no constraint can act on the current state
+        leader_rel[:, :, 0] = False
+        follower_rel[:, :, 0] = False
+        active = (leader_rel | follower_rel).any(axis=2) & (probs > 0)
+        allocation = allocate_risk(probs, active, chance.risk_budget,
+                                   chance.mode_probability_floor)
+        kept = allocation.kept
+        z = np.zeros(probs.shape)
+        z[kept] = gaussian_quantile(1.0 - allocation.conditional_risk[kept])
+        tight = z[:, :, None] * preds.sigma_s_m  # (n, 3, N+1)
+        half_len = 0.5 * (preds.length_m + ego.length_m)[:, None, None]
+
+        s_other = preds.s_m - ego.s_m
+        v_other = preds.speed_mps
+        leader_mask = leader_rel & kept[:, :, None]
+        follower_mask = follower_rel & kept[:, :, None]
+        follower_id: int | None = None
+        follower_acc = math.nan
+        follower_k = None
+        if cfg.interaction.enabled and target != lane_now:
+            behind = np.flatnonzero((~ahead) & (preds.lane_id == target))
+            if behind.size:
+                follower_k = int(behind[np.argmax(rel_s0[behind])])
+                follower_id = preds.track_ids[follower_k]
+        if follower_k is None:
+            sol = self._solve(mpc, x0, s_other, v_other, tight, half_len, leader_mask,
+                              follower_mask)
+        else:
+            # Stackelberg: the ego leads, the follower best-responds to the ego's plan;
+            # pass 1 responds to a constant-speed ego, pass 2 to pass 1's plan.
+            # The follower judges the gap it will have once the ego has settled in its
+            # lane (the end of the lateral move).
+            k_f = follower_k
+            t_merge = float(min(duration, t[-1]))
+            ego_plan = ego.speed_mps * t
+            for _ in range(2):
+                response = self._follower_response(
+                    float(np.interp(t_merge, t, ego_plan)), t_merge, float(rel_s0[k_f]),
+                    float(preds.speed_mps[k_f, 1, 0]), float(half_len[k_f, 0, 0]),
+                    float(alpha[k_f]))
+                if abs(response - follower_acc) < 0.05:  # NaN on pass 1: never equal
+                    break
+                follower_acc = response
+                s_other = (preds.s_m - ego.s_m).copy()
+                v_other = preds.speed_mps.copy()
+                s_other[k_f], v_other[k_f] = apply_acceleration(
+                    s_other[k_f], preds.speed_mps[k_f], t, follower_acc,
+                    cfg.interaction.reaction_time_s)
+                sol = self._solve(mpc, x0, s_other, v_other, tight, half_len, leader_mask,
+                                  follower_mask)
+                if not sol.feasible:
+                    break
+                ego_plan = sol.s_m
+        return CandidatePlan(maneuver, target, sol.feasible, sol.status, sol.cost, d_e, sol,
+                             follower_id, follower_acc, int(kept.sum()))
+
+    def _follower_response(self, ego_s_merge: float, t_merge: float, follower_s: float,
+                           follower_v: float, half_len: float, aggressiveness: float) -> float:
+        ic = self.settings.interaction
+        return follower_response(
+            ego_s_merge, t_merge, follower_s, follower_v, half_len, aggressiveness,
+            reaction_time_s=ic.reaction_time_s, comfort_braking_mps2=ic.comfort_braking_mps2,
+            aggressive_acceleration_mps2=ic.aggressive_acceleration_mps2,
+            style_margin=ic.style_margin, desired_gap_m=ic.desired_gap_m,
+            desired_time_headway_s=ic.desired_time_headway_s,
+            acceleration_scale_mps2=ic.acceleration_scale_mps2, gap_scale_m=ic.gap_scale_m,
+        ).acceleration_mps2
+
+    def _solve(self, mpc: LongitudinalMPC, x0: np.ndarray, s_other: np.ndarray,
+               v_other: np.ndarray, tight: np.ndarray, half_len: np.ndarray,
+               leader_mask: np.ndarray, follower_mask: np.ndarray) -> MPCSolution:
+        m = self.settings.mpc
+        room = s_other - half_len - m.min_gap_m - tight
+        upper = np.where(leader_mask, room, math.inf).min(axis=(0, 1))[1:]
+        need = s_other + half_len + m.min_gap_m + m.follower_time_headway_s * v_other + tight
+        lower = np.where(follower_mask, need, -math.inf).max(axis=(0, 1))[1:]
+        return mpc.solve(x0, m.desired_speed_mps, upper, upper, lower)
+
+    def _fallback(self, ego: EgoState, lanes: LaneLayout, costs: dict[str, float],
+                  factors: dict[str, dict[str, float]],
+                  intents: dict[int, IntentDistribution], status: dict[str, str],
+                  aborted: bool) -> Decision:
+        """Keep the lane under the ego and brake as hard as allowed."""
+        b = self.settings.mpc.max_braking_mps2
+        s, v, a = braking_profile(np.array([ego.s_m, ego.speed_mps, 0.0]), self._t, b)
+        centre = float(lanes.lane_center_m(ego.lane_id))
+        trajectory = PlannedTrajectory(self._t.copy(), s, np.full(self._t.size, centre), v, a)
+        return Decision(
+            action="keep", target_lane_id=ego.lane_id, trajectory=trajectory,
+            acceleration_mps2=-b if ego.speed_mps > 0 else 0.0, target_d_m=centre,
+            costs=costs, factors=factors, intents=intents, solver_status=status,
+            fallback=True, aborted=aborted,
+        )
+
+
+def _validate(observation: Observation) -> None:
+    """Reject states a planner cannot act on, naming the culprit."""
+    ego, lanes = observation.ego, observation.lanes
+    lanes.check_lane(ego.lane_id)
+    ego_values = np.array([ego.s_m, ego.d_m, ego.speed_mps, ego.acceleration_mps2,
+                           ego.lateral_speed_mps])
+    if not np.all(np.isfinite(ego_values)):
+        raise ValueError(f"ego state contains NaN or infinite values: {ego}")
+    under = int(lanes.lane_at(ego.d_m))
+    if abs(under - ego.lane_id) > 1:
+        raise ValueError(f"ego lane_id {ego.lane_id} does not match its lateral position "
+                         f"d = {ego.d_m:.2f} m (lane {under})")
+    for track in observation.tracks:
+        if not (np.all(np.isfinite(track.mean)) and np.all(np.isfinite(track.covariance))):
+            raise ValueError(f"track {track.track_id} has NaN or infinite state/covariance")
+
+
+def _mode_weights(preds: ModePredictions, intents: dict[int, IntentDistribution]
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) mode probabilities (impossible modes removed, renormalised) and (n,)
+    aggressiveness, in the order of ``preds.track_ids``."""
+    n = len(preds)
+    probs = np.zeros((n, 3))
+    alpha = np.full(n, 0.5)
+    for k, tid in enumerate(preds.track_ids):
+        intent = intents[tid]
+        p = np.where(preds.possible[k], np.asarray(intent.probabilities, dtype=float), 0.0)
+        total = p.sum()
+        probs[k] = p / total if total > 0 else np.array([0.0, 1.0, 0.0])
+        alpha[k] = intent.aggressiveness
+    return probs, alpha
+

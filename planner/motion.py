@@ -1,0 +1,168 @@
+"""What the others will do: one motion per vehicle and intent mode, with a
+Gaussian spread that grows with time (pure functions).
+
+Longitudinal: constant speed, spread from the tracker covariance of
+(s, s_dot) propagated through the constant-velocity model plus white-noise
+acceleration. Lateral: a quintic lane-change primitive to the adjacent lane
+centre for the left / right modes, the current lateral position for keep.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from predictors.messages import LEFT, RIGHT, Track
+from predictors.road import LaneLayout
+
+MODE_OFFSETS: tuple[int, int, int] = (-1, 0, 1)
+"""Lane-id offset of each intent mode, in INTENT_LABELS order (left, keep, right)."""
+
+
+def quintic_profile(
+    d0_m: np.ndarray | float,
+    lateral_speed0_mps: np.ndarray | float,
+    d_target_m: np.ndarray | float,
+    duration_s: np.ndarray | float,
+    t_s: np.ndarray,
+) -> np.ndarray:
+    """Lateral positions of a lane-change primitive.
+
+    A quintic from (d0, lateral_speed0, 0 acceleration) to (d_target, 0, 0) in
+    ``duration_s``, held at ``d_target`` afterwards. Inputs broadcast against
+    each other; ``t_s`` is the last axis: returns shape ``broadcast + (len(t_s),)``.
+    """
+    d0 = np.asarray(d0_m, dtype=float)[..., None]
+    v0 = np.asarray(lateral_speed0_mps, dtype=float)[..., None]
+    d1 = np.asarray(d_target_m, dtype=float)[..., None]
+    T = np.maximum(np.asarray(duration_s, dtype=float), 1e-3)[..., None]
+    t = np.minimum(np.asarray(t_s, dtype=float), T)
+    x = t / T
+    delta = d1 - d0 - v0 * T
+    # d(x) = d0 + v0*T*x + c3 x^3 + c4 x^4 + c5 x^5 with d(1)=d1, d'(1)=d''(1)=0.
+    # c3..c5 solve the three end conditions for the residual after the linear term:
+    # c3 + c4 + c5 = delta, 3c3 + 4c4 + 5c5 = -v0 T, 6c3 + 12c4 + 20c5 = 0.
+    w = v0 * T
+    c3 = 10.0 * delta + 4.0 * w
+    c4 = -15.0 * delta - 7.0 * w
+    c5 = 6.0 * delta + 3.0 * w
+    return d0 + v0 * T * x + c3 * x**3 + c4 * x**4 + c5 * x**5
+
+
+def lane_change_duration(
+    distance_m: np.ndarray | float, lane_width_m: float, full_duration_s: float
+) -> np.ndarray:
+    """Duration of a lateral move of ``distance_m``: a full lane width takes
+    ``full_duration_s``; shorter moves (finishing or aborting a change) take
+    proportionally less, but at least 1 s so the profile stays comfortable."""
+    fraction = np.abs(np.asarray(distance_m, dtype=float)) / lane_width_m
+    return np.maximum(1.0, full_duration_s * fraction)
+
+
+@dataclass(frozen=True)
+class ModePredictions:
+    """Predicted motion of n vehicles in the 3 intent modes over the horizon.
+
+    Arrays ``s_m, d_m, speed_mps, sigma_s_m, sigma_d_m``: shape (n, 3, N) on
+    ``t_s`` (N,), modes in INTENT_LABELS order; ``possible``: (n, 3) whether
+    the mode exists (no left mode in the leftmost lane). ``lane_id``: (n,)
+    current lane; ``length_m``, ``width_m``: (n,).
+    """
+
+    track_ids: tuple[int, ...]
+    t_s: np.ndarray
+    s_m: np.ndarray
+    d_m: np.ndarray
+    speed_mps: np.ndarray
+    sigma_s_m: np.ndarray
+    sigma_d_m: np.ndarray
+    possible: np.ndarray
+    lane_id: np.ndarray
+    length_m: np.ndarray
+    width_m: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.track_ids)
+
+
+def longitudinal_spread(covariance: np.ndarray, t_s: np.ndarray, noise_mps2: float) -> np.ndarray:
+    """Std of s(t) [m] under constant velocity with white-noise acceleration.
+
+    covariance: (n, 4, 4) in TRACK_STATE layout; t_s: (N,). Returns (n, N):
+    sqrt(P_ss + 2 t P_sv + t^2 P_vv + q t^3 / 3) with q = noise_mps2^2.
+    """
+    P = np.asarray(covariance, dtype=float)
+    t = np.asarray(t_s, dtype=float)[None, :]
+    var = (P[:, 0, 0, None] + 2.0 * t * P[:, 0, 2, None] + t**2 * P[:, 2, 2, None]
+           + noise_mps2**2 * t**3 / 3.0)
+    return np.sqrt(np.maximum(var, 0.0))
+
+
+def lateral_spread(covariance: np.ndarray, t_s: np.ndarray, noise_mps: float) -> np.ndarray:
+    """Std of d(t) [m]: tracker covariance of (d, d_dot) plus a lateral random walk
+    of intensity ``noise_mps`` (covariance (n, 4, 4), t_s (N,) -> (n, N))."""
+    P = np.asarray(covariance, dtype=float)
+    t = np.asarray(t_s, dtype=float)[None, :]
+    var = (P[:, 1, 1, None] + 2.0 * t * P[:, 1, 3, None] + t**2 * P[:, 3, 3, None]
+           + noise_mps**2 * t)
+    return np.sqrt(np.maximum(var, 0.0))
+
+
+def predict_modes(
+    tracks: tuple[Track, ...] | list[Track],
+    lanes: LaneLayout,
+    t_s: np.ndarray,
+    lane_change_duration_s: float,
+    acceleration_noise_mps2: float,
+    lateral_noise_mps: float,
+) -> ModePredictions:
+    """Per-mode motion of every track over ``t_s`` (see :class:`ModePredictions`)."""
+    t = np.asarray(t_s, dtype=float)
+    n = len(tracks)
+    if n == 0:
+        empty = np.zeros((0, 3, t.size))
+        return ModePredictions((), t, empty, empty, empty, empty, empty,
+                               np.zeros((0, 3), bool), np.zeros(0, int), np.zeros(0), np.zeros(0))
+    mean = np.stack([np.asarray(tr.mean, dtype=float) for tr in tracks])
+    cov = np.stack([np.asarray(tr.covariance, dtype=float) for tr in tracks])
+    lane = lanes.lane_at(mean[:, 1])
+    s = mean[:, 0, None] + mean[:, 2, None] * t[None, :]  # (n, N)
+    sigma_s = longitudinal_spread(cov, t, acceleration_noise_mps2)
+    sigma_d = lateral_spread(cov, t, lateral_noise_mps)
+
+    offsets = np.asarray(MODE_OFFSETS)
+    target_lane = lane[:, None] + offsets[None, :]  # (n, 3)
+    possible = (target_lane >= 1) & (target_lane <= lanes.lane_count)
+    centres = lanes.lane_center_m(np.clip(target_lane, 1, lanes.lane_count))
+    width = float(np.mean(lanes.lane_widths_m))
+    d0 = mean[:, 1, None]
+    duration = lane_change_duration(centres - d0, width, lane_change_duration_s)
+    d = quintic_profile(d0, 0.0, centres, duration, t)  # (n, 3, N)
+    d[:, 1, :] = d0  # keep: stay where it is
+    return ModePredictions(
+        track_ids=tuple(tr.track_id for tr in tracks),
+        t_s=t,
+        s_m=np.repeat(s[:, None, :], 3, axis=1),
+        d_m=d,
+        speed_mps=np.repeat(np.broadcast_to(mean[:, 2, None], s.shape)[:, None, :], 3, axis=1),
+        sigma_s_m=np.repeat(sigma_s[:, None, :], 3, axis=1),
+        sigma_d_m=np.repeat(sigma_d[:, None, :], 3, axis=1),
+        possible=possible,
+        lane_id=lane,
+        length_m=np.array([tr.length_m for tr in tracks], dtype=float),
+        width_m=np.array([tr.width_m for tr in tracks], dtype=float),
+    )
+
+
+__all__ = [
+    "LEFT",
+    "RIGHT",
+    "MODE_OFFSETS",
+    "ModePredictions",
+    "lane_change_duration",
+    "lateral_spread",
+    "longitudinal_spread",
+    "predict_modes",
+    "quintic_profile",
+]

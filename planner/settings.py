@@ -1,0 +1,192 @@
+"""Typed planner settings, loaded from YAML in ``configs/planner/``.
+
+Every settings class is a frozen dataclass whose ``from_dict`` rejects unknown
+keys by name, so a misspelt YAML key is an error instead of a silent default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+T = TypeVar("T")
+
+DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[1] / "configs" / "planner" / "default.yaml"
+
+
+def _from_dict(cls: type[T], data: dict[str, Any] | None, where: str) -> T:
+    """Build dataclass ``cls`` from ``data``; nested dataclass fields recurse."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected a mapping, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(
+            f"{where}: unknown key(s) {unknown}; allowed keys are {sorted(fields)}"
+        )
+    hints = typing.get_type_hints(cls)
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        hint = hints[name]
+        if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+            kwargs[name] = _from_dict(hint, value, f"{where}.{name}")
+            continue
+        numeric = isinstance(value, int | float) and not isinstance(value, bool)
+        if hint is float and numeric:
+            kwargs[name] = float(value)
+        elif (hint is int and isinstance(value, int) and not isinstance(value, bool)) or (
+            hint is bool and isinstance(value, bool)
+        ):
+            kwargs[name] = value
+        else:
+            expected = getattr(hint, "__name__", str(hint))
+            raise ValueError(f"{where}.{name}: expected {expected}, got {value!r}")
+    return cls(**kwargs)
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Longitudinal chance-constrained MPC (one per candidate manoeuvre)."""
+
+    dt_s: float = 0.2  # [s] step of the prediction grid
+    horizon_steps: int = 25  # [-] 25 x 0.2 s = 5 s, longer than one lane change
+    desired_speed_mps: float = 30.0  # [m/s] the ego's cruise speed (highway-env's top speed)
+    max_speed_mps: float = 40.0  # [m/s] hard speed cap
+    max_acceleration_mps2: float = 2.0  # [m/s^2] comfortable engine limit
+    max_braking_mps2: float = 6.0  # [m/s^2] strongest allowed braking (also the fallback)
+    max_jerk_mps3: float = 5.0  # [m/s^3] jerk limit, both signs
+    weight_speed: float = 1.0  # cost per (m/s)^2 of speed error per step
+    weight_terminal_speed: float = 10.0  # cost per (m/s)^2 at the last step: lane value beyond N
+    weight_acceleration: float = 0.5  # cost per (m/s^2)^2 per step (comfort)
+    weight_jerk: float = 0.2  # cost per (m/s^3)^2 per step (comfort)
+    weight_headway_slack: float = 2.0  # cost per m^2 of missing comfort headway per step
+    min_gap_m: float = 2.0  # [m] bumper-to-bumper standstill gap that is never violated
+    min_time_headway_s: float = 0.4  # [s] hard headway on top of min_gap_m (reaction time)
+    comfort_time_headway_s: float = 1.2  # [s] soft headway (slack-penalised)
+    follower_time_headway_s: float = 0.4  # [s] hard headway the target-lane follower needs
+    osqp_max_iter: int = 4000
+    osqp_eps: float = 1e-4
+
+    def __post_init__(self) -> None:
+        if self.dt_s <= 0 or self.horizon_steps < 1:
+            raise ValueError("MPCSettings: dt_s must be positive and horizon_steps >= 1")
+        if self.dt_s * self.horizon_steps < 4.0 - 1e-9:
+            raise ValueError(
+                f"MPCSettings: horizon {self.dt_s * self.horizon_steps:.2f} s is shorter "
+                "than the 4 s a lane change needs"
+            )
+        if min(self.max_acceleration_mps2, self.max_braking_mps2, self.max_jerk_mps3) <= 0:
+            raise ValueError("MPCSettings: acceleration, braking and jerk limits must be positive")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> MPCSettings:
+        return _from_dict(cls, data, "mpc")
+
+
+@dataclass(frozen=True)
+class MotionSettings:
+    """How the others' motion is predicted per intent mode."""
+
+    lane_change_duration_s: float = 4.0  # [s] typical human lane change (NGSIM medians 4-5 s)
+    acceleration_noise_mps2: float = 0.5  # [m/s^2] white-noise acceleration std growing the spread
+    lateral_noise_mps: float = 0.15  # [m/s] lateral speed std growing the lateral spread
+    sensing_range_m: float = 150.0  # [m] vehicles farther than this are ignored
+    free_gap_m: float = 150.0  # [m] gap assumed when a lane has no vehicle ahead
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> MotionSettings:
+        return _from_dict(cls, data, "motion")
+
+
+@dataclass(frozen=True)
+class ChanceSettings:
+    """Chance-constraint risk budget."""
+
+    risk_budget: float = 0.05  # [-] P(any gap violation at a step) <= this, per manoeuvre
+    mode_probability_floor: float = 0.02  # [-] modes below are dropped, their mass charged
+    lateral_margin_m: float = 0.3  # [m] extra lateral clearance before two cars "overlap"
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.risk_budget < 0.5:
+            raise ValueError(f"ChanceSettings.risk_budget must lie in (0, 0.5), got "
+                             f"{self.risk_budget}")
+        if not 0.0 <= self.mode_probability_floor < 1.0:
+            raise ValueError("ChanceSettings.mode_probability_floor must lie in [0, 1)")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> ChanceSettings:
+        return _from_dict(cls, data, "chance")
+
+
+@dataclass(frozen=True)
+class InteractionSettings:
+    """The target-lane follower's best response (Stackelberg, ego leads)."""
+
+    enabled: bool = True
+    reaction_time_s: float = 0.8  # [s] before a human follower reacts to the ego's move
+    comfort_braking_mps2: float = 2.0  # [m/s^2] the most a yielding follower brakes
+    aggressive_acceleration_mps2: float = 1.0  # [m/s^2] an aggressive follower closing the gap
+    style_margin: float = 0.5  # [-] added to the style estimate: unknown (0.5) never yields
+    desired_gap_m: float = 2.0  # [m] standstill gap the follower wants
+    desired_time_headway_s: float = 1.0  # [s] headway the follower wants behind the ego
+    acceleration_scale_mps2: float = 1.0  # [m/s^2] normaliser of the follower's effort cost
+    gap_scale_m: float = 5.0  # [m] normaliser of the follower's gap-shortfall cost
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> InteractionSettings:
+        return _from_dict(cls, data, "interaction")
+
+
+@dataclass(frozen=True)
+class DecisionSettings:
+    """Ranking of feasible manoeuvres and commitment."""
+
+    cost_scale: float = 300.0  # [-] MPC cost divided by this before ranking
+    lane_change_penalty: float = 0.3  # [-] a lane change must beat keep by this much
+    weight_incentive: float = 1.0
+    weight_safety: float = 1.0
+    weight_tolerance: float = 0.3
+    time_headway_s: float = 1.5  # [s] t_h of the tolerance factor (eq. 5)
+    speed_scale_mps: float = 5.0  # [m/s] normaliser of speed differences in the factors
+    gap_scale_m: float = 30.0  # [m] normaliser of distances in the factors
+    hysteresis: float = 0.2  # [-] a new target must beat the committed one by this much
+    min_dwell_s: float = 2.0  # [s] no new lane change within this time after one ends
+    lane_tolerance_m: float = 0.3  # [m] |d - lane centre| below which the ego is "in" a lane
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> DecisionSettings:
+        return _from_dict(cls, data, "decision")
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """Everything the hybrid planner needs, grouped by component."""
+
+    mpc: MPCSettings = field(default_factory=MPCSettings)
+    motion: MotionSettings = field(default_factory=MotionSettings)
+    chance: ChanceSettings = field(default_factory=ChanceSettings)
+    interaction: InteractionSettings = field(default_factory=InteractionSettings)
+    decision: DecisionSettings = field(default_factory=DecisionSettings)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> PlannerSettings:
+        return _from_dict(cls, data, "planner")
+
+    @classmethod
+    def from_yaml(cls, path: str | Path = DEFAULT_CONFIG_PATH) -> PlannerSettings:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"planner config {path} does not exist")
+        with path.open() as handle:
+            data = yaml.safe_load(handle)
+        try:
+            return cls.from_dict(data)
+        except ValueError as error:
+            raise ValueError(f"{path}: {error}") from None
