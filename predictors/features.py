@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from predictors.data.schema import Trajectories
-from predictors.labelling import Labels, LabellingSettings, lateral_kinematics
+from predictors.labelling import LabellingSettings, Labels, lateral_kinematics
 
 EGO_FEATURES: tuple[str, ...] = (
     "acceleration_mps2",        # a) vehicle acceleration

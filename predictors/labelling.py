@@ -20,19 +20,10 @@ import pandas as pd
 
 from predictors.data.schema import FRAME_RATE_HZ, Trajectories
 from predictors.messages import INTENT_LABELS, KEEP, LEFT, RIGHT
+from predictors.settings import settings_from_dict
 
 HISTORY_LENGTHS: tuple[int, ...] = (6, 9, 12)
 """History lengths n the paper compares [frames at 10 Hz]."""
-
-
-def settings_from_dict(cls: Any, values: dict[str, Any] | None, where: str) -> Any:
-    """Build a settings dataclass from a mapping; an unknown key is an error that names it."""
-    values = dict(values or {})
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"unknown {where} setting(s) {unknown}; known: {sorted(known)}")
-    return cls(**values)
 
 
 @dataclass(frozen=True)
@@ -56,7 +47,7 @@ class LabellingSettings:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any] | None) -> LabellingSettings:
-        return settings_from_dict(cls, values, "labelling")  # type: ignore[no-any-return]
+        return settings_from_dict(cls, values, "labelling")
 
 
 @dataclass(frozen=True)
@@ -306,7 +297,7 @@ class SplitSettings:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any] | None) -> SplitSettings:
-        return settings_from_dict(cls, values, "split")  # type: ignore[no-any-return]
+        return settings_from_dict(cls, values, "split")
 
 
 @dataclass(frozen=True)

@@ -3,12 +3,16 @@
     name: nominal                 # defaults to the file name
     description: free text
     env_id: highway-v0            # the highway-env environment of closed-loop runs
-    env_config: {...}             # highway-env config overrides (lanes_count, vehicles_density, ...)
+    env_config: {...}             # highway-env config overrides (lanes_count, ...)
     traffic: {...}                # the other drivers: RecorderSettings keys (driver_mix, ...)
-    sensing: {...}                # sensing noise of closed-loop runs
+    sensing: {...}                # closed-loop perception: source (truth | tracker),
+                                  # SensingSettings keys, tracker: {TrackerSettings keys}
 
 ``--scenario`` takes a name of a file in configs/scenarios/ or a path to any
-YAML file in this schema. Unknown keys are errors that name the key.
+YAML file in this schema. Unknown keys are errors that name the key, in every
+section: ``env_config`` keys are checked against the ``default_config()`` of
+``env_id``, ``traffic`` against RecorderSettings, ``sensing`` against
+:class:`sims.perception.PerceptionSettings`.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from typing import Any
 import yaml
 
 from predictors.data.highway_recorder import RecorderSettings
+from sims.perception import PerceptionSettings
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
 SCENARIO_KEYS: tuple[str, ...] = ("name", "description", "env_id", "env_config", "traffic",
@@ -52,6 +57,48 @@ class Scenario:
         except (TypeError, ValueError) as error:
             raise ValueError(f"scenario {self.name!r}: {error}") from error
 
+    def perception_settings(self) -> PerceptionSettings:
+        """The closed-loop perception of the ``sensing`` section."""
+        try:
+            return PerceptionSettings.from_dict(self.sensing)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"scenario {self.name!r}: {error}") from error
+
+    def env_default_config(self) -> dict[str, Any]:
+        """highway-env's ``default_config()`` of ``env_id`` (imports highway-env)."""
+        return env_default_config(self.env_id)
+
+    def validate(self) -> None:
+        """Check every section now rather than mid-run; ValueError naming the bad key."""
+        defaults = self.env_default_config()
+        unknown = sorted(set(self.env_config) - set(defaults))
+        if unknown:
+            raise ValueError(f"scenario {self.name!r}: unknown env_config key(s) {unknown} for "
+                             f"{self.env_id}; known: {sorted(defaults)}")
+        self.recorder_settings()
+        self.perception_settings()
+
+
+def env_default_config(env_id: str) -> dict[str, Any]:
+    """The ``default_config()`` of a registered highway-env environment."""
+    import gymnasium as gym
+    import highway_env  # noqa: F401 - registers the environments
+
+    try:
+        spec = gym.spec(env_id)
+    except gym.error.Error as error:
+        known = sorted(k for k, s in gym.registry.items()
+                       if str(s.entry_point).startswith("highway_env"))
+        raise ValueError(f"unknown env_id {env_id!r}; highway-env offers {known}") from error
+    entry = spec.entry_point
+    if isinstance(entry, str):
+        module_name, _, class_name = entry.partition(":")
+        import importlib
+
+        entry = getattr(importlib.import_module(module_name), class_name)
+    config: dict[str, Any] = entry.default_config()  # type: ignore[union-attr]
+    return config
+
 
 def available_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
@@ -73,7 +120,8 @@ def load_scenario(name_or_path: str) -> Scenario:
         except yaml.YAMLError as error:
             raise ValueError(f"{path} is not valid YAML: {error}") from error
     if not isinstance(values, dict):
-        raise ValueError(f"{path} must hold a mapping of scenario keys, got {type(values).__name__}")
+        raise ValueError(
+            f"{path} must hold a mapping of scenario keys, got {type(values).__name__}")
     unknown = sorted(set(values) - set(SCENARIO_KEYS))
     if unknown:
         raise ValueError(f"{path}: unknown scenario key(s) {unknown}; known: {list(SCENARIO_KEYS)}")
@@ -82,5 +130,5 @@ def load_scenario(name_or_path: str) -> Scenario:
             raise ValueError(f"{path}: {key} must be a mapping")
     values.setdefault("name", path.stem)
     scenario = Scenario(**values)
-    scenario.recorder_settings()  # validate the traffic section now, not mid-run
+    scenario.validate()  # every section now, not mid-run
     return scenario

@@ -9,6 +9,7 @@ sampled at 10 Hz.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -16,8 +17,8 @@ import numpy as np
 import pandas as pd
 
 from predictors.data.schema import FRAME_DT_S, Trajectories, make_trajectories
-from predictors.labelling import settings_from_dict
 from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M, LaneLayout
+from predictors.settings import settings_from_dict
 
 DRIVER_STYLES: tuple[str, ...] = ("idm", "aggressive", "defensive")
 
@@ -102,7 +103,7 @@ class RecorderSettings:
         for key in ("desired_speed_range_mps", "lane_change_time_range_s"):
             if key in values:
                 values[key] = tuple(values[key])
-        return settings_from_dict(cls, values, "traffic")  # type: ignore[no-any-return]
+        return settings_from_dict(cls, values, "traffic")
 
     @property
     def lanes(self) -> LaneLayout:
@@ -116,7 +117,7 @@ def _fast_straight_road_class() -> type:
     busy section), with the same results on such roads."""
     from highway_env.road.road import Road
 
-    class FastStraightRoad(Road):  # type: ignore[misc]
+    class FastStraightRoad(Road):
         lane_width_m: float = HIGHWAY_ENV_LANE_WIDTH_M
 
         def act(self) -> None:
@@ -181,9 +182,11 @@ class _Section:
                 speed_limit=settings.desired_speed_range_mps[1] * 1.2,
             ))
         # highway-env draws its own randomness (MOBIL timers, behaviour) from np_random.
-        self.road = _fast_straight_road_class()(network=network, np_random=np.random.RandomState(rng.integers(2**31)),
-                         record_history=False)
+        road_class = _fast_straight_road_class()
+        self.road = road_class(network=network, record_history=False,
+                               np_random=np.random.RandomState(rng.integers(2**31)))
         self.next_id = 1
+        self.crashed = 0
         self.styles: dict[int, str] = {}
         self.classes: dict[int, int] = {}
         shares = np.array([settings.driver_mix.get(s, 0.0) for s in DRIVER_STYLES], dtype=float)
@@ -242,20 +245,27 @@ class _Section:
         for lane in range(self.settings.lanes_count):
             if time_s < self.next_entry_s[lane]:
                 continue
-            ahead = [v for v in self.road.vehicles if v.lane_index[2] == lane and v.position[0] >= 0]
+            # Vehicles half-way into this lane count too: their lane index is still the old one.
+            lane_y = lane * self.settings.lane_width_m
+            ahead = [v for v in self.road.vehicles
+                     if abs(v.position[1] - lane_y) < self.settings.lane_width_m]
             nearest = min(ahead, key=lambda v: v.position[0], default=None)
             speed = None
             if nearest is not None:
-                gap = nearest.position[0] - nearest.LENGTH
-                if gap < 10.0 + 1.0 * nearest.speed:
+                gap = nearest.position[0] - 0.5 * nearest.LENGTH - 7.0
+                if gap < 10.0 + 1.5 * nearest.speed:
                     continue  # entry blocked: retry next frame
-                speed = nearest.speed + 2.0
+                speed = nearest.speed
             self.spawn(lane, 0.0, speed)
             self.next_entry_s[lane] = time_s + self.rng.exponential(1.0 / self.inflow_veh_per_s)
 
     def remove_exited(self) -> None:
+        """Vehicles leave past the end; crashed ones leave at once, so that the
+        recording holds driving, not wreckage (they are counted)."""
         end = self.settings.road_length_m + self.settings.exit_tail_m - 20.0
-        self.road.vehicles = [v for v in self.road.vehicles if v.position[0] < end]
+        self.crashed += sum(v.crashed for v in self.road.vehicles)
+        self.road.vehicles = [v for v in self.road.vehicles
+                              if v.position[0] < end and not v.crashed]
 
 
 def record_highway_traffic(
@@ -284,7 +294,8 @@ def record_highway_traffic(
                 section.road.step(dt)
             section.remove_exited()
             section.admit_entries(frame * FRAME_DT_S)
-        vehicles = [v for v in section.road.vehicles if 0.0 <= v.position[0] <= settings.road_length_m]
+        vehicles = [v for v in section.road.vehicles
+                    if 0.0 <= v.position[0] <= settings.road_length_m]
         if not vehicles:
             continue
         columns["vehicle_id"].append(np.array([v.vehicle_id for v in vehicles]))
@@ -298,6 +309,9 @@ def record_highway_traffic(
         columns["length_m"].append(np.array([v.LENGTH for v in vehicles]))
         columns["width_m"].append(np.array([v.WIDTH for v in vehicles]))
         columns["collided"].append(np.array([v.crashed for v in vehicles]))
+    if section.crashed:
+        warnings.warn(f"{section.crashed} simulated vehicle(s) crashed and were taken off the "
+                      "road; their trajectories end at the crash", stacklevel=2)
     if not columns["frame"]:
         raise ValueError("the simulation recorded no vehicle on the section")
     data = {k: np.concatenate(v) for k, v in columns.items()}

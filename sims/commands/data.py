@@ -71,5 +71,6 @@ def stats_command(args: argparse.Namespace) -> int:
     print(f"lane changes  left {stats['lane_changes']['left']}, "
           f"right {stats['lane_changes']['right']}")
     seg = stats["segments"]
-    print(f"segments n={args.history}  left {seg['left']}, keep {seg['keep']}, right {seg['right']}")
+    print(f"segments n={args.history}  left {seg['left']}, keep {seg['keep']}, "
+          f"right {seg['right']}")
     return 0
