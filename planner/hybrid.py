@@ -24,6 +24,7 @@ from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
 
 LANE_OFFSET: dict[str, int] = {"left": -1, "keep": 0, "right": 1}
+MIN_LATERAL_TIME_S = 0.6  # [s] the last part of a lateral move is never squeezed shorter
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,7 @@ class CandidatePlan:
     follower_id: int | None = None
     follower_acceleration_mps2: float = math.nan
     constrained_pairs: int = 0
+    lateral_duration_s: float = 0.0
 
 
 class HybridPlanner(Planner):
@@ -75,6 +77,7 @@ class HybridPlanner(Planner):
         self._committed_lane: int | None = None
         self._changing = False
         self._last_change_end_s = -math.inf
+        self._lateral_end_s: float | None = None
 
     # -- state ---------------------------------------------------------------
     def _reset(self, lanes: LaneLayout) -> None:
@@ -83,6 +86,7 @@ class HybridPlanner(Planner):
         self._committed_lane = None
         self._changing = False
         self._last_change_end_s = -math.inf
+        self._lateral_end_s = None
 
     # -- one step ------------------------------------------------------------
     def _plan(self, observation: Observation) -> Decision:
@@ -94,7 +98,8 @@ class HybridPlanner(Planner):
                        if abs(t.s - ego.s_m) <= cfg.motion.sensing_range_m)
         intents = self._intents(observation, tracks)
         preds = predict_modes(tracks, lanes, self._t, cfg.motion.lane_change_duration_s,
-                              cfg.motion.acceleration_noise_mps2, cfg.motion.lateral_noise_mps)
+                              cfg.motion.acceleration_noise_mps2, cfg.motion.lateral_noise_mps,
+                              cfg.motion.max_lateral_std_m)
         probs, alpha = _mode_weights(preds, intents)
 
         lane_now = ego.lane_id
@@ -105,6 +110,7 @@ class HybridPlanner(Planner):
         if self._changing and in_lane and self._committed_lane == lane_now:
             self._changing = False
             self._last_change_end_s = observation.time_s
+            self._lateral_end_s = None
 
         neighbours = find_neighbours(
             ego.s_m, ego.speed_mps, lane_now, ego.length_m,
@@ -129,9 +135,13 @@ class HybridPlanner(Planner):
                 continue
             score = plan.cost / d.cost_scale
             if plan.target_lane_id != lane_now:
-                score += (d.lane_change_penalty - d.weight_incentive * f["incentive"]
+                score += (- d.weight_incentive * f["incentive"]
                           + d.weight_safety * (1.0 - f["safety"])
                           + d.weight_tolerance * f["tolerance"])
+            if plan.target_lane_id != self._committed_lane:
+                # changing the plan has a price: starting a lane change, or giving up
+                # one already under way (the cost of starting it is sunk)
+                score += d.lane_change_penalty
             scores[m] = score
         for m in MANEUVERS:
             factors[m] = {**factors[m], "score": scores[m], "mpc_cost": plans[m].cost,
@@ -147,6 +157,7 @@ class HybridPlanner(Planner):
         if not feasible:
             self._committed_lane = lane_now
             self._changing = False
+            self._lateral_end_s = None
             return self._fallback(ego, lanes, costs, factors, intents, status,
                                   aborted=was_changing)
         best = min(feasible, key=lambda m: scores[m])
@@ -161,6 +172,8 @@ class HybridPlanner(Planner):
         assert plan.solution is not None
         if plan.target_lane_id != lane_now:
             self._changing = True
+        if plan.target_lane_id != self._committed_lane or self._lateral_end_s is None:
+            self._lateral_end_s = observation.time_s + plan.lateral_duration_s
         self._committed_lane = plan.target_lane_id
         sol = plan.solution
         trajectory = PlannedTrajectory(
@@ -224,8 +237,13 @@ class HybridPlanner(Planner):
 
         centre = float(lanes.lane_center_m(target))
         width = float(lanes.lane_width_m(target))
-        duration = lane_change_duration(centre - ego.d_m, width,
-                                        cfg.motion.lane_change_duration_s)
+        if target == self._committed_lane and self._lateral_end_s is not None:
+            # continuing the committed move: keep its timing (re-timing it from the
+            # remaining distance each step would make the profile overshoot)
+            duration = max(self._lateral_end_s - observation.time_s, MIN_LATERAL_TIME_S)
+        else:
+            duration = float(lane_change_duration(centre - ego.d_m, width,
+                                                  cfg.motion.lane_change_duration_s))
         d_e = quintic_profile(ego.d_m, ego.lateral_speed_mps, centre, duration, t)
         edges = np.asarray(lanes.boundaries_m)
         half_w = 0.5 * ego.width_m
@@ -240,7 +258,8 @@ class HybridPlanner(Planner):
         if len(preds) == 0:
             inf = np.full(mpc.N, math.inf)
             sol = mpc.solve(x0, mpc_cfg.desired_speed_mps, inf, inf, -inf)
-            return CandidatePlan(maneuver, target, sol.feasible, sol.status, sol.cost, d_e, sol)
+            return CandidatePlan(maneuver, target, sol.feasible, sol.status, sol.cost, d_e, sol,
+                                 lateral_duration_s=duration)
 
         rel_s0 = preds.s_m[:, 1, 0] - ego.s_m  # (n,)
         ahead = rel_s0 > 0.0
@@ -305,7 +324,7 @@ class HybridPlanner(Planner):
                     break
                 ego_plan = sol.s_m
         return CandidatePlan(maneuver, target, sol.feasible, sol.status, sol.cost, d_e, sol,
-                             follower_id, follower_acc, int(kept.sum()))
+                             follower_id, follower_acc, int(kept.sum()), duration)
 
     def _follower_response(self, ego_s_merge: float, t_merge: float, follower_s: float,
                            follower_v: float, half_len: float, aggressiveness: float) -> float:

@@ -116,8 +116,13 @@ def predict_modes(
     lane_change_duration_s: float,
     acceleration_noise_mps2: float,
     lateral_noise_mps: float,
+    max_lateral_std_m: float = np.inf,
 ) -> ModePredictions:
-    """Per-mode motion of every track over ``t_s`` (see :class:`ModePredictions`)."""
+    """Per-mode motion of every track over ``t_s`` (see :class:`ModePredictions`).
+
+    The lateral spread saturates at ``max_lateral_std_m``: within a mode a car
+    keeps to its lane (or its lane change); leaving it is another mode.
+    """
     t = np.asarray(t_s, dtype=float)
     n = len(tracks)
     if n == 0:
@@ -129,7 +134,7 @@ def predict_modes(
     lane = lanes.lane_at(mean[:, 1])
     s = mean[:, 0, None] + mean[:, 2, None] * t[None, :]  # (n, N)
     sigma_s = longitudinal_spread(cov, t, acceleration_noise_mps2)
-    sigma_d = lateral_spread(cov, t, lateral_noise_mps)
+    sigma_d = np.minimum(lateral_spread(cov, t, lateral_noise_mps), max_lateral_std_m)
 
     offsets = np.asarray(MODE_OFFSETS)
     target_lane = lane[:, None] + offsets[None, :]  # (n, 3)

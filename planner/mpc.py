@@ -204,7 +204,7 @@ class LongitudinalMPC:
             self._solver.warm_start(x=self._shifted(self._last_z))
         else:
             self._solver.warm_start(x=self._rollout_guess(x0))
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         status = res.info.status
         if res.info.status_val in _INFEASIBLE or res.x is None or not np.all(np.isfinite(res.x)):
             self._last_z = None

@@ -97,6 +97,8 @@ class MotionSettings:
     lane_change_duration_s: float = 4.0  # [s] typical human lane change (NGSIM medians 4-5 s)
     acceleration_noise_mps2: float = 0.5  # [m/s^2] white-noise acceleration std growing the spread
     lateral_noise_mps: float = 0.15  # [m/s] lateral speed std growing the lateral spread
+    max_lateral_std_m: float = 0.5  # [m] within one mode a car stays in its lane; leaving
+    # it is another mode, so the lateral spread of a mode saturates
     sensing_range_m: float = 150.0  # [m] vehicles farther than this are ignored
     free_gap_m: float = 150.0  # [m] gap assumed when a lane has no vehicle ahead
 
@@ -148,7 +150,7 @@ class InteractionSettings:
 class DecisionSettings:
     """Ranking of feasible manoeuvres and commitment."""
 
-    cost_scale: float = 300.0  # [-] MPC cost divided by this before ranking
+    cost_scale: float = 600.0  # [-] MPC cost divided by this before ranking
     lane_change_penalty: float = 0.3  # [-] a lane change must beat keep by this much
     weight_incentive: float = 1.0
     weight_safety: float = 1.0

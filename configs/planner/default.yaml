@@ -21,6 +21,7 @@ motion:
   lane_change_duration_s: 4.0
   acceleration_noise_mps2: 0.5
   lateral_noise_mps: 0.15
+  max_lateral_std_m: 0.5
   sensing_range_m: 150.0
   free_gap_m: 150.0
 chance:
@@ -36,7 +37,7 @@ interaction:
   desired_gap_m: 2.0
   desired_time_headway_s: 1.0
 decision:
-  cost_scale: 300.0
+  cost_scale: 600.0
   lane_change_penalty: 0.3
   weight_incentive: 1.0
   weight_safety: 1.0

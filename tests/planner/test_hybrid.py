@@ -1,0 +1,168 @@
+"""Section 7 of issue 5: hand-made scenes with physical outcomes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner import EgoState, HybridPlanner, Observation, PlannerSettings, track_from_state
+from predictors.road import LaneLayout
+from tests.planner.conftest import car, ego_in_lane, intent, plan_once, simulate
+
+TWO_LANES = LaneLayout.uniform(2, 4.0)
+THREE_LANES = LaneLayout.uniform(3, 4.0)
+
+
+def test_slow_leader_and_free_left_lane_gives_left(planner):
+    ego = ego_in_lane(TWO_LANES, 2)
+    decision = plan_once(planner, TWO_LANES, ego, [car(1, 30.0, 2, 18.0, TWO_LANES)])
+    assert decision.action == "left"
+    assert decision.target_lane_id == 1
+    assert not decision.fallback
+    assert decision.costs["left"] < decision.costs["keep"]
+    assert decision.target_d_m < ego.d_m  # steering towards the left lane
+    assert decision.trajectory.d_m[-1] == pytest.approx(2.0, abs=0.05)
+
+
+def test_fast_vehicle_closing_in_left_lane_gives_keep(planner):
+    ego = ego_in_lane(TWO_LANES, 2)
+    tracks = [car(1, 30.0, 2, 18.0, TWO_LANES), car(2, -40.0, 1, 35.0, TWO_LANES)]
+    decision = plan_once(planner, TWO_LANES, ego, tracks)
+    assert decision.action == "keep"
+    assert math.isinf(decision.costs["left"])
+    assert "infeasible" in decision.solver_status["left"]
+    assert decision.acceleration_mps2 < 0.0  # closing on the slow leader: slow down
+
+
+# A tight merge: the gap behind in the left lane is only acceptable if its
+# follower opens it.
+MERGE_TRACKS = [car(1, 50.0, 2, 20.0, TWO_LANES), car(2, -20.0, 1, 27.0, TWO_LANES)]
+
+
+@pytest.mark.parametrize("aggressiveness", [1.0, 0.8, 0.5])
+def test_follower_that_will_not_yield_blocks_the_merge(planner, aggressiveness):
+    intents = {1: intent(1), 2: intent(2, aggressiveness)}
+    decision = plan_once(planner, TWO_LANES, ego_in_lane(TWO_LANES, 2), MERGE_TRACKS, intents)
+    assert decision.action == "keep"
+    assert decision.factors["left"]["follower_acceleration_mps2"] >= 0.0  # it does not brake
+
+
+def test_cooperative_follower_allows_the_merge(planner):
+    intents = {1: intent(1), 2: intent(2, 0.0)}
+    decision = plan_once(planner, TWO_LANES, ego_in_lane(TWO_LANES, 2), MERGE_TRACKS, intents)
+    assert decision.action == "left"
+    # the planner expects it to brake, but not beyond its comfort bound
+    response = decision.factors["left"]["follower_acceleration_mps2"]
+    assert -PlannerSettings().interaction.comfort_braking_mps2 - 1e-9 <= response < 0.0
+
+
+def test_no_left_lane_never_left(planner):
+    ego = ego_in_lane(THREE_LANES, 1)
+    tracks = [car(1, 25.0, 1, 15.0, THREE_LANES), car(2, -30.0, 2, 30.0, THREE_LANES)]
+    decisions, _ = simulate(planner, THREE_LANES, ego, tracks, steps=20)
+    assert all(d.action != "left" for d in decisions)
+    assert all(math.isinf(d.costs["left"]) and d.solver_status["left"] == "no lane"
+               for d in decisions)
+
+
+def test_infeasible_problem_gives_the_fallback(planner):
+    # A stopped car 6 m ahead in the ego's lane and cars beside it on both sides:
+    # no manoeuvre can keep the gaps.
+    ego = ego_in_lane(THREE_LANES, 2)
+    tracks = [car(1, 9.0, 2, 0.0, THREE_LANES), car(2, 0.0, 1, 25.0, THREE_LANES),
+              car(3, 0.0, 3, 25.0, THREE_LANES)]
+    decision = plan_once(planner, THREE_LANES, ego, tracks)
+    assert decision.fallback
+    assert decision.action == "keep"
+    assert decision.target_lane_id == 2
+    assert decision.target_d_m == pytest.approx(6.0)
+    assert decision.acceleration_mps2 == pytest.approx(-PlannerSettings().mpc.max_braking_mps2)
+    assert all(math.isinf(c) for c in decision.costs.values())
+    assert np.all(np.diff(decision.trajectory.speed_mps) <= 0.0)
+
+
+def test_nan_state_gives_a_clear_error(planner):
+    with pytest.raises(ValueError, match="NaN"):
+        EgoState(0.0, 6.0, float("nan"), 2)
+    track = track_from_state(7, 20.0, 6.0, 20.0)
+    track.mean[2] = np.nan  # corrupted after construction
+    planner.reset(THREE_LANES)
+    with pytest.raises(ValueError, match="track 7"):
+        planner.plan(Observation(ego_in_lane(THREE_LANES, 2), (track,), THREE_LANES, 0.0))
+
+
+def test_unknown_lane_gives_a_clear_error():
+    with pytest.raises(ValueError, match="unknown lane id"):
+        Observation(EgoState(0.0, 6.0, 25.0, 4), (), THREE_LANES, 0.0)
+
+
+def test_lane_id_far_from_position_gives_a_clear_error(planner):
+    planner.reset(THREE_LANES)
+    with pytest.raises(ValueError, match="does not match its lateral position"):
+        planner.plan(Observation(EgoState(0.0, 10.0, 25.0, 1), (), THREE_LANES, 0.0))
+
+
+def test_plan_before_reset_is_an_error():
+    with pytest.raises(RuntimeError, match="reset"):
+        HybridPlanner().plan(Observation(ego_in_lane(THREE_LANES, 2), (), THREE_LANES, 0.0))
+
+
+def _switches(planner: HybridPlanner, steps: int = 40) -> int:
+    """Target-lane switches over a steady scene where keep and left nearly tie,
+    with seeded sensing noise on the speeds."""
+    rng = np.random.default_rng(3)
+    ego = ego_in_lane(THREE_LANES, 2)
+    planner.reset(THREE_LANES)
+    targets = []
+    for k in range(steps):
+        noise = rng.normal(0.0, 0.2, size=3)  # [m/s] a tracker's speed error
+        tracks = (car(1, 40.0, 2, 24.0 + noise[0], THREE_LANES),
+                  car(2, 40.0, 1, 24.3 + noise[1], THREE_LANES),
+                  car(3, 40.0, 3, 22.0 + noise[2], THREE_LANES))
+        targets.append(planner.plan(Observation(ego, tracks, THREE_LANES, 0.2 * k))
+                       .target_lane_id)
+    return int(np.count_nonzero(np.diff(targets)))
+
+
+def test_decision_does_not_oscillate_in_a_steady_scene(planner):
+    assert _switches(planner) <= 1
+    # the same scene without commitment flips back and forth: the test has teeth
+    loose = PlannerSettings.from_dict(
+        {"decision": {"hysteresis": 0.0, "min_dwell_s": 0.0, "lane_change_penalty": 0.0}})
+    assert _switches(HybridPlanner(loose)) >= 4
+
+
+def test_closed_loop_lane_change_completes_without_flip_flop(planner):
+    ego = ego_in_lane(THREE_LANES, 2)
+    tracks = [car(1, 30.0, 2, 18.0, THREE_LANES), car(2, 40.0, 3, 18.0, THREE_LANES)]
+    decisions, egos = simulate(planner, THREE_LANES, ego, tracks, steps=40)
+    targets = [d.target_lane_id for d in decisions]
+    assert targets[0] == 1
+    assert all(t == 1 for t in targets)  # committed: never back, never on
+    assert egos[-1].lane_id == 1
+    assert egos[-1].d_m == pytest.approx(2.0, abs=0.1)
+    assert not any(d.fallback for d in decisions)
+    # a safe gap to the slow car was kept while still in its lane
+    for e in egos:
+        if e.d_m > 4.0 - 1.0:
+            lead = 30.0 + 18.0 * (egos.index(e) * 0.2)
+            assert lead - e.s_m > 5.0
+
+
+def test_lane_change_in_progress_is_aborted_when_it_becomes_unsafe(planner):
+    ego = ego_in_lane(TWO_LANES, 2)
+    tracks = [car(1, 30.0, 2, 18.0, TWO_LANES)]
+    planner.reset(TWO_LANES)
+    first = planner.plan(Observation(ego, tuple(tracks), TWO_LANES, 0.0))
+    assert first.action == "left"
+    # Part-way over (still in lane 2), a fast car appears right beside in lane 1.
+    moving = EgoState(5.0, 5.2, 25.0, 2, lateral_speed_mps=-0.8)
+    intruder = car(2, -6.0, 1, 33.0, TWO_LANES)
+    decision = planner.plan(Observation(moving, (tracks[0], intruder), TWO_LANES, 0.2))
+    assert decision.aborted
+    assert decision.target_lane_id == 2
+    d = decision.trajectory.d_m
+    assert d[-1] == pytest.approx(6.0, abs=0.05)  # back to the centre of lane 2
+    assert d.min() > 4.0 + 0.5 * moving.width_m - 0.5  # stops short of entering lane 1

@@ -1,0 +1,65 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.interaction import apply_acceleration, best_response_acceleration, follower_response
+from planner.motion import longitudinal_spread, predict_modes, quintic_profile
+from planner.scene import track_from_state
+from predictors.road import LaneLayout
+
+LANES = LaneLayout.uniform(3, 4.0)
+T = 0.2 * np.arange(26)
+
+
+def test_quintic_lane_change_meets_its_end_conditions():
+    d = quintic_profile(6.0, 0.0, 2.0, 4.0, np.linspace(0.0, 5.0, 5001))
+    speed = np.gradient(d, 0.001)
+    assert d[0] == 6.0 and d[-1] == pytest.approx(2.0)
+    assert abs(speed[0]) < 1e-2 and abs(speed[4000]) < 1e-2
+    assert np.all(np.diff(d) <= 1e-12)  # monotone: no overshoot
+
+
+def test_spread_grows_with_time_from_the_tracker_covariance():
+    track = track_from_state(1, 0.0, 6.0, 25.0, position_std_m=0.5, speed_std_mps=0.4)
+    sigma = longitudinal_spread(track.covariance[None], T, noise_mps2=0.5)[0]
+    assert sigma[0] == pytest.approx(0.5)
+    assert np.all(np.diff(sigma) > 0)
+    assert sigma[-1] == pytest.approx(np.sqrt(0.25 + 25 * 0.16 + 0.25 * 125 / 3))
+
+
+def test_modes_move_to_the_adjacent_lanes_and_left_is_impossible_in_lane_1():
+    tracks = [track_from_state(1, 0.0, 6.0, 25.0), track_from_state(2, 10.0, 2.0, 20.0)]
+    pred = predict_modes(tracks, LANES, T, 4.0, 0.5, 0.15)
+    assert pred.d_m[0, :, -1] == pytest.approx([2.0, 6.0, 10.0])
+    assert pred.s_m[1, 1, -1] == pytest.approx(10.0 + 20.0 * 5.0)
+    assert pred.possible[1].tolist() == [False, True, True]
+
+
+def test_best_response_follows_the_style():
+    kwargs = dict(shortfall0_m=15.0, effect_per_mps2=5.0, preferred_mps2=0.0,
+                  comfort_braking_mps2=2.0)
+    aggressive = best_response_acceleration(alpha=1.0, **kwargs)
+    defensive = best_response_acceleration(alpha=0.0, **kwargs)
+    middle = best_response_acceleration(alpha=0.6, **kwargs)
+    assert aggressive == 0.0
+    assert defensive == pytest.approx(-2.0)  # brakes, up to its comfort bound
+    assert defensive < middle < aggressive
+    # no shortfall: nobody brakes
+    assert best_response_acceleration(-5.0, 5.0, 0.0, 0.0, 2.0) == 0.0
+
+
+def test_unknown_style_is_not_expected_to_yield_and_aggressive_closes_the_gap():
+    common = dict(ego_s_at_merge_m=110.0, merge_time_s=4.0, follower_s_m=-15.0,
+                  follower_speed_mps=27.0, half_lengths_m=5.0, reaction_time_s=0.8,
+                  comfort_braking_mps2=2.0, aggressive_acceleration_mps2=1.0,
+                  style_margin=0.5, desired_gap_m=2.0, desired_time_headway_s=1.0)
+    assert follower_response(aggressiveness=0.5, **common).acceleration_mps2 == 0.0
+    assert follower_response(aggressiveness=1.0, **common).acceleration_mps2 == 1.0
+    assert follower_response(aggressiveness=0.0, **common).acceleration_mps2 < 0.0
+
+
+def test_braking_response_stops_and_stays():
+    s, v = apply_acceleration(np.zeros(26) + 5.0 * T, np.full(26, 5.0), T, -2.0, 0.0)
+    assert v[-1] == 0.0
+    assert s[-1] == pytest.approx(5.0**2 / (2 * 2.0))

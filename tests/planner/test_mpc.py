@@ -1,0 +1,57 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.mpc import LongitudinalMPC
+from planner.settings import MPCSettings
+
+SETTINGS = MPCSettings()
+N = SETTINGS.horizon_steps
+T = SETTINGS.dt_s * np.arange(1, N + 1)
+FREE = np.full(N, np.inf)
+TOL = 0.02  # OSQP is a first-order method: bounds hold to about its tolerance
+
+
+@pytest.fixture(scope="module")
+def mpc():
+    return LongitudinalMPC(SETTINGS)
+
+
+def test_free_road_accelerates_within_the_limits(mpc):
+    sol = mpc.solve(np.array([0.0, 20.0, 0.0]), 30.0, FREE, FREE, -FREE)
+    assert sol.feasible and sol.status == "solved"
+    assert sol.speed_mps[-1] > 25.0
+    assert np.all(sol.acceleration_mps2 <= SETTINGS.max_acceleration_mps2 + TOL)
+    assert np.all(np.abs(sol.jerk_mps3) <= SETTINGS.max_jerk_mps3 + TOL)
+
+
+def test_slow_leader_keeps_the_gap(mpc):
+    room = 30.0 + 18.0 * T - 5.0 - SETTINGS.min_gap_m
+    sol = mpc.solve(np.array([0.0, 25.0, 0.0]), 30.0, room, room, -FREE)
+    assert sol.feasible
+    gap = room - sol.s_m[1:] - SETTINGS.min_time_headway_s * sol.speed_mps[1:]
+    assert np.all(gap >= -TOL)
+    assert sol.speed_mps[-1] < 21.0  # slowing down towards the leader's 18 m/s
+
+
+def test_infeasible_problem_is_reported(mpc):
+    sol = mpc.solve(np.array([0.0, 25.0, 0.0]), 30.0, FREE, FREE, 10.0 + 30.0 * T)
+    assert not sol.feasible and sol.cost == np.inf and "infeasible" in sol.status
+    # Beyond the cheap precheck (each bound alone is reachable): stay ahead of a
+    # follower at 25 m/s yet be slow enough at the end to keep the leader's headway.
+    squeeze = np.full(N, np.inf)
+    squeeze[-1] = 25.0 * T[-1] + 5.0
+    sol = mpc.solve(np.array([0.0, 25.0, 0.0]), 30.0, squeeze, squeeze, 25.0 * T)
+    assert not sol.feasible
+    assert "infeasible" in sol.status
+
+
+def test_warm_start_reduces_iterations():
+    fresh = LongitudinalMPC(SETTINGS)
+    room = 30.0 + 18.0 * T - 7.0
+    first = fresh.solve(np.array([0.0, 25.0, 0.0]), 30.0, room, room, -FREE)
+    x1 = np.array([0.0, first.speed_mps[1], first.acceleration_mps2[1]])
+    room1 = room - first.s_m[1] + 18.0 * SETTINGS.dt_s
+    second = fresh.solve(x1, 30.0, room1, room1, -FREE)
+    assert second.feasible and second.iterations <= first.iterations
