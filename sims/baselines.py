@@ -1,0 +1,187 @@
+"""Baselines behind the Planner interface, and the planner registry of the CLI.
+
+IDM/MOBIL: highway-env's own :class:`IDMVehicle` decides for the ego. Each
+step rebuilds a shadow highway-env road from the *observation* (the ego and
+its tracks, so the baseline sees exactly what the hybrid planner sees, noise
+included), puts an IDMVehicle carrying the ego's state, target lane and MOBIL
+timer on it, and reads the acceleration and target lane its ``act()`` picks.
+The other vehicles are IDMVehicles whose desired speed is their current speed
+(what MOBIL assumes of the followers it may cut in front of).
+
+Planner names (``--planner``): see :data:`PLANNERS`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from planner.base import Planner
+from planner.messages import Decision, Observation, PlannedTrajectory
+from predictors.road import LaneLayout
+
+IDM_DESIRED_SPEED_MPS = 30.0  # [m/s] highway-env's speed limit and the hybrid planner's cruise
+SHADOW_ROAD_LENGTH_M = 1.0e6  # [m] the shadow lanes outlast any episode
+PLAN_TIMES_S = np.linspace(0.0, 5.0, 26)  # [s] the constant-acceleration plan of the baselines
+
+
+class IdmMobilPlanner(Planner):
+    """The ego drives like highway-env's traffic: IDM longitudinally, MOBIL lane changes.
+
+    enable_lane_change: False gives lane-keeping IDM.
+    """
+
+    name = "idm-mobil"
+
+    def __init__(self, enable_lane_change: bool = True,
+                 desired_speed_mps: float = IDM_DESIRED_SPEED_MPS) -> None:
+        super().__init__()
+        self.enable_lane_change = enable_lane_change
+        self.desired_speed_mps = desired_speed_mps
+        if not enable_lane_change:
+            self.name = "idm-keep"
+        self._road: Any = None
+        self._target_lane: int | None = None
+        self._timer = 0.0
+        self._last_time: float | None = None
+
+    def _reset(self, lanes: LaneLayout) -> None:
+        from highway_env.road.lane import LineType, StraightLane
+        from highway_env.road.road import Road, RoadNetwork
+
+        network = RoadNetwork()
+        for lane_id in lanes.lane_ids:
+            y = float(lanes.lane_center_m(lane_id))
+            network.add_lane("0", "1", StraightLane(
+                [-SHADOW_ROAD_LENGTH_M, y], [SHADOW_ROAD_LENGTH_M, y],
+                width=float(lanes.lane_width_m(lane_id)),
+                line_types=(LineType.STRIPED, LineType.STRIPED),
+                speed_limit=self.desired_speed_mps,
+            ))
+        # np_random is only used by randomize_behavior, which the shadow never calls.
+        self._road = Road(network=network, np_random=np.random.RandomState(0),
+                          record_history=False)
+        self._target_lane = None
+        self._timer = 0.0
+        self._last_time = None
+
+    def _plan(self, observation: Observation) -> Decision:
+        from highway_env.vehicle.behavior import IDMVehicle
+
+        ego, lanes = observation.ego, observation.lanes
+        if self._last_time is not None:
+            self._timer += max(observation.time_s - self._last_time, 0.0)
+        self._last_time = observation.time_s
+        road = self._road
+        road.vehicles = []
+        for track in observation.tracks:
+            s, d, s_dot, d_dot = (float(x) for x in track.mean)
+            other = IDMVehicle(road, np.array([s, d]), heading=math.atan2(d_dot, s_dot),
+                               speed=math.hypot(s_dot, d_dot), target_speed=max(s_dot, 0.1),
+                               enable_lane_change=False, timer=0.0)
+            other.LENGTH, other.WIDTH = track.length_m, track.width_m
+            road.vehicles.append(other)
+        if self._target_lane is None:
+            self._target_lane = ego.lane_id
+        vehicle = IDMVehicle(road, np.array([ego.s_m, ego.d_m]), heading=ego.heading_rad,
+                             speed=ego.speed_mps, target_lane_index=("0", "1",
+                                                                     self._target_lane - 1),
+                             target_speed=self.desired_speed_mps,
+                             enable_lane_change=self.enable_lane_change,
+                             timer=self._timer if self._timer > 0 else 1e-9)
+        vehicle.LENGTH, vehicle.WIDTH = ego.length_m, ego.width_m
+        road.vehicles.append(vehicle)
+        vehicle.act()
+        self._timer = float(vehicle.timer)
+        target_lane = int(vehicle.target_lane_index[2]) + 1
+        self._target_lane = target_lane
+        acceleration = float(vehicle.action["acceleration"])
+        centre = float(lanes.lane_center_m(target_lane))
+        action = "keep" if target_lane == ego.lane_id else (
+            "left" if target_lane < ego.lane_id else "right")
+        return Decision(
+            action=action, target_lane_id=target_lane,
+            trajectory=constant_acceleration_plan(ego.s_m, ego.speed_mps, acceleration, centre),
+            acceleration_mps2=acceleration, target_d_m=centre,
+        )
+
+
+def constant_acceleration_plan(s_m: float, speed_mps: float, acceleration_mps2: float,
+                               d_m: float, t_s: np.ndarray = PLAN_TIMES_S) -> PlannedTrajectory:
+    """The plan a rule-based baseline implies: hold the acceleration (stopping at
+    standstill) on the target lane's centre line."""
+    t_stop = math.inf if acceleration_mps2 >= 0 else speed_mps / -acceleration_mps2
+    t = np.minimum(t_s, t_stop)
+    speed = np.maximum(speed_mps + acceleration_mps2 * t, 0.0)
+    s = s_m + speed_mps * t + 0.5 * acceleration_mps2 * t**2
+    acc = np.where(t_s < t_stop, acceleration_mps2, 0.0)
+    return PlannedTrajectory(t_s.copy(), s, np.full(t_s.size, d_m), speed, acc)
+
+
+# -- registry -----------------------------------------------------------------
+def _hybrid() -> Planner:
+    from planner.hybrid import HybridPlanner
+    from planner.settings import PlannerSettings
+
+    return HybridPlanner(PlannerSettings.from_yaml(), intent_model=default_intent_model(),
+                         use_observation_intents=False)
+
+
+def _mpc_cv() -> Planner:
+    from planner.hybrid import HybridPlanner
+    from planner.settings import PlannerSettings
+    from predictors.intent import KeepLaneIntentModel
+
+    planner = HybridPlanner(PlannerSettings.from_yaml(), intent_model=KeepLaneIntentModel(),
+                            use_observation_intents=False)
+    planner.name = "mpc-cv"
+    return planner
+
+
+def _mpc_oracle() -> Planner:
+    from planner.hybrid import HybridPlanner
+    from planner.settings import PlannerSettings
+
+    planner = HybridPlanner(PlannerSettings.from_yaml(), use_observation_intents=True,
+                            require_observation_intents=True)
+    planner.name = "mpc-oracle"
+    return planner
+
+
+def default_intent_model() -> Any:
+    """The shipped learned intent model when predictors.intent offers a loader, else
+    KeepLaneIntentModel (everyone keeps their lane)."""
+    import predictors.intent as intent
+
+    for loader in ("load_default_intent_model", "load_intent_model", "default_intent_model"):
+        if hasattr(intent, loader):
+            try:
+                return getattr(intent, loader)()
+            except (FileNotFoundError, OSError, RuntimeError):
+                break
+    return intent.KeepLaneIntentModel()
+
+
+PLANNERS: dict[str, Callable[[], Planner]] = {
+    "hybrid": _hybrid,
+    "idm-mobil": IdmMobilPlanner,
+    "mpc-cv": _mpc_cv,
+    "mpc-oracle": _mpc_oracle,
+    "idm-keep": lambda: IdmMobilPlanner(enable_lane_change=False),
+}
+"""hybrid: the chance-constrained interaction-aware MPC with the learned intents;
+idm-mobil: highway-env's IDM + MOBIL; mpc-cv: the same MPC with every vehicle
+predicted to keep its lane at constant speed (no intents); mpc-oracle: the MPC
+with the true intents and driving styles; idm-keep: IDM, never changing lanes."""
+
+ORACLE_PLANNERS: frozenset[str] = frozenset({"mpc-oracle"})
+"""Planners whose observations carry the true intents."""
+
+
+def make_planner(name: str) -> Planner:
+    if name not in PLANNERS:
+        raise ValueError(f"unknown planner {name!r}; available: {sorted(PLANNERS)}")
+    return PLANNERS[name]()

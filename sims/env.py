@@ -1,0 +1,202 @@
+"""highway-env built from a scenario, with the other drivers' mix applied.
+
+:class:`HighwayWorld` is the closed-loop world: ``reset(seed)`` builds the
+scenario's road (``env_id`` + ``env_config``), re-parameterises every other
+vehicle with a driving style drawn from ``traffic.driver_mix`` (the
+recorder's :data:`STYLE_PARAMETERS`), and ``step(action)`` advances one
+decision period. The ego's state is read in road coordinates
+(:mod:`predictors.road`: ``s = x``, ``d = y + lane_width / 2``).
+
+Driver styles ("randomised"): besides its style, every driver draws its own
+IDM exponent, lane-change time constant and desired speed; IDM-style drivers
+also draw their politeness and time headway, as in the data recorder.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any, cast
+
+import numpy as np
+
+from planner.messages import EgoState
+from predictors.data.highway_recorder import (
+    DRIVER_STYLES,
+    STYLE_PARAMETERS,
+    STYLE_SPEED_FACTOR,
+    RecorderSettings,
+)
+from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M, LaneLayout
+from sims.scenarios import Scenario
+
+ACTION_TYPES: tuple[str, ...] = ("continuous", "meta")
+STRAIGHT_ROAD_ENVS: tuple[str, ...] = ("highway-v0", "highway-fast-v0")
+"""Environments whose road is highway-env's straight_road_network (the fast road applies)."""
+DEFAULT_DURATION_S = 40.0  # [s] episode cap where the environment's config has no "duration"
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """How the closed loop drives highway-env (SI units)."""
+
+    decision_hz: int = 10
+    """Planner calls per second (highway-env ``policy_frequency``)."""
+    substeps: int = 1
+    """Simulation steps per decision (``simulation_frequency = decision_hz * substeps``)."""
+    action: str = "continuous"
+    """"continuous" (ContinuousAction: acceleration + steering) or "meta" (DiscreteMetaAction)."""
+    acceleration_range_mps2: tuple[float, float] = (-8.0, 6.0)
+    """ContinuousAction's acceleration range; -8 m/s^2 is a full emergency stop on dry road."""
+    fast_road: bool = True
+    """On straight roads, use the recorder's numpy neighbour search and collision
+    check (same results, about 5x faster with 50 vehicles)."""
+
+    def __post_init__(self) -> None:
+        if self.decision_hz < 1 or self.substeps < 1:
+            raise ValueError("decision_hz and substeps must be positive integers")
+        if self.action not in ACTION_TYPES:
+            raise ValueError(f"action must be one of {ACTION_TYPES}, got {self.action!r}")
+        low, high = self.acceleration_range_mps2
+        if not low < 0 < high:
+            raise ValueError(f"acceleration_range_mps2 must straddle 0, got "
+                             f"{self.acceleration_range_mps2}")
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.decision_hz
+
+
+def env_config(scenario: Scenario, settings: SimSettings) -> dict[str, Any]:
+    """highway-env config: the loop's action and frequencies, then the scenario's overrides."""
+    if settings.action == "continuous":
+        action: dict[str, Any] = {
+            "type": "ContinuousAction",
+            "acceleration_range": list(settings.acceleration_range_mps2),
+            "speed_range": [0.0, 40.0],  # no reversing under hard braking
+        }
+    else:
+        action = {"type": "DiscreteMetaAction", "target_speeds": [0, 5, 10, 15, 20, 25, 30]}
+    config: dict[str, Any] = {
+        "action": action,
+        "policy_frequency": settings.decision_hz,
+        "simulation_frequency": settings.decision_hz * settings.substeps,
+        # the loop reads the road directly; the cheapest observation is never computed
+        "observation": {"type": "Kinematics", "vehicles_count": 1},
+    }
+    config.update(scenario.env_config)
+    if config["simulation_frequency"] % config["policy_frequency"]:
+        raise ValueError(
+            f"scenario {scenario.name!r}: simulation_frequency "
+            f"{config['simulation_frequency']} must be a multiple of policy_frequency "
+            f"{config['policy_frequency']}")
+    return config
+
+
+class HighwayWorld:
+    """One highway-env environment of a scenario, reset per seeded episode."""
+
+    def __init__(self, scenario: Scenario, settings: SimSettings | None = None,
+                 render: bool = False) -> None:
+        import gymnasium as gym
+        import highway_env  # noqa: F401 - registers the environments
+
+        if render:
+            os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+        self.scenario = scenario
+        self.settings = settings or SimSettings()
+        self.traffic: RecorderSettings = scenario.recorder_settings()
+        self.config = env_config(scenario, self.settings)
+        self.env = gym.make(scenario.env_id, config=self.config, disable_env_checker=True,
+                            render_mode="rgb_array" if render else None)
+        self.base: Any = cast(Any, self.env.unwrapped)
+        self.lane_width_m = HIGHWAY_ENV_LANE_WIDTH_M
+        self.lanes = LaneLayout.uniform(int(self.base.config.get("lanes_count", 4)),
+                                        self.lane_width_m)
+        self.duration_s = float(self.base.config.get("duration", DEFAULT_DURATION_S))
+        self.styles: dict[int, str] = {}
+        """Index in road.vehicles -> driving style of that vehicle."""
+        self.time_s = 0.0
+
+    # -- episode -------------------------------------------------------------
+    def reset(self, seed: int) -> None:
+        """A new episode; the same seed gives the same road, traffic and styles."""
+        self.env.reset(seed=int(seed))
+        if self.settings.fast_road and self.scenario.env_id in STRAIGHT_ROAD_ENVS:
+            from predictors.data.highway_recorder import _fast_straight_road_class
+
+            self.base.road.__class__ = _fast_straight_road_class()
+        self.time_s = 0.0
+        self._apply_driver_mix(np.random.default_rng([int(seed), 1]))
+
+    def _apply_driver_mix(self, rng: np.random.Generator) -> None:
+        from highway_env.vehicle.behavior import IDMVehicle
+
+        traffic = self.traffic
+        shares = np.array([traffic.driver_mix.get(s, 0.0) for s in DRIVER_STYLES], dtype=float)
+        shares = shares / shares.sum()
+        self.styles = {}
+        for index, vehicle in enumerate(self.base.road.vehicles):
+            if vehicle is self.ego_vehicle or not isinstance(vehicle, IDMVehicle):
+                continue
+            style = DRIVER_STYLES[int(rng.choice(len(DRIVER_STYLES), p=shares))]
+            self.styles[index] = style
+            # Per-vehicle parameters are instance attributes shadowing the class ones.
+            for name, value in STYLE_PARAMETERS[style].items():
+                setattr(vehicle, name, value)
+            vehicle.DELTA = rng.uniform(3.5, 4.5)
+            if style == "idm":
+                vehicle.POLITENESS = rng.uniform(0.0, 0.4)
+                vehicle.TIME_WANTED = rng.uniform(1.2, 1.8)
+            tau = rng.uniform(*traffic.lane_change_time_range_s)
+            vehicle.TAU_LATERAL = tau
+            vehicle.KP_LATERAL = 1.0 / tau
+            desired = rng.uniform(*traffic.desired_speed_range_mps) * STYLE_SPEED_FACTOR[style]
+            if getattr(vehicle, "target_speed", None) is not None:
+                vehicle.target_speed = float(desired)
+
+    def step(self, action: Any) -> tuple[bool, bool]:
+        """Advance one decision period with ``action``; returns (crashed, done).
+
+        Steps the unwrapped environment's simulation directly: highway-env's
+        ``step`` would also compute an observation and a reward (a third of
+        its time with 50 vehicles) that the closed loop never reads.
+        """
+        base = self.base
+        base.time += 1.0 / base.config["policy_frequency"]
+        base._simulate(action)
+        self.time_s = float(base.time)
+        crashed = bool(self.ego_vehicle.crashed)
+        done = crashed or bool(base._is_terminated()) or self.time_s >= self.duration_s - 1e-9
+        return crashed, done
+
+    def render(self) -> np.ndarray:
+        frame = self.env.render()
+        if frame is None:
+            raise RuntimeError("HighwayWorld was built without render=True")
+        return np.asarray(frame)
+
+    def close(self) -> None:
+        self.env.close()
+
+    # -- state ---------------------------------------------------------------
+    @property
+    def road(self) -> Any:
+        return self.base.road
+
+    @property
+    def ego_vehicle(self) -> Any:
+        return self.base.vehicle
+
+    def ego_state(self) -> EgoState:
+        v = self.ego_vehicle
+        d = float(v.position[1]) + 0.5 * self.lane_width_m
+        return EgoState(
+            s_m=float(v.position[0]), d_m=d,
+            speed_mps=float(v.velocity[0]),
+            lane_id=int(self.lanes.lane_at(d)),
+            acceleration_mps2=float(v.action.get("acceleration", 0.0)),
+            heading_rad=float(v.heading),
+            lateral_speed_mps=float(v.velocity[1]),
+            length_m=float(v.LENGTH), width_m=float(v.WIDTH),
+        )

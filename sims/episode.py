@@ -1,0 +1,225 @@
+"""One seeded closed-loop episode -> one row of metrics.
+
+The loop, every decision period (10 Hz by default):
+
+    tracks   = perception.observe(road, ego, t)
+    decision = planner.plan(Observation(ego, tracks, lanes, t[, true intents]))
+    action   = driver.act(decision, ego)
+    crashed, done = world.step(action)
+
+Metrics (SI units):
+
+- collided: the ego crashed (highway-env's collision flag).
+- ego_at_fault: the ego caused the collision. It did when the vehicle it hit
+  was ahead of it (the ego rear-ended it) or when the ego was moving sideways
+  faster than that vehicle at the moment of impact (the ego cut in / side-swiped).
+  A vehicle running into the ego's rear while the ego holds its lane is not
+  the ego's fault.
+- mean_speed_mps, distance_m: over the episode (until the crash).
+- lane_changes: times the lane under the ego's centre changed.
+- min_ttc_s: smallest time to collision with a vehicle ahead overlapping the
+  ego laterally and closing in (gap / closing speed), capped at TTC_CAP_S.
+- rms_jerk_mps3: RMS of the derivative of the ego's measured longitudinal
+  acceleration.
+- decision times: the wall time of every planner call.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from planner.base import Planner
+from planner.messages import Decision, EgoState, Observation
+from sims.drive import ContinuousDriver, MetaDriver
+from sims.env import HighwayWorld, SimSettings
+from sims.perception import Perception
+from sims.scenarios import Scenario
+
+TTC_CAP_S = 99.0  # [s] "no conflict": TTCs beyond this are reported as this
+LATERAL_FAULT_MARGIN_MPS = 0.2  # [m/s] the ego's extra lateral speed that makes a cut-in its fault
+
+CSV_COLUMNS: tuple[str, ...] = (
+    "planner", "scenario", "episode", "seed", "collided", "ego_at_fault", "crash_time_s",
+    "steps", "duration_s", "mean_speed_mps", "distance_m", "lane_changes", "min_ttc_s",
+    "rms_jerk_mps3", "decision_ms_p50", "decision_ms_p99", "fallbacks", "wall_s",
+)
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """One episode's metrics; ``decision_ms`` holds every planner call's wall time [ms]."""
+
+    planner: str
+    scenario: str
+    episode: int
+    seed: int
+    collided: bool
+    ego_at_fault: bool
+    crash_time_s: float
+    steps: int
+    duration_s: float
+    mean_speed_mps: float
+    distance_m: float
+    lane_changes: int
+    min_ttc_s: float
+    rms_jerk_mps3: float
+    decision_ms_p50: float
+    decision_ms_p99: float
+    fallbacks: int
+    wall_s: float
+    decision_ms: tuple[float, ...] = field(default=(), repr=False)
+
+    def row(self) -> dict[str, Any]:
+        """The CSV row (every column but the raw decision times)."""
+        values = asdict(self)
+        return {k: values[k] for k in CSV_COLUMNS}
+
+    def outcome(self) -> tuple[Any, ...]:
+        """Everything but the wall-clock figures: equal for equal seeds."""
+        values = self.row()
+        return tuple(values[k] for k in CSV_COLUMNS
+                     if k not in ("wall_s", "decision_ms_p50", "decision_ms_p99"))
+
+
+StepHook = Callable[[HighwayWorld, Observation, Decision], None]
+
+
+def min_ttc(ego: EgoState, states: np.ndarray, lengths: np.ndarray, widths: np.ndarray) -> float:
+    """Smallest time to collision [s] with the vehicles ahead that overlap the ego
+    laterally and close in. states: (n, 4) in the TRACK_STATE layout."""
+    if states.shape[0] == 0:
+        return TTC_CAP_S
+    ahead = states[:, 0] > ego.s_m
+    overlap = np.abs(states[:, 1] - ego.d_m) < 0.5 * (widths + ego.width_m)
+    gap = states[:, 0] - ego.s_m - 0.5 * (lengths + ego.length_m)
+    closing = ego.speed_mps - states[:, 2]
+    mask = ahead & overlap & (closing > 1e-6)
+    if not np.any(mask):
+        return TTC_CAP_S
+    return float(min(TTC_CAP_S, np.min(np.maximum(gap[mask], 0.0) / closing[mask])))
+
+
+def _collision_partner(world: HighwayWorld, crashed_before: set[int]) -> Any:
+    ego = world.ego_vehicle
+    partners = [v for i, v in enumerate(world.road.vehicles)
+                if v is not ego and v.crashed and i not in crashed_before]
+    partners += [o for o in getattr(world.road, "objects", []) if getattr(o, "crashed", False)]
+    if not partners:
+        return None
+    return min(partners, key=lambda v: float(np.linalg.norm(v.position - ego.position)))
+
+
+def ego_at_fault(ego_xy: np.ndarray, ego_velocity: np.ndarray, other_xy: np.ndarray,
+                 other_velocity: np.ndarray) -> bool:
+    """The fault rule of this module's docstring, on highway-env (x, y) states."""
+    if other_xy[0] > ego_xy[0]:
+        return True  # the ego ran into a vehicle ahead
+    ego_lat, other_lat = abs(float(ego_velocity[1])), abs(float(other_velocity[1]))
+    return ego_lat > other_lat + LATERAL_FAULT_MARGIN_MPS
+
+
+def run_episode(
+    planner: Planner,
+    scenario: Scenario,
+    seed: int,
+    *,
+    episode: int = 0,
+    settings: SimSettings | None = None,
+    sensing_source: str | None = None,
+    oracle: bool = False,
+    duration_s: float | None = None,
+    world: HighwayWorld | None = None,
+    on_step: StepHook | None = None,
+) -> EpisodeResult:
+    """Drive one episode of ``scenario`` with ``planner``; the same seed gives the same
+    episode. oracle: hand the true intents to the planner. duration_s: shorten the
+    episode below the scenario's. world: reuse an environment (rendering)."""
+    settings = settings or SimSettings()
+    world = world or HighwayWorld(scenario, settings)
+    perception_settings = scenario.perception_settings()
+    if sensing_source is not None:
+        perception_settings = perception_settings.with_source(sensing_source)
+    perception = Perception(perception_settings, world.lane_width_m)
+    wall_start = time.perf_counter()
+    world.reset(seed)
+    perception.reset(int(np.random.default_rng([seed, 2]).integers(2**31)))
+    planner.reset(world.lanes)
+    horizon = world.duration_s if duration_s is None else min(duration_s, world.duration_s)
+    if settings.action == "continuous":
+        base_action = world.base.action_type
+        driver: Any = ContinuousDriver(tuple(base_action.acceleration_range),
+                                       tuple(base_action.steering_range), dt_s=settings.dt_s)
+    else:
+        driver = MetaDriver()
+
+    dt = settings.dt_s
+    ego = world.ego_state()
+    start_s = ego.s_m
+    speeds, lanes_seen, ttcs = [ego.speed_mps], [ego.lane_id], []
+    collided = at_fault = False
+    crash_time = float("nan")
+    fallbacks = 0
+    steps = 0
+    crashed_before = {i for i, v in enumerate(world.road.vehicles) if v.crashed}
+    while steps * dt < horizon - 1e-9:
+        t = steps * dt
+        tracks = perception.observe(world.road, world.ego_vehicle, t)
+        intents = perception.true_intents(world.road, tracks, world.styles) if oracle else None
+        observation = Observation(ego=ego, tracks=tracks, lanes=world.lanes, time_s=t,
+                                  intents=intents)
+        decision = planner.plan(observation)
+        fallbacks += int(decision.fallback)
+        if on_step is not None:
+            on_step(world, observation, decision)
+        if settings.action == "continuous":
+            action = driver.act(decision, ego)
+        else:
+            action = driver.act(decision, ego, world.ego_vehicle)
+        crashed_before = {i for i, v in enumerate(world.road.vehicles) if v.crashed}
+        crashed, done = world.step(action)
+        steps += 1
+        ego = world.ego_state()
+        speeds.append(ego.speed_mps)
+        lanes_seen.append(ego.lane_id)
+        truth = _truth(world)
+        ttcs.append(min_ttc(ego, *truth))
+        if crashed:
+            collided = True
+            crash_time = steps * dt
+            partner = _collision_partner(world, crashed_before)
+            at_fault = partner is not None and ego_at_fault(
+                world.ego_vehicle.position, world.ego_vehicle.velocity, partner.position,
+                getattr(partner, "velocity", np.zeros(2)))
+            break
+        if done:
+            break
+    wall = time.perf_counter() - wall_start
+
+    speed = np.asarray(speeds)
+    acceleration = np.diff(speed) / dt
+    jerk = np.diff(acceleration) / dt
+    times_ms = tuple(1000.0 * x for x in planner.decision_times_s)
+    return EpisodeResult(
+        planner=planner.name, scenario=scenario.name, episode=episode, seed=int(seed),
+        collided=collided, ego_at_fault=at_fault, crash_time_s=crash_time, steps=steps,
+        duration_s=steps * dt, mean_speed_mps=float(speed.mean()),
+        distance_m=float(ego.s_m - start_s),
+        lane_changes=int(np.count_nonzero(np.diff(np.asarray(lanes_seen)))),
+        min_ttc_s=float(min(ttcs)) if ttcs else TTC_CAP_S,
+        rms_jerk_mps3=float(np.sqrt(np.mean(jerk**2))) if jerk.size else 0.0,
+        decision_ms_p50=float(np.percentile(times_ms, 50)) if times_ms else 0.0,
+        decision_ms_p99=float(np.percentile(times_ms, 99)) if times_ms else 0.0,
+        fallbacks=fallbacks, wall_s=wall, decision_ms=times_ms,
+    )
+
+
+def _truth(world: HighwayWorld) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    from predictors.tracking.highway_truth import true_states_from_road
+
+    truth = true_states_from_road(world.road, world.ego_vehicle, world.lane_width_m)
+    return truth.states, truth.length_m, truth.width_m

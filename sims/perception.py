@@ -1,0 +1,155 @@
+"""What the planner sees of highway-env: ground truth or a noisy sensor + tracker.
+
+The ``sensing:`` section of a scenario chooses the source:
+
+    sensing:
+      source: tracker        # "truth" (default) or "tracker"
+      s_std_m: 1.5           # any SensingSettings key (the sensor's noise)
+      tracker: {imm: true}   # any TrackerSettings key
+
+With ``source: truth`` the tracks are the true states of the vehicles within
+the sensor range, with a small fixed covariance and a true 10 Hz history. With
+``source: tracker`` every step draws a scan with :func:`sense` and fuses it in
+the :class:`Tracker`; the tracker assumes the sensor's noise unless its own
+section says otherwise.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from predictors.messages import KEEP, LEFT, RIGHT, IntentDistribution, Track
+from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M
+from predictors.tracking.highway_truth import true_states_from_road
+from predictors.tracking.sensing import SensingSettings, TrueStates, sense
+from predictors.tracking.tracker import Tracker, TrackerSettings
+
+SENSING_SOURCES: tuple[str, ...] = ("truth", "tracker")
+TRUTH_POSITION_STD_M = 0.1  # [m] covariance given to true tracks: the planner needs one > 0
+TRUTH_SPEED_STD_MPS = 0.1  # [m/s]
+TRUTH_HISTORY_ROWS = 30  # 3 s at 10 Hz, the tracker's default history length
+STYLE_AGGRESSIVENESS: dict[str, float] = {"aggressive": 1.0, "idm": 0.5, "defensive": 0.0}
+"""True driving style -> the IntentDistribution aggressiveness the oracle hands in."""
+
+
+@dataclass(frozen=True)
+class PerceptionSettings:
+    """The ``sensing:`` section: source, sensor noise, tracker."""
+
+    source: str = "truth"
+    sensing: SensingSettings = field(default_factory=SensingSettings)
+    tracker: TrackerSettings = field(default_factory=TrackerSettings)
+
+    def __post_init__(self) -> None:
+        if self.source not in SENSING_SOURCES:
+            raise ValueError(f"sensing source must be one of {SENSING_SOURCES}, got "
+                             f"{self.source!r}")
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None) -> PerceptionSettings:
+        """From a scenario's ``sensing:`` section; an unknown key is a ValueError naming it."""
+        values = dict(data or {})
+        source = values.pop("source", "truth")
+        tracker_values = values.pop("tracker", {}) or {}
+        if not isinstance(tracker_values, Mapping):
+            raise ValueError("sensing tracker must be a mapping of TrackerSettings keys")
+        known = {f.name for f in fields(SensingSettings)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown sensing setting(s) {unknown}; valid keys are "
+                             f"{sorted(known | {'source', 'tracker'})}")
+        sensing = SensingSettings.from_dict(values)
+        # The tracker assumes the sensor's noise unless told otherwise.
+        matched = {"s_std_m": sensing.s_std_m, "d_std_m": sensing.d_std_m,
+                   "s_dot_std_mps": sensing.s_dot_std_mps, "d_dot_std_mps": sensing.d_dot_std_mps}
+        tracker = TrackerSettings.from_dict({**matched, **dict(tracker_values)})
+        return cls(source=str(source), sensing=sensing, tracker=tracker)
+
+    def with_source(self, source: str) -> PerceptionSettings:
+        return replace(self, source=source)
+
+
+class Perception:
+    """``reset(seed)`` per episode, then ``observe(road, ego_vehicle, t)`` every step.
+
+    Track ids are the vehicles' indices in ``road.vehicles`` with ``truth``, the
+    tracker's ids with ``tracker``; :meth:`true_intents` maps either to the true
+    intents of the vehicles behind them (the oracle baseline's input).
+    """
+
+    def __init__(self, settings: PerceptionSettings,
+                 lane_width_m: float = HIGHWAY_ENV_LANE_WIDTH_M) -> None:
+        self.settings = settings
+        self.lane_width_m = lane_width_m
+        self._tracker = Tracker(settings.tracker) if settings.source == "tracker" else None
+        self.reset(0)
+
+    def reset(self, seed: int) -> None:
+        self._rng = np.random.default_rng(seed)
+        self._history: dict[int, deque[np.ndarray]] = {}
+        self._track_to_truth: dict[int, int] = {}
+        if self._tracker is not None:
+            self._tracker.reset()
+
+    def observe(self, road: Any, ego_vehicle: Any, time_s: float) -> tuple[Track, ...]:
+        truth = true_states_from_road(road, ego_vehicle, self.lane_width_m)
+        ego_s = float(ego_vehicle.position[0])
+        if self._tracker is None:
+            return self._truth_tracks(truth, ego_s, time_s)
+        scan = sense(truth, ego_s, self._rng, self.settings.sensing)
+        tracks = self._tracker.step(scan, time_s)
+        self._track_to_truth = {
+            track_id: int(scan.truth_id[k])
+            for track_id, k in self._tracker.last_assignment.items()
+        }
+        return tracks
+
+    def _truth_tracks(self, truth: TrueStates, ego_s: float, time_s: float
+                      ) -> tuple[Track, ...]:
+        visible = np.flatnonzero(np.abs(truth.s - ego_s) <= self.settings.sensing.range_m)
+        covariance = np.diag([TRUTH_POSITION_STD_M**2, TRUTH_POSITION_STD_M**2,
+                              TRUTH_SPEED_STD_MPS**2, TRUTH_SPEED_STD_MPS**2])
+        states = truth.states
+        tracks = []
+        alive = set()
+        for k in visible:
+            vid = int(truth.ids[k])
+            alive.add(vid)
+            rows = self._history.setdefault(vid, deque(maxlen=TRUTH_HISTORY_ROWS))
+            rows.append(np.concatenate([[time_s], states[k]]))
+            tracks.append(Track(
+                track_id=vid, mean=states[k].copy(), covariance=covariance.copy(),
+                history=np.array(rows), length_m=float(truth.length_m[k]),
+                width_m=float(truth.width_m[k]),
+            ))
+            self._track_to_truth[vid] = vid
+        for vid in set(self._history) - alive:
+            del self._history[vid]
+        return tuple(tracks)
+
+    def true_intents(self, road: Any, tracks: tuple[Track, ...],
+                     styles: Mapping[int, str]) -> dict[int, IntentDistribution]:
+        """The true intent of the vehicle behind each track: its IDM/MOBIL target lane
+        against its current lane, and its driving style. Tracks without a true
+        vehicle (false alarms, coasting tracks) get ``keep`` with unknown style."""
+        intents = {}
+        for track in tracks:
+            probabilities = np.zeros(3)
+            aggressiveness = 0.5
+            vid = self._track_to_truth.get(track.track_id)
+            if vid is None or vid < 0 or vid >= len(road.vehicles):
+                probabilities[KEEP] = 1.0
+            else:
+                vehicle = road.vehicles[vid]
+                now = vehicle.lane_index[2]
+                target = getattr(vehicle, "target_lane_index", vehicle.lane_index)[2]
+                probabilities[LEFT if target < now else RIGHT if target > now else KEEP] = 1.0
+                aggressiveness = STYLE_AGGRESSIVENESS.get(styles.get(vid, "idm"), 0.5)
+            intents[track.track_id] = IntentDistribution(track.track_id, probabilities,
+                                                         aggressiveness)
+        return intents
