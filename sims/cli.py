@@ -15,6 +15,8 @@ from collections.abc import Sequence
 COMMAND_MODULES: tuple[str, ...] = (
     "sims.commands.data",
     "sims.commands.bench",
+    "sims.commands.predictors",
+    "sims.commands.evaluate",
 )
 
 

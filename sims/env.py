@@ -33,6 +33,8 @@ from sims.scenarios import Scenario
 ACTION_TYPES: tuple[str, ...] = ("continuous", "meta")
 STRAIGHT_ROAD_ENVS: tuple[str, ...] = ("highway-v0", "highway-fast-v0")
 """Environments whose road is highway-env's straight_road_network (the fast road applies)."""
+RENDER_CONFIG: dict[str, Any] = {"screen_width": 1000, "screen_height": 220, "scaling": 5.5}
+"""Viewer size of rendered episodes (about 180 m of road around the ego)."""
 DEFAULT_DURATION_S = 40.0  # [s] episode cap where the environment's config has no "duration"
 
 
@@ -101,12 +103,17 @@ class HighwayWorld:
         import gymnasium as gym
         import highway_env  # noqa: F401 - registers the environments
 
-        if render:
-            os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+        if render and os.environ.get("SDL_VIDEODRIVER", "dummy") == "dummy":
+            # highway-env's viewer draws nothing under SDL's "dummy" driver; "offscreen"
+            # renders headless too.
+            os.environ["SDL_VIDEODRIVER"] = "offscreen"
         self.scenario = scenario
         self.settings = settings or SimSettings()
         self.traffic: RecorderSettings = scenario.recorder_settings()
         self.config = env_config(scenario, self.settings)
+        if render:
+            for key, value in RENDER_CONFIG.items():
+                self.config.setdefault(key, value)
         self.env = gym.make(scenario.env_id, config=self.config, disable_env_checker=True,
                             render_mode="rgb_array" if render else None)
         self.base: Any = cast(Any, self.env.unwrapped)

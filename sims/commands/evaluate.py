@@ -1,0 +1,165 @@
+"""``lanechange evaluate | compare | demo``: closed-loop scoring in highway-env."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+DEMO_PLANNERS: tuple[str, ...] = ("hybrid", "idm-mobil")
+DEMO_EPISODES = 3
+DEMO_DURATION_S = 20.0  # [s] per episode: the demo must stay well under 3 minutes on 2 cores
+DEMO_SEED = 7
+
+
+def register(subparsers: Any) -> None:
+    ev = subparsers.add_parser("evaluate", help="score one planner on one scenario (collision "
+                               "rate with its Wilson interval, speed, comfort, latency)")
+    ev.add_argument("--planner", required=True, help=_planner_help())
+    ev.add_argument("--scenario", default="nominal",
+                    help="a name in configs/scenarios/ or a path to a scenario YAML")
+    _common(ev)
+    ev.add_argument("--json", type=Path, help="write the summary JSON here")
+    ev.add_argument("--csv", type=Path, help="write one CSV row per episode here")
+    ev.set_defaults(handler=_evaluate)
+
+    cmp = subparsers.add_parser("compare", help="several planners on the same seeds: a table "
+                                "and a PNG bar chart with the 95 %% intervals")
+    cmp.add_argument("--planners", default="hybrid,idm-mobil,mpc-cv",
+                     help="comma-separated planner names (default: %(default)s)")
+    cmp.add_argument("--scenario", nargs="+", default=["nominal"],
+                     help="one or more scenario names or YAML paths")
+    _common(cmp)
+    cmp.add_argument("--out", type=Path, default=Path("compare_out"),
+                     help="folder for the CSVs, summary.json and compare.png")
+    cmp.set_defaults(handler=_compare)
+
+    demo = subparsers.add_parser("demo", help="the main job: the hybrid planner against "
+                                 "IDM/MOBIL on the nominal scenario, table, plot and GIF")
+    demo.add_argument("--out", type=Path, default=Path("demo_out"),
+                      help="folder for the outputs (default: %(default)s)")
+    demo.add_argument("--episodes", type=int, default=DEMO_EPISODES)
+    demo.add_argument("--duration", type=float, default=DEMO_DURATION_S,
+                      help="seconds per episode (default: %(default)s)")
+    demo.add_argument("--workers", type=int, default=2)
+    demo.add_argument("--seed", type=int, default=DEMO_SEED)
+    demo.add_argument("--video", default="gif", choices=("gif", "mp4", "none"))
+    demo.set_defaults(handler=_demo)
+
+
+def _planner_help() -> str:
+    from sims.baselines import PLANNERS
+
+    return "one of " + ", ".join(PLANNERS)
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0, help="base seed; episode seeds derive "
+                        "from it, whatever the backend and worker count")
+    parser.add_argument("--workers", type=int, default=1, help="parallel episodes")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="cap every episode at this many seconds (default: the scenario's)")
+    parser.add_argument("--sensing", choices=("truth", "tracker"), default=None,
+                        help="override the scenario's sensing source")
+    parser.add_argument("--action", choices=("continuous", "meta"), default="continuous",
+                        help="highway-env action space the decision is mapped onto")
+    parser.add_argument("--progress", action="store_true", help="show a progress bar")
+
+
+def _job(args: argparse.Namespace, planner: str, scenario_arg: str) -> Any:
+    from sims.env import SimSettings
+    from sims.evaluate import EvaluationJob
+    from sims.scenarios import load_scenario
+
+    return EvaluationJob(planner=planner, scenario=load_scenario(scenario_arg),
+                         episodes=args.episodes, seed=args.seed,
+                         settings=SimSettings(action=getattr(args, "action", "continuous")),
+                         sensing_source=getattr(args, "sensing", None),
+                         duration_s=args.duration)
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from sims.cli import CommandError
+    from sims.commands.bench import print_figures
+    from sims.evaluate import evaluate
+    from sims.report import summarize, write_csv, write_json
+
+    job = _job(args, args.planner, args.scenario)
+    try:
+        results = evaluate(job, workers=args.workers, backend=args.backend,
+                           progress=args.progress)
+    except ImportError as error:
+        raise CommandError(str(error)) from error
+    summary = summarize(results)
+    print_figures(summary, as_json=True)
+    if args.json:
+        print(f"summary: {write_json(summary, args.json)}")
+    if args.csv:
+        print(f"episodes: {write_csv(results, args.csv)}")
+    return 0
+
+
+def run_comparison(args: argparse.Namespace, planners: list[str], scenarios: list[str],
+                   out: Path) -> list[dict[str, Any]]:
+    """Every planner on every scenario with the same seeds; writes per-run CSVs."""
+    from sims.evaluate import evaluate
+    from sims.report import summarize, write_csv
+
+    summaries = []
+    for scenario in scenarios:
+        for planner in planners:
+            job = _job(args, planner, scenario)
+            results = evaluate(job, workers=args.workers, backend=args.backend,
+                               progress=getattr(args, "progress", False))
+            write_csv(results, out / f"{planner}__{job.scenario.name}.csv")
+            summaries.append(summarize(results))
+    return summaries
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from sims.report import bar_chart, comparison_table, write_json
+
+    planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+    summaries = run_comparison(args, planners, args.scenario, args.out)
+    print(comparison_table(summaries))
+    print(f"summary: {write_json(summaries, args.out / 'summary.json')}")
+    print(f"chart:   {bar_chart(summaries, args.out / 'compare.png')}")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from sims.baselines import make_planner
+    from sims.env import HighwayWorld, SimSettings
+    from sims.episode import run_episode
+    from sims.evaluate import episode_seeds
+    from sims.report import FrameRecorder, bar_chart, comparison_table, write_json
+    from sims.scenarios import load_scenario
+
+    start = time.perf_counter()
+    out: Path = args.out
+    args.backend, args.sensing, args.action, args.progress = "local", None, "continuous", False
+    print(f"demo: {', '.join(DEMO_PLANNERS)} on the nominal scenario, {args.episodes} "
+          f"episodes x {args.duration:g} s, seed {args.seed}, {args.workers} workers")
+    summaries = run_comparison(args, list(DEMO_PLANNERS), ["nominal"], out)
+    print(comparison_table(summaries))
+    paths = {"summary": write_json(summaries, out / "summary.json"),
+             "chart": bar_chart(summaries, out / "compare.png")}
+    for planner in DEMO_PLANNERS:
+        paths[f"episodes ({planner})"] = out / f"{planner}__nominal.csv"
+    if args.video != "none":
+        scenario = load_scenario("nominal")
+        world = HighwayWorld(scenario, SimSettings(), render=True)
+        recorder = FrameRecorder(every=2)
+        run_episode(make_planner("hybrid"), scenario, episode_seeds(args.seed,
+                    args.episodes)[0], duration_s=args.duration, world=world, on_step=recorder)
+        world.close()
+        paths["video"] = recorder.save(out / f"hybrid_episode.{args.video}", fps=5.0)
+    (out / "table.txt").write_text(comparison_table(summaries) + "\n")
+    paths["table"] = out / "table.txt"
+    for name, path in paths.items():
+        print(f"{name + ':':<22} {path}")
+    print(f"demo finished in {time.perf_counter() - start:.0f} s")
+    return 0
