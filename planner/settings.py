@@ -71,7 +71,7 @@ class MPCSettings:
     min_time_headway_s: float = 0.4  # [s] hard headway on top of min_gap_m (reaction time)
     comfort_time_headway_s: float = 1.2  # [s] soft headway (slack-penalised)
     follower_time_headway_s: float = 0.4  # [s] hard headway the target-lane follower needs
-    osqp_max_iter: int = 4000
+    osqp_max_iter: int = 500  # unconverged at 500 -> judged by its constraint violation
     osqp_eps: float = 1e-4
 
     def __post_init__(self) -> None:

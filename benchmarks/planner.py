@@ -1,0 +1,147 @@
+"""Planner decision time on recorded dense highway-env scenes (>= 20 vehicles in range).
+
+Scenes are recorded first: each episode resets ``highway-v0`` (4 lanes) with a
+seed, makes every vehicle an IDM/MOBIL driver, takes the vehicle in the middle
+of the pack as the ego and records, at 10 Hz, its state and the true states
+of the vehicles within ``--range-m`` as Tracks with a small covariance. Only
+scenes with at least ``--min-vehicles`` vehicles in range are kept. Then
+``HybridPlanner.plan`` (intent prediction, every candidate MPC, ranking) is
+timed on each scene in recorded order, one thread, pinned to one core;
+wall-clock percentiles plus the planning thread's CPU time.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+DT_S = 0.1  # [s] 10 Hz recording rate
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seed", type=int, default=0, help="first episode seed")
+    parser.add_argument("--episodes", type=int, default=4, help="highway-env episodes")
+    parser.add_argument("--duration-s", type=float, default=30.0,
+                        help="recorded length of an episode [s]")
+    parser.add_argument("--warmup-s", type=float, default=2.0,
+                        help="traffic simulated before recording starts [s]")
+    parser.add_argument("--vehicles", type=int, default=50, help="vehicles per episode")
+    parser.add_argument("--density", type=float, default=2.5, help="highway-env vehicles_density")
+    parser.add_argument("--range-m", type=float, default=150.0,
+                        help="vehicles within this distance of the ego are handed in")
+    parser.add_argument("--min-vehicles", type=int, default=20,
+                        help="scenes with fewer vehicles in range are skipped")
+    parser.add_argument("--config", default=None,
+                        help="planner YAML (default configs/planner/default.yaml)")
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    import os
+    import time
+
+    import numpy as np
+    import torch
+
+    from planner import HybridPlanner, Observation, PlannerSettings
+    from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M, LaneLayout
+
+    torch.set_num_threads(1)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+
+    settings = (PlannerSettings.from_yaml(args.config) if args.config
+                else PlannerSettings.from_yaml())
+    lanes = LaneLayout.uniform(4, HIGHWAY_ENV_LANE_WIDTH_M)
+    episodes = [_record_episode(args, args.seed + k, lanes) for k in range(args.episodes)]
+    scenes = [scene for episode in episodes for scene in episode]
+    if not scenes:
+        raise ValueError(f"no scene had {args.min_vehicles} vehicles within {args.range_m} m; "
+                         "raise --density or --vehicles")
+
+    planner = HybridPlanner(settings)
+    times_s: list[float] = []
+    cpu_s: list[float] = []
+    actions: dict[str, int] = {"left": 0, "keep": 0, "right": 0}
+    fallbacks = 0
+    for episode in episodes:
+        planner.reset(lanes)
+        for k, (ego, tracks) in enumerate(episode):
+            observation = Observation(ego, tracks, lanes, k * DT_S)
+            start, cpu_start = time.perf_counter(), time.thread_time()
+            decision = planner.plan(observation)
+            times_s.append(time.perf_counter() - start)
+            cpu_s.append(time.thread_time() - cpu_start)
+            actions[decision.action] += 1
+            fallbacks += int(decision.fallback)
+    ms = np.asarray(times_s) * 1e3
+    cpu_ms = np.asarray(cpu_s) * 1e3
+    counts = np.array([len(tracks) for _, tracks in scenes])
+    return {
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(ms.max()),
+        "scenes": len(scenes),
+        "mean_ms": float(ms.mean()),
+        # CPU time of the planning thread: what the decision costs when other
+        # processes compete for the core (wall figures above include waiting)
+        "cpu_p50_ms": float(np.percentile(cpu_ms, 50)),
+        "cpu_p99_ms": float(np.percentile(cpu_ms, 99)),
+        "cpu_max_ms": float(cpu_ms.max()),
+        "vehicles_in_range_min": int(counts.min()),
+        "vehicles_in_range_mean": float(counts.mean()),
+        "actions": actions,
+        "fallbacks": fallbacks,
+        "episodes": len(episodes),
+    }
+
+
+def _record_episode(args: argparse.Namespace, seed: int, lanes: Any) -> list[tuple[Any, Any]]:
+    import gymnasium as gym
+    import highway_env  # noqa: F401  (registers highway-v0)
+    import numpy as np
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    from planner import EgoState, track_from_state
+    from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M
+
+    half = 0.5 * HIGHWAY_ENV_LANE_WIDTH_M
+    env = gym.make("highway-v0", config={
+        "lanes_count": lanes.lane_count,
+        "vehicles_count": args.vehicles,
+        "vehicles_density": args.density,
+        "simulation_frequency": int(round(1 / DT_S)),
+        "policy_frequency": int(round(1 / DT_S)),
+    })
+    env.reset(seed=seed)
+    road = env.unwrapped.road  # type: ignore[attr-defined]
+    controlled = env.unwrapped.vehicle  # type: ignore[attr-defined]
+    road.vehicles[road.vehicles.index(controlled)] = IDMVehicle.create_from(controlled)
+    xs = np.array([v.position[0] for v in road.vehicles])
+    ego_vehicle = road.vehicles[int(np.argsort(xs)[xs.size // 2])]
+
+    scenes: list[tuple[Any, Any]] = []
+    warmup = int(round(args.warmup_s / DT_S))
+    for k in range(warmup + int(round(args.duration_s / DT_S))):
+        road.act()
+        road.step(DT_S)
+        if k < warmup or ego_vehicle.crashed:
+            continue
+        s_e, d_e = float(ego_vehicle.position[0]), float(ego_vehicle.position[1]) + half
+        heading = float(ego_vehicle.heading)
+        speed = float(ego_vehicle.speed)
+        ego = EgoState(s_e, d_e, speed * float(np.cos(heading)), int(lanes.lane_at(d_e)),
+                       heading_rad=heading, lateral_speed_mps=speed * float(np.sin(heading)),
+                       length_m=float(ego_vehicle.LENGTH), width_m=float(ego_vehicle.WIDTH))
+        tracks = []
+        for i, v in enumerate(road.vehicles):
+            if v is ego_vehicle or v.crashed or abs(v.position[0] - s_e) > args.range_m:
+                continue
+            vx, vy = float(v.velocity[0]), float(v.velocity[1])
+            tracks.append(track_from_state(
+                i, float(v.position[0]), float(v.position[1]) + half, vx, vy,
+                position_std_m=0.3, speed_std_mps=0.2, length_m=float(v.LENGTH),
+                width_m=float(v.WIDTH), time_s=k * DT_S))
+        if len(tracks) >= args.min_vehicles:
+            scenes.append((ego, tuple(tracks)))
+    env.close()
+    return scenes
