@@ -131,24 +131,17 @@ def _hybrid() -> Planner:
 
 
 def _mpc_cv() -> Planner:
-    from planner.hybrid import HybridPlanner
+    from planner.baselines import constant_velocity_mpc
     from planner.settings import PlannerSettings
-    from predictors.intent import KeepLaneIntentModel
 
-    planner = HybridPlanner(PlannerSettings.from_yaml(), intent_model=KeepLaneIntentModel(),
-                            use_observation_intents=False)
-    planner.name = "mpc-cv"
-    return planner
+    return constant_velocity_mpc(PlannerSettings.from_yaml())
 
 
 def _mpc_oracle() -> Planner:
-    from planner.hybrid import HybridPlanner
+    from planner.baselines import oracle_intent_mpc
     from planner.settings import PlannerSettings
 
-    planner = HybridPlanner(PlannerSettings.from_yaml(), use_observation_intents=True,
-                            require_observation_intents=True)
-    planner.name = "mpc-oracle"
-    return planner
+    return oracle_intent_mpc(PlannerSettings.from_yaml())
 
 
 def default_intent_model() -> Any:
@@ -160,8 +153,8 @@ def default_intent_model() -> Any:
         if hasattr(intent, loader):
             try:
                 return getattr(intent, loader)()
-            except (FileNotFoundError, OSError, RuntimeError):
-                break
+            except (OSError, RuntimeError, ValueError, ImportError):
+                break  # no shipped weights (yet): fall back to keep-lane intents
     return intent.KeepLaneIntentModel()
 
 
@@ -174,7 +167,8 @@ PLANNERS: dict[str, Callable[[], Planner]] = {
 }
 """hybrid: the chance-constrained interaction-aware MPC with the learned intents;
 idm-mobil: highway-env's IDM + MOBIL; mpc-cv: the same MPC with every vehicle
-predicted to keep its lane at constant speed (no intents); mpc-oracle: the MPC
+predicted to keep its lane at constant speed, no intents, no interaction model
+(planner.baselines); mpc-oracle: the MPC
 with the true intents and driving styles; idm-keep: IDM, never changing lanes."""
 
 ORACLE_PLANNERS: frozenset[str] = frozenset({"mpc-oracle"})

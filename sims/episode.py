@@ -82,7 +82,8 @@ class EpisodeResult:
     def outcome(self) -> tuple[Any, ...]:
         """Everything but the wall-clock figures: equal for equal seeds."""
         values = self.row()
-        return tuple(values[k] for k in CSV_COLUMNS
+        return tuple(None if isinstance(values[k], float) and np.isnan(values[k]) else values[k]
+                     for k in CSV_COLUMNS
                      if k not in ("wall_s", "decision_ms_p50", "decision_ms_p99"))
 
 

@@ -182,9 +182,9 @@ class FrameRecorder:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.suffix.lower() == ".gif":
-            imageio.mimsave(path, self.frames, duration=1.0 / fps, loop=0)
+            imageio.mimsave(path, list[Any](self.frames), duration=1.0 / fps, loop=0)
         else:
-            imageio.mimsave(path, self.frames, fps=fps)
+            imageio.mimsave(path, list[Any](self.frames), fps=fps)
         return path
 
 

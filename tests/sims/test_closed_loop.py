@@ -1,0 +1,167 @@
+"""Closed-loop evaluation: short seeded highway-env episodes end to end."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner.base import Planner
+from planner.messages import Decision, EgoState, Observation
+from sims.baselines import IdmMobilPlanner, constant_acceleration_plan, make_planner
+from sims.drive import ContinuousDriver, LateralControllerSettings, steering_angle
+from sims.episode import ego_at_fault, min_ttc, run_episode
+from sims.evaluate import EvaluationJob, episode_seeds, evaluate
+from sims.report import comparison_table, summarize, wilson_interval, write_csv
+from sims.scenarios import Scenario, load_scenario
+
+SHORT_S = 4.0  # [s] episodes long enough for traffic to interact, short enough for CI
+
+
+@pytest.fixture(scope="module")
+def light() -> Scenario:
+    """Nominal 4-lane traffic with fewer vehicles: a quick scene."""
+    nominal = load_scenario("nominal")
+    return replace(nominal, name="light",
+                   env_config={**nominal.env_config, "vehicles_count": 15})
+
+
+class FullThrottle(Planner):
+    """Floors it in its lane: must end up in the car ahead."""
+
+    name = "full-throttle"
+
+    def _plan(self, observation: Observation) -> Decision:
+        ego = observation.ego
+        centre = float(observation.lanes.lane_center_m(ego.lane_id))
+        return Decision(action="keep", target_lane_id=ego.lane_id,
+                        trajectory=constant_acceleration_plan(ego.s_m, ego.speed_mps, 6.0,
+                                                              centre),
+                        acceleration_mps2=6.0, target_d_m=centre)
+
+
+@pytest.mark.parametrize("planner", ["idm-mobil", "hybrid"])
+def test_short_episode_runs_end_to_end(light: Scenario, planner: str) -> None:
+    result = run_episode(make_planner(planner), light, seed=3, duration_s=SHORT_S)
+    assert result.steps == 40
+    assert not result.collided
+    assert 15.0 < result.mean_speed_mps < 35.0
+    assert result.distance_m == pytest.approx(result.mean_speed_mps * SHORT_S, rel=0.1)
+    assert len(result.decision_ms) == result.steps
+    assert result.min_ttc_s > 0.0
+
+
+def test_same_seed_same_episode_other_seed_other_traffic(light: Scenario) -> None:
+    first = run_episode(make_planner("idm-mobil"), light, seed=11, duration_s=SHORT_S)
+    again = run_episode(make_planner("idm-mobil"), light, seed=11, duration_s=SHORT_S)
+    other = run_episode(make_planner("idm-mobil"), light, seed=12, duration_s=SHORT_S)
+    assert first.outcome() == again.outcome()
+    assert first.outcome() != other.outcome()
+
+
+def test_a_crash_is_detected_counted_and_blamed_on_the_ego(light: Scenario) -> None:
+    dense = replace(light, env_config={**light.env_config, "vehicles_density": 3.0,
+                                       "vehicles_count": 20})
+    results = [run_episode(FullThrottle(), dense, seed=s, duration_s=15.0) for s in range(2)]
+    assert all(r.collided for r in results)
+    assert all(r.ego_at_fault for r in results)  # it ran into the car ahead
+    assert all(r.crash_time_s <= 15.0 and r.steps < 150 for r in results)
+    summary = summarize(results)
+    assert summary["collisions"] == 2
+    assert summary["collision_rate"] == 1.0
+    assert summary["ego_at_fault_collisions"] == 2
+    lo, hi = summary["collision_rate_ci95"]
+    assert lo < 1.0 == hi
+
+
+def test_one_and_two_workers_give_the_same_results(light: Scenario) -> None:
+    job = EvaluationJob("idm-mobil", light, episodes=3, seed=5, duration_s=3.0)
+    one = evaluate(job, workers=1)
+    two = evaluate(job, workers=2)
+    assert [r.outcome() for r in one] == [r.outcome() for r in two]
+    assert [r.seed for r in one] == episode_seeds(5, 3)
+
+
+def test_episode_seeds_do_not_depend_on_the_run_length() -> None:
+    assert episode_seeds(0, 5)[:3] == episode_seeds(0, 3)
+    assert len(set(episode_seeds(0, 100))) == 100
+
+
+def test_ray_backend_without_ray_is_a_clear_error(light: Scenario) -> None:
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        job = EvaluationJob("idm-keep", light, episodes=1, seed=0, duration_s=1.0)
+        with pytest.raises(ValueError, match="pip install"):
+            evaluate(job, backend="ray")
+
+
+# -- scoring ---------------------------------------------------------------------
+@pytest.mark.parametrize(("k", "n", "expected"), [
+    (0, 300, (0.0, 0.01264)),  # the "no collision in 300 episodes" bound
+    (0, 10, (0.0, 0.27753)),
+    (5, 10, (0.23659, 0.76341)),
+    (10, 10, (0.72247, 1.0)),
+    (1, 100, (0.00177, 0.05449)),
+])
+def test_wilson_interval_matches_known_values(k: int, n: int,
+                                              expected: tuple[float, float]) -> None:
+    lo, hi = wilson_interval(k, n)
+    assert lo == pytest.approx(expected[0], abs=1e-5)
+    assert hi == pytest.approx(expected[1], abs=1e-5)
+
+
+def test_wilson_interval_rejects_impossible_counts() -> None:
+    with pytest.raises(ValueError, match="trials"):
+        wilson_interval(0, 0)
+    with pytest.raises(ValueError, match="successes"):
+        wilson_interval(4, 3)
+
+
+def test_fault_rule() -> None:
+    ego, v = np.array([100.0, 4.0]), np.array([30.0, 0.0])
+    assert ego_at_fault(ego, v, np.array([104.0, 4.0]), np.array([20.0, 0.0]))  # rear-ends
+    assert not ego_at_fault(ego, v, np.array([96.0, 4.0]), np.array([35.0, 0.0]))  # hit from behind
+    assert ego_at_fault(ego, np.array([30.0, 1.5]), np.array([97.0, 6.0]),
+                        np.array([30.0, 0.0]))  # cuts in on a vehicle alongside
+
+
+def test_min_ttc_counts_only_closing_vehicles_ahead_in_the_ego_path() -> None:
+    ego = EgoState(s_m=0.0, d_m=6.0, speed_mps=30.0, lane_id=2)
+    states = np.array([[25.0, 6.0, 20.0, 0.0],  # ahead, same lane, 10 m/s slower: 20 m / 10
+                       [15.0, 10.0, 10.0, 0.0],  # next lane
+                       [-20.0, 6.0, 40.0, 0.0]])  # behind
+    assert min_ttc(ego, states, np.full(3, 5.0), np.full(3, 2.0)) == pytest.approx(2.0)
+
+
+def test_csv_and_table(tmp_path: Path, light: Scenario) -> None:
+    results = [run_episode(IdmMobilPlanner(enable_lane_change=False), light, seed=1,
+                           duration_s=1.0)]
+    path = write_csv(results, tmp_path / "episodes.csv")
+    header, row = path.read_text().splitlines()
+    assert header.startswith("planner,scenario,episode,seed,collided")
+    assert row.startswith("idm-keep,light,0,1,False")
+    assert "idm-keep" in comparison_table([summarize(results)])
+
+
+# -- driving ---------------------------------------------------------------------
+def test_steering_turns_towards_the_target_and_straightens_on_it() -> None:
+    settings = LateralControllerSettings()
+    ego = EgoState(s_m=0.0, d_m=6.0, speed_mps=25.0, lane_id=2)
+    assert steering_angle(ego, 10.0, settings) > 0.0  # target to the right (d grows right)
+    assert steering_angle(ego, 2.0, settings) < 0.0
+    assert steering_angle(ego, 6.0, settings) == pytest.approx(0.0)
+
+
+def test_acceleration_maps_onto_the_action_range() -> None:
+    driver = ContinuousDriver((-8.0, 6.0))
+    ego = EgoState(s_m=0.0, d_m=6.0, speed_mps=25.0, lane_id=2)
+    plan = constant_acceleration_plan(0.0, 25.0, -8.0, 6.0)
+    brake = Decision("keep", 2, plan, -8.0, 6.0)
+    assert driver.act(brake, ego)[0] == pytest.approx(-1.0)
+    coast = Decision("keep", 2, plan, -1.0, 6.0)
+    assert driver.act(coast, ego)[0] == pytest.approx(0.0)
+    assert math.isclose(driver.act(coast, ego)[1], 0.0, abs_tol=1e-9)
