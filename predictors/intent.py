@@ -2,17 +2,33 @@
 
 A model takes the tracked histories of every vehicle of one scene and returns
 one IntentDistribution per track id, in one batched pass.
+
+:class:`LearnedIntentModel` is the shipped one: SA-LSTM gives the (left, keep,
+right) probabilities, DSA-DLC's style head the aggressiveness. Features are
+built from the tracks' histories with the same code as in training
+(:mod:`predictors.dataset`), so they are causal and lane-relative; the ego
+vehicle, passed as ``ego``, is one of the neighbours the others see.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
+
+if TYPE_CHECKING:  # torch is imported lazily: the planner may run without a learned model
+    import torch
+
+    from predictors.checkpoints import Checkpoint
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+DEFAULT_SA_LSTM = WEIGHTS_DIR / "sa_lstm.pt"
+DEFAULT_DSA_DLC = WEIGHTS_DIR / "dsa_dlc.pt"
 
 
 class IntentModel(Protocol):
@@ -24,6 +40,96 @@ class IntentModel(Protocol):
 class KeepLaneIntentModel:
     """The simplest honest model: everyone keeps their lane, style unknown."""
 
-    def predict(self, tracks: Sequence[Track], lanes: LaneLayout) -> dict[int, IntentDistribution]:
+    def predict(self, tracks: Sequence[Track], lanes: LaneLayout,
+                ego: Track | None = None) -> dict[int, IntentDistribution]:
         keep = np.array([0.0, 1.0, 0.0])
         return {t.track_id: IntentDistribution(t.track_id, keep.copy()) for t in tracks}
+
+
+def _window_rows(vehicle_id: np.ndarray, ids: np.ndarray, history: int) -> np.ndarray:
+    """(len(ids), history) row indices of each vehicle's last ``history`` rows in
+    a table sorted by vehicle then frame, oldest first; a vehicle with fewer
+    rows repeats its first row."""
+    first = np.searchsorted(vehicle_id, ids, side="left")
+    last = np.searchsorted(vehicle_id, ids, side="right") - 1
+    rows = last[:, None] - np.arange(history - 1, -1, -1)[None, :]
+    return np.maximum(rows, first[:, None])
+
+
+class LearnedIntentModel:
+    """SA-LSTM intent probabilities and DSA-DLC driving style, batched per scene.
+
+    sa_lstm: checkpoint whose logits give the probabilities (any LSTM-family or
+        baseline checkpoint works); dsa_dlc: checkpoint whose style head gives
+        the aggressiveness, or None (aggressiveness 0.5 = unknown).
+    """
+
+    def __init__(self, sa_lstm: Checkpoint, dsa_dlc: Checkpoint | None = None) -> None:
+        from predictors.checkpoints import Checkpoint
+
+        if not isinstance(sa_lstm, Checkpoint):
+            raise TypeError("sa_lstm must be a predictors.checkpoints.Checkpoint")
+        if dsa_dlc is not None and not isinstance(dsa_dlc, Checkpoint):
+            raise TypeError("dsa_dlc must be a predictors.checkpoints.Checkpoint or None")
+        if dsa_dlc is not None and dsa_dlc.kind != "dsa-dlc":
+            raise ValueError(f"dsa_dlc must hold a 'dsa-dlc' model, got {dsa_dlc.kind!r}")
+        self.sa_lstm = sa_lstm
+        self.dsa_dlc = dsa_dlc
+
+    def predict(self, tracks: Sequence[Track], lanes: LaneLayout,
+                ego: Track | None = None) -> dict[int, IntentDistribution]:
+        import torch
+
+        from predictors.dataset import row_features, rows_from_tracks
+
+        if not tracks:
+            return {}
+        ids = np.array([t.track_id for t in tracks], dtype=np.int64)
+        scene = list(tracks)
+        if ego is not None:
+            if ego.track_id in set(ids.tolist()):
+                raise ValueError(f"ego track id {ego.track_id} is also a surrounding track id")
+            scene.append(ego)
+        rows = rows_from_tracks(scene, lanes)
+        values = row_features(rows, lanes, self.sa_lstm.time_headway_s)
+        logits = self._forward(self.sa_lstm, values, rows.vehicle_id, ids)
+        probabilities = torch.softmax(logits, dim=-1).numpy().astype(float)
+        if self.dsa_dlc is not None:
+            if self.dsa_dlc.time_headway_s != self.sa_lstm.time_headway_s:
+                values = row_features(rows, lanes, self.dsa_dlc.time_headway_s)
+            style = self._forward(self.dsa_dlc, values, rows.vehicle_id, ids, style=True)
+            aggressiveness = np.clip(style.numpy().astype(float), 0.0, 1.0)
+        else:
+            aggressiveness = np.full(ids.size, 0.5)
+        probabilities /= probabilities.sum(axis=1, keepdims=True)
+        return {int(i): IntentDistribution(int(i), p, float(a))
+                for i, p, a in zip(ids, probabilities, aggressiveness, strict=True)}
+
+    @staticmethod
+    def _forward(checkpoint: Checkpoint, values: dict[str, np.ndarray], vehicle_id: np.ndarray,
+                 ids: np.ndarray, style: bool = False) -> torch.Tensor:
+        import torch
+
+        from predictors.dataset import select_features
+
+        matrix = select_features(values, checkpoint.layout)
+        window = _window_rows(vehicle_id, ids, checkpoint.history)
+        x = checkpoint.normalisation.apply(matrix[window])
+        with torch.inference_mode():
+            out = checkpoint.model(torch.from_numpy(x))
+        if isinstance(out, tuple):
+            return out[1] if style else out[0]
+        return out
+
+
+def load_intent_model(sa_lstm_path: str | Path = DEFAULT_SA_LSTM,
+                      dsa_dlc_path: str | Path | None = DEFAULT_DSA_DLC) -> LearnedIntentModel:
+    from predictors.checkpoints import load_checkpoint
+
+    dsa = load_checkpoint(dsa_dlc_path, kind="dsa-dlc") if dsa_dlc_path is not None else None
+    return LearnedIntentModel(load_checkpoint(sa_lstm_path), dsa)
+
+
+def load_default_intent_model() -> LearnedIntentModel:
+    """The shipped weights (predictors/weights/, see its README.md)."""
+    return load_intent_model(DEFAULT_SA_LSTM, DEFAULT_DSA_DLC)

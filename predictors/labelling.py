@@ -28,8 +28,12 @@ HISTORY_LENGTHS: tuple[int, ...] = (6, 9, 12)
 
 @dataclass(frozen=True)
 class LabellingSettings:
-    theta_bound_rad: float = 0.03
-    """|heading| that marks the start and end of a lane change [rad]."""
+    theta_bound_rad: float = 0.02
+    """|heading| that marks the start and end of a lane change [rad]. On recorded
+    highway-env lane changes (2-4 s of lateral motion) 0.03 rad ended the label
+    1.2 s before the lateral motion settles; 0.02 ends it 0.2 s later, with the
+    same start (which the centred smoothing already puts ~0.3 s before the
+    motion begins) and still ~2x the heading noise of 0.3 m position noise."""
     window_s: float = 2.0
     """delta t: half-width of the window searched around a lane-change point [s]."""
     smoothing_s: float = 1.0

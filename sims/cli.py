@@ -16,6 +16,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "sims.commands.data",
     "sims.commands.bench",
     "sims.commands.predictors",
+    "sims.commands.predictors",
     "sims.commands.evaluate",
 )
 

@@ -1,0 +1,41 @@
+"""The intent models: SA-LSTM, its ablation and baselines (Table I) and DSA-DLC.
+
+:func:`build_model` makes any of them from a plain config dict (the form a
+checkpoint stores).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from torch import nn
+
+from predictors.models.baselines import FeedForward, LogisticRegression
+from predictors.models.dsa_dlc import DSADLC
+from predictors.models.sa_lstm import SALSTM
+
+MODEL_KINDS: tuple[str, ...] = ("sa-lstm", "lstm", "ffnn", "logreg", "dsa-dlc")
+"""``--model`` choices: SA-LSTM, LSTM without neighbours, feed-forward,
+logistic regression, DSA-DLC."""
+
+
+def build_model(kind: str, history: int, group_sizes: dict[str, int]) -> nn.Module:
+    """A freshly initialised model; ``group_sizes`` maps layout group -> width."""
+    if kind in ("sa-lstm", "lstm"):
+        return SALSTM(group_sizes["ego"], group_sizes["neighbour"],
+                      use_neighbours=kind == "sa-lstm")
+    total = sum(group_sizes.values())
+    if kind == "ffnn":
+        return FeedForward(history, total)
+    if kind == "logreg":
+        return LogisticRegression(history, total)
+    if kind == "dsa-dlc":
+        return DSADLC(group_sizes["factors"], group_sizes["own_dop"],
+                      group_sizes["neighbour_dop"])
+    raise ValueError(f"unknown model {kind!r}; known: {list(MODEL_KINDS)}")
+
+
+def logits_of(model: nn.Module, x: Any) -> Any:
+    """Decision logits of any model (DSA-DLC also returns its style estimate)."""
+    out = model(x)
+    return out[0] if isinstance(out, tuple) else out

@@ -1,0 +1,400 @@
+"""Per-row model features with named layouts, track segments as tensors, normalisation.
+
+One numpy code path computes every per-row quantity the intent models use,
+both from a recorded :class:`~predictors.data.schema.Trajectories` table
+(training, evaluation) and from the tracker's histories (the planner at run
+time), so that the features a model sees online are the ones it was trained
+on. All kinematics are causal: a row's lateral speed, heading and
+acceleration come from that row and the ones before it (trailing
+least-squares slopes), never from later frames.
+
+A :class:`FeatureLayout` names the columns of a model's input, grouped by
+role (``ego`` / ``neighbour`` for the LSTMs, ``factors`` / ``own_dop`` /
+``neighbour_dop`` for DSA-DLC); :data:`LAYOUTS` holds the available ones.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from predictors.data.schema import FRAME_DT_S, FRAME_RATE_HZ, Trajectories
+from predictors.features import (
+    EGO_FEATURES,
+    NEIGHBOUR_FEATURES,
+    NEIGHBOUR_SLOTS,
+    NO_LANE_GAP_M,
+    NO_VEHICLE_GAP_M,
+)
+from predictors.labelling import Labels, Runs, make_segments
+from predictors.messages import INTENT_LABELS, Track
+from predictors.road import LaneLayout
+
+LATERAL_SPEED_WINDOW = 10  # [frames] 1 s: trailing slope of d; shorter is too noisy at 0.3 m noise
+ACCELERATION_WINDOW = 5  # [frames] 0.5 s: trailing slope of the speed
+MAX_HEADWAY_S = 10.0  # [s] time headway reported with no vehicle ahead (and its cap)
+DEFAULT_TIME_HEADWAY_S = 1.5  # [s] t_h of the DSA-DLC tolerance factor (eq. 5)
+
+STYLE_TARGETS: dict[str, float] = {"aggressive": 1.0, "idm": 0.5, "defensive": 0.0}
+"""Recorded driver_style -> aggressiveness target of DSA-DLC's style head; any
+other value (NGSIM: unknown) is masked out of the style loss."""
+
+_SLOT_FEATURE_PREFIX = {slot: slot + "_" for slot in NEIGHBOUR_SLOTS}
+
+GAP_FEATURES: tuple[str, ...] = tuple(f"gap_{slot}_m" for slot in (
+    "left_front", "front", "right_front", "left_rear", "rear", "right_rear"))
+RELATIVE_SPEED_FEATURES: tuple[str, ...] = tuple(f"rel_speed_{slot}_mps" for slot in (
+    "left_front", "front", "right_front", "left_rear", "rear", "right_rear"))
+"""Neighbour speed minus own speed [m/s], 0 with no neighbour in the slot."""
+
+FACTOR_FEATURES: tuple[str, ...] = (
+    "factor_vE_minus_vP",     # v_E - v_P
+    "factor_vPL_minus_vP",    # v_PL - v_P
+    "factor_vPR_minus_vP",    # v_PR - v_P
+    "factor_dPL_minus_dP",    # d_PL - d_P
+    "factor_dPR_minus_dP",    # d_PR - d_P
+    "factor_dFL",             # d_FL
+    "factor_dFR",             # d_FR
+    "factor_vE_minus_vFL",    # v_E - v_FL
+    "factor_vE_minus_vFR",    # v_E - v_FR
+    "factor_dP_minus_vE_th",  # d_P - v_E * t_h
+)
+"""The ten traffic factors of the paper's eq. 6 (P = front, PL / PR = left /
+right front, FL / FR = left / right rear)."""
+
+OWN_DOP_FEATURES: tuple[str, ...] = (
+    "speed_mps", "acceleration_mps2", "lateral_speed_mps", "heading_rad",
+    "lateral_offset_lanes", "headway_s",
+)
+"""Channels of a vehicle's own driving operation picture (DOP), one column per frame."""
+NEIGHBOUR_DOP_FEATURES: tuple[str, ...] = tuple(
+    f"{kind}_{slot}" for slot in ("left_front", "front", "right_front",
+                                  "left_rear", "rear", "right_rear")
+    for kind in ("gap_m", "rel_speed_mps", "acceleration_mps2", "lateral_speed_mps")
+)
+"""Channels of the neighbours' DOP: per slot its gap, relative speed, and the
+neighbour's own acceleration and lateral speed."""
+
+
+@dataclass(frozen=True)
+class FeatureLayout:
+    """Named input columns of a model, grouped by role.
+
+    groups: (group name, feature names) pairs in input order; the model input
+        is the concatenation of the groups' columns.
+    """
+
+    name: str
+    groups: tuple[tuple[str, tuple[str, ...]], ...]
+
+    @property
+    def features(self) -> tuple[str, ...]:
+        return tuple(f for _, names in self.groups for f in names)
+
+    def group(self, name: str) -> tuple[str, ...]:
+        for group, names in self.groups:
+            if group == name:
+                return names
+        raise KeyError(f"layout {self.name!r} has no group {name!r}; groups: "
+                       f"{[g for g, _ in self.groups]}")
+
+    def group_slice(self, name: str) -> slice:
+        start = 0
+        for group, names in self.groups:
+            if group == name:
+                return slice(start, start + len(names))
+            start += len(names)
+        raise KeyError(f"layout {self.name!r} has no group {name!r}")
+
+    def to_dict(self) -> dict[str, object]:
+        return {"name": self.name, "groups": [[g, list(names)] for g, names in self.groups]}
+
+    @classmethod
+    def from_dict(cls, values: dict[str, object]) -> FeatureLayout:
+        groups = values["groups"]
+        assert isinstance(groups, list)
+        return cls(str(values["name"]), tuple((str(g), tuple(str(n) for n in names))
+                                              for g, names in groups))
+
+
+LANE_RELATIVE_EGO: tuple[str, ...] = (
+    "lateral_offset_lanes", "heading_rad", "lateral_speed_mps", "acceleration_mps2", "speed_mps",
+)
+LANE_RELATIVE_NEIGHBOUR: tuple[str, ...] = (
+    ("left_lane_exists", "right_lane_exists") + GAP_FEATURES + RELATIVE_SPEED_FEATURES
+)
+
+LAYOUTS: dict[str, FeatureLayout] = {
+    # The paper's a-l exactly (d = longitudinal position along the section).
+    "paper": FeatureLayout("paper", (("ego", EGO_FEATURES), ("neighbour", NEIGHBOUR_FEATURES))),
+    # Shipped: positions relative to lane geometry, no road-specific position,
+    # relative speeds of the neighbours (what MOBIL-like decisions depend on).
+    "lane_relative": FeatureLayout("lane_relative", (
+        ("ego", LANE_RELATIVE_EGO), ("neighbour", LANE_RELATIVE_NEIGHBOUR))),
+    # DSA-DLC: eq. 6 factors plus the two DOPs.
+    "dsa_dlc": FeatureLayout("dsa_dlc", (
+        ("factors", FACTOR_FEATURES), ("own_dop", OWN_DOP_FEATURES),
+        ("neighbour_dop", NEIGHBOUR_DOP_FEATURES))),
+}
+
+
+def get_layout(name: str) -> FeatureLayout:
+    if name not in LAYOUTS:
+        raise ValueError(f"unknown feature layout {name!r}; known: {sorted(LAYOUTS)}")
+    return LAYOUTS[name]
+
+
+@dataclass(frozen=True)
+class RowArrays:
+    """The raw per-row state features are computed from, sorted by (vehicle, frame).
+
+    All arrays have shape (n_rows,): vehicle_id, frame, s_m, d_m, speed_mps,
+    lane_id (1 = leftmost).
+    """
+
+    vehicle_id: np.ndarray
+    frame: np.ndarray
+    s_m: np.ndarray
+    d_m: np.ndarray
+    speed_mps: np.ndarray
+    lane_id: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.vehicle_id.size)
+
+
+def rows_from_trajectories(trajectories: Trajectories) -> RowArrays:
+    t = trajectories.table
+    return RowArrays(t["vehicle_id"].to_numpy(np.int64), t["frame"].to_numpy(np.int64),
+                     t["s_m"].to_numpy(float), t["d_m"].to_numpy(float),
+                     t["speed_mps"].to_numpy(float), t["lane_id"].to_numpy(np.int64))
+
+
+def rows_from_tracks(tracks: Sequence[Track], lanes: LaneLayout) -> RowArrays:
+    """Rows of every track's history (TRACK_HISTORY: t, s, d, s_dot, d_dot),
+    frames from the history times at 10 Hz, lanes from the lateral positions."""
+    if not tracks:
+        raise ValueError("rows_from_tracks needs at least one track")
+    histories = [np.asarray(t.history, dtype=float) for t in tracks]
+    lengths = np.array([h.shape[0] for h in histories])
+    stacked = np.concatenate(histories, axis=0)
+    ids = np.repeat(np.array([t.track_id for t in tracks], dtype=np.int64), lengths)
+    frame = np.rint(stacked[:, 0] * FRAME_RATE_HZ).astype(np.int64)
+    order = np.lexsort((frame, ids))
+    stacked, ids, frame = stacked[order], ids[order], frame[order]
+    keep = np.ones(ids.size, dtype=bool)
+    keep[1:] = (ids[1:] != ids[:-1]) | (frame[1:] != frame[:-1])
+    stacked, ids, frame = stacked[keep], ids[keep], frame[keep]
+    return RowArrays(ids, frame, stacked[:, 1], stacked[:, 2], stacked[:, 3],
+                     lanes.lane_at(stacked[:, 2]).astype(np.int64))
+
+
+def find_runs_arrays(vehicle_id: np.ndarray, frame: np.ndarray) -> Runs:
+    """Like :func:`predictors.labelling.find_runs`, on bare arrays."""
+    n = vehicle_id.size
+    breaks = np.ones(n, dtype=bool)
+    breaks[1:] = (vehicle_id[1:] != vehicle_id[:-1]) | (frame[1:] != frame[:-1] + 1)
+    starts = np.flatnonzero(breaks)
+    ends = np.append(starts[1:], n)
+    lengths = ends - starts
+    return Runs(np.repeat(starts, lengths), np.repeat(ends, lengths))
+
+
+def trailing_slope(values: np.ndarray, runs: Runs, window: int, dt_s: float) -> np.ndarray:
+    """Least-squares slope of ``values`` over each row and up to ``window - 1``
+    rows before it in the same run [units / s]; 0 for a run's first row."""
+    position = runs.position
+    count = np.zeros(values.size)
+    sx = np.zeros(values.size)
+    sxx = np.zeros(values.size)
+    sy = np.zeros(values.size)
+    sxy = np.zeros(values.size)
+    index = np.arange(values.size)
+    for k in range(window):
+        valid = position >= k
+        y = np.where(valid, values[np.maximum(index - k, 0)], 0.0)
+        x = -float(k) * valid
+        count += valid
+        sx += x
+        sxx += x * x
+        sy += y
+        sxy += x * y
+    denominator = count * sxx - sx * sx
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slope = (count * sxy - sx * sy) / denominator
+    return np.where(denominator > 0, slope, 0.0) / dt_s
+
+
+def neighbour_rows(rows: RowArrays, lane_count: int) -> dict[str, np.ndarray]:
+    """Row of each NEIGHBOUR_SLOTS neighbour at the same frame, -1 if none: the
+    algorithm of :func:`predictors.features.find_neighbours` on bare arrays."""
+    frame, lane, s = rows.frame, rows.lane_id, rows.s_m
+    lane_slots = lane_count + 2
+    group = (frame - frame.min()) * lane_slots + lane
+    span = float(s.max() - s.min()) + 1.0
+    key = group.astype(float) * span + (s - s.min())
+    order = np.argsort(key, kind="stable")
+    sorted_key, sorted_group = key[order], group[order]
+    found: dict[str, np.ndarray] = {}
+    for prefix, lane_step in (("", 0), ("left_", -1), ("right_", 1)):
+        target = group + lane_step
+        query = target.astype(float) * span + (s - s.min())
+        for side, position in (
+            ("front", np.searchsorted(sorted_key, query, side="right")),
+            ("rear", np.searchsorted(sorted_key, query, side="left") - 1),
+        ):
+            valid = (position >= 0) & (position < order.size)
+            clipped = np.clip(position, 0, order.size - 1)
+            valid &= sorted_group[clipped] == target
+            found[prefix + side] = np.where(valid, order[clipped], -1)
+    return {slot: found[slot] for slot in NEIGHBOUR_SLOTS}
+
+
+def row_features(
+    rows: RowArrays, lanes: LaneLayout, time_headway_s: float = DEFAULT_TIME_HEADWAY_S
+) -> dict[str, np.ndarray]:
+    """Every named per-row quantity of every layout, (n_rows,) arrays.
+
+    Gaps are centre-to-centre distances capped at NO_VEHICLE_GAP_M, and
+    NO_LANE_GAP_M towards a lane that does not exist (as in compute_features);
+    a missing neighbour drives at our speed (relative speed 0).
+    """
+    runs = find_runs_arrays(rows.vehicle_id, rows.frame)
+    lane = np.clip(rows.lane_id, 1, lanes.lane_count)
+    speed = rows.speed_mps
+    lateral_speed = trailing_slope(rows.d_m, runs, LATERAL_SPEED_WINDOW, FRAME_DT_S)
+    acceleration = trailing_slope(speed, runs, ACCELERATION_WINDOW, FRAME_DT_S)
+    width = lanes.lane_width_m(lane)
+    offset = rows.d_m - lanes.lane_center_m(lane)
+    has_left = lanes.has_left(lane)
+    has_right = lanes.has_right(lane)
+    out: dict[str, np.ndarray] = {
+        "acceleration_mps2": acceleration,
+        "heading_rad": np.arctan2(lateral_speed, np.maximum(speed, 0.1)),
+        "lateral_offset_m": offset,
+        "longitudinal_position_m": rows.s_m,
+        "left_lane_exists": has_left.astype(float),
+        "right_lane_exists": has_right.astype(float),
+        "speed_mps": speed,
+        "lateral_speed_mps": lateral_speed,
+        "lane_width_m": width,
+        "lateral_offset_lanes": offset / width,
+    }
+    neighbours = neighbour_rows(rows, lanes.lane_count)
+    exists = {"left": has_left, "right": has_right}
+    for slot, other in neighbours.items():
+        present = other >= 0
+        safe = np.maximum(other, 0)
+        gap = np.where(present, np.abs(rows.s_m[safe] - rows.s_m), NO_VEHICLE_GAP_M)
+        gap = np.minimum(gap, NO_VEHICLE_GAP_M)
+        side = slot.split("_")[0]
+        if side in exists:
+            gap = np.where(exists[side], gap, NO_LANE_GAP_M)
+        out[f"gap_{slot}_m"] = gap
+        out[f"{slot}_speed_mps"] = np.where(present, speed[safe], speed)
+        out[f"rel_speed_{slot}_mps"] = np.where(present, speed[safe] - speed, 0.0)
+        # Neighbour-DOP channels.
+        out[f"gap_m_{slot}"] = gap
+        out[f"rel_speed_mps_{slot}"] = out[f"rel_speed_{slot}_mps"]
+        out[f"acceleration_mps2_{slot}"] = np.where(present, acceleration[safe], 0.0)
+        out[f"lateral_speed_mps_{slot}"] = np.where(present, lateral_speed[safe], 0.0)
+    front_present = neighbours["front"] >= 0
+    out["headway_s"] = np.where(
+        front_present, np.minimum(out["gap_front_m"] / np.maximum(speed, 1.0), MAX_HEADWAY_S),
+        MAX_HEADWAY_S)
+    v_p = out["front_speed_mps"]
+    d_p = out["gap_front_m"]
+    out["factor_vE_minus_vP"] = speed - v_p
+    out["factor_vPL_minus_vP"] = out["left_front_speed_mps"] - v_p
+    out["factor_vPR_minus_vP"] = out["right_front_speed_mps"] - v_p
+    out["factor_dPL_minus_dP"] = out["gap_left_front_m"] - d_p
+    out["factor_dPR_minus_dP"] = out["gap_right_front_m"] - d_p
+    out["factor_dFL"] = out["gap_left_rear_m"]
+    out["factor_dFR"] = out["gap_right_rear_m"]
+    out["factor_vE_minus_vFL"] = speed - out["left_rear_speed_mps"]
+    out["factor_vE_minus_vFR"] = speed - out["right_rear_speed_mps"]
+    out["factor_dP_minus_vE_th"] = d_p - speed * time_headway_s
+    return out
+
+
+def feature_matrix(
+    rows: RowArrays, lanes: LaneLayout, layout: FeatureLayout,
+    time_headway_s: float = DEFAULT_TIME_HEADWAY_S,
+) -> np.ndarray:
+    """(n_rows, n_features) float32 matrix of ``layout``'s columns."""
+    return select_features(row_features(rows, lanes, time_headway_s), layout)
+
+
+def select_features(values: dict[str, np.ndarray], layout: FeatureLayout) -> np.ndarray:
+    """Stack the ``layout`` columns of a :func:`row_features` result, (n_rows, n_features)."""
+    missing = [f for f in layout.features if f not in values]
+    if missing:
+        raise ValueError(f"layout {layout.name!r} asks for unknown feature(s) {missing}")
+    return np.stack([values[f] for f in layout.features], axis=1).astype(np.float32)
+
+
+def style_targets(trajectories: Trajectories) -> np.ndarray:
+    """(n_rows,) aggressiveness target per row, NaN where the style is unknown."""
+    styles = trajectories.table["driver_style"].to_numpy()
+    return np.array([STYLE_TARGETS.get(str(s), np.nan) for s in styles], dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class Normalisation:
+    """Per-feature affine normalisation x -> (x - mean) / std; (n_features,) each."""
+
+    mean: np.ndarray
+    std: np.ndarray
+
+    @classmethod
+    def fit(cls, x: np.ndarray) -> Normalisation:
+        flat = x.reshape(-1, x.shape[-1]).astype(np.float64)
+        std = flat.std(axis=0)
+        return cls(flat.mean(axis=0).astype(np.float32),
+                   np.where(std > 1e-6, std, 1.0).astype(np.float32))
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        return ((x - self.mean) / self.std).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class SegmentArrays:
+    """Model inputs of a set of track segments.
+
+    x: (k, history, n_features) float32, oldest frame first, in the layout's order.
+    label: (k,) int64 class index (INTENT_LABELS order).
+    style: (k,) float32 aggressiveness target of the segment's vehicle, NaN = unknown.
+    end_row: (k,) table row of each segment's last frame.
+    """
+
+    x: np.ndarray
+    label: np.ndarray
+    style: np.ndarray
+    end_row: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.label.size)
+
+    def counts(self) -> dict[str, int]:
+        return {name: int((self.label == k).sum()) for k, name in enumerate(INTENT_LABELS)}
+
+    @staticmethod
+    def concatenate(parts: Sequence[SegmentArrays]) -> SegmentArrays:
+        return SegmentArrays(np.concatenate([p.x for p in parts]),
+                             np.concatenate([p.label for p in parts]),
+                             np.concatenate([p.style for p in parts]),
+                             np.concatenate([p.end_row for p in parts]))
+
+
+def segment_arrays(
+    matrix: np.ndarray, labels: Labels, style: np.ndarray, history: int,
+    end_rows: np.ndarray | None = None,
+) -> SegmentArrays:
+    """Gather the (history, n_features) windows ending on ``end_rows`` (default:
+    every row with a full history)."""
+    segments = make_segments(labels, history, end_rows)
+    rows = segments.rows()
+    return SegmentArrays(matrix[rows], segments.label, style[segments.end_row],
+                         segments.end_row)

@@ -1,0 +1,182 @@
+"""Metrics of the intent predictors: confusion matrix, per-class scores,
+lead time (paper Fig. 5a) and the Table I layout.
+
+Evaluation runs the model on every vehicle at every step of the test data that
+has a full history (not only balanced segments); the confusion matrix is
+row-normalised (rows = true class), so recalls do not depend on how rare lane
+changes are, while precisions do.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from predictors.labelling import Labels
+from predictors.messages import INTENT_LABELS, KEEP
+
+CONSECUTIVE_STEPS = 3
+"""A lane change is predicted once this many consecutive steps predict it (paper)."""
+MAX_LEAD_S = 5.0  # [s]
+"""How far before a lane-change point a prediction point is searched; beyond
+any highway-env or NGSIM manoeuvre, so a prediction this early is anticipation."""
+
+
+def classification_metrics(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, Any]:
+    """Confusion (row-normalised and counts), accuracy, macro recall / F1 and
+    per-class precision / recall / F1 / support; classes in INTENT_LABELS order."""
+    y_true = np.asarray(y_true, dtype=np.int64)
+    y_pred = np.asarray(y_pred, dtype=np.int64)
+    if y_true.shape != y_pred.shape:
+        raise ValueError(f"y_true {y_true.shape} and y_pred {y_pred.shape} differ in shape")
+    k = len(INTENT_LABELS)
+    counts = np.zeros((k, k), dtype=np.int64)
+    np.add.at(counts, (y_true, y_pred), 1)
+    support = counts.sum(axis=1)
+    predicted = counts.sum(axis=0)
+    diagonal = np.diag(counts).astype(float)
+    recall = np.divide(diagonal, support, out=np.zeros(k), where=support > 0)
+    precision = np.divide(diagonal, predicted, out=np.zeros(k), where=predicted > 0)
+    denominator = precision + recall
+    f1 = np.divide(2 * precision * recall, denominator, out=np.zeros(k), where=denominator > 0)
+    confusion = np.divide(counts, support[:, None], out=np.zeros((k, k)),
+                          where=support[:, None] > 0)
+    present = support > 0
+    return {
+        "labels": list(INTENT_LABELS),
+        "confusion": confusion.round(6).tolist(),
+        "counts": counts.tolist(),
+        "accuracy": float(diagonal.sum() / max(counts.sum(), 1)),
+        "macro_recall": float(recall[present].mean()) if present.any() else 0.0,
+        "macro_f1": float(f1[present].mean()) if present.any() else 0.0,
+        "per_class": {name: {"precision": float(precision[c]), "recall": float(recall[c]),
+                             "f1": float(f1[c]), "support": int(support[c])}
+                      for c, name in enumerate(INTENT_LABELS)},
+    }
+
+
+def lead_times(
+    predicted: np.ndarray, labels: Labels, frame_rate_hz: float = 10.0,
+    max_lead_s: float = MAX_LEAD_S, consecutive: int = CONSECUTIVE_STEPS,
+) -> np.ndarray:
+    """Lead time of every lane change [s], NaN where it was not detected.
+
+    predicted: (n_rows,) predicted class per table row, -1 where the model made
+        no prediction (too little history).
+    The prediction point is the first row p, at most ``max_lead_s`` before the
+    lane-change point, not before the end of the same vehicle's previous lane
+    change and not after the lane-change point, such that rows p .. p +
+    consecutive - 1 of the same run all predict the change's direction; the
+    lead time is (change row - p) / frame rate.
+    """
+    changes = labels.lane_changes
+    out = np.full(len(changes), np.nan)
+    if len(changes) == 0:
+        return out
+    reach = int(round(max_lead_s * frame_rate_hz))
+    direction = np.where(changes["direction"].to_numpy() == INTENT_LABELS[0], 0, 2)
+    change_row = changes["change_row"].to_numpy()
+    vehicle = changes["vehicle_id"].to_numpy()
+    end_row = changes["end_row"].to_numpy()
+    for i, row in enumerate(change_row):
+        run_start = labels.runs.run_start[row]
+        run_end = labels.runs.run_end[row]
+        first = max(run_start, row - reach)
+        if i > 0 and vehicle[i - 1] == vehicle[i] and end_row[i - 1] < row:
+            first = max(first, end_row[i - 1] + 1)
+        last = min(row, run_end - consecutive)
+        if last < first:
+            continue
+        hits = predicted[first: last + consecutive] == direction[i]
+        window = np.ones(consecutive, dtype=int)
+        triple = np.convolve(hits.astype(int), window, mode="valid") == consecutive
+        found = np.flatnonzero(triple)
+        if found.size:
+            out[i] = (row - (first + found[0])) / frame_rate_hz
+    return out
+
+
+def lead_time_summary(leads: np.ndarray) -> dict[str, Any]:
+    detected = leads[np.isfinite(leads)]
+    return {
+        "mean": float(detected.mean()) if detected.size else None,
+        "median": float(np.median(detected)) if detected.size else None,
+        "n_detected": int(detected.size),
+        "n_lane_changes": int(leads.size),
+    }
+
+
+def false_alarm_rate(predicted: np.ndarray, labels: Labels, guard_s: float = MAX_LEAD_S,
+                     frame_rate_hz: float = 10.0) -> float:
+    """Share of keep rows farther than ``guard_s`` from any lane change at which
+    a lane change is predicted: what the early predictions cost."""
+    near = np.zeros(labels.label.size, dtype=bool)
+    guard = int(round(guard_s * frame_rate_hz))
+    marks = np.zeros(labels.label.size + 1, dtype=np.int64)
+    changes = labels.lane_changes
+    if len(changes):
+        lo = np.maximum(changes["start_row"].to_numpy() - guard, 0)
+        hi = np.minimum(changes["end_row"].to_numpy() + guard + 1, labels.label.size)
+        np.add.at(marks, lo, 1)
+        np.add.at(marks, hi, -1)
+        near = np.cumsum(marks[:-1]) > 0
+    calm = (labels.label == KEEP) & ~near & (predicted >= 0)
+    return float((predicted[calm] != KEEP).mean()) if calm.any() else 0.0
+
+
+def format_confusion(name: str, metrics: Mapping[str, Any]) -> list[str]:
+    rows = []
+    for t, true_name in enumerate(INTENT_LABELS):
+        cells = " | ".join(f"{100 * metrics['confusion'][t][p]:.2f}%"
+                           for p in range(len(INTENT_LABELS)))
+        rows.append(f"| {name if t == 0 else ''} | {true_name} | {cells} |")
+    return rows
+
+
+def format_table_i(results: Mapping[str, Mapping[str, Any]]) -> str:
+    """The paper's Table I (rows: true class, columns: predicted) for several
+    models, plus a summary table of macro scores and lead time."""
+    lines = ["| Model | Real \\ Predict | Left | Keep | Right |", "|---|---|---|---|---|"]
+    for name, metrics in results.items():
+        lines += format_confusion(name, metrics)
+    lines += ["", "| Model | Accuracy | Macro recall | Macro F1 | Median lead [s] | "
+              "Detected lane changes |", "|---|---|---|---|---|---|"]
+    for name, m in results.items():
+        lead = m.get("lead_time_s", {})
+        median = lead.get("median")
+        lines.append(
+            f"| {name} | {m['accuracy']:.4f} | {m['macro_recall']:.4f} | {m['macro_f1']:.4f} | "
+            f"{'-' if median is None else f'{median:.2f}'} | "
+            f"{lead.get('n_detected', 0)}/{lead.get('n_lane_changes', 0)} |")
+    return "\n".join(lines)
+
+
+def predict_rows(checkpoint: Any, recording: Any, chunk: int = 20_000) -> np.ndarray:
+    """(n_rows,) predicted class of every row with a full history, -1 elsewhere.
+
+    checkpoint: a :class:`predictors.checkpoints.Checkpoint`; recording: a
+    :class:`predictors.training.Recording` prepared for its layout.
+    """
+    from predictors.labelling import make_segments
+    from predictors.training import predict_logits
+
+    segments = make_segments(recording.labels, checkpoint.history)
+    predicted = np.full(recording.labels.label.size, -1, dtype=np.int64)
+    rows = segments.rows()
+    for start in range(0, len(segments), chunk):
+        x = checkpoint.normalisation.apply(recording.matrix[rows[start:start + chunk]])
+        predicted[segments.end_row[start:start + chunk]] = predict_logits(
+            checkpoint.model, x).argmax(axis=1)
+    return predicted
+
+
+def evaluate_predictions(predicted: np.ndarray, labels: Labels) -> dict[str, Any]:
+    """The eval-predictor JSON: classification metrics over every predicted row
+    plus the lead-time summary and the false-alarm rate."""
+    scored = predicted >= 0
+    metrics = classification_metrics(labels.label[scored], predicted[scored])
+    metrics["lead_time_s"] = lead_time_summary(lead_times(predicted, labels))
+    metrics["false_alarm_rate"] = false_alarm_rate(predicted, labels)
+    return metrics

@@ -1,0 +1,274 @@
+"""Training of the intent models: recordings -> balanced segments -> a checkpoint.
+
+Per recording, vehicles are split into training and validation (no vehicle on
+both sides); segments are balanced the paper's way (the same number N from
+the left, keep and right pools); Adam minimises the cross-entropy (plus, for
+DSA-DLC, the auxiliary style loss) with early stopping on the validation loss.
+The same data, settings and seed give the same weights (fixed thread count,
+seeded shuffling and initialisation).
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from predictors.checkpoints import Checkpoint, group_sizes
+from predictors.data.schema import Trajectories
+from predictors.dataset import (
+    DEFAULT_TIME_HEADWAY_S,
+    FeatureLayout,
+    Normalisation,
+    SegmentArrays,
+    feature_matrix,
+    get_layout,
+    rows_from_trajectories,
+    segment_arrays,
+    style_targets,
+)
+from predictors.evaluation import classification_metrics
+from predictors.labelling import (
+    LabellingSettings,
+    Labels,
+    label_lane_changes,
+    make_segments,
+    settings_from_dict,
+)
+from predictors.messages import INTENT_LABELS
+from predictors.models import MODEL_KINDS, build_model
+
+PAPER_LEARNING_RATE = 0.000125  # section III.B
+DSA_DLC_LEARNING_RATE = 0.001  # the CNN barely moves at the paper's LSTM rate in 30 epochs
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    model: str = "sa-lstm"
+    history: int = 9
+    """Segment length n [frames at 10 Hz]; for DSA-DLC the DOP window."""
+    layout: str = ""
+    """Feature layout name (dataset.LAYOUTS); empty: lane_relative, dsa_dlc for DSA-DLC."""
+    epochs: int = 30
+    batch_size: int = 256
+    learning_rate: float = 0.0
+    """Adam step size; 0: the paper's 0.000125 for the LSTMs and baselines,
+    DSA_DLC_LEARNING_RATE for DSA-DLC (the paper gives none for it)."""
+    patience: int = 5
+    """Epochs without a lower validation loss before stopping."""
+    validation_fraction: float = 0.1
+    """Share of each recording's vehicles held out for validation."""
+    max_segments_per_class: int = 30_000
+    """Cap on N, the segments drawn per class (paper: 30,000)."""
+    feature_noise_std: float = 0.05
+    """Augmentation: Gaussian noise on the normalised inputs (in std units)."""
+    style_loss_weight: float = 0.5
+    """DSA-DLC: weight of the auxiliary driving-style loss beside eq. 7."""
+    time_headway_s: float = DEFAULT_TIME_HEADWAY_S
+    """t_h of the DSA-DLC tolerance factor d_P - v_E t_h (eq. 5) [s]."""
+    seed: int = 0
+    threads: int = 1
+    """torch intra-op threads; fixed so that the same seed gives the same weights."""
+
+    def __post_init__(self) -> None:
+        if self.model not in MODEL_KINDS:
+            raise ValueError(f"unknown model {self.model!r}; known: {list(MODEL_KINDS)}")
+        if self.history < 2:
+            raise ValueError(f"history must be at least 2 frames, got {self.history}")
+        for name in ("epochs", "batch_size", "max_segments_per_class", "threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if not 0.0 < self.validation_fraction < 1.0:
+            raise ValueError(f"validation_fraction must lie in (0, 1), got "
+                             f"{self.validation_fraction}")
+        if not self.learning_rate >= 0:
+            raise ValueError(f"learning_rate must be >= 0 (0 = default), got "
+                             f"{self.learning_rate}")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any] | None) -> TrainSettings:
+        settings: TrainSettings = settings_from_dict(cls, values, "training")
+        return settings
+
+    @property
+    def step_size(self) -> float:
+        if self.learning_rate > 0:
+            return self.learning_rate
+        return DSA_DLC_LEARNING_RATE if self.model == "dsa-dlc" else PAPER_LEARNING_RATE
+
+    @property
+    def layout_name(self) -> str:
+        if self.layout:
+            return self.layout
+        return "dsa_dlc" if self.model == "dsa-dlc" else "lane_relative"
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One recording prepared for a layout: per-row features, labels and styles."""
+
+    trajectories: Trajectories
+    labels: Labels
+    matrix: np.ndarray
+    style: np.ndarray
+
+
+def prepare_recording(
+    trajectories: Trajectories, layout: FeatureLayout,
+    time_headway_s: float = DEFAULT_TIME_HEADWAY_S,
+    labelling: LabellingSettings | None = None,
+) -> Recording:
+    labels = label_lane_changes(trajectories, labelling)
+    matrix = feature_matrix(rows_from_trajectories(trajectories), trajectories.lanes, layout,
+                            time_headway_s)
+    return Recording(trajectories, labels, matrix, style_targets(trajectories))
+
+
+def split_vehicles(trajectories: Trajectories, fraction: float, seed: int) -> np.ndarray:
+    """Boolean row mask of the validation vehicles (a seeded random share)."""
+    vehicles = np.unique(trajectories.table["vehicle_id"].to_numpy())
+    rng = np.random.default_rng(seed)
+    chosen = rng.choice(vehicles, size=max(1, int(round(fraction * vehicles.size))),
+                        replace=False)
+    return trajectories.table["vehicle_id"].isin(chosen).to_numpy()
+
+
+def balanced_arrays(
+    recordings: Sequence[Recording], masks: Sequence[np.ndarray], history: int,
+    per_class_cap: int, seed: int,
+) -> SegmentArrays:
+    """The paper's balancing over several recordings: N = min(smallest pool, cap)
+    segments per class, drawn at random, shuffled."""
+    pools: list[tuple[int, np.ndarray, np.ndarray]] = []
+    for k, (rec, mask) in enumerate(zip(recordings, masks, strict=True)):
+        seg = make_segments(rec.labels, history, mask)
+        pools.append((k, seg.end_row, seg.label))
+    labels = np.concatenate([p[2] for p in pools])
+    owner = np.concatenate([np.full(p[1].size, p[0]) for p in pools])
+    end_row = np.concatenate([p[1] for p in pools])
+    sizes = [int((labels == c).sum()) for c in range(len(INTENT_LABELS))]
+    n = min(min(sizes), per_class_cap)
+    if n == 0:
+        raise ValueError(f"cannot balance: a class has no segments "
+                         f"({dict(zip(INTENT_LABELS, sizes, strict=True))})")
+    rng = np.random.default_rng(seed)
+    chosen = np.concatenate([rng.choice(np.flatnonzero(labels == c), size=n, replace=False)
+                             for c in range(len(INTENT_LABELS))])
+    rng.shuffle(chosen)
+    parts = []
+    for k, rec in enumerate(recordings):
+        mine = chosen[owner[chosen] == k]
+        if mine.size:
+            parts.append((mine, segment_arrays(rec.matrix, rec.labels, rec.style, history,
+                                               end_row[mine])))
+    # segment_arrays returns rows in table order: shuffle again across recordings.
+    arrays = SegmentArrays.concatenate([p[1] for p in parts])
+    shuffle = rng.permutation(len(arrays))
+    return SegmentArrays(arrays.x[shuffle], arrays.label[shuffle], arrays.style[shuffle],
+                         arrays.end_row[shuffle])
+
+
+def _loss(model: nn.Module, x: torch.Tensor, y: torch.Tensor, style: torch.Tensor,
+          style_weight: float) -> torch.Tensor:
+    out = model(x)
+    if isinstance(out, tuple):
+        logits, predicted_style = out
+        loss = nn.functional.cross_entropy(logits, y)
+        known = ~torch.isnan(style)
+        if style_weight > 0 and bool(known.any()):
+            loss = loss + style_weight * nn.functional.binary_cross_entropy(
+                predicted_style[known].clamp(1e-6, 1 - 1e-6), style[known])
+        return loss
+    return nn.functional.cross_entropy(out, y)
+
+
+def predict_logits(model: nn.Module, x: np.ndarray, batch_size: int = 4096) -> np.ndarray:
+    """(k, 3) logits for normalised inputs ``x`` (k, history, n_features)."""
+    model.eval()
+    outputs = []
+    with torch.no_grad():
+        for start in range(0, x.shape[0], batch_size):
+            out = model(torch.from_numpy(x[start:start + batch_size]))
+            outputs.append((out[0] if isinstance(out, tuple) else out).numpy())
+    return np.concatenate(outputs) if outputs else np.zeros((0, 3), dtype=np.float32)
+
+
+def train_model(
+    recordings: Sequence[Recording], settings: TrainSettings, progress: bool = False,
+    provenance: dict[str, Any] | None = None,
+) -> tuple[Checkpoint, dict[str, Any]]:
+    """Train one model; returns the best-validation checkpoint and a log."""
+    from tqdm import tqdm
+
+    torch.set_num_threads(settings.threads)
+    torch.manual_seed(settings.seed)
+    layout = get_layout(settings.layout_name)
+    started = time.perf_counter()
+    val_masks = [split_vehicles(r.trajectories, settings.validation_fraction, settings.seed + k)
+                 for k, r in enumerate(recordings)]
+    train = balanced_arrays(recordings, [~m for m in val_masks], settings.history,
+                            settings.max_segments_per_class, settings.seed)
+    val = balanced_arrays(recordings, val_masks, settings.history,
+                          max(1, settings.max_segments_per_class // 5), settings.seed + 1)
+    norm = Normalisation.fit(train.x)
+    x_train = torch.from_numpy(norm.apply(train.x))
+    y_train = torch.from_numpy(train.label)
+    s_train = torch.from_numpy(train.style)
+    x_val, y_val = norm.apply(val.x), val.label
+    model = build_model(settings.model, settings.history, group_sizes(layout))
+    optimiser = torch.optim.Adam(model.parameters(), lr=settings.step_size)
+    generator = torch.Generator().manual_seed(settings.seed)
+    history_log: list[dict[str, float]] = []
+    best = (float("inf"), copy.deepcopy(model.state_dict()), 0)
+    stale = 0
+    epochs = tqdm(range(settings.epochs), desc=f"train {settings.model}", unit="epoch",
+                  disable=not progress)
+    for epoch in epochs:
+        model.train()
+        order = torch.randperm(len(train), generator=generator)
+        total, batches = 0.0, 0
+        for start in range(0, len(train), settings.batch_size):
+            idx = order[start:start + settings.batch_size]
+            x = x_train[idx]
+            if settings.feature_noise_std > 0:
+                x = x + settings.feature_noise_std * torch.randn(x.shape, generator=generator)
+            loss = _loss(model, x, y_train[idx], s_train[idx], settings.style_loss_weight)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            total += loss.item()
+            batches += 1
+        model.eval()
+        with torch.no_grad():
+            val_loss = float(_loss(model, torch.from_numpy(x_val), torch.from_numpy(y_val),
+                                   torch.from_numpy(val.style), settings.style_loss_weight))
+        metrics = classification_metrics(y_val, predict_logits(model, x_val).argmax(axis=1))
+        entry = {"epoch": epoch + 1, "train_loss": total / max(batches, 1),
+                 "val_loss": val_loss, "val_macro_f1": metrics["macro_f1"]}
+        history_log.append(entry)
+        epochs.set_postfix(loss=f"{entry['train_loss']:.3f}", val=f"{val_loss:.3f}",
+                           f1=f"{metrics['macro_f1']:.3f}")
+        if val_loss < best[0] - 1e-4:
+            best = (val_loss, copy.deepcopy(model.state_dict()), epoch + 1)
+            stale = 0
+        else:
+            stale += 1
+            if stale >= settings.patience:
+                break
+    model.load_state_dict(best[1])
+    model.eval()
+    log = {
+        "settings": asdict(settings), "train_segments": train.counts(),
+        "val_segments": val.counts(), "best_epoch": best[2], "epochs": history_log,
+        "train_seconds": round(time.perf_counter() - started, 1),
+    }
+    checkpoint = Checkpoint(settings.model, settings.history, layout, norm, model,
+                            asdict(settings), {**(provenance or {}), "best_epoch": best[2],
+                                               "train_segments": train.counts()})
+    return checkpoint, log

@@ -1,0 +1,80 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from predictors.data.synthetic import synthetic_traffic
+from predictors.dataset import (
+    GAP_FEATURES,
+    LAYOUTS,
+    feature_matrix,
+    get_layout,
+    row_features,
+    rows_from_tracks,
+    rows_from_trajectories,
+    trailing_slope,
+)
+from predictors.features import compute_features
+from predictors.labelling import Runs
+from predictors.messages import Track
+
+
+def test_row_features_match_compute_features_on_positions_and_gaps() -> None:
+    trajectories, _ = synthetic_traffic(80, 100, seed=3)
+    reference = compute_features(trajectories)
+    ours = row_features(rows_from_trajectories(trajectories), trajectories.lanes)
+    for name in ("lateral_offset_m", "lateral_offset_lanes", "longitudinal_position_m",
+                 "left_lane_exists", "right_lane_exists", "speed_mps", *GAP_FEATURES,
+                 "front_speed_mps", "left_rear_speed_mps"):
+        np.testing.assert_allclose(ours[name], reference[name].to_numpy(), atol=1e-9,
+                                   err_msg=name)
+
+
+def test_trailing_slope_recovers_a_ramp_and_ignores_other_runs() -> None:
+    values = np.concatenate([np.arange(20) * 0.3, 100 + np.zeros(5)])
+    runs = Runs(np.repeat([0, 20], [20, 5]), np.repeat([20, 25], [20, 5]))
+    slope = trailing_slope(values, runs, window=10, dt_s=0.1)
+    np.testing.assert_allclose(slope[1:20], 3.0)  # 0.3 per 0.1 s frame
+    np.testing.assert_allclose(slope[20:], 0.0)
+
+
+def test_features_are_causal() -> None:
+    trajectories, _ = synthetic_traffic(30, 80, seed=1)
+    rows = rows_from_trajectories(trajectories)
+    layout = get_layout("lane_relative")
+    before = feature_matrix(rows, trajectories.lanes, layout)
+    # Move every vehicle sideways from frame 60 on: earlier rows must not change.
+    late = rows.frame >= 60
+    moved = type(rows)(rows.vehicle_id, rows.frame, rows.s_m, rows.d_m + 1.0 * late,
+                       rows.speed_mps, rows.lane_id)
+    after = feature_matrix(moved, trajectories.lanes, layout)
+    np.testing.assert_array_equal(before[~late], after[~late])
+    assert not np.allclose(before[late], after[late])
+
+
+def test_features_from_tracks_equal_features_from_the_table() -> None:
+    trajectories, _ = synthetic_traffic(12, 40, seed=2)
+    table = trajectories.table
+    tracks = []
+    for vid, rows in table.groupby("vehicle_id"):
+        history = np.column_stack([rows.time_s, rows.s_m, rows.d_m, rows.speed_mps,
+                                   np.zeros(len(rows))])
+        tracks.append(Track(int(vid), history[-1, 1:], np.eye(4), history))
+    from_tracks = rows_from_tracks(tracks, trajectories.lanes)
+    layout = get_layout("lane_relative")
+    # Lane ids come from the positions for tracks, as in the recorder for clean data.
+    np.testing.assert_array_equal(from_tracks.lane_id, table["lane_id"].to_numpy())
+    np.testing.assert_allclose(feature_matrix(from_tracks, trajectories.lanes, layout),
+                               feature_matrix(rows_from_trajectories(trajectories),
+                                              trajectories.lanes, layout), atol=1e-5)
+
+
+def test_layouts_are_named_and_the_paper_layout_is_a_to_l() -> None:
+    assert get_layout("paper").features[:4] == (
+        "acceleration_mps2", "heading_rad", "lateral_offset_m", "longitudinal_position_m")
+    assert "longitudinal_position_m" not in get_layout("lane_relative").features
+    assert len(get_layout("dsa_dlc").group("factors")) == 10
+    for layout in LAYOUTS.values():
+        assert len(set(layout.features)) == len(layout.features)
+    with pytest.raises(ValueError, match="unknown feature layout 'nope'"):
+        get_layout("nope")

@@ -1,0 +1,61 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from predictors.checkpoints import group_sizes
+from predictors.dataset import get_layout
+from predictors.models import MODEL_KINDS, build_model
+from predictors.training import TrainSettings, train_model
+from tests.predictors._intent_fixtures import tiny_checkpoint, tiny_recording
+
+
+@pytest.mark.parametrize("kind", MODEL_KINDS)
+def test_every_model_maps_a_batch_to_three_logits(kind: str) -> None:
+    layout = get_layout("dsa_dlc" if kind == "dsa-dlc" else "lane_relative")
+    torch.manual_seed(0)
+    model = build_model(kind, 9, group_sizes(layout))
+    out = model(torch.randn(7, 9, len(layout.features)))
+    logits = out[0] if isinstance(out, tuple) else out
+    assert logits.shape == (7, 3)
+    if kind == "dsa-dlc":
+        style = out[1]
+        assert style.shape == (7,)
+        assert bool(((style >= 0) & (style <= 1)).all())
+
+
+def test_a_tiny_training_run_lowers_the_loss() -> None:
+    _, log = tiny_checkpoint("sa-lstm", epochs=4)
+    losses = [e["train_loss"] for e in log["epochs"]]
+    assert losses[-1] < losses[0] - 0.05
+    assert log["epochs"][-1]["val_macro_f1"] > 0.5  # three balanced classes: chance is 1/3
+
+
+def test_dsa_dlc_trains_decision_and_style() -> None:
+    checkpoint, log = tiny_checkpoint("dsa-dlc", history=8, epochs=3)
+    losses = [e["train_loss"] for e in log["epochs"]]
+    assert losses[-1] < losses[0]
+    assert checkpoint.kind == "dsa-dlc"
+
+
+def test_same_seed_gives_the_same_weights() -> None:
+    recording = tiny_recording()
+    settings = TrainSettings(model="ffnn", history=6, epochs=2, seed=5,
+                             max_segments_per_class=200, batch_size=64)
+    a, _ = train_model([recording], settings)
+    b, _ = train_model([recording], settings)
+    for (name, pa), (_, pb) in zip(a.model.state_dict().items(), b.model.state_dict().items(),
+                                   strict=True):
+        assert torch.equal(pa, pb), name
+    c, _ = train_model([recording], TrainSettings(**{**settings.__dict__, "seed": 6}))
+    assert not torch.equal(next(iter(a.model.state_dict().values())),
+                           next(iter(c.model.state_dict().values())))
+    np.testing.assert_array_equal(a.normalisation.mean, b.normalisation.mean)
+
+
+def test_training_settings_reject_unknown_keys() -> None:
+    with pytest.raises(ValueError, match="unknown training setting"):
+        TrainSettings.from_dict({"epochz": 3})
+    with pytest.raises(ValueError, match="unknown model"):
+        TrainSettings(model="transformer")
