@@ -16,7 +16,6 @@ COMMAND_MODULES: tuple[str, ...] = (
     "sims.commands.data",
     "sims.commands.bench",
     "sims.commands.predictors",
-    "sims.commands.predictors",
     "sims.commands.evaluate",
 )
 
