@@ -7,7 +7,8 @@ All tracks are predicted and updated together by the batched pure functions of
 the track bookkeeping:
 
 - association: scipy's ``linear_sum_assignment`` on squared Mahalanobis
-  distances, pairs beyond the chi-square gate refused;
+  distances of the positions (optionally of the whole measurement), pairs
+  beyond the chi-square gate refused;
 - a track is born from a detection no track gates, is confirmed (and gets its
   public, stable id) after ``confirm_hits`` hits, and is deleted after
   ``delete_misses`` consecutive misses (``tentative_delete_misses`` before it
@@ -49,7 +50,7 @@ class TrackerSettings:
     """"cv" (constant velocity) or "ca" (constant acceleration)."""
     imm: bool = True
     """Run the lane-keep / lane-change IMM (else one filter with d_accel_std_mps2)."""
-    s_accel_std_mps2: float = 1.5
+    s_accel_std_mps2: float = 2.5
     """CV: std of the longitudinal acceleration held over a step [m/s^2]."""
     d_accel_std_mps2: float = 0.5
     """CV without IMM: std of the lateral acceleration [m/s^2]."""
@@ -61,7 +62,7 @@ class TrackerSettings:
     """IMM lane keep: time constant [s] of the decay of the lateral speed."""
     lane_keep_d_accel_std_mps2: float = 0.1
     """IMM lane keep: lateral process noise (acceleration std, also per step in CA) [m/s^2]."""
-    lane_change_d_accel_std_mps2: float = 1.0
+    lane_change_d_accel_std_mps2: float = 8.0
     """IMM lane change: lateral process noise (acceleration std, also per step in CA)."""
     lane_change_start_probability: float = 0.01
     """IMM: probability per step that a lane-keeping vehicle starts a lane change."""
@@ -75,8 +76,12 @@ class TrackerSettings:
     d_dot_std_mps: float = 0.3
     initial_accel_std_mps2: float = 1.0
     """CA: std of the acceleration of a new track [m/s^2]."""
-    gate_probability: float = 0.999
-    """Chi-square (4 dof) gate: a true detection falls outside with 1 - this probability."""
+    gate_probability: float = 0.9999
+    """Chi-square gate: a true detection falls outside with 1 - this probability."""
+    gate_on_velocity: bool = False
+    """Gate and assign on (s, d, s_dot, d_dot) instead of (s, d). Off by default:
+    highway-env's lateral speed jumps by several m/s within one 0.1 s step at the
+    start of a lane change, which would gate the true detection out."""
     confirm_hits: int = 3
     delete_misses: int = 5
     tentative_delete_misses: int = 2
@@ -90,8 +95,10 @@ class TrackerSettings:
             raise ValueError(
                 f"tracker motion_model must be one of {MOTION_MODELS}, got {self.motion_model!r}"
             )
-        if not isinstance(self.imm, bool):
-            raise ValueError(f"tracker imm must be true or false, got {self.imm!r}")
+        for name in ("imm", "gate_on_velocity"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"tracker {name} must be true or false, "
+                                 f"got {getattr(self, name)!r}")
         positive = ("s_std_m", "d_std_m", "s_dot_std_mps", "d_dot_std_mps", "lane_keep_tau_s",
                     "initial_accel_std_mps2")
         non_negative = ("s_accel_std_mps2", "d_accel_std_mps2", "s_accel_step_std_mps2",
@@ -210,7 +217,8 @@ class Tracker:
         self._H = kalman.measurement_matrix(s.dim_x)
         self._R = s.measurement_covariance
         self._M = s.markov_matrix
-        self._gate = float(chi2.ppf(s.gate_probability, len(kalman.MEASUREMENT)))
+        self._gate_dims = len(kalman.MEASUREMENT) if s.gate_on_velocity else 2
+        self._gate = float(chi2.ppf(s.gate_probability, self._gate_dims))
         self._models: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         p_lc = s.initial_lane_change_probability
         self._mu0 = np.array([1.0 - p_lc, p_lc]) if s.imm else np.ones(1)
@@ -218,7 +226,7 @@ class Tracker:
 
     @property
     def gate(self) -> float:
-        """Squared-Mahalanobis gate (chi-square quantile, 4 dof)."""
+        """Squared-Mahalanobis gate (chi-square quantile, 2 or 4 dof)."""
         return self._gate
 
     def reset(self) -> None:
@@ -288,7 +296,9 @@ class Tracker:
         rows = cols = np.zeros(0, dtype=np.int64)
         gated_by_any: np.ndarray = np.zeros(m, dtype=bool)
         if n and m:
-            d2 = kalman.mahalanobis_sq(a["xc"], a["Pc"], z, self._R, self._H)
+            g = self._gate_dims
+            d2 = kalman.mahalanobis_sq(a["xc"], a["Pc"], z[:, :g], self._R[:g, :g],
+                                       self._H[:g])
             inside = d2 <= self._gate
             gated_by_any = np.asarray(inside.any(axis=0))
             r, c = linear_sum_assignment(np.where(inside, d2, _NO_MATCH_COST))
