@@ -13,6 +13,7 @@ from typing import Any
 
 BENCHMARKS: dict[str, str] = {
     "data": "benchmarks.data_pipeline",
+    "closed-loop": "benchmarks.closed_loop",
     "planner": "benchmarks.planner",
 }
 
