@@ -170,6 +170,9 @@ def run_episode(
     while steps * dt < horizon - 1e-9:
         t = steps * dt
         tracks = perception.observe(world.road, world.ego_vehicle, t)
+        truth = perception.last_truth
+        if truth is not None and steps:
+            ttcs.append(min_ttc(ego, truth.states, truth.length_m, truth.width_m))
         intents = perception.true_intents(world.road, tracks, world.styles) if oracle else None
         observation = Observation(ego=ego, tracks=tracks, lanes=world.lanes, time_s=t,
                                   intents=intents)
@@ -187,8 +190,8 @@ def run_episode(
         ego = world.ego_state()
         speeds.append(ego.speed_mps)
         lanes_seen.append(ego.lane_id)
-        truth = _truth(world)
-        ttcs.append(min_ttc(ego, *truth))
+        if crashed or done:
+            ttcs.append(min_ttc(ego, *_truth(world)))
         if crashed:
             collided = True
             crash_time = steps * dt

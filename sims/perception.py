@@ -90,6 +90,8 @@ class Perception:
         self.reset(0)
 
     def reset(self, seed: int) -> None:
+        self.last_truth: TrueStates | None = None
+        """The true states of the last ``observe`` call (for scoring, never the planner)."""
         self._rng = np.random.default_rng(seed)
         self._history: dict[int, deque[np.ndarray]] = {}
         self._track_to_truth: dict[int, int] = {}
@@ -98,6 +100,7 @@ class Perception:
 
     def observe(self, road: Any, ego_vehicle: Any, time_s: float) -> tuple[Track, ...]:
         truth = true_states_from_road(road, ego_vehicle, self.lane_width_m)
+        self.last_truth = truth
         ego_s = float(ego_vehicle.position[0])
         if self._tracker is None:
             return self._truth_tracks(truth, ego_s, time_s)
