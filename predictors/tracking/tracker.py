@@ -87,8 +87,9 @@ class TrackerSettings:
     tentative_delete_misses: int = 2
     history_length: int = 30
     """Rows of history kept per track (3 s at 10 Hz)."""
-    acceleration_window: int = 10
-    """CV: history rows the longitudinal acceleration is regressed over."""
+    acceleration_window: int = 20
+    """CV: history rows (2 s) the longitudinal acceleration is regressed over; shorter
+    windows follow changes sooner but are noisier (std 0.6 m/s^2 at 10 rows)."""
 
     def __post_init__(self) -> None:
         if self.motion_model not in MOTION_MODELS:
