@@ -38,7 +38,7 @@ def _track(track_id: int, s: float, d: float) -> Track:
 
 
 def test_evaluator_counts_an_id_switch_and_coverage() -> None:
-    truth = TrueStates([5], [10.0], [6.0], [25.0], [0.0], [5.0], [2.0])
+    truth = TrueStates(*(np.array([v]) for v in (5, 10.0, 6.0, 25.0, 0.0, 5.0, 2.0)))
     no_detections = Detections.from_array(np.zeros((0, 4)))
     evaluator = TrackingEvaluator(radius_m=60.0)
     evaluator.add_scan(truth, 0.0, [_track(1, 10.5, 6.0)], no_detections, 0.1)
