@@ -15,6 +15,7 @@ BENCHMARKS: dict[str, str] = {
     "data": "benchmarks.data_pipeline",
     "closed-loop": "benchmarks.closed_loop",
     "planner": "benchmarks.planner",
+    "tracker": "benchmarks.tracker",
 }
 
 
