@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -28,7 +28,7 @@ from predictors.data.highway_recorder import (
     RecorderSettings,
 )
 from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M, LaneLayout
-from sims.scenarios import Scenario
+from sims.scenarios import Scenario, env_class
 
 ACTION_TYPES: tuple[str, ...] = ("continuous", "meta")
 STRAIGHT_ROAD_ENVS: tuple[str, ...] = ("highway-v0", "highway-fast-v0")
@@ -100,9 +100,6 @@ class HighwayWorld:
 
     def __init__(self, scenario: Scenario, settings: SimSettings | None = None,
                  render: bool = False) -> None:
-        import gymnasium as gym
-        import highway_env  # noqa: F401 - registers the environments
-
         if render and os.environ.get("SDL_VIDEODRIVER", "dummy") == "dummy":
             # highway-env's viewer draws nothing under SDL's "dummy" driver; "offscreen"
             # renders headless too.
@@ -114,9 +111,9 @@ class HighwayWorld:
         if render:
             for key, value in RENDER_CONFIG.items():
                 self.config.setdefault(key, value)
-        self.env = gym.make(scenario.env_id, config=self.config, disable_env_checker=True,
-                            render_mode="rgb_array" if render else None)
-        self.base: Any = cast(Any, self.env.unwrapped)
+        self.env: Any = _closed_loop_class(env_class(scenario.env_id))(
+            config=self.config, render_mode="rgb_array" if render else None)
+        self.base: Any = self.env
         self.lane_width_m = HIGHWAY_ENV_LANE_WIDTH_M
         self.lanes = LaneLayout.uniform(int(self.base.config.get("lanes_count", 4)),
                                         self.lane_width_m)
@@ -207,3 +204,18 @@ class HighwayWorld:
             lateral_speed_mps=float(v.velocity[1]),
             length_m=float(v.LENGTH), width_m=float(v.WIDTH),
         )
+
+
+def _closed_loop_class(base: type) -> type:
+    """``base`` with rewards that accept any action: highway-env's merge rewards test
+    the action against discrete indices and fail on a ContinuousAction array during
+    ``reset``; the closed loop never reads rewards."""
+
+    class ClosedLoopEnv(base):
+        def _rewards(self, action: Any) -> Any:
+            if isinstance(action, np.ndarray) and action.size > 1:
+                action = None
+            return super()._rewards(action)
+
+    ClosedLoopEnv.__name__ = ClosedLoopEnv.__qualname__ = base.__name__
+    return ClosedLoopEnv

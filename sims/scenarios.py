@@ -79,8 +79,10 @@ class Scenario:
         self.perception_settings()
 
 
-def env_default_config(env_id: str) -> dict[str, Any]:
-    """The ``default_config()`` of a registered highway-env environment."""
+def env_class(env_id: str) -> Any:
+    """The class of a registered highway-env environment."""
+    import importlib
+
     import gymnasium as gym
     import highway_env  # noqa: F401 - registers the environments
 
@@ -93,10 +95,13 @@ def env_default_config(env_id: str) -> dict[str, Any]:
     entry = spec.entry_point
     if isinstance(entry, str):
         module_name, _, class_name = entry.partition(":")
-        import importlib
-
         entry = getattr(importlib.import_module(module_name), class_name)
-    config: dict[str, Any] = entry.default_config()  # type: ignore[union-attr]
+    return entry
+
+
+def env_default_config(env_id: str) -> dict[str, Any]:
+    """The ``default_config()`` of a registered highway-env environment."""
+    config: dict[str, Any] = env_class(env_id).default_config()
     return config
 
 

@@ -106,7 +106,7 @@ def run_comparison(args: argparse.Namespace, planners: list[str], scenarios: lis
                    out: Path) -> list[dict[str, Any]]:
     """Every planner on every scenario with the same seeds; writes per-run CSVs."""
     from sims.evaluate import evaluate
-    from sims.report import summarize, write_csv
+    from sims.report import summarize, write_csv, write_json
 
     summaries = []
     for scenario in scenarios:
@@ -116,6 +116,7 @@ def run_comparison(args: argparse.Namespace, planners: list[str], scenarios: lis
                                progress=getattr(args, "progress", False))
             write_csv(results, out / f"{planner}__{job.scenario.name}.csv")
             summaries.append(summarize(results))
+            write_json(summaries[-1], out / f"{planner}__{job.scenario.name}.json")
     return summaries
 
 

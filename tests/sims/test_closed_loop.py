@@ -165,3 +165,10 @@ def test_acceleration_maps_onto_the_action_range() -> None:
     coast = Decision("keep", 2, plan, -1.0, 6.0)
     assert driver.act(coast, ego)[0] == pytest.approx(0.0)
     assert math.isclose(driver.act(coast, ego)[1], 0.0, abs_tol=1e-9)
+
+
+def test_merge_scenario_runs_with_continuous_actions() -> None:
+    merge = load_scenario("merge")
+    result = run_episode(make_planner("idm-keep"), merge, seed=0, duration_s=2.0)
+    assert result.steps == 20
+    assert result.mean_speed_mps > 20.0
