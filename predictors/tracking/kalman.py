@@ -139,7 +139,13 @@ def mahalanobis_sq(
     x: (n, dim_x) track means; P: (n, dim_x, dim_x); z: (m, dim_z) measurements.
     Returns (n, m): (z_j - H x_i)^T S_i^-1 (z_j - H x_i), S_i = H P_i H^T + R.
     """
-    S_inv = np.linalg.inv(H @ P @ H.T + R)  # (n, dz, dz)
+    S = H @ P @ H.T + R  # (n, dz, dz)
+    if S.shape[-1] == 2:  # position gating: a closed form beats LAPACK's call overhead
+        det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+        S_inv = np.stack([S[:, 1, 1], -S[:, 0, 1], -S[:, 1, 0], S[:, 0, 0]], axis=-1)
+        S_inv = S_inv.reshape(-1, 2, 2) / det[:, None, None]
+    else:
+        S_inv = np.linalg.inv(S)
     y = z[None, :, :] - (x @ H.T)[:, None, :]  # (n, m, dz)
     return ((y @ S_inv) * y).sum(axis=-1)
 

@@ -309,9 +309,8 @@ class Tracker:
         # Update the assigned tracks; the others coast on their prior.
         mu = cbar.copy()
         if rows.size:
-            z_rows = np.broadcast_to(z[cols][:, None, :], (rows.size, k, z.shape[1]))
-            x_post, P_post, log_lik = kalman.update(a["x"][rows], a["P"][rows], z_rows,
-                                                    self._R, self._H)
+            x_post, P_post, log_lik = kalman.update(a["x"][rows], a["P"][rows],
+                                                    z[cols][:, None, :], self._R, self._H)
             a["x"][rows], a["P"][rows] = x_post, P_post
             if k > 1:
                 mu[rows] = kalman.imm_mode_probabilities(cbar[rows], log_lik)
@@ -339,17 +338,17 @@ class Tracker:
                 a[key] = a[key][keep]
             track_of_row = track_of_row[keep]
 
-        # Birth: detections that no existing track gates.
+        # Birth: detections that no existing track gates (assigned ones are all gated).
         births = np.flatnonzero(~gated_by_any)
-        births = births[~np.isin(births, cols)]
         if births.size:
             self._birth(scan, births)
 
         self._t = float(t_s)
         self._append_history(self._t)
         self.last_assignment = {
-            int(tid): int(det)
-            for tid, det in zip(a["id"][: track_of_row.size], track_of_row, strict=True)
+            tid: det
+            for tid, det in zip(a["id"][: track_of_row.size].tolist(), track_of_row.tolist(),
+                                strict=True)
             if tid > 0 and det >= 0
         }
         return self._confirmed_tracks()
@@ -413,28 +412,31 @@ class Tracker:
         idx = np.flatnonzero(a["id"] > 0)
         if not idx.size:
             return ()
-        # Batch copies: the messages must not alias the tracker's buffers.
+        # Batch copies (one per array): the messages must not alias the tracker's buffers.
         means = a["xc"][idx, :4]
         covs = a["Pc"][idx, :4, :4]
         accel = a["xc"][idx, 4] if s.motion_model == "ca" else self._regressed_acceleration(idx)
         lane_change = a["mu"][idx, LANE_CHANGE] if s.imm else None
-        ids, starts, ends = a["id"][idx], a["start"][idx], a["end"][idx]
-        lengths, widths = a["length"][idx], a["width"][idx]
-        out = []
-        for j, i in enumerate(idx):
-            start, end = int(starts[j]), int(ends[j])
-            out.append(Track(
-                track_id=int(ids[j]),
+        hist, hist_cov = a["hist"][idx], a["hist_cov"][idx]
+        lane_change_list = [None] * idx.size if lane_change is None else lane_change.tolist()
+        return tuple(
+            Track(
+                track_id=track_id,
                 mean=means[j],
                 covariance=covs[j],
-                history=a["hist"][i, start:end].copy(),
-                length_m=float(lengths[j]),
-                width_m=float(widths[j]),
-                acceleration_mps2=float(accel[j]),
-                history_covariance=a["hist_cov"][i, start:end].copy(),
-                lane_change_probability=None if lane_change is None else float(lane_change[j]),
-            ))
-        return tuple(out)
+                history=hist[j, start:end],
+                length_m=length,
+                width_m=width,
+                acceleration_mps2=acceleration,
+                history_covariance=hist_cov[j, start:end],
+                lane_change_probability=p_change,
+            )
+            for j, (track_id, start, end, length, width, acceleration, p_change) in enumerate(
+                zip(a["id"][idx].tolist(), a["start"][idx].tolist(), a["end"][idx].tolist(),
+                    a["length"][idx].tolist(), a["width"][idx].tolist(), accel.tolist(),
+                    lane_change_list, strict=True)
+            )
+        )
 
     def _regressed_acceleration(self, idx: np.ndarray) -> np.ndarray:
         """(len(idx),) least-squares slope of s_dot over the last acceleration_window

@@ -80,13 +80,14 @@ def test_batched_calls_equal_one_by_one() -> None:
             np.testing.assert_allclose(Pb[i, j], Pi)
 
 
-def test_mahalanobis_matches_explicit_formula() -> None:
+@pytest.mark.parametrize("dim_z", [2, 4])
+def test_mahalanobis_matches_explicit_formula(dim_z: int) -> None:
     rng = np.random.default_rng(5)
     x = rng.normal(size=(3, 4))
     A = rng.normal(size=(3, 4, 4))
     P = A @ np.swapaxes(A, -1, -2) + np.eye(4)
-    z = rng.normal(size=(7, 4))
-    H, R = kalman.measurement_matrix(4), np.eye(4) * 0.5
+    z = rng.normal(size=(7, dim_z))
+    H, R = kalman.measurement_matrix(4)[:dim_z], np.eye(dim_z) * 0.5
     d2 = kalman.mahalanobis_sq(x, P, z, R, H)
     assert d2.shape == (3, 7)
     for i in range(3):
