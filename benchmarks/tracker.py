@@ -6,7 +6,8 @@ of the pack as the ego, and steps the road at 10 Hz. The ego's sensor
 (:func:`predictors.tracking.sensing.sense`) feeds the tracker; accuracy is
 measured within 60 m of the ego after a warm-up (see
 :mod:`predictors.tracking.metrics`). ``step_ms_*`` time ``Tracker.step`` in
-the run, ``*_30_tracks`` on a synthetic scene of 30 vehicles.
+the run (wall clock; ``step_cpu_ms_*`` the thread's CPU time, which a busy
+machine does not inflate), ``*_30_tracks`` on a synthetic scene of 30 vehicles.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ DT_S = 0.1  # [s] 10 Hz, the rate of the project's histories
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="first episode seed")
-    parser.add_argument("--episodes", type=int, default=3, help="highway-env episodes")
+    parser.add_argument("--episodes", type=int, default=5, help="highway-env episodes")
     parser.add_argument("--duration-s", type=float, default=40.0, help="length of an episode [s]")
     parser.add_argument("--miss-probability", type=float, default=0.1,
                         help="probability that a visible vehicle is not detected at a scan")
@@ -75,14 +76,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     evaluator = TrackingEvaluator(radius_m=60.0)
     tracker = Tracker(tracker_settings)
-    step_s: list[float] = []
+    step_s: list[tuple[float, float]] = []  # (wall, cpu) [s] per Tracker.step
     track_counts: list[int] = []
     for episode in range(args.episodes):
         seed = args.seed + episode
         _run_episode(args, seed, sensing, tracker, evaluator, step_s, track_counts)
     figures = evaluator.figures()
     synthetic = _synthetic_step_times(tracker_settings, sensing, seed=args.seed)
-    ms = np.asarray(step_s) * 1e3
+    ms, cpu_ms = (np.asarray(step_s) * 1e3).T
     return {
         "pos_rmse_m": figures.pos_rmse_m,
         "raw_pos_rmse_m": figures.raw_pos_rmse_m,
@@ -94,6 +95,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "step_ms_p99": float(np.percentile(ms, 99)),
         "step_ms_p50_30_tracks": float(np.percentile(synthetic, 50)),
         "step_ms_p99_30_tracks": float(np.percentile(synthetic, 99)),
+        "step_cpu_ms_p50": float(np.percentile(cpu_ms, 50)),
+        "step_cpu_ms_p99": float(np.percentile(cpu_ms, 99)),
         "pos_ratio": figures.pos_rmse_m / figures.raw_pos_rmse_m,
         "speed_ratio": figures.speed_rmse_mps / figures.raw_speed_rmse_mps,
         "id_switches": figures.id_switches,
@@ -105,7 +108,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _run_episode(args: argparse.Namespace, seed: int, sensing: Any, tracker: Any,
-                 evaluator: Any, step_s: list[float], track_counts: list[int]) -> None:
+                 evaluator: Any, step_s: list[tuple[float, float]],
+                 track_counts: list[int]) -> None:
     import time
 
     import gymnasium as gym
@@ -140,9 +144,9 @@ def _run_episode(args: argparse.Namespace, seed: int, sensing: Any, tracker: Any
         truth = true_states_from_road(road, ego)
         ego_s = float(ego.position[0])
         detections = sense(truth, ego_s, rng, sensing)
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         tracks = tracker.step(detections, t_s)
-        step_s.append(time.perf_counter() - start)
+        step_s.append((time.perf_counter() - start, time.thread_time() - start_cpu))
         track_counts.append(len(tracks))
         if t_s > args.warmup_s:
             evaluator.add_scan(truth, ego_s, tracks, detections, DT_S)

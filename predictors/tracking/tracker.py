@@ -247,11 +247,17 @@ class Tracker:
             "id": np.zeros(0, dtype=np.int64),  # 0 while tentative
             "length": np.zeros(0),
             "width": np.zeros(0),
-            "hist": np.zeros((0, cap, len(TRACK_HISTORY))),
-            "hist_cov": np.zeros((0, cap, len(TRACK_STATE), len(TRACK_STATE))),
+            "slot": np.zeros(0, dtype=np.int64),  # row of the history pool
             "start": np.zeros(0, dtype=np.int64),
             "end": np.zeros(0, dtype=np.int64),
         }
+        # Histories live in a pool of slots so that a birth or a death does not copy
+        # every other track's history; each slot holds 2 * history_length rows and is
+        # compacted when full.
+        slots = 64
+        self._hist = np.zeros((slots, cap, len(TRACK_HISTORY)))
+        self._hist_cov = np.zeros((slots, cap, len(TRACK_STATE), len(TRACK_STATE)))
+        self._free_slots = list(range(slots - 1, -1, -1))
         self.last_assignment: dict[int, int] = {}
         """Confirmed track id -> index of the detection it was updated with, last step."""
 
@@ -333,6 +339,7 @@ class Tracker:
         track_of_row = np.full(n, -1, dtype=np.int64)
         track_of_row[rows] = cols
         if dead.any():
+            self._free_slots.extend(a["slot"][dead].tolist())
             keep = ~dead
             for key in a:
                 a[key] = a[key][keep]
@@ -370,7 +377,6 @@ class Tracker:
         P[:4, :4] = self._R
         if dx == 6:
             P[4, 4] = P[5, 5] = s.initial_accel_std_mps2**2
-        cap = a["hist"].shape[1]
         new: dict[str, np.ndarray] = {
             "x": np.repeat(x[:, None, :], k, axis=1),
             "P": np.broadcast_to(P, (b, k, dx, dx)).copy(),
@@ -382,28 +388,34 @@ class Tracker:
             "id": np.zeros(b, dtype=np.int64),
             "length": scan.length_m[idx].copy(),
             "width": scan.width_m[idx].copy(),
-            "hist": np.zeros((b, cap, len(TRACK_HISTORY))),
-            "hist_cov": np.zeros((b, cap, len(TRACK_STATE), len(TRACK_STATE))),
+            "slot": self._take_slots(b),
             "start": np.zeros(b, dtype=np.int64),
             "end": np.zeros(b, dtype=np.int64),
         }
         for key in a:
             a[key] = np.concatenate([a[key], new[key]])
 
+    def _take_slots(self, count: int) -> np.ndarray:
+        while len(self._free_slots) < count:  # grow the pool (doubling: rare)
+            old = self._hist.shape[0]
+            self._hist = np.concatenate([self._hist, np.zeros_like(self._hist)])
+            self._hist_cov = np.concatenate([self._hist_cov, np.zeros_like(self._hist_cov)])
+            self._free_slots = list(range(2 * old - 1, old - 1, -1)) + self._free_slots
+        return np.array([self._free_slots.pop() for _ in range(count)], dtype=np.int64)
+
     def _append_history(self, t_s: float) -> None:
         a, cap = self._a, self.settings.history_length
-        n = self.track_count
-        if not n:
+        if not self.track_count:
             return
-        full = a["end"] == 2 * cap
-        for i in np.flatnonzero(full):  # amortised: once every history_length steps
-            a["hist"][i, : cap - 1] = a["hist"][i, cap + 1 :]
-            a["hist_cov"][i, : cap - 1] = a["hist_cov"][i, cap + 1 :]
+        for i in np.flatnonzero(a["end"] == 2 * cap):  # once every history_length steps
+            slot = a["slot"][i]
+            self._hist[slot, : cap - 1] = self._hist[slot, cap + 1 :]
+            self._hist_cov[slot, : cap - 1] = self._hist_cov[slot, cap + 1 :]
             a["start"][i], a["end"][i] = 0, cap - 1
-        rows = np.arange(n)
-        a["hist"][rows, a["end"], 0] = t_s
-        a["hist"][rows, a["end"], 1:] = a["xc"][:, :4]
-        a["hist_cov"][rows, a["end"]] = a["Pc"][:, :4, :4]
+        slots, end = a["slot"], a["end"]
+        self._hist[slots, end, 0] = t_s
+        self._hist[slots, end, 1:] = a["xc"][:, :4]
+        self._hist_cov[slots, end] = a["Pc"][:, :4, :4]
         a["end"] += 1
         a["start"] = np.maximum(a["start"], a["end"] - cap)
 
@@ -412,30 +424,31 @@ class Tracker:
         idx = np.flatnonzero(a["id"] > 0)
         if not idx.size:
             return ()
-        # Batch copies (one per array): the messages must not alias the tracker's buffers.
+        # Copies: the messages must not alias the tracker's buffers.
         means = a["xc"][idx, :4]
         covs = a["Pc"][idx, :4, :4]
         accel = a["xc"][idx, 4] if s.motion_model == "ca" else self._regressed_acceleration(idx)
         lane_change = a["mu"][idx, LANE_CHANGE] if s.imm else None
-        hist, hist_cov = a["hist"][idx], a["hist_cov"][idx]
+        hist, hist_cov = self._hist, self._hist_cov
         lane_change_list = [None] * idx.size if lane_change is None else lane_change.tolist()
         return tuple(
             Track(
                 track_id=track_id,
                 mean=means[j],
                 covariance=covs[j],
-                history=hist[j, start:end],
+                history=hist[slot, start:end].copy(),
                 length_m=length,
                 width_m=width,
                 acceleration_mps2=acceleration,
-                history_covariance=hist_cov[j, start:end],
+                history_covariance=hist_cov[slot, start:end].copy(),
                 lane_change_probability=p_change,
             )
-            for j, (track_id, start, end, length, width, acceleration, p_change) in enumerate(
-                zip(a["id"][idx].tolist(), a["start"][idx].tolist(), a["end"][idx].tolist(),
-                    a["length"][idx].tolist(), a["width"][idx].tolist(), accel.tolist(),
-                    lane_change_list, strict=True)
-            )
+            for j, (track_id, slot, start, end, length, width, acceleration, p_change)
+            in enumerate(zip(
+                a["id"][idx].tolist(), a["slot"][idx].tolist(), a["start"][idx].tolist(),
+                a["end"][idx].tolist(), a["length"][idx].tolist(), a["width"][idx].tolist(),
+                accel.tolist(), lane_change_list, strict=True,
+            ))
         )
 
     def _regressed_acceleration(self, idx: np.ndarray) -> np.ndarray:
@@ -446,8 +459,9 @@ class Tracker:
         rows = end - w + np.arange(w)[None, :]
         valid = rows >= a["start"][idx][:, None]
         rows = np.maximum(rows, 0)
-        t = a["hist"][idx[:, None], rows, 0]
-        v = a["hist"][idx[:, None], rows, 3]
+        slots = a["slot"][idx][:, None]
+        t = self._hist[slots, rows, 0]
+        v = self._hist[slots, rows, 3]
         count = valid.sum(axis=1)
         t_mean = (t * valid).sum(axis=1) / count
         v_mean = (v * valid).sum(axis=1) / count

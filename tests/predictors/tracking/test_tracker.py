@@ -190,3 +190,29 @@ def test_settings_from_dict_names_unknown_keys() -> None:
     (track,) = _run(Tracker(settings), _straight, 10, np.random.default_rng(6),
                     SensingSettings(false_alarm_rate=0.0, detection_probability=1.0))[-1]
     assert track.lane_change_probability is None and track.covariance.shape == (4, 4)
+
+
+def test_histories_stay_separate_when_tracks_come_and_go() -> None:
+    # 80 vehicles outgrow the initial history pool; then half of them disappear
+    # and new ones take their slots.
+    rng = np.random.default_rng(7)
+    lanes = np.tile(np.array(LANE_CENTRES_M), 20)
+    s0 = np.repeat(np.arange(20) * 20.0, 4)
+    tracker = Tracker(TrackerSettings(history_length=5, delete_misses=2))
+    sensing = SensingSettings(false_alarm_rate=0.0, detection_probability=1.0, range_m=1e4)
+    for k in range(1, 16):
+        t_s = k * DT_S
+        alive = np.arange(80) if k <= 8 else np.arange(40)
+        shift = 0.0 if k <= 8 else 1000.0  # the survivors' replacements appear far ahead
+        truth = TrueStates(ids=np.r_[alive, 100 + alive[: 80 - alive.size]],
+                           s=np.r_[s0[alive] + 25.0 * t_s,
+                                   shift + s0[: 80 - alive.size] + 25.0 * t_s],
+                           d=np.r_[lanes[alive], lanes[: 80 - alive.size]],
+                           s_dot=np.full(80, 25.0), d_dot=np.zeros(80),
+                           length_m=np.full(80, 5.0), width_m=np.full(80, 2.0))
+        tracks = tracker.step(sense(truth, 0.0, rng, sensing), t_s)
+    assert len(tracks) == 80
+    for track in tracks:
+        assert track.history.shape[0] <= 5
+        np.testing.assert_allclose(np.diff(track.history[:, 0]), DT_S)
+        assert np.all(np.abs(np.diff(track.history[:, 1]) - 25.0 * DT_S) < 1.5)
