@@ -98,6 +98,32 @@ def lead_times(
     return out
 
 
+def persistent_lead_times(
+    predicted: np.ndarray, labels: Labels, frame_rate_hz: float = 10.0,
+    consecutive: int = CONSECUTIVE_STEPS,
+) -> np.ndarray:
+    """A stricter lead time [s], NaN where not detected: the prediction point is
+    the first row of the unbroken run of predictions of the change's direction
+    that holds the lane-change point (at least ``consecutive`` rows long), so an
+    early false alarm followed by a gap does not count as anticipation."""
+    changes = labels.lane_changes
+    out = np.full(len(changes), np.nan)
+    direction = np.where(changes["direction"].to_numpy() == INTENT_LABELS[0], 0, 2)
+    for i, row in enumerate(changes["change_row"].to_numpy()):
+        if predicted[row] != direction[i]:
+            continue
+        run_start, run_end = labels.runs.run_start[row], labels.runs.run_end[row]
+        first = row
+        while first - 1 >= run_start and predicted[first - 1] == direction[i]:
+            first -= 1
+        last = row
+        while last + 1 < run_end and predicted[last + 1] == direction[i]:
+            last += 1
+        if last - first + 1 >= consecutive:
+            out[i] = (row - first) / frame_rate_hz
+    return out
+
+
 def lead_time_summary(leads: np.ndarray) -> dict[str, Any]:
     detected = leads[np.isfinite(leads)]
     return {
@@ -153,23 +179,49 @@ def format_table_i(results: Mapping[str, Mapping[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def predict_rows(checkpoint: Any, recording: Any, chunk: int = 20_000) -> np.ndarray:
-    """(n_rows,) predicted class of every row with a full history, -1 elsewhere.
+def predict_rows(checkpoint: Any, recording: Any, chunk: int = 20_000,
+                 with_style: bool = False) -> Any:
+    """(n_rows,) predicted class of every row with a full history, -1 elsewhere;
+    with ``with_style`` also the (n_rows,) style estimate (NaN where none).
 
     checkpoint: a :class:`predictors.checkpoints.Checkpoint`; recording: a
     :class:`predictors.training.Recording` prepared for its layout.
     """
+    import torch
+
     from predictors.labelling import make_segments
-    from predictors.training import predict_logits
 
     segments = make_segments(recording.labels, checkpoint.history)
     predicted = np.full(recording.labels.label.size, -1, dtype=np.int64)
+    style = np.full(recording.labels.label.size, np.nan)
     rows = segments.rows()
+    checkpoint.model.eval()
     for start in range(0, len(segments), chunk):
         x = checkpoint.normalisation.apply(recording.matrix[rows[start:start + chunk]])
-        predicted[segments.end_row[start:start + chunk]] = predict_logits(
-            checkpoint.model, x).argmax(axis=1)
-    return predicted
+        end = segments.end_row[start:start + chunk]
+        with torch.no_grad():
+            out = checkpoint.model(torch.from_numpy(x))
+        logits = out[0] if isinstance(out, tuple) else out
+        predicted[end] = logits.numpy().argmax(axis=1)
+        if isinstance(out, tuple):
+            style[end] = out[1].numpy()
+    return (predicted, style) if with_style else predicted
+
+
+def style_summary(style: np.ndarray, driver_style: np.ndarray) -> dict[str, Any]:
+    """Mean style estimate per recorded driver style and how often an aggressive
+    driver's row scores above a defensive driver's (AUC, 0.5 = no information)."""
+    scored = np.isfinite(style)
+    means = {name: float(style[scored & (driver_style == name)].mean())
+             for name in ("aggressive", "idm", "defensive")
+             if (scored & (driver_style == name)).any()}
+    aggressive = np.sort(style[scored & (driver_style == "aggressive")])
+    defensive = style[scored & (driver_style == "defensive")]
+    auc = None
+    if aggressive.size and defensive.size:
+        below = np.searchsorted(aggressive, defensive, side="right")
+        auc = float(1.0 - below.mean() / aggressive.size)
+    return {"mean_by_style": means, "auc_aggressive_vs_defensive": auc}
 
 
 def evaluate_predictions(predicted: np.ndarray, labels: Labels) -> dict[str, Any]:
@@ -178,5 +230,6 @@ def evaluate_predictions(predicted: np.ndarray, labels: Labels) -> dict[str, Any
     scored = predicted >= 0
     metrics = classification_metrics(labels.label[scored], predicted[scored])
     metrics["lead_time_s"] = lead_time_summary(lead_times(predicted, labels))
+    metrics["persistent_lead_time_s"] = lead_time_summary(persistent_lead_times(predicted, labels))
     metrics["false_alarm_rate"] = false_alarm_rate(predicted, labels)
     return metrics

@@ -13,6 +13,8 @@ from typing import Any
 
 BENCHMARKS: dict[str, str] = {
     "data": "benchmarks.data_pipeline",
+    "predictor": "benchmarks.predictor_inference",
+    "predictor-transfer": "benchmarks.predictor_transfer",
     "closed-loop": "benchmarks.closed_loop",
     "planner": "benchmarks.planner",
     "tracker": "benchmarks.tracker",

@@ -112,14 +112,18 @@ def evaluate_paths(model_path: str | Path, data: list[str]) -> dict[str, Any]:
     import numpy as np
 
     from predictors.checkpoints import load_checkpoint
-    from predictors.evaluation import evaluate_predictions, predict_rows
+    from predictors.evaluation import evaluate_predictions, predict_rows, style_summary
     from predictors.labelling import Labels, Runs
 
     checkpoint = load_checkpoint(model_path)
     recordings = _load_recordings(data, checkpoint.layout.name, checkpoint.time_headway_s)
     predicted, label_parts, changes, starts, ends, offset = [], [], [], [], [], 0
+    styles, driver_styles = [], []
     for rec in recordings:
-        predicted.append(predict_rows(checkpoint, rec))
+        rows_predicted, rows_style = predict_rows(checkpoint, rec, with_style=True)
+        predicted.append(rows_predicted)
+        styles.append(rows_style)
+        driver_styles.append(rec.trajectories.table["driver_style"].to_numpy())
         label_parts.append(rec.labels)
         shifted = rec.labels.lane_changes.copy()
         for column in ("change_row", "start_row", "end_row"):
@@ -136,6 +140,8 @@ def evaluate_paths(model_path: str | Path, data: list[str]) -> dict[str, Any]:
                     pd.concat(changes, ignore_index=True),
                     Runs(np.concatenate(starts), np.concatenate(ends)))
     metrics = evaluate_predictions(np.concatenate(predicted), merged)
+    if checkpoint.kind == "dsa-dlc":
+        metrics["style"] = style_summary(np.concatenate(styles), np.concatenate(driver_styles))
     metrics["model"] = checkpoint.kind
     metrics["history"] = checkpoint.history
     metrics["layout"] = checkpoint.layout.name
@@ -152,6 +158,13 @@ def eval_command(args: argparse.Namespace) -> int:
     print(f"\nlead time: mean {lead['mean']}, median {lead['median']} s over "
           f"{lead['n_detected']}/{lead['n_lane_changes']} detected lane changes; "
           f"false-alarm rate {metrics['false_alarm_rate']:.4f}")
+    strict = metrics["persistent_lead_time_s"]
+    print(f"persistent lead time (unbroken run through the lane-change point): median "
+          f"{strict['median']} s over {strict['n_detected']}/{strict['n_lane_changes']}")
+    if "style" in metrics:
+        print(f"driving style: mean estimate by recorded style "
+              f"{metrics['style']['mean_by_style']}, AUC aggressive vs defensive "
+              f"{metrics['style']['auc_aggressive_vs_defensive']}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(metrics, indent=2))

@@ -4,7 +4,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from predictors.evaluation import classification_metrics, format_table_i, lead_times
+from predictors.evaluation import (
+    classification_metrics,
+    format_table_i,
+    lead_times,
+    persistent_lead_times,
+)
 from predictors.labelling import Labels, Runs
 from predictors.messages import KEEP, LEFT, RIGHT
 
@@ -50,3 +55,12 @@ def test_undetected_and_late_predictions_have_no_lead_time() -> None:
     assert np.isnan(lead_times(predicted, labels)[0])
     predicted[:] = RIGHT  # wrong direction
     assert np.isnan(lead_times(predicted, labels)[0])
+
+
+def test_persistent_lead_time_ignores_an_early_false_alarm() -> None:
+    labels = _labels(100, [(50, "left", 45, 55)])
+    predicted = np.full(100, KEEP)
+    predicted[20:24] = LEFT  # a false alarm 3 s early
+    predicted[44:53] = LEFT
+    assert lead_times(predicted, labels)[0] == pytest.approx(3.0)
+    assert persistent_lead_times(predicted, labels)[0] == pytest.approx(0.6)
