@@ -99,6 +99,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "step_cpu_ms_p99": float(np.percentile(cpu_ms, 99)),
         "pos_ratio": figures.pos_rmse_m / figures.raw_pos_rmse_m,
         "speed_ratio": figures.speed_rmse_mps / figures.raw_speed_rmse_mps,
+        "lane_change_auc": figures.lane_change_auc,
         "id_switches": figures.id_switches,
         "mean_confirmed_tracks": float(np.mean(track_counts)),
         "evaluated_s": figures.evaluated_s,

@@ -5,6 +5,10 @@ distance) are matched to the confirmed tracks: a truth keeps last scan's track
 while that track is still within ``match_distance_m``; the rest are matched by
 scipy's ``linear_sum_assignment`` on Euclidean (s, d) distance. An id switch is
 a truth matched to a track id other than the one it was last matched to.
+
+When the tracks carry IMM lane-change probabilities, their ROC AUC at telling
+apart the matched truths that move laterally faster than ``lane_change_speed_mps``
+from the others is reported too.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+from scipy.stats import rankdata
 
 from predictors.messages import Track
 from predictors.tracking.sensing import FALSE_ALARM_ID, Detections, TrueStates
@@ -27,6 +32,8 @@ class TrackingFigures:
     raw_pos_rmse_m, raw_speed_rmse_mps: the detections of the same vehicles.
     id_switches_per_100s: id switches per 100 s of evaluated time.
     coverage: fraction of (truth within radius, scan) pairs with a matched track.
+    lane_change_auc: ROC AUC of Track.lane_change_probability for |true d_dot| above
+        the evaluator's lane_change_speed_mps; NaN without IMM or without both classes.
     """
 
     pos_rmse_m: float
@@ -37,16 +44,20 @@ class TrackingFigures:
     id_switches_per_100s: float
     coverage: float
     evaluated_s: float
+    lane_change_auc: float = float("nan")
 
 
 class TrackingEvaluator:
     """Accumulates matches scan by scan; ``figures()`` summarises them."""
 
-    def __init__(self, radius_m: float = 60.0, match_distance_m: float = 4.0) -> None:
+    def __init__(self, radius_m: float = 60.0, match_distance_m: float = 4.0,
+                 lane_change_speed_mps: float = 0.3) -> None:
         if not radius_m > 0 or not match_distance_m > 0:
             raise ValueError("radius_m and match_distance_m must be positive")
         self.radius_m = radius_m
         self.match_distance_m = match_distance_m
+        self.lane_change_speed_mps = lane_change_speed_mps
+        self._lane_change: list[tuple[float, bool]] = []
         self._last_match: dict[int, int] = {}
         self._track_err: list[np.ndarray] = []
         self._raw_err: list[np.ndarray] = []
@@ -109,6 +120,10 @@ class TrackingEvaluator:
                 self._switches += 1
             self._last_match[vid] = tid
             self._track_err.append(means[c] - states[r])
+            p_change = tracks[c].lane_change_probability
+            if p_change is not None:
+                self._lane_change.append(
+                    (p_change, abs(states[r, 3]) > self.lane_change_speed_mps))
         self._covered += len(matches)
 
     def figures(self) -> TrackingFigures:
@@ -127,4 +142,18 @@ class TrackingEvaluator:
             id_switches_per_100s=100.0 * self._switches / max(self._time_s, 1e-9),
             coverage=self._covered / self._pairs if self._pairs else float("nan"),
             evaluated_s=self._time_s,
+            lane_change_auc=_auc(self._lane_change),
         )
+
+
+def _auc(scored: list[tuple[float, bool]]) -> float:
+    """ROC AUC (Mann-Whitney) of scores for positives against negatives; ties count half."""
+    if not scored:
+        return float("nan")
+    score = np.array([p for p, _ in scored])
+    positive = np.array([y for _, y in scored])
+    n_pos, n_neg = int(positive.sum()), int((~positive).sum())
+    if not n_pos or not n_neg:
+        return float("nan")
+    ranks = rankdata(score)
+    return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
