@@ -33,8 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--motion-model", choices=("cv", "ca"), default=None,
                         help="override the tracker motion model")
     parser.add_argument("--no-imm", action="store_true", help="run the tracker without the IMM")
-    parser.add_argument("--config", type=Path, default=None,
-                        help="YAML file with optional 'sensing:' and 'tracker:' sections")
+    parser.add_argument("--scenario", type=Path, default=None,
+                        help="scenario YAML whose 'sensing:' section (sensor keys and a "
+                        "'tracker:' mapping) overrides the sensor flags")
     parser.add_argument("--warmup-s", type=float, default=1.0,
                         help="time [s] at the start of each episode left out of the figures")
 
@@ -45,30 +46,23 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     import numpy as np
 
     from predictors.tracking.metrics import TrackingEvaluator
-    from predictors.tracking.sensing import SensingSettings
-    from predictors.tracking.tracker import Tracker, TrackerSettings
+    from predictors.tracking.tracker import Tracker
+    from sims.perception import PerceptionSettings
 
-    sensing_cfg: dict[str, Any] = {}
-    tracker_cfg: dict[str, Any] = {}
-    if args.config is not None:
+    section: dict[str, Any] = {}
+    if args.scenario is not None:
         import yaml
 
-        data = yaml.safe_load(args.config.read_text()) or {}
-        unknown = sorted(set(data) - {"sensing", "tracker"})
-        if unknown:
-            raise ValueError(f"{args.config}: unknown section(s) {unknown}; "
-                             "expected 'sensing' and/or 'tracker'")
-        sensing_cfg, tracker_cfg = data.get("sensing", {}), data.get("tracker", {})
-    sensing = SensingSettings.from_dict({
+        section = dict((yaml.safe_load(args.scenario.read_text()) or {}).get("sensing") or {})
+    # The scenario's sensing section, parsed as the closed loop parses it (the tracker
+    # assumes the sensor's noise unless its own keys say otherwise).
+    perception = PerceptionSettings.from_dict({
         "detection_probability": 1.0 - args.miss_probability,
         "false_alarm_rate": args.false_alarm_rate,
         "range_m": args.range_m,
-        **sensing_cfg,
+        **section,
     })
-    # The filter assumes the sensor's noise unless the YAML says otherwise.
-    matched = {"s_std_m": sensing.s_std_m, "d_std_m": sensing.d_std_m,
-               "s_dot_std_mps": sensing.s_dot_std_mps, "d_dot_std_mps": sensing.d_dot_std_mps}
-    tracker_settings = TrackerSettings.from_dict({**matched, **tracker_cfg})
+    sensing, tracker_settings = perception.sensing, perception.tracker
     if args.motion_model is not None:
         tracker_settings = dataclasses.replace(tracker_settings, motion_model=args.motion_model)
     if args.no_imm:
