@@ -116,10 +116,10 @@ class LearnedIntentModel:
         window = _window_rows(vehicle_id, ids, checkpoint.history)
         x = checkpoint.normalisation.apply(matrix[window])
         with torch.inference_mode():
+            if style:  # only the style head is used: skip the decision branch
+                return checkpoint.model.style(torch.from_numpy(x))  # type: ignore[operator]
             out = checkpoint.model(torch.from_numpy(x))
-        if isinstance(out, tuple):
-            return out[1] if style else out[0]
-        return out
+        return out[0] if isinstance(out, tuple) else out
 
 
 def load_intent_model(sa_lstm_path: str | Path = DEFAULT_SA_LSTM,

@@ -26,6 +26,7 @@ from predictors.dataset import (
     DEFAULT_TIME_HEADWAY_S,
     FeatureLayout,
     Normalisation,
+    RowArrays,
     SegmentArrays,
     feature_matrix,
     get_layout,
@@ -70,6 +71,9 @@ class TrainSettings:
     """Augmentation: Gaussian noise on the normalised inputs (in std units)."""
     style_loss_weight: float = 0.5
     """DSA-DLC: weight of the auxiliary driving-style loss beside eq. 7."""
+    augment_position_noise_m: float = 0.5
+    """Augmentation: one extra copy of each recording whose features are computed
+    from positions with per-vehicle noise of std up to this [m]; 0 = none."""
     time_headway_s: float = DEFAULT_TIME_HEADWAY_S
     """t_h of the DSA-DLC tolerance factor d_P - v_E t_h (eq. 5) [s]."""
     seed: int = 0
@@ -117,17 +121,49 @@ class Recording:
     labels: Labels
     matrix: np.ndarray
     style: np.ndarray
+    source: int = 0
+    """Index of the recording it was made from (noisy copies share their source's)."""
 
 
 def prepare_recording(
     trajectories: Trajectories, layout: FeatureLayout,
     time_headway_s: float = DEFAULT_TIME_HEADWAY_S,
     labelling: LabellingSettings | None = None,
+    max_position_noise_m: float = 0.0, seed: int = 0, source: int = 0,
 ) -> Recording:
+    """Labels from the recorded positions; features from them too, or, with
+    ``max_position_noise_m`` > 0, from positions with Gaussian noise of a
+    per-vehicle std drawn from U(0, max) (the labels stay those of the clean
+    positions: the model learns to see through sensing noise)."""
     labels = label_lane_changes(trajectories, labelling)
-    matrix = feature_matrix(rows_from_trajectories(trajectories), trajectories.lanes, layout,
-                            time_headway_s)
-    return Recording(trajectories, labels, matrix, style_targets(trajectories))
+    rows = rows_from_trajectories(trajectories)
+    if max_position_noise_m > 0:
+        rng = np.random.default_rng(seed)
+        vehicles, inverse = np.unique(rows.vehicle_id, return_inverse=True)
+        sigma = rng.uniform(0.0, max_position_noise_m, vehicles.size)[inverse]
+        rows = RowArrays(rows.vehicle_id, rows.frame,
+                         rows.s_m + sigma * rng.standard_normal(len(rows)),
+                         rows.d_m + sigma * rng.standard_normal(len(rows)),
+                         rows.speed_mps, rows.lane_id)
+    matrix = feature_matrix(rows, trajectories.lanes, layout, time_headway_s)
+    return Recording(trajectories, labels, matrix, style_targets(trajectories), source)
+
+
+def prepare_training_recordings(
+    recordings: Sequence[Trajectories], settings: TrainSettings,
+) -> list[Recording]:
+    """Each recording as recorded, plus (augment_position_noise_m > 0) one copy
+    whose features see per-vehicle position noise."""
+    layout = get_layout(settings.layout_name)
+    out = []
+    for k, trajectories in enumerate(recordings):
+        out.append(prepare_recording(trajectories, layout, settings.time_headway_s, source=k))
+        if settings.augment_position_noise_m > 0:
+            out.append(prepare_recording(
+                trajectories, layout, settings.time_headway_s,
+                max_position_noise_m=settings.augment_position_noise_m,
+                seed=settings.seed * 1000 + k, source=k))
+    return out
 
 
 def split_vehicles(trajectories: Trajectories, fraction: float, seed: int) -> np.ndarray:
@@ -210,8 +246,9 @@ def train_model(
     torch.manual_seed(settings.seed)
     layout = get_layout(settings.layout_name)
     started = time.perf_counter()
-    val_masks = [split_vehicles(r.trajectories, settings.validation_fraction, settings.seed + k)
-                 for k, r in enumerate(recordings)]
+    # Copies of one recording share its validation vehicles: no vehicle on both sides.
+    val_masks = [split_vehicles(r.trajectories, settings.validation_fraction,
+                                settings.seed + r.source) for r in recordings]
     train = balanced_arrays(recordings, [~m for m in val_masks], settings.history,
                             settings.max_segments_per_class, settings.seed)
     val = balanced_arrays(recordings, val_masks, settings.history,

@@ -41,6 +41,12 @@ class DSADLC(nn.Module):
         self.decision = nn.Sequential(
             nn.Linear(3 * code + 1, hidden), nn.ReLU(), nn.Linear(hidden, 3))
 
+    def style(self, x: torch.Tensor) -> torch.Tensor:
+        """(batch,) driving-style estimate alone: the own-DOP CNN and F_DS only."""
+        n_f, n_o, _ = self.sizes
+        own = x[:, :, n_f: n_f + n_o].transpose(1, 2)
+        return torch.sigmoid(self.style_head(self.own_cnn(own))).squeeze(-1)
+
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         n_f, n_o, n_n = self.sizes
         factors = x[:, -1, :n_f]

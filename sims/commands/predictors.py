@@ -38,6 +38,9 @@ def register(subparsers: Any) -> None:
                        help="segments drawn per class (paper: 30,000)")
     train.add_argument("--lr", type=float, default=0.0,
                        help="Adam step size (default: paper's 0.000125; DSA-DLC 0.001)")
+    train.add_argument("--noise", type=float, default=0.5,
+                       help="augmentation: max per-vehicle position-noise std of the noisy "
+                       "copy of each recording [m]; 0 = no copy")
     train.set_defaults(handler=train_command)
 
     ev = subparsers.add_parser("eval-predictor",
@@ -76,16 +79,20 @@ def _load_recordings(paths: list[str], layout_name: str, time_headway_s: float) 
 
 def train_one(model: str, data: list[str], history: int, out: str | Path, epochs: int,
               seed: int, layout: str = "", max_per_class: int = 30_000, lr: float = 0.0,
-              recordings: list[Any] | None = None, command: str = "") -> dict[str, Any]:
+              recordings: list[Any] | None = None, command: str = "",
+              noise_m: float = 0.5) -> dict[str, Any]:
     from predictors.checkpoints import save_checkpoint
     from predictors.training import TrainSettings, train_model
 
     settings = TrainSettings(model=model, history=history, epochs=epochs, seed=seed,
                              layout=layout, max_segments_per_class=max_per_class,
-                             learning_rate=lr)
+                             learning_rate=lr, augment_position_noise_m=noise_m)
     started = time.perf_counter()
     if recordings is None:
-        recordings = _load_recordings(data, settings.layout_name, settings.time_headway_s)
+        from predictors.data.ngsim import read_ngsim
+        from predictors.training import prepare_training_recordings
+
+        recordings = prepare_training_recordings([read_ngsim(p) for p in data], settings)
     provenance = {"data": [str(p) for p in data], "command": command}
     checkpoint, log = train_model(recordings, settings, progress=_progress(),
                                   provenance=provenance)
@@ -100,7 +107,8 @@ def train_one(model: str, data: list[str], history: int, out: str | Path, epochs
 def train_command(args: argparse.Namespace) -> int:
     command = "lanechange " + " ".join(sys.argv[1:])
     log = train_one(args.model, args.data, args.history, args.out, args.epochs, args.seed,
-                    args.layout, args.max_per_class, args.lr, command=command)
+                    args.layout, args.max_per_class, args.lr, command=command,
+                    noise_m=args.noise)
     last = log["epochs"][-1] if log["epochs"] else {}
     print(f"trained {args.model} (n={args.history}) on {log['train_segments']} segments in "
           f"{log['train_seconds']} s; best epoch {log['best_epoch']}, last val macro F1 "

@@ -59,3 +59,12 @@ def test_training_settings_reject_unknown_keys() -> None:
         TrainSettings.from_dict({"epochz": 3})
     with pytest.raises(ValueError, match="unknown model"):
         TrainSettings(model="transformer")
+
+
+def test_dsa_dlc_style_alone_equals_the_full_forward_style() -> None:
+    layout = get_layout("dsa_dlc")
+    torch.manual_seed(1)
+    model = build_model("dsa-dlc", 10, group_sizes(layout))
+    x = torch.randn(5, 10, len(layout.features))
+    with torch.no_grad():
+        torch.testing.assert_close(model.style(x), model(x)[1])
