@@ -40,11 +40,13 @@ MOTION_MODELS: tuple[str, str] = ("cv", "ca")
 IMM_MODES: tuple[str, str] = ("lane_keep", "lane_change")
 LANE_KEEP, LANE_CHANGE = 0, 1
 _NO_MATCH_COST = 1e12  # assignment cost of a gated-out pair; never accepted
+NOMINAL_DT_S = 0.1  # [s] the scan period the per-step probabilities are given for
 
 
 @dataclass(frozen=True)
 class TrackerSettings:
-    """Tracker configuration (SI units; per-step probabilities are per 0.1 s scan)."""
+    """Tracker configuration (SI units; the mode-switch probabilities are per 0.1 s and
+    rescaled to the actual scan period)."""
 
     motion_model: str = "cv"
     """"cv" (constant velocity) or "ca" (constant acceleration)."""
@@ -65,9 +67,9 @@ class TrackerSettings:
     lane_change_d_accel_std_mps2: float = 8.0
     """IMM lane change: lateral process noise (acceleration std, also per step in CA)."""
     lane_change_start_probability: float = 0.01
-    """IMM: probability per step that a lane-keeping vehicle starts a lane change."""
+    """IMM: probability per 0.1 s that a lane-keeping vehicle starts a lane change."""
     lane_change_end_probability: float = 0.05
-    """IMM: probability per step that a lane change ends (mean duration 2 s at 10 Hz)."""
+    """IMM: probability per 0.1 s that a lane change ends (mean duration 2 s)."""
     initial_lane_change_probability: float = 0.05
     s_std_m: float = 1.0
     """Measurement noise stds the filter assumes [m, m, m/s, m/s] (match the sensor)."""
@@ -143,12 +145,17 @@ class TrackerSettings:
         return np.diag(np.array([self.s_std_m, self.d_std_m, self.s_dot_std_mps,
                                  self.d_dot_std_mps]) ** 2)
 
-    @property
-    def markov_matrix(self) -> np.ndarray:
-        """(k, k) IMM mode transition matrix, M[i, j] = P(j next | i now)."""
+    def markov_matrix(self, dt_s: float = NOMINAL_DT_S) -> np.ndarray:
+        """(k, k) IMM mode transition matrix over ``dt_s`` [s], M[i, j] = P(j next | i now).
+
+        The per-step probabilities are for NOMINAL_DT_S; another period rescales them
+        as a constant hazard rate, p(dt) = 1 - (1 - p)^(dt / NOMINAL_DT_S).
+        """
         if not self.imm:
             return np.ones((1, 1))
-        start, end = self.lane_change_start_probability, self.lane_change_end_probability
+        steps = dt_s / NOMINAL_DT_S
+        start = 1.0 - (1.0 - self.lane_change_start_probability) ** steps
+        end = 1.0 - (1.0 - self.lane_change_end_probability) ** steps
         return np.array([[1.0 - start, start], [end, 1.0 - end]])
 
 
@@ -217,10 +224,9 @@ class Tracker:
         s = self.settings
         self._H = kalman.measurement_matrix(s.dim_x)
         self._R = s.measurement_covariance
-        self._M = s.markov_matrix
         self._gate_dims = len(kalman.MEASUREMENT) if s.gate_on_velocity else 2
         self._gate = float(chi2.ppf(s.gate_probability, self._gate_dims))
-        self._models: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._models: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         p_lc = s.initial_lane_change_probability
         self._mu0 = np.array([1.0 - p_lc, p_lc]) if s.imm else np.ones(1)
         self.reset()
@@ -266,10 +272,12 @@ class Tracker:
         """Tentative and confirmed tracks alive."""
         return int(self._a["hits"].shape[0])
 
-    def _mode_models(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    def _mode_models(self, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """F, Q (k, dim_x, dim_x) and the Markov matrix (k, k) over ``dt_s``, cached."""
         key = round(dt_s, 9)
         if key not in self._models:
-            self._models[key] = mode_models(self.settings, dt_s)
+            F, Q = mode_models(self.settings, dt_s)
+            self._models[key] = (F, Q, self.settings.markov_matrix(dt_s))
         return self._models[key]
 
     def step(self, detections: Detections | Any, t_s: float) -> tuple[Track, ...]:
@@ -291,9 +299,9 @@ class Tracker:
         # Predict every track (IMM interaction first).
         cbar = a["mu"]
         if n and self._t is not None:
-            F, Q = self._mode_models(t_s - self._t)
+            F, Q, M = self._mode_models(t_s - self._t)
             if k > 1:
-                x0, P0, cbar = kalman.imm_mix(a["x"], a["P"], a["mu"], self._M)
+                x0, P0, cbar = kalman.imm_mix(a["x"], a["P"], a["mu"], M)
             else:
                 x0, P0 = a["x"], a["P"]
             a["x"], a["P"] = kalman.predict(x0, P0, F, Q)

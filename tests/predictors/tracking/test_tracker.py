@@ -216,3 +216,20 @@ def test_histories_stay_separate_when_tracks_come_and_go() -> None:
         assert track.history.shape[0] <= 5
         np.testing.assert_allclose(np.diff(track.history[:, 0]), DT_S)
         assert np.all(np.abs(np.diff(track.history[:, 1]) - 25.0 * DT_S) < 1.5)
+
+
+def test_other_scan_periods_rescale_the_mode_switches() -> None:
+    settings = TrackerSettings(lane_change_start_probability=0.01)
+    np.testing.assert_allclose(settings.markov_matrix(0.1)[0], [0.99, 0.01])
+    np.testing.assert_allclose(settings.markov_matrix(0.2)[0], [0.99**2, 1 - 0.99**2])
+    np.testing.assert_allclose(settings.markov_matrix(0.37).sum(axis=1), 1.0)
+    # A 5 Hz tracker with jittered scan times still follows a straight-line target.
+    rng = np.random.default_rng(8)
+    tracker = Tracker(settings)
+    sensing = SensingSettings(false_alarm_rate=0.0, detection_probability=1.0, range_m=1e4)
+    times = np.cumsum(rng.uniform(0.15, 0.25, 60))
+    for t_s in times:
+        tracks = tracker.step(sense(_straight(float(t_s)), 0.0, rng, sensing), float(t_s))
+    (track,) = tracks
+    assert abs(track.s - _straight(float(times[-1])).s[0]) < 0.8
+    assert abs(track.speed_mps - 25.0) < 0.6
