@@ -7,6 +7,13 @@ recorder's :data:`STYLE_PARAMETERS`), and ``step(action)`` advances one
 decision period. The ego's state is read in road coordinates
 (:mod:`predictors.road`: ``s = x``, ``d = y + lane_width / 2``).
 
+Start clearance: highway-env places its other vehicles one after another at
+``spacing = 1 / vehicles_density`` of its default headway, so at density 3 a
+vehicle can start 1-2 m ahead of the ego in its lane, a crash within 0.2 s that
+no planner can avoid. ``reset`` removes other vehicles that start less than
+:data:`MIN_START_GAP_M` (bumper to bumper) ahead of or behind the ego in its lane;
+at density <= 2 highway-env never places one that close.
+
 Driver styles ("randomised"): besides its style, every driver draws its own
 IDM exponent, lane-change time constant and desired speed; IDM-style drivers
 also draw their politeness and time headway, as in the data recorder.
@@ -35,6 +42,7 @@ STRAIGHT_ROAD_ENVS: tuple[str, ...] = ("highway-v0", "highway-fast-v0")
 """Environments whose road is highway-env's straight_road_network (the fast road applies)."""
 RENDER_CONFIG: dict[str, Any] = {"screen_width": 1000, "screen_height": 220, "scaling": 5.5}
 """Viewer size of rendered episodes (about 180 m of road around the ego)."""
+MIN_START_GAP_M = 5.0  # [m] bumper gap in the ego's lane below which a start is a certain crash
 DEFAULT_DURATION_S = 40.0  # [s] episode cap where the environment's config has no "duration"
 
 
@@ -121,6 +129,8 @@ class HighwayWorld:
         self.styles: dict[int, str] = {}
         """Index in road.vehicles -> driving style of that vehicle."""
         self.time_s = 0.0
+        self.removed_at_start = 0
+        """Other vehicles the last reset removed for starting inside the ego (see above)."""
 
     # -- episode -------------------------------------------------------------
     def reset(self, seed: int) -> None:
@@ -131,7 +141,23 @@ class HighwayWorld:
 
             self.base.road.__class__ = _fast_straight_road_class()
         self.time_s = 0.0
+        self._clear_start()
         self._apply_driver_mix(np.random.default_rng([int(seed), 1]))
+
+    def _clear_start(self) -> None:
+        ego = self.ego_vehicle
+        road = self.base.road
+        kept = []
+        for vehicle in road.vehicles:
+            if vehicle is not ego:
+                same_lane = abs(vehicle.position[1] - ego.position[1]) < 0.5 * self.lane_width_m
+                gap = abs(vehicle.position[0] - ego.position[0]) - 0.5 * (vehicle.LENGTH
+                                                                           + ego.LENGTH)
+                if same_lane and gap < MIN_START_GAP_M:
+                    continue
+            kept.append(vehicle)
+        self.removed_at_start = len(road.vehicles) - len(kept)
+        road.vehicles = kept
 
     def _apply_driver_mix(self, rng: np.random.Generator) -> None:
         from highway_env.vehicle.behavior import IDMVehicle

@@ -172,3 +172,16 @@ def test_merge_scenario_runs_with_continuous_actions() -> None:
     result = run_episode(make_planner("idm-keep"), merge, seed=0, duration_s=2.0)
     assert result.steps == 20
     assert result.mean_speed_mps > 20.0
+
+
+def test_no_vehicle_starts_inside_the_ego_at_high_density() -> None:
+    from sims.env import MIN_START_GAP_M, HighwayWorld
+
+    world = HighwayWorld(load_scenario("very_dense"))
+    for seed in (909238498, 1227430691):
+        world.reset(seed)
+        ego = world.ego_vehicle
+        for v in world.road.vehicles:
+            if v is not ego and abs(v.position[1] - ego.position[1]) < 2.0:
+                assert abs(v.position[0] - ego.position[0]) - 5.0 >= MIN_START_GAP_M
+    world.close()
