@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         seed = args.seed + episode
         _run_episode(args, seed, sensing, tracker, evaluator, step_s, track_counts)
     figures = evaluator.figures()
-    synthetic = _synthetic_step_times(tracker_settings, sensing, seed=args.seed)
+    synthetic, synthetic_cpu = _synthetic_step_times(tracker_settings, sensing, seed=args.seed)
     ms, cpu_ms = (np.asarray(step_s) * 1e3).T
     return {
         "pos_rmse_m": figures.pos_rmse_m,
@@ -91,6 +91,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "step_ms_p99_30_tracks": float(np.percentile(synthetic, 99)),
         "step_cpu_ms_p50": float(np.percentile(cpu_ms, 50)),
         "step_cpu_ms_p99": float(np.percentile(cpu_ms, 99)),
+        "step_cpu_ms_p50_30_tracks": float(np.percentile(synthetic_cpu, 50)),
         "pos_ratio": figures.pos_rmse_m / figures.raw_pos_rmse_m,
         "speed_ratio": figures.speed_rmse_mps / figures.raw_speed_rmse_mps,
         "lane_change_auc": figures.lane_change_auc,
@@ -150,7 +151,7 @@ def _run_episode(args: argparse.Namespace, seed: int, sensing: Any, tracker: Any
 
 def _synthetic_step_times(tracker_settings: Any, sensing: Any, seed: int,
                           vehicles: int = 30, steps: int = 300) -> Any:
-    """Step times [ms] with ``vehicles`` all in view: 4 lanes, speeds 20..30 m/s."""
+    """(wall, cpu) step times [ms] with ``vehicles`` all in view: 4 lanes, 20..30 m/s."""
     import dataclasses
     import time
 
@@ -172,7 +173,7 @@ def _synthetic_step_times(tracker_settings: Any, sensing: Any, seed: int,
         truth = TrueStates(np.arange(vehicles), s0 + speed * t_s, 2.0 + 4.0 * lanes, speed,
                            np.zeros(vehicles), np.full(vehicles, 5.0), np.full(vehicles, 2.0))
         detections = sense(truth, 25.0 * t_s, rng, wide)
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         tracker.step(detections, t_s)
-        times.append(time.perf_counter() - start)
-    return np.asarray(times[20:]) * 1e3
+        times.append((time.perf_counter() - start, time.thread_time() - start_cpu))
+    return (np.asarray(times[20:]) * 1e3).T
