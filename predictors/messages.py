@@ -3,6 +3,7 @@ coordinates (see :mod:`predictors.road`)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,19 +50,29 @@ class Track:
     lane_change_probability: float | None = None
 
     def __post_init__(self) -> None:
-        if np.shape(self.mean) != (4,):
+        # The tracker builds dozens of these every 0.1 s: one cheap pass, with
+        # the detailed message only once something is wrong.
+        for name, value in (("mean", self.mean), ("covariance", self.covariance),
+                            ("history", self.history)):
+            if not isinstance(value, np.ndarray) or value.dtype != np.float64:
+                object.__setattr__(self, name, np.asarray(value, dtype=float))
+        mean, covariance, history = self.mean, self.covariance, self.history
+        if mean.shape != (4,):
             raise ValueError(f"Track {self.track_id}: mean must have shape (4,), got "
-                             f"{np.shape(self.mean)}")
-        if np.shape(self.covariance) != (4, 4):
+                             f"{mean.shape}")
+        if covariance.shape != (4, 4):
             raise ValueError(f"Track {self.track_id}: covariance must have shape (4, 4), got "
-                             f"{np.shape(self.covariance)}")
-        history = np.asarray(self.history)
+                             f"{covariance.shape}")
         if history.ndim != 2 or history.shape[1] != len(TRACK_HISTORY) or history.shape[0] < 1:
             raise ValueError(f"Track {self.track_id}: history must have shape (n>=1, "
                              f"{len(TRACK_HISTORY)}), got {history.shape}")
-        _check_finite(f"Track {self.track_id} mean", np.asarray(self.mean))
-        _check_finite(f"Track {self.track_id} covariance", np.asarray(self.covariance))
-        _check_finite(f"Track {self.track_id} history", history)
+        # A NaN or infinity anywhere makes a sum of magnitudes non-finite (and,
+        # unlike a plain sum, never computes inf - inf).
+        if not math.isfinite(np.abs(mean).sum() + np.abs(covariance).sum()
+                             + np.abs(history).sum()):
+            _check_finite(f"Track {self.track_id} mean", mean)
+            _check_finite(f"Track {self.track_id} covariance", covariance)
+            _check_finite(f"Track {self.track_id} history", history)
 
     @property
     def s(self) -> float:

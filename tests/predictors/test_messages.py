@@ -1,0 +1,47 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from predictors.messages import IntentDistribution, Track
+from predictors.road import LaneLayout
+
+
+@pytest.mark.parametrize("where", ["mean", "covariance", "history"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_track_with_a_non_finite_value_is_refused(where: str, bad: float) -> None:
+    values = {"mean": np.zeros(4), "covariance": np.eye(4), "history": np.zeros((3, 5))}
+    values[where].flat[1] = bad
+    with pytest.raises(ValueError, match=f"Track 7 {where} contains NaN or infinite"):
+        Track(7, values["mean"], values["covariance"], values["history"])
+
+
+def test_a_track_of_the_wrong_shape_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"mean must have shape \(4,\), got \(3,\)"):
+        Track(1, np.zeros(3), np.eye(4), np.zeros((1, 5)))
+    with pytest.raises(ValueError, match="history must have shape"):
+        Track(1, np.zeros(4), np.eye(4), np.zeros((1, 4)))
+
+
+def test_lists_become_float_arrays() -> None:
+    track = Track(1, [0, 1, 2, 3], np.eye(4).tolist(), [[0, 0, 0, 0, 0]])  # type: ignore[arg-type]
+    assert track.mean.dtype == np.float64 and track.speed_mps == 2.0
+
+
+def test_intent_probabilities_must_be_a_distribution() -> None:
+    with pytest.raises(ValueError, match="sum to 1"):
+        IntentDistribution(1, np.array([0.5, 0.6, 0.0]))
+    with pytest.raises(ValueError, match="aggressiveness must lie in"):
+        IntentDistribution(1, np.array([0.0, 1.0, 0.0]), aggressiveness=1.5)
+    assert IntentDistribution(1, np.array([0.2, 0.7, 0.1])).probability("right") == 0.1
+
+
+def test_lane_layout_geometry_and_unknown_lanes() -> None:
+    lanes = LaneLayout.uniform(3, 4.0)
+    assert lanes.lane_center_m(2) == pytest.approx(6.0)
+    assert lanes.lane_at(np.array([-1.0, 0.5, 4.0, 11.9, 20.0])).tolist() == [1, 1, 2, 3, 3]
+    assert not lanes.has_left(1) and lanes.has_right(2) and not lanes.has_right(3)
+    with pytest.raises(ValueError, match=r"unknown lane id\(s\) \[4\]: this road has lanes 1..3"):
+        lanes.lane_center_m(4)
+    with pytest.raises(ValueError, match="increase strictly"):
+        LaneLayout((0.0, 3.0, 3.0))
