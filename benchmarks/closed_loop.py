@@ -41,9 +41,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from sims.baselines import ORACLE_PLANNERS, make_planner
     from sims.env import HighwayWorld, SimSettings
     from sims.episode import run_episode
-    from sims.evaluate import EvaluationJob, episode_seeds, evaluate
+    from sims.evaluate import EvaluationJob, episode_seeds, evaluate, single_threaded
     from sims.scenarios import load_scenario
 
+    single_threaded()
     scenario = load_scenario(args.scenario)
     settings = SimSettings()
     world = HighwayWorld(scenario, settings)

@@ -13,6 +13,7 @@ Planner names (``--planner``): see :data:`PLANNERS`.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -144,9 +145,11 @@ def _mpc_oracle() -> Planner:
     return oracle_intent_mpc(PlannerSettings.from_yaml())
 
 
+@functools.cache
 def default_intent_model() -> Any:
     """The shipped learned intent model when predictors.intent offers a loader, else
-    KeepLaneIntentModel (everyone keeps their lane)."""
+    KeepLaneIntentModel (everyone keeps their lane). Loaded once per process: the
+    model is stateless (it reads the tracks' histories), so episodes share it."""
     import predictors.intent as intent
 
     for loader in ("load_default_intent_model", "load_intent_model", "default_intent_model"):

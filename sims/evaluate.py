@@ -73,8 +73,10 @@ def run_job_episode(job: EvaluationJob, episode: int) -> EpisodeResult:
                        world=world)
 
 
-def _init_worker() -> None:
-    # Each worker is one core's worth: no nested thread pools in numpy/torch.
+def single_threaded() -> None:
+    """One episode is one core's worth of work: torch's intra-op thread pool (the
+    learned intent model) only oversubscribes the cores the episodes already fill
+    (10x slower decisions measured with 2 threads on a loaded 2-core machine)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch
@@ -99,11 +101,12 @@ def evaluate(job: EvaluationJob, workers: int = 1, backend: str = "local",
         return _evaluate_ray(job, workers)
     tasks = [(job, k) for k in range(job.episodes)]
     if workers == 1:
+        single_threaded()
         return [_run_indexed(task) for task in _progress(tasks, progress, job)]
     # fork: the workers inherit the imported modules instead of re-importing torch
     context = multiprocessing.get_context("fork")
     with ProcessPoolExecutor(max_workers=min(workers, job.episodes), mp_context=context,
-                             initializer=_init_worker) as pool:
+                             initializer=single_threaded) as pool:
         results = list(_progress(pool.map(_run_indexed, tasks), progress, job))
     return results
 

@@ -135,7 +135,7 @@ def _demo(args: argparse.Namespace) -> int:
     from sims.baselines import make_planner
     from sims.env import HighwayWorld, SimSettings
     from sims.episode import run_episode
-    from sims.evaluate import episode_seeds
+    from sims.evaluate import episode_seeds, single_threaded
     from sims.report import FrameRecorder, bar_chart, comparison_table, write_json
     from sims.scenarios import load_scenario
 
@@ -151,6 +151,7 @@ def _demo(args: argparse.Namespace) -> int:
     for planner in DEMO_PLANNERS:
         paths[f"episodes ({planner})"] = out / f"{planner}__nominal.csv"
     if args.video != "none":
+        single_threaded()
         scenario = load_scenario("nominal")
         world = HighwayWorld(scenario, SimSettings(), render=True)
         recorder = FrameRecorder(every=2)
