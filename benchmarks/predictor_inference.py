@@ -3,7 +3,8 @@
 Builds a scene of ``--vehicles`` tracks (30 rows of 10 Hz history each, some
 changing lanes) on a 4-lane road and times LearnedIntentModel.predict (feature
 building from the histories plus one batched SA-LSTM and one DSA-DLC forward
-pass) with torch limited to one thread. Target: <= 2 ms a step for 50 vehicles.
+pass; DSA-DLC's style refreshed every ``style_refresh_steps`` calls) with torch
+limited to one thread. Target: <= 2 ms a step for 50 vehicles.
 """
 
 from __future__ import annotations
@@ -46,7 +47,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     import numpy as np
     import torch
 
-    from predictors.intent import DEFAULT_DSA_DLC, DEFAULT_SA_LSTM, load_intent_model
+    from predictors.intent import (
+        DEFAULT_DSA_DLC,
+        DEFAULT_SA_LSTM,
+        LearnedIntentModel,
+        load_intent_model,
+    )
 
     torch.set_num_threads(1)
     model = load_intent_model(args.sa_lstm or DEFAULT_SA_LSTM, args.dsa_dlc or DEFAULT_DSA_DLC)
@@ -60,16 +66,22 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         model.predict(tracks, lanes, ego=ego)
         times.append(time.perf_counter() - start)
     ms = np.array(times) * 1000.0
-    sa_only = load_intent_model(args.sa_lstm or DEFAULT_SA_LSTM, None)
-    sa_times = []
-    for _ in range(args.steps):
-        start = time.perf_counter()
-        sa_only.predict(tracks, lanes, ego=ego)
-        sa_times.append(time.perf_counter() - start)
+    def median_ms(candidate: Any) -> float:
+        spent = []
+        for _ in range(args.steps):
+            start = time.perf_counter()
+            candidate.predict(tracks, lanes, ego=ego)
+            spent.append(time.perf_counter() - start)
+        return round(float(np.median(spent)) * 1000.0, 3)
+
+    sa_only = median_ms(LearnedIntentModel(model.sa_lstm, None))
+    every_step = median_ms(LearnedIntentModel(model.sa_lstm, model.dsa_dlc, style_refresh_steps=1))
     return {
         "vehicles": args.vehicles, "steps": args.steps, "threads": 1,
         "median_ms": round(float(np.median(ms)), 3),
         "p90_ms": round(float(np.percentile(ms, 90)), 3),
-        "sa_lstm_only_median_ms": round(float(np.median(sa_times)) * 1000.0, 3),
+        "style_refresh_steps": model.style_refresh_steps,
+        "style_every_step_median_ms": every_step,
+        "sa_lstm_only_median_ms": sa_only,
         "target_ms": 2.0,
     }

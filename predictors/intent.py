@@ -64,7 +64,8 @@ class LearnedIntentModel:
         the aggressiveness, or None (aggressiveness 0.5 = unknown).
     """
 
-    def __init__(self, sa_lstm: Checkpoint, dsa_dlc: Checkpoint | None = None) -> None:
+    def __init__(self, sa_lstm: Checkpoint, dsa_dlc: Checkpoint | None = None,
+                 style_refresh_steps: int = 5) -> None:
         from predictors.checkpoints import Checkpoint
 
         if not isinstance(sa_lstm, Checkpoint):
@@ -73,8 +74,20 @@ class LearnedIntentModel:
             raise TypeError("dsa_dlc must be a predictors.checkpoints.Checkpoint or None")
         if dsa_dlc is not None and dsa_dlc.kind != "dsa-dlc":
             raise ValueError(f"dsa_dlc must hold a 'dsa-dlc' model, got {dsa_dlc.kind!r}")
+        if style_refresh_steps < 1:
+            raise ValueError(f"style_refresh_steps must be at least 1, got {style_refresh_steps}")
         self.sa_lstm = sa_lstm
         self.dsa_dlc = dsa_dlc
+        self.style_refresh_steps = style_refresh_steps
+        """Driving style changes slowly: DSA-DLC's style of a known track is
+        recomputed every this many predict() calls (new tracks at once)."""
+        self._style: dict[int, float] = {}
+        self._calls = 0
+
+    def reset(self) -> None:
+        """Forget the cached driving styles (a new episode or scene)."""
+        self._style.clear()
+        self._calls = 0
 
     def predict(self, tracks: Sequence[Track], lanes: LaneLayout,
                 ego: Track | None = None) -> dict[int, IntentDistribution]:
@@ -95,12 +108,19 @@ class LearnedIntentModel:
         logits = self._forward(self.sa_lstm, values, rows.vehicle_id, ids)
         probabilities = torch.softmax(logits, dim=-1).numpy().astype(float)
         if self.dsa_dlc is not None:
-            if self.dsa_dlc.time_headway_s != self.sa_lstm.time_headway_s:
-                values = row_features(rows, lanes, self.dsa_dlc.time_headway_s)
-            style = self._forward(self.dsa_dlc, values, rows.vehicle_id, ids, style=True)
-            aggressiveness = np.clip(style.numpy().astype(float), 0.0, 1.0)
+            refresh = self._calls % self.style_refresh_steps == 0
+            due = ids if refresh else ids[[i not in self._style for i in ids.tolist()]]
+            if due.size:
+                if self.dsa_dlc.time_headway_s != self.sa_lstm.time_headway_s:
+                    values = row_features(rows, lanes, self.dsa_dlc.time_headway_s)
+                style = self._forward(self.dsa_dlc, values, rows.vehicle_id, due, style=True)
+                fresh = np.clip(style.numpy().astype(float), 0.0, 1.0)
+                self._style.update(zip(due.tolist(), fresh.tolist(), strict=True))
+            self._style = {i: self._style[i] for i in ids.tolist()}
+            aggressiveness = np.array([self._style[i] for i in ids.tolist()])
         else:
             aggressiveness = np.full(ids.size, 0.5)
+        self._calls += 1
         probabilities /= probabilities.sum(axis=1, keepdims=True)
         return {int(i): IntentDistribution(int(i), p, float(a))
                 for i, p, a in zip(ids, probabilities, aggressiveness, strict=True)}

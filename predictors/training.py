@@ -42,7 +42,7 @@ from predictors.labelling import (
     make_segments,
     settings_from_dict,
 )
-from predictors.messages import INTENT_LABELS
+from predictors.messages import INTENT_LABELS, KEEP
 from predictors.models import MODEL_KINDS, build_model
 
 PAPER_LEARNING_RATE = 0.000125  # section III.B
@@ -67,6 +67,9 @@ class TrainSettings:
     """Share of each recording's vehicles held out for validation."""
     max_segments_per_class: int = 30_000
     """Cap on N, the segments drawn per class (paper: 30,000)."""
+    keep_multiplier: float = 1.0
+    """Draw this many times N keep segments, weighting each by 1 / multiplier in
+    the loss: the same balanced objective, more variety of lane keeping (1 = paper)."""
     feature_noise_std: float = 0.05
     """Augmentation: Gaussian noise on the normalised inputs (in std units)."""
     style_loss_weight: float = 0.5
@@ -177,10 +180,11 @@ def split_vehicles(trajectories: Trajectories, fraction: float, seed: int) -> np
 
 def balanced_arrays(
     recordings: Sequence[Recording], masks: Sequence[np.ndarray], history: int,
-    per_class_cap: int, seed: int,
+    per_class_cap: int, seed: int, keep_multiplier: float = 1.0,
 ) -> SegmentArrays:
     """The paper's balancing over several recordings: N = min(smallest pool, cap)
-    segments per class, drawn at random, shuffled."""
+    segments per class, drawn at random, shuffled; with ``keep_multiplier`` > 1,
+    that many times N keep segments (the loss then weighs them down)."""
     pools: list[tuple[int, np.ndarray, np.ndarray]] = []
     for k, (rec, mask) in enumerate(zip(recordings, masks, strict=True)):
         seg = make_segments(rec.labels, history, mask)
@@ -194,8 +198,10 @@ def balanced_arrays(
         raise ValueError(f"cannot balance: a class has no segments "
                          f"({dict(zip(INTENT_LABELS, sizes, strict=True))})")
     rng = np.random.default_rng(seed)
-    chosen = np.concatenate([rng.choice(np.flatnonzero(labels == c), size=n, replace=False)
-                             for c in range(len(INTENT_LABELS))])
+    wanted = [n if c != KEEP else min(sizes[c], int(round(n * keep_multiplier)))
+              for c in range(len(INTENT_LABELS))]
+    chosen = np.concatenate([rng.choice(np.flatnonzero(labels == c), size=wanted[c],
+                                        replace=False) for c in range(len(INTENT_LABELS))])
     rng.shuffle(chosen)
     parts = []
     for k, rec in enumerate(recordings):
@@ -211,17 +217,17 @@ def balanced_arrays(
 
 
 def _loss(model: nn.Module, x: torch.Tensor, y: torch.Tensor, style: torch.Tensor,
-          style_weight: float) -> torch.Tensor:
+          style_weight: float, class_weight: torch.Tensor | None = None) -> torch.Tensor:
     out = model(x)
     if isinstance(out, tuple):
         logits, predicted_style = out
-        loss = nn.functional.cross_entropy(logits, y)
+        loss = nn.functional.cross_entropy(logits, y, weight=class_weight)
         known = ~torch.isnan(style)
         if style_weight > 0 and bool(known.any()):
             loss = loss + style_weight * nn.functional.binary_cross_entropy(
                 predicted_style[known].clamp(1e-6, 1 - 1e-6), style[known])
         return loss
-    return nn.functional.cross_entropy(out, y)
+    return nn.functional.cross_entropy(out, y, weight=class_weight)
 
 
 def predict_logits(model: nn.Module, x: np.ndarray, batch_size: int = 4096) -> np.ndarray:
@@ -250,7 +256,10 @@ def train_model(
     val_masks = [split_vehicles(r.trajectories, settings.validation_fraction,
                                 settings.seed + r.source) for r in recordings]
     train = balanced_arrays(recordings, [~m for m in val_masks], settings.history,
-                            settings.max_segments_per_class, settings.seed)
+                            settings.max_segments_per_class, settings.seed,
+                            settings.keep_multiplier)
+    counts = np.bincount(train.label, minlength=len(INTENT_LABELS)).astype(np.float32)
+    class_weight = torch.from_numpy(counts.max() / np.maximum(counts, 1.0))
     val = balanced_arrays(recordings, val_masks, settings.history,
                           max(1, settings.max_segments_per_class // 5), settings.seed + 1)
     norm = Normalisation.fit(train.x)
@@ -275,7 +284,8 @@ def train_model(
             x = x_train[idx]
             if settings.feature_noise_std > 0:
                 x = x + settings.feature_noise_std * torch.randn(x.shape, generator=generator)
-            loss = _loss(model, x, y_train[idx], s_train[idx], settings.style_loss_weight)
+            loss = _loss(model, x, y_train[idx], s_train[idx], settings.style_loss_weight,
+                         class_weight)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+DSA_DLC_HISTORY = 20  # [frames] DSA-DLC's DOP window in reproduce: 2 s of operations
 MODEL_CHOICES = ("sa-lstm", "lstm", "ffnn", "logreg", "dsa-dlc")
 MODEL_TITLES = {"sa-lstm": "SA-LSTM", "lstm": "LSTM (no neighbours)",
                 "ffnn": "Feed-forward network", "logreg": "Logistic regression",
@@ -41,6 +42,8 @@ def register(subparsers: Any) -> None:
     train.add_argument("--noise", type=float, default=0.5,
                        help="augmentation: max per-vehicle position-noise std of the noisy "
                        "copy of each recording [m]; 0 = no copy")
+    train.add_argument("--keep-multiplier", type=float, default=1.0,
+                       help="draw this many times N keep segments, down-weighted in the loss")
     train.set_defaults(handler=train_command)
 
     ev = subparsers.add_parser("eval-predictor",
@@ -59,6 +62,9 @@ def register(subparsers: Any) -> None:
     rep.add_argument("--epochs", type=int, default=30)
     rep.add_argument("--seed", type=int, default=0)
     rep.add_argument("--max-per-class", type=int, default=30_000)
+    rep.add_argument("--noise", type=float, default=0.5,
+                     help="position-noise augmentation of the training copies [m]")
+    rep.add_argument("--keep-multiplier", type=float, default=1.0)
     rep.add_argument("--history-models", default="sa-lstm",
                      help="comma-separated models compared at n = 6, 9, 12")
     rep.set_defaults(handler=reproduce_command)
@@ -68,25 +74,36 @@ def _progress() -> bool:
     return sys.stderr.isatty()
 
 
+_RECORDINGS: dict[tuple[str, str, float], Any] = {}
+"""Prepared test recordings of this process (reproduce scores many models on them)."""
+
+
 def _load_recordings(paths: list[str], layout_name: str, time_headway_s: float) -> list[Any]:
     from predictors.data.ngsim import read_ngsim
     from predictors.dataset import get_layout
     from predictors.training import prepare_recording
 
     layout = get_layout(layout_name)
-    return [prepare_recording(read_ngsim(p), layout, time_headway_s) for p in paths]
+    out = []
+    for p in paths:
+        key = (str(Path(p).resolve()), layout_name, time_headway_s)
+        if key not in _RECORDINGS:
+            _RECORDINGS[key] = prepare_recording(read_ngsim(p), layout, time_headway_s)
+        out.append(_RECORDINGS[key])
+    return out
 
 
 def train_one(model: str, data: list[str], history: int, out: str | Path, epochs: int,
               seed: int, layout: str = "", max_per_class: int = 30_000, lr: float = 0.0,
               recordings: list[Any] | None = None, command: str = "",
-              noise_m: float = 0.5) -> dict[str, Any]:
+              noise_m: float = 0.5, keep_multiplier: float = 1.0) -> dict[str, Any]:
     from predictors.checkpoints import save_checkpoint
     from predictors.training import TrainSettings, train_model
 
     settings = TrainSettings(model=model, history=history, epochs=epochs, seed=seed,
                              layout=layout, max_segments_per_class=max_per_class,
-                             learning_rate=lr, augment_position_noise_m=noise_m)
+                             learning_rate=lr, augment_position_noise_m=noise_m,
+                             keep_multiplier=keep_multiplier)
     started = time.perf_counter()
     if recordings is None:
         from predictors.data.ngsim import read_ngsim
@@ -108,7 +125,7 @@ def train_command(args: argparse.Namespace) -> int:
     command = "lanechange " + " ".join(sys.argv[1:])
     log = train_one(args.model, args.data, args.history, args.out, args.epochs, args.seed,
                     args.layout, args.max_per_class, args.lr, command=command,
-                    noise_m=args.noise)
+                    noise_m=args.noise, keep_multiplier=args.keep_multiplier)
     last = log["epochs"][-1] if log["epochs"] else {}
     print(f"trained {args.model} (n={args.history}) on {log['train_segments']} segments in "
           f"{log['train_seconds']} s; best epoch {log['best_epoch']}, last val macro F1 "
@@ -235,17 +252,19 @@ def reproduce_command(args: argparse.Namespace) -> int:
     history_models = [m.strip() for m in args.history_models.split(",") if m.strip()]
     table_i: dict[str, dict[str, Any]] = {}
     history_rows: dict[str, dict[int, dict[str, Any]]] = {m: {} for m in history_models}
-    jobs = [(m, args.history) for m in MODEL_CHOICES]
+    jobs = [(m, args.history if m != "dsa-dlc" else DSA_DLC_HISTORY) for m in MODEL_CHOICES]
     jobs += [(m, n) for m in history_models for n in (6, 9, 12) if (m, n) not in jobs]
     for model, n in jobs:
         folder = out / f"{model}_n{n}"
         print(f"[reproduce] training {model} n={n} -> {folder}", file=sys.stderr)
-        train_one(model, args.train, n, folder, args.epochs, args.seed,
-                  max_per_class=args.max_per_class, command=f"reproduce {model} n={n}")
+        if not (folder / "model.pt").exists():  # resume an interrupted reproduce
+            train_one(model, args.train, n, folder, args.epochs, args.seed,
+                      max_per_class=args.max_per_class, command=f"reproduce {model} n={n}",
+                      noise_m=args.noise, keep_multiplier=args.keep_multiplier)
         metrics = evaluate_paths(folder, args.test)
         (folder / "eval.json").write_text(json.dumps(metrics, indent=2))
-        if n == args.history:
-            table_i[MODEL_TITLES[model]] = metrics
+        if n == args.history or model == "dsa-dlc":
+            table_i[MODEL_TITLES[model] + (f" (n={n})" if n != args.history else "")] = metrics
         if model in history_rows:
             history_rows[model][n] = metrics
     text = [f"# Table I on highway-env data (n = {args.history})", "",

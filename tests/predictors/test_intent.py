@@ -38,6 +38,9 @@ def test_learned_model_returns_one_distribution_per_track_in_one_pass() -> None:
         assert 0.0 <= intent.aggressiveness <= 1.0
     # The vehicle drifting left at 1.5 m/s is more likely to change left than one cruising.
     assert out[99].probability("left") > out[11].probability("left")
+    # Styles are cached between refreshes; a fresh model gives the same first answer.
+    again = LearnedIntentModel(sa, dsa, style_refresh_steps=1).predict(tracks, lanes, ego=ego)
+    assert again[12].aggressiveness == pytest.approx(out[12].aggressiveness)
     with pytest.raises(ValueError, match="ego track id 10"):
         model.predict(tracks, lanes, ego=_track(10, 2, 0.0, lanes))
 
