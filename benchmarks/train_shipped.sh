@@ -19,20 +19,27 @@ record train_a 16 101
 record train_b 16 102
 record train_c 16 103
 record train_d 16 104
+record train_e 10 105
 record test_highway 10 2001
 record transfer_freeway 10 3001
 
 TRAIN=(--data "$DATA/train_a.csv" --data "$DATA/train_b.csv" --data "$DATA/train_c.csv"
-       --data "$DATA/train_d.csv")
-$L train --model sa-lstm "${TRAIN[@]}" --history 12 --epochs 30 --seed 0 --out "$DATA/shipped_sa_lstm"
-$L train --model dsa-dlc "${TRAIN[@]}" --history 20 --epochs 30 --seed 0 --out "$DATA/shipped_dsa_dlc"
+       --data "$DATA/train_d.csv" --data "$DATA/train_e.csv")
+OPTS=(--epochs 30 --seed 0 --noise 0.5 --keep-multiplier 3)
+$L train --model sa-lstm "${TRAIN[@]}" --history 12 "${OPTS[@]}" --out "$DATA/shipped_sa_lstm"
+$L train --model dsa-dlc "${TRAIN[@]}" --history 20 "${OPTS[@]}" --out "$DATA/shipped_dsa_dlc"
 cp "$DATA/shipped_sa_lstm/model.pt" predictors/weights/sa_lstm.pt
 cp "$DATA/shipped_sa_lstm/train_log.json" predictors/weights/sa_lstm.train_log.json
 cp "$DATA/shipped_dsa_dlc/model.pt" predictors/weights/dsa_dlc.pt
 cp "$DATA/shipped_dsa_dlc/train_log.json" predictors/weights/dsa_dlc.train_log.json
-for m in sa_lstm dsa_dlc; do
-  for t in test_highway transfer_freeway; do
-    $L eval-predictor --model predictors/weights/$m.pt --data "$DATA/$t.csv" \
-      --json "$DATA/eval_${m}_$t.json"
-  done
-done
+$L eval-predictor --model predictors/weights/sa_lstm.pt --data "$DATA/test_highway.csv" \
+  --json "$DATA/eval_sa_lstm_test_highway.json"
+$L eval-predictor --model predictors/weights/dsa_dlc.pt --data "$DATA/test_highway.csv" \
+  --json "$DATA/eval_dsa_dlc_test_highway.json"
+# Transfer (records transfer_linear / transfer_cosine on first use) and speed:
+$L bench predictor-transfer --data-dir "$DATA" --json > "$DATA/bench_predictor_transfer.json"
+$L bench predictor --json > "$DATA/bench_predictor.json"
+# Table I / Table II (paper balancing, keep-multiplier 1; test on another seed and density):
+$L reproduce --train "$DATA/train_a.csv" --train "$DATA/train_b.csv" --train "$DATA/train_c.csv" \
+  --train "$DATA/train_d.csv" --test "$DATA/test_highway.csv" --out "$DATA/reproduce" \
+  --history 12 --epochs 30 --seed 0

@@ -68,3 +68,30 @@ def test_dsa_dlc_style_alone_equals_the_full_forward_style() -> None:
     x = torch.randn(5, 10, len(layout.features))
     with torch.no_grad():
         torch.testing.assert_close(model.style(x), model(x)[1])
+
+
+def test_the_paper_exact_layout_trains_too() -> None:
+    from predictors.data.synthetic import synthetic_traffic
+    from predictors.training import prepare_recording
+
+    trajectories, _ = synthetic_traffic(40, 100, lane_change_share=0.6, seed=4)
+    recording = prepare_recording(trajectories, get_layout("paper"))
+    settings = TrainSettings(model="sa-lstm", history=6, epochs=1, layout="paper",
+                             max_segments_per_class=100, batch_size=64)
+    checkpoint, _ = train_model([recording], settings)
+    assert checkpoint.layout.name == "paper"
+    assert checkpoint.layout.features[3] == "longitudinal_position_m"
+
+
+def test_noise_augmentation_changes_features_not_labels() -> None:
+    from predictors.data.synthetic import synthetic_traffic
+    from predictors.training import prepare_recording
+
+    trajectories, _ = synthetic_traffic(20, 80, seed=5)
+    layout = get_layout("lane_relative")
+    clean = prepare_recording(trajectories, layout)
+    noisy = prepare_recording(trajectories, layout, max_position_noise_m=0.5, seed=1)
+    np.testing.assert_array_equal(clean.labels.label, noisy.labels.label)
+    offset = layout.features.index("lateral_offset_lanes")
+    spread = np.std(noisy.matrix[:, offset] - clean.matrix[:, offset])
+    assert 0.02 < spread < 0.2  # up to 0.5 m on 3.66 m lanes, per-vehicle std U(0, 0.5)
