@@ -127,7 +127,12 @@ def _hybrid() -> Planner:
     from planner.hybrid import HybridPlanner
     from planner.settings import PlannerSettings
 
-    return HybridPlanner(PlannerSettings.from_yaml(), intent_model=default_intent_model(),
+    model = default_intent_model()
+    # The model is shared within the process (loading it takes seconds); what it caches
+    # per track (the driving styles) must not leak from one episode into the next.
+    if hasattr(model, "reset"):
+        model.reset()
+    return HybridPlanner(PlannerSettings.from_yaml(), intent_model=model,
                          use_observation_intents=False)
 
 
@@ -148,8 +153,8 @@ def _mpc_oracle() -> Planner:
 @functools.cache
 def default_intent_model() -> Any:
     """The shipped learned intent model when predictors.intent offers a loader, else
-    KeepLaneIntentModel (everyone keeps their lane). Loaded once per process: the
-    model is stateless (it reads the tracks' histories), so episodes share it."""
+    KeepLaneIntentModel (everyone keeps their lane). Loaded once per process and
+    reset for every new hybrid planner (one episode at a time per process)."""
     import predictors.intent as intent
 
     for loader in ("load_default_intent_model", "load_intent_model", "default_intent_model"):
