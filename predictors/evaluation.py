@@ -44,6 +44,13 @@ def classification_metrics(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, 
     confusion = np.divide(counts, support[:, None], out=np.zeros((k, k)),
                           where=support[:, None] > 0)
     present = support > 0
+    # With equal class priors (the paper's balanced test segments) precision and
+    # F1 follow from the row-normalised confusion alone.
+    column = confusion.sum(axis=0)
+    b_precision = np.divide(np.diag(confusion), column, out=np.zeros(k), where=column > 0)
+    b_denominator = b_precision + recall
+    b_f1 = np.divide(2 * b_precision * recall, b_denominator, out=np.zeros(k),
+                     where=b_denominator > 0)
     return {
         "labels": list(INTENT_LABELS),
         "confusion": confusion.round(6).tolist(),
@@ -51,6 +58,7 @@ def classification_metrics(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, 
         "accuracy": float(diagonal.sum() / max(counts.sum(), 1)),
         "macro_recall": float(recall[present].mean()) if present.any() else 0.0,
         "macro_f1": float(f1[present].mean()) if present.any() else 0.0,
+        "balanced_macro_f1": float(b_f1[present].mean()) if present.any() else 0.0,
         "per_class": {name: {"precision": float(precision[c]), "recall": float(recall[c]),
                              "f1": float(f1[c]), "support": int(support[c])}
                       for c, name in enumerate(INTENT_LABELS)},
@@ -167,13 +175,14 @@ def format_table_i(results: Mapping[str, Mapping[str, Any]]) -> str:
     lines = ["| Model | Real \\ Predict | Left | Keep | Right |", "|---|---|---|---|---|"]
     for name, metrics in results.items():
         lines += format_confusion(name, metrics)
-    lines += ["", "| Model | Accuracy | Macro recall | Macro F1 | Median lead [s] | "
-              "Detected lane changes |", "|---|---|---|---|---|---|"]
+    lines += ["", "| Model | Accuracy | Macro recall | Macro F1 | Balanced macro F1 | "
+              "Median lead [s] | Detected lane changes |", "|---|---|---|---|---|---|---|"]
     for name, m in results.items():
         lead = m.get("lead_time_s", {})
         median = lead.get("median")
         lines.append(
             f"| {name} | {m['accuracy']:.4f} | {m['macro_recall']:.4f} | {m['macro_f1']:.4f} | "
+            f"{m.get('balanced_macro_f1', float('nan')):.4f} | "
             f"{'-' if median is None else f'{median:.2f}'} | "
             f"{lead.get('n_detected', 0)}/{lead.get('n_lane_changes', 0)} |")
     return "\n".join(lines)

@@ -28,6 +28,9 @@ def test_metrics_on_hand_made_predictions() -> None:
     f1_right = 2 * 0.5 * 0.5 / 1.0
     assert m["macro_f1"] == pytest.approx((0.75 + f1_keep + f1_right) / 3)
     assert m["per_class"]["keep"]["support"] == 6
+    # Equal priors: left precision = 0.75 / (0.75 + 1/6 + 0).
+    b_left = 2 * (0.75 / (0.75 + 1 / 6)) * 0.75 / ((0.75 / (0.75 + 1 / 6)) + 0.75)
+    assert m["balanced_macro_f1"] > b_left / 3
     assert "| SA-LSTM | left | 75.00% | 25.00% | 0.00% |" in format_table_i({"SA-LSTM": m})
 
 
