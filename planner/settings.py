@@ -14,6 +14,8 @@ from typing import Any, TypeVar
 
 import yaml
 
+from predictors.settings import reject_unknown_keys
+
 T = TypeVar("T")
 
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[1] / "configs" / "planner" / "default.yaml"
@@ -21,16 +23,7 @@ DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[1] / "configs" / "planner
 
 def _from_dict(cls: type[T], data: dict[str, Any] | None, where: str) -> T:
     """Build dataclass ``cls`` from ``data``; nested dataclass fields recurse."""
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ValueError(f"{where}: expected a mapping, got {type(data).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ValueError(
-            f"{where}: unknown key(s) {unknown}; allowed keys are {sorted(fields)}"
-        )
+    data = reject_unknown_keys(cls, data, where)
     hints = typing.get_type_hints(cls)
     kwargs: dict[str, Any] = {}
     for name, value in data.items():

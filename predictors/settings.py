@@ -1,21 +1,29 @@
-"""Typed settings from plain mappings (YAML): an unknown key is an error that names it."""
+"""Typed settings from plain mappings (YAML sections): an unknown key is an
+error that names it, so a misspelt key is never silently ignored."""
 
 from __future__ import annotations
 
-from dataclasses import fields
+import dataclasses
+from collections.abc import Mapping
 from typing import Any, TypeVar
 
 SettingsT = TypeVar("SettingsT")
 
 
-def settings_from_dict(
-    cls: type[SettingsT], values: dict[str, Any] | None, where: str
-) -> SettingsT:
-    """Build the settings dataclass ``cls`` from ``values``; ``where`` names the
-    section in error messages ("labelling", "traffic", ...)."""
-    values = dict(values or {})
-    known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(values) - known)
+def reject_unknown_keys(cls: type, data: object, where: str) -> Mapping[str, Any]:
+    """``data`` as a mapping whose keys are all fields of the dataclass ``cls``;
+    ``where`` names the section in the error ("labelling", "planner.mpc", ...)."""
+    if data is None:
+        return {}
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{where}: expected a mapping, got {type(data).__name__}")
+    known = sorted(f.name for f in dataclasses.fields(cls))
+    unknown = sorted(set(data) - set(known))
     if unknown:
-        raise ValueError(f"unknown {where} setting(s) {unknown}; known: {sorted(known)}")
-    return cls(**values)
+        raise ValueError(f"{where}: unknown key(s) {unknown}; allowed keys are {known}")
+    return data
+
+
+def settings_from_dict(cls: type[SettingsT], data: object, where: str) -> SettingsT:
+    """Build the settings dataclass ``cls`` from the mapping ``data``."""
+    return cls(**dict(reject_unknown_keys(cls, data, where)))

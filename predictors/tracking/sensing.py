@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from predictors.tracking._settings import settings_from_dict
+from predictors.settings import settings_from_dict
 from predictors.tracking.kalman import MEASUREMENT
 
 FALSE_ALARM_ID = -1

@@ -32,8 +32,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
 from predictors.messages import TRACK_HISTORY, TRACK_STATE, Track
+from predictors.settings import settings_from_dict
 from predictors.tracking import kalman
-from predictors.tracking._settings import settings_from_dict
 from predictors.tracking.sensing import Detections
 
 MOTION_MODELS: tuple[str, str] = ("cv", "ca")

@@ -148,7 +148,7 @@ def test_time_split_of_a_short_recording_explains_itself() -> None:
 
 
 def test_settings_reject_unknown_keys() -> None:
-    with pytest.raises(ValueError, match=r"unknown labelling setting\(s\) \['theta_bund'\]"):
+    with pytest.raises(ValueError, match=r"labelling: unknown key\(s\) \['theta_bund'\]"):
         LabellingSettings.from_dict({"theta_bund": 0.1})
     with pytest.raises(ValueError, match="theta_bound_rad must be a finite number"):
         LabellingSettings(theta_bound_rad=float("nan"))

@@ -55,7 +55,7 @@ def test_same_seed_gives_the_same_weights() -> None:
 
 
 def test_training_settings_reject_unknown_keys() -> None:
-    with pytest.raises(ValueError, match="unknown training setting"):
+    with pytest.raises(ValueError, match=r"training: unknown key\(s\) \[.epochz.\]"):
         TrainSettings.from_dict({"epochz": 3})
     with pytest.raises(ValueError, match="unknown model"):
         TrainSettings(model="transformer")

@@ -37,7 +37,7 @@ def test_simulate_then_stats(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     ("yaml_text", "message"),
     [
         ("env_confg: {}\n", r"unknown scenario key\(s\) \['env_confg'\]"),
-        ("traffic: {driver_mx: {}}\n", r"unknown traffic setting\(s\) \['driver_mx'\]"),
+        ("traffic: {driver_mx: {}}\n", r"traffic: unknown key\(s\) \['driver_mx'\]"),
         ("traffic: [1, 2\n", "not valid YAML"),
     ],
 )

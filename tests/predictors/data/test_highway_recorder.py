@@ -65,7 +65,7 @@ def test_recorder_writer_reader_round_trip(recording, tmp_path: Path) -> None:  
 
 
 def test_settings_are_validated() -> None:
-    with pytest.raises(ValueError, match=r"unknown traffic setting\(s\) \['lane_count'\]"):
+    with pytest.raises(ValueError, match=r"traffic: unknown key\(s\) \['lane_count'\]"):
         RecorderSettings.from_dict({"lane_count": 3})
     with pytest.raises(ValueError, match=r"unknown driver style\(s\) \['reckless'\]"):
         RecorderSettings(driver_mix={"reckless": 1.0})
