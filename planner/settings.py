@@ -21,12 +21,12 @@ T = TypeVar("T")
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[1] / "configs" / "planner" / "default.yaml"
 
 
-def _from_dict(cls: type[T], data: dict[str, Any] | None, where: str) -> T:
+def _from_dict(cls: type[T], data: object, where: str) -> T:
     """Build dataclass ``cls`` from ``data``; nested dataclass fields recurse."""
-    data = reject_unknown_keys(cls, data, where)
+    values = reject_unknown_keys(cls, data, where)
     hints = typing.get_type_hints(cls)
     kwargs: dict[str, Any] = {}
-    for name, value in data.items():
+    for name, value in values.items():
         hint = hints[name]
         if isinstance(hint, type) and dataclasses.is_dataclass(hint):
             kwargs[name] = _from_dict(hint, value, f"{where}.{name}")
