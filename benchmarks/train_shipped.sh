@@ -26,7 +26,7 @@ record transfer_freeway 10 3001
 TRAIN=(--data "$DATA/train_a.csv" --data "$DATA/train_b.csv" --data "$DATA/train_c.csv"
        --data "$DATA/train_d.csv" --data "$DATA/train_e.csv")
 OPTS=(--epochs 30 --seed 0 --noise 0.5 --keep-multiplier 3)
-$L train --model sa-lstm "${TRAIN[@]}" --history 12 "${OPTS[@]}" --out "$DATA/shipped_sa_lstm"
+$L train --model sa-lstm "${TRAIN[@]}" --history 6 "${OPTS[@]}" --out "$DATA/shipped_sa_lstm"
 $L train --model dsa-dlc "${TRAIN[@]}" --history 20 "${OPTS[@]}" --out "$DATA/shipped_dsa_dlc"
 cp "$DATA/shipped_sa_lstm/model.pt" predictors/weights/sa_lstm.pt
 cp "$DATA/shipped_sa_lstm/train_log.json" predictors/weights/sa_lstm.train_log.json
