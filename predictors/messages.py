@@ -101,12 +101,18 @@ class IntentDistribution:
     aggressiveness: float = 0.5
 
     def __post_init__(self) -> None:
+        # Built for every vehicle at every step: plain-float checks, no numpy reductions.
         p = np.asarray(self.probabilities, dtype=float)
         if p.shape != (3,):
             raise ValueError(f"intent of vehicle {self.vehicle_id}: probabilities must have "
                              f"shape (3,), got {p.shape}")
-        _check_finite(f"intent of vehicle {self.vehicle_id}", p)
-        if np.any(p < -1e-9) or abs(p.sum() - 1.0) > 1e-6:
+        if p is not self.probabilities:
+            object.__setattr__(self, "probabilities", p)
+        left, keep, right = p.tolist()
+        if not (math.isfinite(left) and math.isfinite(keep) and math.isfinite(right)):
+            raise ValueError(f"intent of vehicle {self.vehicle_id} contains NaN or infinite "
+                             f"values: {p}")
+        if min(left, keep, right) < -1e-9 or abs(left + keep + right - 1.0) > 1e-6:
             raise ValueError(f"intent of vehicle {self.vehicle_id}: probabilities must be "
                              f"non-negative and sum to 1, got {p}")
         if not 0.0 <= self.aggressiveness <= 1.0:

@@ -31,6 +31,10 @@ def test_lists_become_float_arrays() -> None:
 def test_intent_probabilities_must_be_a_distribution() -> None:
     with pytest.raises(ValueError, match="sum to 1"):
         IntentDistribution(1, np.array([0.5, 0.6, 0.0]))
+    with pytest.raises(ValueError, match="contains NaN or infinite"):
+        IntentDistribution(1, np.array([np.nan, 0.5, 0.5]))
+    with pytest.raises(ValueError, match="non-negative"):
+        IntentDistribution(1, np.array([1.2, -0.2, 0.0]))
     with pytest.raises(ValueError, match="aggressiveness must lie in"):
         IntentDistribution(1, np.array([0.0, 1.0, 0.0]), aggressiveness=1.5)
     assert IntentDistribution(1, np.array([0.2, 0.7, 0.1])).probability("right") == 0.1
