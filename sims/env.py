@@ -137,9 +137,9 @@ class HighwayWorld:
         """A new episode; the same seed gives the same road, traffic and styles."""
         self.env.reset(seed=int(seed))
         if self.settings.fast_road and self.scenario.env_id in STRAIGHT_ROAD_ENVS:
-            from predictors.data.highway_recorder import _fast_straight_road_class
+            from predictors.data.highway_recorder import fast_straight_road_class
 
-            self.base.road.__class__ = _fast_straight_road_class()
+            self.base.road.__class__ = fast_straight_road_class()
         self.time_s = 0.0
         self._clear_start()
         self._apply_driver_mix(np.random.default_rng([int(seed), 1]))

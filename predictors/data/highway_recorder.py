@@ -9,6 +9,7 @@ sampled at 10 Hz.
 
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
@@ -110,16 +111,17 @@ class RecorderSettings:
         return LaneLayout.uniform(self.lanes_count, self.lane_width_m)
 
 
-def _fast_straight_road_class() -> type:
+@functools.cache
+def fast_straight_road_class() -> type:
     """A highway-env Road specialised to parallel straight lanes: neighbour
     look-ups and collision checks use numpy over the vehicles' positions
     instead of highway-env's all-pairs Python loops (about 10x faster on a
-    busy section), with the same results on such roads."""
+    busy section), with the same results on such roads. Built on first use so
+    that importing this module does not import highway-env; the closed loop
+    (sims/env.py) uses it too."""
     from highway_env.road.road import Road
 
     class FastStraightRoad(Road):
-        lane_width_m: float = HIGHWAY_ENV_LANE_WIDTH_M
-
         def act(self) -> None:
             self._x = np.array([v.position[0] for v in self.vehicles])
             self._y = np.array([v.position[1] for v in self.vehicles])
@@ -182,7 +184,7 @@ class _Section:
                 speed_limit=settings.desired_speed_range_mps[1] * 1.2,
             ))
         # highway-env draws its own randomness (MOBIL timers, behaviour) from np_random.
-        road_class = _fast_straight_road_class()
+        road_class = fast_straight_road_class()
         self.road = road_class(network=network, record_history=False,
                                np_random=np.random.RandomState(rng.integers(2**31)))
         self.next_id = 1
