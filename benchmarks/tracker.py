@@ -13,7 +13,6 @@ machine does not inflate), ``*_30_tracks`` on a synthetic scene of 30 vehicles.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
 
 DT_S = 0.1  # [s] 10 Hz, the rate of the project's histories
@@ -33,8 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--motion-model", choices=("cv", "ca"), default=None,
                         help="override the tracker motion model")
     parser.add_argument("--no-imm", action="store_true", help="run the tracker without the IMM")
-    parser.add_argument("--scenario", type=Path, default=None,
-                        help="scenario YAML whose 'sensing:' section (sensor keys and a "
+    parser.add_argument("--scenario", default=None,
+                        help="scenario name or YAML whose 'sensing:' section (sensor keys and a "
                         "'tracker:' mapping) overrides the sensor flags")
     parser.add_argument("--warmup-s", type=float, default=1.0,
                         help="time [s] at the start of each episode left out of the figures")
@@ -48,12 +47,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from predictors.tracking.metrics import TrackingEvaluator
     from predictors.tracking.tracker import Tracker
     from sims.perception import PerceptionSettings
+    from sims.scenarios import load_scenario
 
     section: dict[str, Any] = {}
     if args.scenario is not None:
-        import yaml
-
-        section = dict((yaml.safe_load(args.scenario.read_text()) or {}).get("sensing") or {})
+        section = dict(load_scenario(args.scenario).sensing)
     # The scenario's sensing section, parsed as the closed loop parses it (the tracker
     # assumes the sensor's noise unless its own keys say otherwise).
     perception = PerceptionSettings.from_dict({
