@@ -28,7 +28,8 @@ SCENARIO = Path(__file__).resolve().parents[1] / "predictors" / "weights" / "sce
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", action="append", default=None,
                         help="checkpoint(s) to score (default: the shipped SA-LSTM and DSA-DLC)")
-    parser.add_argument("--data-dir", default="/work/data", help="where test sets are cached")
+    parser.add_argument("--data-dir", default="runs/data",
+                        help="where test sets are cached (runs/ is not committed)")
     parser.add_argument("--minutes", type=float, default=10.0)
 
 

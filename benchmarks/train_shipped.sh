@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Regenerate the shipped intent-model weights (predictors/weights/*.pt) from scratch.
-# Records the training / test traffic under DATA (default /work/data, not committed),
+# Records the training / test traffic under DATA (default runs/data, not committed),
 # trains SA-LSTM and DSA-DLC with fixed seeds and evaluates them. The same seeds give
 # the same recordings and, with torch on one thread, the same weights.
 # Usage: benchmarks/train_shipped.sh [DATA_DIR]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-DATA=${1:-/work/data}
+DATA=${1:-runs/data}
 L=${LANECHANGE:-lanechange}
 S=predictors/weights/scenarios
 mkdir -p "$DATA"
