@@ -5,9 +5,12 @@ paper's factors and commitment -> Decision.
 
 from __future__ import annotations
 
+import inspect
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -19,12 +22,17 @@ from planner.messages import MANEUVERS, Decision, EgoState, Observation, Planned
 from planner.motion import ModePredictions, lane_change_duration, predict_modes, quintic_profile
 from planner.mpc import LongitudinalMPC, MPCSolution, braking_profile
 from planner.settings import PlannerSettings
-from predictors.intent import IntentModel, KeepLaneIntentModel
+from predictors.intent import EgoAwareIntentModel, IntentModel, KeepLaneIntentModel
 from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
 
 LANE_OFFSET: dict[str, int] = {"left": -1, "keep": 0, "right": 1}
 MIN_LATERAL_TIME_S = 0.6  # [s] the last part of a lateral move is never squeezed shorter
+EGO_HISTORY_ROWS = 30  # 3 s at 10 Hz, as long as the perception's track histories
+EGO_TRACK_ID = -1
+"""Track id of the ego in the scene handed to the intent model (tracks have ids >= 0)."""
+EGO_POSITION_STD_M = 0.1  # [m] the ego's own state is known; the Track needs a covariance
+EGO_SPEED_STD_MPS = 0.1  # [m/s]
 
 
 @dataclass(frozen=True)
@@ -50,7 +58,9 @@ class HybridPlanner(Planner):
 
     settings: PlannerSettings (default: configs/planner/default.yaml values).
     intent_model: anything with ``predict(tracks, lanes)``; called once per
-        scene (default: KeepLaneIntentModel).
+        scene (default: KeepLaneIntentModel). When its ``predict`` also takes
+        ``ego=`` (LearnedIntentModel does), it gets the ego as a Track with the
+        ego's history (:meth:`ego_track`).
     use_observation_intents: use ``observation.intents`` when given (oracle).
     """
 
@@ -78,6 +88,9 @@ class HybridPlanner(Planner):
         self._changing = False
         self._last_change_end_s = -math.inf
         self._lateral_end_s: float | None = None
+        self._ego_history: deque[tuple[float, float, float, float, float]] = deque(
+            maxlen=EGO_HISTORY_ROWS)
+        self._model_takes_ego = _accepts_ego(self.intent_model)
 
     # -- state ---------------------------------------------------------------
     def _reset(self, lanes: LaneLayout) -> None:
@@ -87,6 +100,22 @@ class HybridPlanner(Planner):
         self._changing = False
         self._last_change_end_s = -math.inf
         self._lateral_end_s = None
+        self._ego_history.clear()
+
+    def ego_track(self, observation: Observation) -> Track:
+        """The ego as a Track (id EGO_TRACK_ID) with its 10 Hz history of the last
+        EGO_HISTORY_ROWS plan() calls, so that the intent model sees it as a neighbour
+        of the other vehicles, as every recorded vehicle saw the ones around it."""
+        ego = observation.ego
+        if self._ego_history and observation.time_s <= self._ego_history[-1][0]:
+            self._ego_history.clear()  # time went back: a new episode without reset()
+        row = (observation.time_s, ego.s_m, ego.d_m, ego.speed_mps, ego.lateral_speed_mps)
+        self._ego_history.append(row)
+        std = (EGO_POSITION_STD_M, EGO_POSITION_STD_M, EGO_SPEED_STD_MPS, EGO_SPEED_STD_MPS)
+        return Track(track_id=EGO_TRACK_ID, mean=np.array(row[1:]),
+                     covariance=np.diag(np.square(std)), history=np.array(self._ego_history),
+                     length_m=ego.length_m, width_m=ego.width_m,
+                     acceleration_mps2=ego.acceleration_mps2)
 
     # -- one step ------------------------------------------------------------
     def _plan(self, observation: Observation) -> Decision:
@@ -96,7 +125,8 @@ class HybridPlanner(Planner):
         _validate(observation)
         tracks = tuple(t for t in observation.tracks
                        if abs(t.s - ego.s_m) <= cfg.motion.sensing_range_m)
-        intents = self._intents(observation, tracks)
+        ego_track = self.ego_track(observation)
+        intents = self._intents(observation, tracks, ego_track)
         preds = predict_modes(tracks, lanes, self._t, cfg.motion.lane_change_duration_s,
                               cfg.motion.acceleration_noise_mps2, cfg.motion.lateral_noise_mps,
                               cfg.motion.max_lateral_std_m)
@@ -188,8 +218,8 @@ class HybridPlanner(Planner):
         )
 
     # -- pieces --------------------------------------------------------------
-    def _intents(self, observation: Observation, tracks: Sequence[Track]
-                 ) -> dict[int, IntentDistribution]:
+    def _intents(self, observation: Observation, tracks: Sequence[Track],
+                 ego_track: Track | None = None) -> dict[int, IntentDistribution]:
         given = observation.intents if self.use_observation_intents else None
         if given is None and self.require_observation_intents:
             raise ValueError(f"{type(self).__name__} ({self.name}) needs observation.intents "
@@ -200,7 +230,12 @@ class HybridPlanner(Planner):
         else:
             missing, found = list(tracks), {}
         if missing:
-            found.update(self.intent_model.predict(missing, observation.lanes))
+            if self._model_takes_ego and ego_track is not None:
+                # without the ego the vehicles around it see a free gap where it drives
+                model = cast(EgoAwareIntentModel, self.intent_model)
+                found.update(model.predict(missing, observation.lanes, ego=ego_track))
+            else:
+                found.update(self.intent_model.predict(missing, observation.lanes))
         for t in missing:
             if t.track_id not in found:
                 raise ValueError(f"intent model {type(self.intent_model).__name__} returned no "
@@ -363,6 +398,16 @@ class HybridPlanner(Planner):
             costs=costs, factors=factors, intents=intents, solver_status=status,
             fallback=True, aborted=aborted,
         )
+
+
+def _accepts_ego(model: object) -> bool:
+    """Whether ``model.predict`` takes the ``ego`` keyword (older intent models do not)."""
+    try:
+        parameters = inspect.signature(model.predict).parameters  # type: ignore[attr-defined]
+    except (TypeError, ValueError, AttributeError):
+        return False
+    return "ego" in parameters or any(
+        p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values())
 
 
 def _validate(observation: Observation) -> None:

@@ -33,7 +33,17 @@ DEFAULT_DSA_DLC = WEIGHTS_DIR / "dsa_dlc.pt"
 
 class IntentModel(Protocol):
     def predict(self, tracks: Sequence[Track], lanes: LaneLayout) -> dict[int, IntentDistribution]:
-        """One intent distribution per ``track.track_id``."""
+        """One intent distribution per ``track.track_id``. A model may also take
+        ``ego: Track | None`` (the planner's own car, a neighbour of the others);
+        the hybrid planner passes it when ``predict`` accepts it."""
+        ...
+
+
+class EgoAwareIntentModel(Protocol):
+    """An IntentModel whose ``predict`` also takes the ego as a neighbour of the others."""
+
+    def predict(self, tracks: Sequence[Track], lanes: LaneLayout,
+                ego: Track | None = None) -> dict[int, IntentDistribution]:
         ...
 
 

@@ -166,3 +166,45 @@ def test_lane_change_in_progress_is_aborted_when_it_becomes_unsafe(planner):
     d = decision.trajectory.d_m
     assert d[-1] == pytest.approx(6.0, abs=0.05)  # back to the centre of lane 2
     assert d.min() > 4.0 + 0.5 * moving.width_m - 0.5  # stops short of entering lane 1
+
+
+class _RecordingIntentModel:
+    """Keep-lane intents; remembers the ego Track of every predict() call."""
+
+    def __init__(self) -> None:
+        self.egos: list = []
+
+    def predict(self, tracks, lanes, ego=None):
+        self.egos.append(ego)
+        return {t.track_id: intent(t.track_id) for t in tracks}
+
+
+class _OldIntentModel:
+    """An intent model from before ``ego=`` existed."""
+
+    def predict(self, tracks, lanes):
+        return {t.track_id: intent(t.track_id) for t in tracks}
+
+
+def test_planner_hands_the_ego_with_its_history_to_the_intent_model():
+    model = _RecordingIntentModel()
+    hybrid = HybridPlanner(intent_model=model)
+    egos = simulate(hybrid, TWO_LANES, ego_in_lane(TWO_LANES, 2),
+                    [car(1, 60.0, 2, 25.0, TWO_LANES)], steps=4, dt_s=0.1)[1]
+    first, last = model.egos[0], model.egos[-1]
+    assert first.history.shape == (1, 5)
+    assert last.history.shape == (4, 5)
+    np.testing.assert_allclose(last.history[:, 0], [0.0, 0.1, 0.2, 0.3])
+    np.testing.assert_allclose(last.history[:, 1], [e.s_m for e in egos[:4]])
+    assert last.s == pytest.approx(egos[3].s_m)
+    assert last.d == pytest.approx(egos[3].d_m)
+    assert last.track_id not in {1}
+    hybrid.reset(TWO_LANES)  # a new episode starts a new ego history
+    hybrid.plan(Observation(egos[0], (car(1, 60.0, 2, 25.0, TWO_LANES),), TWO_LANES, 0.0))
+    assert model.egos[-1].history.shape == (1, 5)
+
+
+def test_intent_model_without_ego_keyword_still_works():
+    decision = plan_once(HybridPlanner(intent_model=_OldIntentModel()), TWO_LANES,
+                         ego_in_lane(TWO_LANES, 2), [car(1, 60.0, 2, 25.0, TWO_LANES)])
+    assert decision.intents[1].probability("keep") == 1.0
