@@ -18,6 +18,7 @@ from planner.scene import track_from_state
 from planner.settings import (
     ChanceSettings,
     DecisionSettings,
+    IntentSettings,
     InteractionSettings,
     MotionSettings,
     MPCSettings,
@@ -33,6 +34,7 @@ __all__ = [
     "HybridPlanner",
     "IDMPlanner",
     "IDMSettings",
+    "IntentSettings",
     "InteractionSettings",
     "MPCSettings",
     "MotionSettings",

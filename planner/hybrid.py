@@ -233,14 +233,35 @@ class HybridPlanner(Planner):
             if self._model_takes_ego and ego_track is not None:
                 # without the ego the vehicles around it see a free gap where it drives
                 model = cast(EgoAwareIntentModel, self.intent_model)
-                found.update(model.predict(missing, observation.lanes, ego=ego_track))
+                predicted = model.predict(missing, observation.lanes, ego=ego_track)
             else:
-                found.update(self.intent_model.predict(missing, observation.lanes))
+                predicted = self.intent_model.predict(missing, observation.lanes)
+            found.update(self._calibrated(missing, predicted))
         for t in missing:
             if t.track_id not in found:
                 raise ValueError(f"intent model {type(self.intent_model).__name__} returned no "
                                  f"intent for track {t.track_id}")
         return found
+
+    def _calibrated(self, tracks: Sequence[Track], predicted: dict[int, IntentDistribution]
+                    ) -> dict[int, IntentDistribution]:
+        """The model's intents under the traffic prior (settings.intent); a track with
+        a shorter history than the model's window (its ``history_rows``, when it has
+        one) gets the prior itself."""
+        prior = np.asarray(self.settings.intent.prior)
+        min_rows = int(getattr(self.intent_model, "history_rows", 1))
+        out = dict(predicted)
+        for track in tracks:
+            intent = predicted.get(track.track_id)
+            if intent is None:
+                continue  # reported by _intents
+            if track.history.shape[0] < min_rows:
+                out[track.track_id] = IntentDistribution(track.track_id, prior.copy())
+            else:
+                out[track.track_id] = IntentDistribution(
+                    track.track_id, reweight_prior(intent.probabilities, prior),
+                    intent.aggressiveness)
+        return out
 
     def _candidate(
         self,
@@ -398,6 +419,20 @@ class HybridPlanner(Planner):
             costs=costs, factors=factors, intents=intents, solver_status=status,
             fallback=True, aborted=aborted,
         )
+
+
+TRAINING_PRIOR = np.full(3, 1.0 / 3.0)
+"""Class prior of the intent models' training segments: predictors.training balances them."""
+
+
+def reweight_prior(probabilities: np.ndarray, prior: np.ndarray,
+                   training_prior: np.ndarray = TRAINING_PRIOR) -> np.ndarray:
+    """(3,) posterior of a classifier trained under ``training_prior`` moved to ``prior``
+    (Bayes: p(c) ~ p_model(c) * prior(c) / training_prior(c)); a one-hot stays one-hot."""
+    weighted = np.asarray(probabilities, dtype=float) * (np.asarray(prior, dtype=float)
+                                                         / training_prior)
+    total = weighted.sum()
+    return weighted / total if total > 0 else np.asarray(prior, dtype=float).copy()
 
 
 def _accepts_ego(model: object) -> bool:

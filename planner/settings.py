@@ -161,6 +161,30 @@ class DecisionSettings:
 
 
 @dataclass(frozen=True)
+class IntentSettings:
+    """How the intent model's probabilities enter the planner (observation intents,
+    e.g. the oracle's, are used as given)."""
+
+    keep_prior: float = 0.97  # [-] P(keep) of a traffic row: the recorded label frequency
+    # (predictors/data/highway_recorder.py, nominal: 96.9 % keep, 1.4 % left, 1.7 % right)
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.keep_prior < 1.0:
+            raise ValueError(f"IntentSettings.keep_prior must lie in (0, 1), got "
+                             f"{self.keep_prior}")
+
+    @property
+    def prior(self) -> tuple[float, float, float]:
+        """(left, keep, right) prior; the two lane changes share the rest equally."""
+        side = 0.5 * (1.0 - self.keep_prior)
+        return (side, self.keep_prior, side)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> IntentSettings:
+        return _from_dict(cls, data, "intent")
+
+
+@dataclass(frozen=True)
 class PlannerSettings:
     """Everything the hybrid planner needs, grouped by component."""
 
@@ -169,6 +193,7 @@ class PlannerSettings:
     chance: ChanceSettings = field(default_factory=ChanceSettings)
     interaction: InteractionSettings = field(default_factory=InteractionSettings)
     decision: DecisionSettings = field(default_factory=DecisionSettings)
+    intent: IntentSettings = field(default_factory=IntentSettings)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> PlannerSettings:

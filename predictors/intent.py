@@ -94,6 +94,12 @@ class LearnedIntentModel:
         self._style: dict[int, float] = {}
         self._calls = 0
 
+    @property
+    def history_rows(self) -> int:
+        """10 Hz rows the intent window needs; a shorter history is padded with its
+        first row, a window the model never saw in training."""
+        return int(self.sa_lstm.history)
+
     def reset(self) -> None:
         """Forget the cached driving styles (a new episode or scene)."""
         self._style.clear()

@@ -45,3 +45,12 @@ decision:
   time_headway_s: 1.5
   hysteresis: 0.2
   min_dwell_s: 2.0
+intent:
+  # The shipped SA-LSTM was trained on class-balanced segments (predictors.training),
+  # so its softmax is a posterior under a uniform prior; the planner re-weights it to
+  # the prior of real traffic rows, p(c) ~ p_model(c) * prior(c) / (1/3). 0.97 is the
+  # keep share of the recorded rows (nominal recorder: 96.9 % keep, 1.4 % left,
+  # 1.7 % right); 1/3 uses the model's probabilities unchanged.
+  # A track with a shorter history than the model's window (its history_rows; the
+  # SA-LSTM never saw a padded window) gets this prior: no evidence yet.
+  keep_prior: 0.97

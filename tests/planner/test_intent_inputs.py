@@ -1,0 +1,98 @@
+"""What the hybrid planner feeds its intent model and does with the answer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner import EgoState, HybridPlanner, Observation, PlannerSettings
+from planner.hybrid import reweight_prior
+from predictors.intent import DEFAULT_DSA_DLC, DEFAULT_SA_LSTM
+from predictors.messages import IntentDistribution, Track
+from predictors.road import LaneLayout
+
+THREE_LANES = LaneLayout.uniform(3, 4.0)
+SPEED_MPS = 25.0
+# (track id, s at t = 0 [m], lane): the ego drives in lane 2 at s = 0, all at 25 m/s
+STEADY_SCENE = ((1, 25.0, 2), (2, 10.0, 1), (3, -30.0, 1), (4, 5.0, 3), (5, -35.0, 3),
+                (6, 60.0, 2), (7, 50.0, 1), (8, 45.0, 3))
+
+
+def _steady_tracks(step: int, lanes: LaneLayout) -> tuple[Track, ...]:
+    """Every car of STEADY_SCENE in the middle of its lane, with its 10 Hz history."""
+    t = 0.1 * np.arange(step + 1)
+    tracks = []
+    for track_id, s0, lane in STEADY_SCENE:
+        history = np.column_stack([t, s0 + SPEED_MPS * t,
+                                   np.full(t.size, float(lanes.lane_center_m(lane))),
+                                   np.full(t.size, SPEED_MPS), np.zeros(t.size)])
+        tracks.append(Track(track_id, history[-1, 1:].copy(), np.eye(4) * 0.01, history))
+    return tuple(tracks)
+
+
+def _drive_steady_scene(planner: HybridPlanner, steps: int = 12) -> dict[int, IntentDistribution]:
+    planner.reset(THREE_LANES)
+    decision = None
+    for k in range(steps):
+        ego = EgoState(SPEED_MPS * 0.1 * k, float(THREE_LANES.lane_center_m(2)), SPEED_MPS, 2)
+        decision = planner.plan(Observation(ego, _steady_tracks(k, THREE_LANES), THREE_LANES,
+                                            0.1 * k))
+    assert decision is not None
+    return decision.intents
+
+
+class _WindowedModel:
+    """A model with a 6-row window that is unsure about everyone."""
+
+    history_rows = 6
+
+    def predict(self, tracks, lanes, ego=None):
+        return {t.track_id: IntentDistribution(t.track_id, np.array([0.25, 0.5, 0.25]), 0.9)
+                for t in tracks}
+
+
+def test_reweight_prior_moves_a_balanced_posterior_to_the_traffic_prior():
+    prior = np.array([0.015, 0.97, 0.015])
+    np.testing.assert_allclose(reweight_prior(np.full(3, 1 / 3), prior), prior)
+    np.testing.assert_allclose(reweight_prior(np.array([0.0, 1.0, 0.0]), prior), [0, 1, 0])
+    np.testing.assert_allclose(reweight_prior(np.array([0.2, 0.5, 0.3]), np.full(3, 1 / 3)),
+                               [0.2, 0.5, 0.3])
+    # a confident lane change survives the prior, a hesitant one does not
+    assert reweight_prior(np.array([0.99, 0.01, 0.0]), prior)[0] > 0.5
+    assert reweight_prior(np.array([0.3, 0.5, 0.2]), prior)[1] > 0.95
+
+
+def test_model_intents_get_the_prior_and_short_histories_get_only_the_prior():
+    settings = PlannerSettings.from_dict({"intent": {"keep_prior": 0.9}})
+    intents = _drive_steady_scene(HybridPlanner(settings, _WindowedModel()), steps=6)
+    expected = reweight_prior(np.array([0.25, 0.5, 0.25]), np.array([0.05, 0.9, 0.05]))
+    np.testing.assert_allclose(intents[1].probabilities, expected)
+    assert intents[1].aggressiveness == 0.9
+    short = _drive_steady_scene(HybridPlanner(settings, _WindowedModel()), steps=5)
+    np.testing.assert_allclose(short[1].probabilities, [0.05, 0.9, 0.05])
+    assert short[1].aggressiveness == 0.5  # no evidence on the style either
+
+
+def test_keep_prior_outside_zero_one_is_rejected():
+    with pytest.raises(ValueError, match="keep_prior"):
+        PlannerSettings.from_dict({"intent": {"keep_prior": 1.0}})
+
+
+@pytest.mark.skipif(not (DEFAULT_SA_LSTM.exists() and DEFAULT_DSA_DLC.exists()),
+                    reason="shipped weights predictors/weights/*.pt are absent")
+def test_shipped_model_sees_steady_lane_keeping_as_keep_once_it_sees_the_ego():
+    from predictors.intent import load_default_intent_model
+
+    model = load_default_intent_model()
+    model.reset()
+    intents = _drive_steady_scene(HybridPlanner(intent_model=model))
+    assert min(i.probability("keep") for i in intents.values()) > 0.9
+
+    class WithoutEgo:  # the planner's call before it passed the ego
+        def predict(self, tracks, lanes):
+            return model.predict(tracks, lanes)
+
+    model.reset()
+    blind = _drive_steady_scene(HybridPlanner(intent_model=WithoutEgo()))
+    # the cars behind the ego then see a free lane ahead of them where it drives
+    assert min(i.probability("keep") for i in blind.values()) < 0.5
