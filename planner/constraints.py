@@ -12,10 +12,11 @@ pairs that can come near the ego with Boole's inequality:
 
     P(any violation) <= sum_i sum_m p_im P(violation_i | m) <= epsilon.
 
-Modes whose probability is below a floor get no constraint at all; their
-probability mass is charged to the budget as if they always violated it, and
-the rest is shared equally among the kept pairs, so a kept pair gets the
-conditional risk ``eps_im = (epsilon - charged) / (n_kept * p_im)``.
+Modes whose probability is below a floor get no constraint at all (the least
+likely first, up to half the budget); their probability mass is charged to the
+budget as if they always violated it, and the rest is shared equally among the
+kept pairs, so a kept pair gets the conditional risk
+``eps_im = (epsilon - charged) / (n_kept * p_im)``.
 """
 
 from __future__ import annotations
@@ -68,8 +69,8 @@ def allocate_risk(
 
     mode_probabilities: (n, 3) intent probabilities; active: (n, 3) bool, the
     pairs that come laterally close to the ego within the horizon. Active pairs
-    with probability below ``probability_floor`` are dropped and charged; if the
-    dropped mass would eat more than half the budget nothing is dropped.
+    with probability below ``probability_floor`` are dropped and charged, the least
+    likely first, while the dropped mass stays within half the budget.
     """
     p = np.asarray(mode_probabilities, dtype=float)
     act = np.asarray(active, dtype=bool) & (p > 0.0)
@@ -77,11 +78,16 @@ def allocate_risk(
         raise ValueError(f"mode_probabilities {p.shape} and active {act.shape} differ in shape")
     if not 0.0 < budget < 1.0:
         raise ValueError(f"risk budget must lie in (0, 1), got {budget}")
-    dropped = act & (p < probability_floor)
+    # Drop the least likely modes first, as long as their mass fits in half the
+    # budget: dropping all or none would turn a 1e-4 cut-in right beside the ego into
+    # a hard constraint as soon as the other small modes add up to half the budget.
+    candidates = np.flatnonzero((act & (p < probability_floor)).ravel())
+    candidates = candidates[np.argsort(p.ravel()[candidates], kind="stable")]
+    fits = np.cumsum(p.ravel()[candidates]) <= 0.5 * budget
+    flat_dropped = np.zeros(p.size, dtype=bool)
+    flat_dropped[candidates[fits]] = True
+    dropped = flat_dropped.reshape(p.shape)
     charged = float(p[dropped].sum())
-    if charged > 0.5 * budget:
-        dropped[:] = False
-        charged = 0.0
     kept = act & ~dropped
     risk = np.full(p.shape, np.nan)
     n_kept = int(kept.sum())

@@ -47,3 +47,17 @@ def test_more_vehicles_means_tighter_constraints():
     three = allocate_risk(np.tile([0.0, 1.0, 0.0], (3, 1)),
                           np.tile([False, True, False], (3, 1)), 0.05, 0.0)
     assert three.conditional_risk[0, 1] == pytest.approx(one.conditional_risk[0, 1] / 3)
+
+
+def test_the_least_likely_modes_are_dropped_first_up_to_half_the_budget():
+    # four small modes of 0.015 + 0.012 + 0.001 + 0.0001: all four would charge more
+    # than half of 0.05; the three least likely fit, the 1.5 % one gets a constraint
+    p = np.array([[0.015, 0.985, 0.0], [0.012, 0.988, 0.0], [0.0001, 0.9989, 0.001]])
+    active = p > 0
+    alloc = allocate_risk(p, active, budget=0.05, probability_floor=0.02)
+    assert alloc.kept[0, 0] and not alloc.kept[1, 0]
+    assert not alloc.kept[2, 0] and not alloc.kept[2, 2]
+    assert alloc.charged == pytest.approx(0.012 + 0.0001 + 0.001)
+    kept = alloc.kept
+    total = float(np.sum(p[kept] * alloc.conditional_risk[kept])) + alloc.charged
+    assert total <= 0.05 + 1e-12
