@@ -174,7 +174,12 @@ def rows_from_trajectories(trajectories: Trajectories) -> RowArrays:
 
 def rows_from_tracks(tracks: Sequence[Track], lanes: LaneLayout) -> RowArrays:
     """Rows of every track's history (TRACK_HISTORY: t, s, d, s_dot, d_dot),
-    frames from the history times at 10 Hz, lanes from the lateral positions."""
+    frames from the history times at 10 Hz, lanes from the lateral positions.
+
+    The speed is the magnitude ``hypot(s_dot, d_dot)``, as the recordings' speed
+    (NGSIM ``v_Vel``, highway-env ``vehicle.speed``): ``s_dot`` alone dips by
+    ``1 - cos(heading)`` during a lane change, which the acceleration slope reads as
+    braking."""
     if not tracks:
         raise ValueError("rows_from_tracks needs at least one track")
     histories = [np.asarray(t.history, dtype=float) for t in tracks]
@@ -187,7 +192,8 @@ def rows_from_tracks(tracks: Sequence[Track], lanes: LaneLayout) -> RowArrays:
     keep = np.ones(ids.size, dtype=bool)
     keep[1:] = (ids[1:] != ids[:-1]) | (frame[1:] != frame[:-1])
     stacked, ids, frame = stacked[keep], ids[keep], frame[keep]
-    return RowArrays(ids, frame, stacked[:, 1], stacked[:, 2], stacked[:, 3],
+    return RowArrays(ids, frame, stacked[:, 1], stacked[:, 2],
+                     np.hypot(stacked[:, 3], stacked[:, 4]),
                      lanes.lane_at(stacked[:, 2]).astype(np.int64))
 
 

@@ -17,6 +17,7 @@ from predictors.dataset import (
 from predictors.features import compute_features
 from predictors.labelling import Runs
 from predictors.messages import Track
+from predictors.road import LaneLayout
 
 
 def test_row_features_match_compute_features_on_positions_and_gaps() -> None:
@@ -78,3 +79,17 @@ def test_layouts_are_named_and_the_paper_layout_is_a_to_l() -> None:
         assert len(set(layout.features)) == len(layout.features)
     with pytest.raises(ValueError, match="unknown feature layout 'nope'"):
         get_layout("nope")
+
+
+def test_track_rows_carry_the_speed_magnitude_not_its_longitudinal_part() -> None:
+    # 25 m/s along a heading that swings to 0.1 rad (a lane change): the recorded speed
+    # (highway-env vehicle.speed) stays 25 and the car does not brake
+    lanes = LaneLayout.uniform(3, 4.0)
+    t = 0.1 * np.arange(10)
+    heading = np.linspace(0.0, 0.1, t.size)
+    s_dot, d_dot = 25.0 * np.cos(heading), 25.0 * np.sin(heading)
+    history = np.column_stack([t, 25.0 * t, 6.0 + np.cumsum(d_dot) * 0.1, s_dot, d_dot])
+    rows = rows_from_tracks([Track(1, history[-1, 1:], np.eye(4), history)], lanes)
+    np.testing.assert_allclose(rows.speed_mps, 25.0)
+    features = row_features(rows, lanes)
+    np.testing.assert_allclose(features["acceleration_mps2"], 0.0, atol=1e-9)
