@@ -27,6 +27,7 @@ from predictors.features import (
     NEIGHBOUR_SLOTS,
     NO_LANE_GAP_M,
     NO_VEHICLE_GAP_M,
+    neighbour_rows_of,
 )
 from predictors.labelling import Labels, Runs, make_segments
 from predictors.messages import INTENT_LABELS, Track
@@ -234,28 +235,9 @@ def trailing_slope(values: np.ndarray, runs: Runs, window: int, dt_s: float) -> 
 
 
 def neighbour_rows(rows: RowArrays, lane_count: int) -> dict[str, np.ndarray]:
-    """Row of each NEIGHBOUR_SLOTS neighbour at the same frame, -1 if none: the
-    algorithm of :func:`predictors.features.find_neighbours` on bare arrays."""
-    frame, lane, s = rows.frame, rows.lane_id, rows.s_m
-    lane_slots = lane_count + 2
-    group = (frame - frame.min()) * lane_slots + lane
-    span = float(s.max() - s.min()) + 1.0
-    key = group.astype(float) * span + (s - s.min())
-    order = np.argsort(key, kind="stable")
-    sorted_key, sorted_group = key[order], group[order]
-    found: dict[str, np.ndarray] = {}
-    for prefix, lane_step in (("", 0), ("left_", -1), ("right_", 1)):
-        target = group + lane_step
-        query = target.astype(float) * span + (s - s.min())
-        for side, position in (
-            ("front", np.searchsorted(sorted_key, query, side="right")),
-            ("rear", np.searchsorted(sorted_key, query, side="left") - 1),
-        ):
-            valid = (position >= 0) & (position < order.size)
-            clipped = np.clip(position, 0, order.size - 1)
-            valid &= sorted_group[clipped] == target
-            found[prefix + side] = np.where(valid, order[clipped], -1)
-    return {slot: found[slot] for slot in NEIGHBOUR_SLOTS}
+    """Row of each NEIGHBOUR_SLOTS neighbour at the same frame, -1 if none
+    (the search of :func:`predictors.features.find_neighbours`, on bare arrays)."""
+    return neighbour_rows_of(rows.frame, rows.lane_id, rows.s_m, lane_count)
 
 
 def row_features(

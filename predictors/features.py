@@ -79,10 +79,17 @@ class Neighbours:
 
 def find_neighbours(trajectories: Trajectories) -> Neighbours:
     table = trajectories.table
-    frame = table["frame"].to_numpy(dtype=np.int64)
-    lane = table["lane_id"].to_numpy(dtype=np.int64)
-    s = table["s_m"].to_numpy(dtype=float)
-    lane_slots = trajectories.lanes.lane_count + 2  # room for lane 0 and lane_count + 1
+    return Neighbours(neighbour_rows_of(
+        table["frame"].to_numpy(dtype=np.int64), table["lane_id"].to_numpy(dtype=np.int64),
+        table["s_m"].to_numpy(dtype=float), trajectories.lanes.lane_count))
+
+
+def neighbour_rows_of(
+    frame: np.ndarray, lane: np.ndarray, s: np.ndarray, lane_count: int
+) -> dict[str, np.ndarray]:
+    """For rows given as (n,) frame, lane id and s arrays: the row of each
+    NEIGHBOUR_SLOTS neighbour at the same frame, -1 if none."""
+    lane_slots = lane_count + 2  # room for lane 0 and lane_count + 1
     group = (frame - frame.min()) * lane_slots + lane
     span = float(s.max() - s.min()) + 1.0
     # One sortable float key per row: group first, then position inside the group.
@@ -98,7 +105,7 @@ def find_neighbours(trajectories: Trajectories) -> Neighbours:
         behind = np.searchsorted(sorted_key, query, side="left") - 1
         rows[prefix + "front"] = _row_in_group(ahead, order, sorted_group, target_group)
         rows[prefix + "rear"] = _row_in_group(behind, order, sorted_group, target_group)
-    return Neighbours({slot: rows[slot] for slot in NEIGHBOUR_SLOTS})
+    return {slot: rows[slot] for slot in NEIGHBOUR_SLOTS}
 
 
 def _row_in_group(
