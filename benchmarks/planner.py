@@ -96,28 +96,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _record_episode(args: argparse.Namespace, seed: int, lanes: Any) -> list[tuple[Any, Any]]:
-    import gymnasium as gym
-    import highway_env  # noqa: F401  (registers highway-v0)
     import numpy as np
-    from highway_env.vehicle.behavior import IDMVehicle
 
+    from benchmarks.highway_scene import seeded_highway
     from planner import EgoState, track_from_state
     from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M
 
     half = 0.5 * HIGHWAY_ENV_LANE_WIDTH_M
-    env = gym.make("highway-v0", config={
-        "lanes_count": lanes.lane_count,
-        "vehicles_count": args.vehicles,
-        "vehicles_density": args.density,
-        "simulation_frequency": int(round(1 / DT_S)),
-        "policy_frequency": int(round(1 / DT_S)),
-    })
-    env.reset(seed=seed)
-    road = env.unwrapped.road  # type: ignore[attr-defined]
-    controlled = env.unwrapped.vehicle  # type: ignore[attr-defined]
-    road.vehicles[road.vehicles.index(controlled)] = IDMVehicle.create_from(controlled)
-    xs = np.array([v.position[0] for v in road.vehicles])
-    ego_vehicle = road.vehicles[int(np.argsort(xs)[xs.size // 2])]
+    env, road, ego_vehicle = seeded_highway(
+        lanes.lane_count, args.vehicles, args.density, seed, DT_S)
 
     scenes: list[tuple[Any, Any]] = []
     warmup = int(round(args.warmup_s / DT_S))

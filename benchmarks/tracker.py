@@ -106,27 +106,13 @@ def _run_episode(args: argparse.Namespace, seed: int, sensing: Any, tracker: Any
                  track_counts: list[int]) -> None:
     import time
 
-    import gymnasium as gym
-    import highway_env  # noqa: F401  (registers highway-v0)
     import numpy as np
-    from highway_env.vehicle.behavior import IDMVehicle
 
+    from benchmarks.highway_scene import seeded_highway
     from predictors.tracking.highway_truth import true_states_from_road
     from predictors.tracking.sensing import sense
 
-    env = gym.make("highway-v0", config={
-        "lanes_count": 4,
-        "vehicles_count": args.vehicles,
-        "vehicles_density": args.density,
-        "simulation_frequency": int(round(1 / DT_S)),
-        "policy_frequency": int(round(1 / DT_S)),
-    })
-    env.reset(seed=seed)
-    road = env.unwrapped.road  # type: ignore[attr-defined]
-    controlled = env.unwrapped.vehicle  # type: ignore[attr-defined]
-    road.vehicles[road.vehicles.index(controlled)] = IDMVehicle.create_from(controlled)
-    xs = np.array([v.position[0] for v in road.vehicles])
-    ego = road.vehicles[int(np.argsort(xs)[xs.size // 2])]
+    env, road, ego = seeded_highway(4, args.vehicles, args.density, seed, DT_S)
 
     rng = np.random.default_rng(seed)
     tracker.reset()
