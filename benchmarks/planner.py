@@ -3,11 +3,13 @@
 Scenes are recorded first: each episode resets ``highway-v0`` (4 lanes) with a
 seed, makes every vehicle an IDM/MOBIL driver, takes the vehicle in the middle
 of the pack as the ego and records, at 10 Hz, its state and the true states
-of the vehicles within ``--range-m`` as Tracks with a small covariance. Only
+of the vehicles within ``--range-m`` as Tracks with a small covariance and
+their last 3 s of 10 Hz history (what the learned intent model reads). Only
 scenes with at least ``--min-vehicles`` vehicles in range are kept. Then
-``HybridPlanner.plan`` (intent prediction, every candidate MPC, ranking) is
-timed on each scene in recorded order, one thread, pinned to one core;
-wall-clock percentiles plus the planning thread's CPU time.
+``HybridPlanner.plan`` (intent prediction with the shipped SA-LSTM + DSA-DLC
+unless ``--intent keep``, every candidate MPC, ranking) is timed on each scene
+in recorded order, one thread, pinned to one core; wall-clock percentiles
+plus the planning thread's CPU time.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import argparse
 from typing import Any
 
 DT_S = 0.1  # [s] 10 Hz recording rate
+HISTORY_ROWS = 30  # 3 s at 10 Hz, as the tracker keeps
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scenes with fewer vehicles in range are skipped")
     parser.add_argument("--config", default=None,
                         help="planner YAML (default configs/planner/default.yaml)")
+    parser.add_argument("--intent", choices=("learned", "keep"), default="learned",
+                        help="the shipped learned intent model, or everyone keeps their lane")
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -58,13 +63,20 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise ValueError(f"no scene had {args.min_vehicles} vehicles within {args.range_m} m; "
                          "raise --density or --vehicles")
 
-    planner = HybridPlanner(settings)
+    intent_model: Any = None
+    if args.intent == "learned":
+        from predictors.intent import load_default_intent_model
+
+        intent_model = load_default_intent_model()
+    planner = HybridPlanner(settings, intent_model=intent_model)
     times_s: list[float] = []
     cpu_s: list[float] = []
     actions: dict[str, int] = {"left": 0, "keep": 0, "right": 0}
     fallbacks = 0
     for episode in episodes:
         planner.reset(lanes)
+        if hasattr(intent_model, "reset"):
+            intent_model.reset()
         for k, (ego, tracks) in enumerate(episode):
             observation = Observation(ego, tracks, lanes, k * DT_S)
             start, cpu_start = time.perf_counter(), time.thread_time()
@@ -92,10 +104,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "actions": actions,
         "fallbacks": fallbacks,
         "episodes": len(episodes),
+        "intent": args.intent,
     }
 
 
 def _record_episode(args: argparse.Namespace, seed: int, lanes: Any) -> list[tuple[Any, Any]]:
+    import dataclasses
+    from collections import deque
+
     import numpy as np
 
     from benchmarks.highway_scene import seeded_highway
@@ -107,10 +123,15 @@ def _record_episode(args: argparse.Namespace, seed: int, lanes: Any) -> list[tup
         lanes.lane_count, args.vehicles, args.density, seed, DT_S)
 
     scenes: list[tuple[Any, Any]] = []
+    histories: dict[int, deque[list[float]]] = {}
     warmup = int(round(args.warmup_s / DT_S))
     for k in range(warmup + int(round(args.duration_s / DT_S))):
         road.act()
         road.step(DT_S)
+        for i, v in enumerate(road.vehicles):
+            histories.setdefault(i, deque(maxlen=HISTORY_ROWS)).append([
+                k * DT_S, float(v.position[0]), float(v.position[1]) + half,
+                float(v.velocity[0]), float(v.velocity[1])])
         if k < warmup or ego_vehicle.crashed:
             continue
         s_e, d_e = float(ego_vehicle.position[0]), float(ego_vehicle.position[1]) + half
@@ -124,10 +145,11 @@ def _record_episode(args: argparse.Namespace, seed: int, lanes: Any) -> list[tup
             if v is ego_vehicle or v.crashed or abs(v.position[0] - s_e) > args.range_m:
                 continue
             vx, vy = float(v.velocity[0]), float(v.velocity[1])
-            tracks.append(track_from_state(
+            track = track_from_state(
                 i, float(v.position[0]), float(v.position[1]) + half, vx, vy,
                 position_std_m=0.3, speed_std_mps=0.2, length_m=float(v.LENGTH),
-                width_m=float(v.WIDTH), time_s=k * DT_S))
+                width_m=float(v.WIDTH), time_s=k * DT_S)
+            tracks.append(dataclasses.replace(track, history=np.array(histories[i])))
         if len(tracks) >= args.min_vehicles:
             scenes.append((ego, tuple(tracks)))
     env.close()
