@@ -29,7 +29,7 @@ from predictors.features import (
     NO_VEHICLE_GAP_M,
     neighbour_rows_of,
 )
-from predictors.labelling import Labels, Runs, make_segments
+from predictors.labelling import Labels, Runs, find_runs_of, make_segments
 from predictors.messages import INTENT_LABELS, Track
 from predictors.road import LaneLayout
 
@@ -198,17 +198,6 @@ def rows_from_tracks(tracks: Sequence[Track], lanes: LaneLayout) -> RowArrays:
                      lanes.lane_at(stacked[:, 2]).astype(np.int64))
 
 
-def find_runs_arrays(vehicle_id: np.ndarray, frame: np.ndarray) -> Runs:
-    """Like :func:`predictors.labelling.find_runs`, on bare arrays."""
-    n = vehicle_id.size
-    breaks = np.ones(n, dtype=bool)
-    breaks[1:] = (vehicle_id[1:] != vehicle_id[:-1]) | (frame[1:] != frame[:-1] + 1)
-    starts = np.flatnonzero(breaks)
-    ends = np.append(starts[1:], n)
-    lengths = ends - starts
-    return Runs(np.repeat(starts, lengths), np.repeat(ends, lengths))
-
-
 def trailing_slope(values: np.ndarray, runs: Runs, window: int, dt_s: float) -> np.ndarray:
     """Least-squares slope of ``values`` over each row and up to ``window - 1``
     rows before it in the same run [units / s]; 0 for a run's first row."""
@@ -249,7 +238,7 @@ def row_features(
     NO_LANE_GAP_M towards a lane that does not exist (as in compute_features);
     a missing neighbour drives at our speed (relative speed 0).
     """
-    runs = find_runs_arrays(rows.vehicle_id, rows.frame)
+    runs = find_runs_of(rows.vehicle_id, rows.frame)
     lane = np.clip(rows.lane_id, 1, lanes.lane_count)
     speed = rows.speed_mps
     lateral_speed = trailing_slope(rows.d_m, runs, LATERAL_SPEED_WINDOW, FRAME_DT_S)

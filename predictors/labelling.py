@@ -72,11 +72,14 @@ class Runs:
 
 
 def find_runs(table: pd.DataFrame) -> Runs:
-    vehicle = table["vehicle_id"].to_numpy()
-    frame = table["frame"].to_numpy()
-    n = len(table)
+    return find_runs_of(table["vehicle_id"].to_numpy(), table["frame"].to_numpy())
+
+
+def find_runs_of(vehicle_id: np.ndarray, frame: np.ndarray) -> Runs:
+    """Runs of (n,) rows sorted by vehicle then frame, given as bare arrays."""
+    n = vehicle_id.size
     breaks = np.ones(n, dtype=bool)
-    breaks[1:] = (vehicle[1:] != vehicle[:-1]) | (frame[1:] != frame[:-1] + 1)
+    breaks[1:] = (vehicle_id[1:] != vehicle_id[:-1]) | (frame[1:] != frame[:-1] + 1)
     starts = np.flatnonzero(breaks)
     ends = np.append(starts[1:], n)
     lengths = ends - starts
