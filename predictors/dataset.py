@@ -37,6 +37,11 @@ LATERAL_SPEED_WINDOW = 10  # [frames] 1 s: trailing slope of d; shorter is too n
 ACCELERATION_WINDOW = 5  # [frames] 0.5 s: trailing slope of the speed
 MAX_HEADWAY_S = 10.0  # [s] time headway reported with no vehicle ahead (and its cap)
 DEFAULT_TIME_HEADWAY_S = 1.5  # [s] t_h of the DSA-DLC tolerance factor (eq. 5)
+HEADING_SPEED_FLOOR_MPS = 5.0  # [m/s] speed under atan2 of the heading feature
+"""Near standstill the heading atan2(lateral speed, speed) turns position noise
+into large angles (60 % of calm keep rows of slow NGSIM traffic flagged as lane
+changes); under this speed it is the lateral speed over 5 m/s, i.e. bounded by
+the lateral speed. Highway lane changes (speed >> 5 m/s) are unchanged."""
 
 STYLE_TARGETS: dict[str, float] = {"aggressive": 1.0, "idm": 0.5, "defensive": 0.0}
 """Recorded driver_style -> aggressiveness target of DSA-DLC's style head; any
@@ -249,7 +254,7 @@ def row_features(
     has_right = lanes.has_right(lane)
     out: dict[str, np.ndarray] = {
         "acceleration_mps2": acceleration,
-        "heading_rad": np.arctan2(lateral_speed, np.maximum(speed, 0.1)),
+        "heading_rad": np.arctan2(lateral_speed, np.maximum(speed, HEADING_SPEED_FLOOR_MPS)),
         "lateral_offset_m": offset,
         "longitudinal_position_m": rows.s_m,
         "left_lane_exists": has_left.astype(float),

@@ -1,10 +1,17 @@
 """Record highway-env traffic as NGSIM-style trajectories.
 
-A straight multi-lane section like NGSIM's: vehicles enter at its upstream
-end with random headways, drive with highway-env's IDM (longitudinal) and
-MOBIL (lane changes) under randomised parameters and a mix of driving styles,
-and leave past its downstream end. Every vehicle on the recorded stretch is
-sampled at 10 Hz.
+A straight multi-lane section like NGSIM's: vehicles enter a lead-in zone
+upstream of it with random headways, drive with highway-env's IDM
+(longitudinal) and MOBIL (lane changes) under randomised parameters and a mix
+of driving styles, and leave past its downstream end. Every vehicle on the
+recorded stretch is sampled at 10 Hz, its position measured from the start of
+the recorded stretch (as NGSIM measures from the start of its study area).
+
+The lead-in matters: a vehicle that has just entered has an empty road behind
+it in every lane, so MOBIL finds lane changes cheap there; recorded from the
+entry on, the lane changes cluster near s = 0 with empty rear gaps and a
+model learns "no one behind => lane change". Past the lead-in, traffic behind
+every vehicle has formed as it would on a real road.
 """
 
 from __future__ import annotations
@@ -59,6 +66,11 @@ class RecorderSettings:
     lane_width_m: float = HIGHWAY_ENV_LANE_WIDTH_M
     road_length_m: float = 600.0
     """Recorded stretch [m] (NGSIM's US-101 section is 640 m)."""
+    lead_in_m: float = 200.0
+    """Road simulated upstream of the recorded stretch, where vehicles enter [m]:
+    long enough (~7 s at highway speed, beyond the 100 m gap cap of the
+    features) for the traffic behind an entering vehicle to fill in and for the
+    burst of lane changes into the empty lanes at the entry to be over."""
     exit_tail_m: float = 200.0
     """Road simulated beyond the recorded stretch so that vehicles near its end
     still see traffic ahead [m]."""
@@ -83,6 +95,9 @@ class RecorderSettings:
         for name in ("lane_width_m", "road_length_m", "density_veh_per_km_per_lane"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("lead_in_m", "exit_tail_m"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         unknown = sorted(set(self.driver_mix) - set(DRIVER_STYLES))
         if unknown:
             raise ValueError(f"unknown driver style(s) {unknown} in driver_mix; known: "
@@ -109,6 +124,11 @@ class RecorderSettings:
     @property
     def lanes(self) -> LaneLayout:
         return LaneLayout.uniform(self.lanes_count, self.lane_width_m)
+
+    @property
+    def simulated_length_m(self) -> float:
+        """Lead-in + recorded stretch + exit tail [m]."""
+        return self.lead_in_m + self.road_length_m + self.exit_tail_m
 
 
 @functools.cache
@@ -172,7 +192,7 @@ class _Section:
         self.settings = settings
         self.rng = rng
         network = RoadNetwork()
-        length = settings.road_length_m + settings.exit_tail_m
+        length = settings.simulated_length_m
         for lane in range(settings.lanes_count):
             y = lane * settings.lane_width_m
             lines = (
@@ -200,7 +220,7 @@ class _Section:
     def populate(self) -> None:
         """Fill the section at the set density, so recording can start at once."""
         spacing = 1000.0 / self.settings.density_veh_per_km_per_lane
-        length = self.settings.road_length_m + self.settings.exit_tail_m
+        length = self.settings.simulated_length_m
         for lane in range(self.settings.lanes_count):
             s = self.rng.uniform(0.0, spacing)
             while s < length:
@@ -264,10 +284,22 @@ class _Section:
     def remove_exited(self) -> None:
         """Vehicles leave past the end; crashed ones leave at once, so that the
         recording holds driving, not wreckage (they are counted)."""
-        end = self.settings.road_length_m + self.settings.exit_tail_m - 20.0
+        end = self.settings.simulated_length_m - 20.0
         self.crashed += sum(v.crashed for v in self.road.vehicles)
         self.road.vehicles = [v for v in self.road.vehicles
                               if v.position[0] < end and not v.crashed]
+
+
+def stop_reversing(vehicles: Any) -> None:
+    """Clamp speeds at 0: highway-env's IDM brakes a stopped vehicle whose gap
+    is below its jam distance into reverse (its MIN_SPEED is -40 m/s, and the
+    clip only acts once below it), so congested traffic crept backwards at up
+    to -3.2 m/s; real drivers stand still. A vehicle stopped this way records
+    0 acceleration, not the braking it was denied."""
+    for vehicle in vehicles:
+        if vehicle.speed < 0.0:
+            vehicle.speed = 0.0
+            vehicle.action["acceleration"] = max(vehicle.action.get("acceleration", 0.0), 0.0)
 
 
 def record_highway_traffic(
@@ -294,15 +326,17 @@ def record_highway_traffic(
             for _ in range(settings.substeps):
                 section.road.act()
                 section.road.step(dt)
+                stop_reversing(section.road.vehicles)
             section.remove_exited()
             section.admit_entries(frame * FRAME_DT_S)
+        start = settings.lead_in_m
         vehicles = [v for v in section.road.vehicles
-                    if 0.0 <= v.position[0] <= settings.road_length_m]
+                    if start <= v.position[0] <= start + settings.road_length_m]
         if not vehicles:
             continue
         columns["vehicle_id"].append(np.array([v.vehicle_id for v in vehicles]))
         columns["frame"].append(np.full(len(vehicles), frame))
-        columns["s_m"].append(np.array([v.position[0] for v in vehicles]))
+        columns["s_m"].append(np.array([v.position[0] - start for v in vehicles]))
         columns["d_m"].append(np.array([v.position[1] + half_width for v in vehicles]))
         columns["speed_mps"].append(np.array([v.speed for v in vehicles]))
         columns["acceleration_mps2"].append(

@@ -6,7 +6,9 @@ import pytest
 from predictors.data.synthetic import synthetic_traffic
 from predictors.dataset import (
     GAP_FEATURES,
+    HEADING_SPEED_FLOOR_MPS,
     LAYOUTS,
+    RowArrays,
     feature_matrix,
     get_layout,
     row_features,
@@ -93,3 +95,27 @@ def test_track_rows_carry_the_speed_magnitude_not_its_longitudinal_part() -> Non
     np.testing.assert_allclose(rows.speed_mps, 25.0)
     features = row_features(rows, lanes)
     np.testing.assert_allclose(features["acceleration_mps2"], 0.0, atol=1e-9)
+
+
+def test_heading_of_a_standing_vehicle_stays_small_under_position_noise() -> None:
+    # A car standing in its lane, positions jittered by 0.3 m of sensing noise: the
+    # trailing slope reads a lateral speed of a few tenths of a m/s, which over a
+    # speed of ~0 would be a heading of up to +-90 degrees.
+    lanes = LaneLayout.uniform(3, 3.7)
+    rng = np.random.default_rng(5)
+    n = 60
+    rows = RowArrays(np.ones(n, dtype=np.int64), np.arange(n, dtype=np.int64),
+                     100.0 + rng.normal(0.0, 0.3, n), 5.55 + rng.normal(0.0, 0.3, n),
+                     np.zeros(n), np.full(n, 2, dtype=np.int64))
+    features = row_features(rows, lanes)
+    lateral = features["lateral_speed_mps"]
+    # Without the floor (speed 0.1 m/s) these rows read headings near +-1.5 rad.
+    assert np.abs(features["heading_rad"]).max() < 0.5
+    assert np.median(np.abs(features["heading_rad"])) < 0.05
+    np.testing.assert_allclose(features["heading_rad"],
+                               np.arctan2(lateral, HEADING_SPEED_FLOOR_MPS))
+    # At highway speed the heading is the plain atan2 of the velocity.
+    fast = RowArrays(rows.vehicle_id, rows.frame, rows.s_m, rows.d_m, np.full(n, 25.0),
+                     rows.lane_id)
+    np.testing.assert_allclose(row_features(fast, lanes)["heading_rad"],
+                               np.arctan2(row_features(fast, lanes)["lateral_speed_mps"], 25.0))
