@@ -95,3 +95,49 @@ def allocate_risk(
         share = (budget - charged) / n_kept
         risk[kept] = np.minimum(share / p[kept], MAX_CONDITIONAL_RISK)
     return RiskAllocation(risk, kept, charged, budget)
+
+
+REACH_QUANTILE = 5.0
+"""Spreads of the reachability test [std]: beyond any tightening the risk
+allocation can ask for (z = 5 is a conditional risk of 3e-7)."""
+
+
+def can_reach_ego(
+    rel_s_m: np.ndarray,
+    speed_mps: np.ndarray,
+    sigma_s_m: np.ndarray,
+    half_lengths_m: np.ndarray,
+    ahead: np.ndarray,
+    ego_s_range_m: tuple[np.ndarray, np.ndarray],
+    ego_speed_max_mps: np.ndarray,
+    t_s: np.ndarray,
+    *,
+    min_gap_m: float,
+    leader_headway_s: float,
+    follower_headway_s: float,
+    follower_acceleration_mps2: float,
+) -> np.ndarray:
+    """(n,) whether a vehicle's gap constraint could bind on some ego plan within
+    the horizon; a vehicle that cannot reach the ego needs no intent and no share
+    of the risk budget (Boole's sum only runs over events that can happen).
+
+    rel_s_m, speed_mps, sigma_s_m: (n, N) predicted position relative to the
+    ego's current one, speed and position std at ``t_s`` (N,); half_lengths_m:
+    (n,); ahead: (n,) leader (True) or follower; ego_s_range_m: the ego's
+    least and greatest reachable position (N,) each under its dynamic limits,
+    ego_speed_max_mps (N,) its speed on the fastest plan. A leader can bind if
+    the fastest ego plan comes within its gap (at the leader headway), a
+    follower if the slowest ego plan lets it come within its gap while it
+    accelerates at ``follower_acceleration_mps2`` (its best response never exceeds
+    that), both with REACH_QUANTILE spreads.
+    """
+    s_lo, s_hi = ego_s_range_m
+    half = np.asarray(half_lengths_m, dtype=float)[:, None]
+    spread = REACH_QUANTILE * sigma_s_m
+    leader_room = rel_s_m - half - min_gap_m - spread
+    leader = (s_hi[None, :] + leader_headway_s * ego_speed_max_mps[None, :] >= leader_room)
+    boost = 0.5 * follower_acceleration_mps2 * np.asarray(t_s, dtype=float)[None, :] ** 2
+    follower_need = (rel_s_m + boost + half + min_gap_m + spread
+                     + follower_headway_s * (speed_mps + follower_acceleration_mps2 * t_s))
+    follower = s_lo[None, :] <= follower_need
+    return np.where(np.asarray(ahead, dtype=bool), leader.any(axis=1), follower.any(axis=1))

@@ -15,12 +15,12 @@ from typing import cast
 import numpy as np
 
 from planner.base import Planner
-from planner.constraints import allocate_risk, gaussian_quantile
+from planner.constraints import allocate_risk, can_reach_ego, gaussian_quantile
 from planner.factors import factor_table, find_neighbours
 from planner.interaction import apply_acceleration, follower_response
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
 from planner.motion import ModePredictions, lane_change_duration, predict_modes, quintic_profile
-from planner.mpc import LongitudinalMPC, MPCSolution, braking_profile
+from planner.mpc import LongitudinalMPC, MPCSolution, braking_profile, extreme_rollout
 from planner.settings import PlannerSettings
 from predictors.intent import EgoAwareIntentModel, IntentModel, KeepLaneIntentModel
 from predictors.messages import IntentDistribution, Track
@@ -90,7 +90,8 @@ class HybridPlanner(Planner):
         self._lateral_end_s: float | None = None
         self._ego_history: deque[tuple[float, float, float, float, float]] = deque(
             maxlen=EGO_HISTORY_ROWS)
-        self._model_takes_ego = _accepts_ego(self.intent_model)
+        self._model_takes_ego = _accepts_keyword(self.intent_model, "ego")
+        self._model_takes_targets = _accepts_keyword(self.intent_model, "targets")
 
     # -- state ---------------------------------------------------------------
     def _reset(self, lanes: LaneLayout) -> None:
@@ -126,10 +127,13 @@ class HybridPlanner(Planner):
         tracks = tuple(t for t in observation.tracks
                        if abs(t.s - ego.s_m) <= cfg.motion.sensing_range_m)
         ego_track = self.ego_track(observation)
-        intents = self._intents(observation, tracks, ego_track)
         preds = predict_modes(tracks, lanes, self._t, cfg.motion.lane_change_duration_s,
                               cfg.motion.acceleration_noise_mps2, cfg.motion.lateral_noise_mps,
                               cfg.motion.max_lateral_std_m)
+        reachable = (self._reachable(ego, preds) if cfg.intent.reachable_only
+                     else np.ones(len(preds), dtype=bool))
+        reachable_ids = {tid for tid, r in zip(preds.track_ids, reachable, strict=True) if r}
+        intents = self._intents(observation, tracks, ego_track, reachable_ids)
         probs, alpha = _mode_weights(preds, intents)
 
         lane_now = ego.lane_id
@@ -155,7 +159,7 @@ class HybridPlanner(Planner):
         plans: dict[str, CandidatePlan] = {}
         for maneuver in MANEUVERS:
             plans[maneuver] = self._candidate(maneuver, observation, preds, probs, alpha,
-                                              in_lane, intents)
+                                              reachable, in_lane, intents)
 
         scores: dict[str, float] = {}
         for m, plan in plans.items():
@@ -219,7 +223,10 @@ class HybridPlanner(Planner):
 
     # -- pieces --------------------------------------------------------------
     def _intents(self, observation: Observation, tracks: Sequence[Track],
-                 ego_track: Track | None = None) -> dict[int, IntentDistribution]:
+                 ego_track: Track | None = None, reachable: set[int] | None = None
+                 ) -> dict[int, IntentDistribution]:
+        """Intent per track: observation.intents where given, else the model's for
+        the ``reachable`` ids (default: all) and the prior for the others."""
         given = observation.intents if self.use_observation_intents else None
         if given is None and self.require_observation_intents:
             raise ValueError(f"{type(self).__name__} ({self.name}) needs observation.intents "
@@ -229,19 +236,55 @@ class HybridPlanner(Planner):
             found = {t.track_id: given[t.track_id] for t in tracks if t.track_id in given}
         else:
             missing, found = list(tracks), {}
-        if missing:
-            if self._model_takes_ego and ego_track is not None:
+        if reachable is not None:
+            prior = np.asarray(self.settings.intent.prior)
+            found.update({t.track_id: IntentDistribution(t.track_id, prior.copy())
+                          for t in missing if t.track_id not in reachable})
+            asked = [t for t in missing if t.track_id in reachable]
+        else:
+            asked = missing
+        if asked:
+            model: IntentModel = self.intent_model
+            if self._model_takes_targets and reachable is not None:
+                # every track stays in the scene: the asked ones see all their neighbours
+                predicted = cast(EgoAwareIntentModel, model).predict(
+                    missing, observation.lanes, ego=ego_track,
+                    targets={t.track_id for t in asked})
+            elif self._model_takes_ego and ego_track is not None:
                 # without the ego the vehicles around it see a free gap where it drives
-                model = cast(EgoAwareIntentModel, self.intent_model)
-                predicted = model.predict(missing, observation.lanes, ego=ego_track)
+                predicted = cast(EgoAwareIntentModel, model).predict(
+                    missing, observation.lanes, ego=ego_track)
             else:
-                predicted = self.intent_model.predict(missing, observation.lanes)
-            found.update(self._calibrated(missing, predicted))
-        for t in missing:
+                predicted = model.predict(missing, observation.lanes)
+            found.update(self._calibrated(asked, predicted))
+        for t in asked:
             if t.track_id not in found:
                 raise ValueError(f"intent model {type(self.intent_model).__name__} returned no "
                                  f"intent for track {t.track_id}")
         return found
+
+    def _reachable(self, ego: EgoState, preds: ModePredictions) -> np.ndarray:
+        """(n,) whether each predicted vehicle can reach the ego within the horizon
+        (its gap constraint could bind on some plan the MPC can make)."""
+        if len(preds) == 0:
+            return np.zeros(0, dtype=bool)
+        m, ic = self.settings.mpc, self.settings.interaction
+        x0 = np.array([0.0, ego.speed_mps,
+                       np.clip(ego.acceleration_mps2, -m.max_braking_mps2,
+                               m.max_acceleration_mps2)])
+        s_lo, _ = extreme_rollout(x0, m.horizon_steps, m.dt_s, -m.max_braking_mps2,
+                                  m.max_jerk_mps3, m.max_speed_mps)
+        s_hi, v_hi = extreme_rollout(x0, m.horizon_steps, m.dt_s, m.max_acceleration_mps2,
+                                     m.max_jerk_mps3, m.max_speed_mps)
+        keep = 1  # every mode has the same longitudinal motion
+        rel_s = preds.s_m[:, keep, 1:] - ego.s_m
+        return can_reach_ego(
+            rel_s, preds.speed_mps[:, keep, 1:], preds.sigma_s_m[:, keep, 1:],
+            0.5 * (preds.length_m + ego.length_m), preds.s_m[:, keep, 0] > ego.s_m,
+            (s_lo, s_hi), v_hi, self._t[1:], min_gap_m=m.min_gap_m,
+            leader_headway_s=max(m.min_time_headway_s, m.comfort_time_headway_s),
+            follower_headway_s=m.follower_time_headway_s,
+            follower_acceleration_mps2=max(ic.aggressive_acceleration_mps2, 0.0))
 
     def _calibrated(self, tracks: Sequence[Track], predicted: dict[int, IntentDistribution]
                     ) -> dict[int, IntentDistribution]:
@@ -251,16 +294,17 @@ class HybridPlanner(Planner):
         prior = np.asarray(self.settings.intent.prior)
         min_rows = int(getattr(self.intent_model, "history_rows", 1))
         out = dict(predicted)
-        for track in tracks:
-            intent = predicted.get(track.track_id)
-            if intent is None:
-                continue  # reported by _intents
+        scored = [t for t in tracks if t.track_id in predicted]  # a gap is reported by _intents
+        if not scored:
+            return out
+        p = np.array([predicted[t.track_id].probabilities for t in scored])
+        weighted = reweight_prior(p, prior)
+        for track, row in zip(scored, weighted, strict=True):
             if track.history.shape[0] < min_rows:
                 out[track.track_id] = IntentDistribution(track.track_id, prior.copy())
             else:
                 out[track.track_id] = IntentDistribution(
-                    track.track_id, reweight_prior(intent.probabilities, prior),
-                    intent.aggressiveness)
+                    track.track_id, row, predicted[track.track_id].aggressiveness)
         return out
 
     def _candidate(
@@ -270,6 +314,7 @@ class HybridPlanner(Planner):
         preds: ModePredictions,
         probs: np.ndarray,
         alpha: np.ndarray,
+        reachable: np.ndarray,
         in_lane: bool,
         intents: dict[int, IntentDistribution],
     ) -> CandidatePlan:
@@ -329,7 +374,7 @@ class HybridPlanner(Planner):
         # index 0 is "now": no constraint can act on the current state
         leader_rel[:, :, 0] = False
         follower_rel[:, :, 0] = False
-        active = (leader_rel | follower_rel).any(axis=2) & (probs > 0)
+        active = (leader_rel | follower_rel).any(axis=2) & (probs > 0) & reachable[:, None]
         allocation = allocate_risk(probs, active, chance.risk_budget,
                                    chance.mode_probability_floor)
         kept = allocation.kept
@@ -427,21 +472,24 @@ TRAINING_PRIOR = np.full(3, 1.0 / 3.0)
 
 def reweight_prior(probabilities: np.ndarray, prior: np.ndarray,
                    training_prior: np.ndarray = TRAINING_PRIOR) -> np.ndarray:
-    """(3,) posterior of a classifier trained under ``training_prior`` moved to ``prior``
-    (Bayes: p(c) ~ p_model(c) * prior(c) / training_prior(c)); a one-hot stays one-hot."""
-    weighted = np.asarray(probabilities, dtype=float) * (np.asarray(prior, dtype=float)
-                                                         / training_prior)
-    total = weighted.sum()
-    return weighted / total if total > 0 else np.asarray(prior, dtype=float).copy()
+    """(..., 3) posteriors of a classifier trained under ``training_prior`` moved to
+    ``prior`` (Bayes: p(c) ~ p_model(c) * prior(c) / training_prior(c)), row by row;
+    a one-hot stays one-hot, an all-zero row becomes the prior."""
+    prior = np.asarray(prior, dtype=float)
+    weighted = np.asarray(probabilities, dtype=float) * (prior / training_prior)
+    total = weighted.sum(axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(total > 0, weighted / total, prior)
 
 
-def _accepts_ego(model: object) -> bool:
-    """Whether ``model.predict`` takes the ``ego`` keyword (older intent models do not)."""
+def _accepts_keyword(model: object, keyword: str) -> bool:
+    """Whether ``model.predict`` takes ``keyword`` (older intent models take neither
+    ``ego`` nor ``targets``)."""
     try:
         parameters = inspect.signature(model.predict).parameters  # type: ignore[attr-defined]
     except (TypeError, ValueError, AttributeError):
         return False
-    return "ego" in parameters or any(
+    return keyword in parameters or any(
         p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values())
 
 
@@ -457,23 +505,24 @@ def _validate(observation: Observation) -> None:
     if abs(under - ego.lane_id) > 1:
         raise ValueError(f"ego lane_id {ego.lane_id} does not match its lateral position "
                          f"d = {ego.d_m:.2f} m (lane {under})")
-    for track in observation.tracks:
-        if not (np.all(np.isfinite(track.mean)) and np.all(np.isfinite(track.covariance))):
-            raise ValueError(f"track {track.track_id} has NaN or infinite state/covariance")
+    tracks = observation.tracks
+    values = [t.mean for t in tracks] + [t.covariance.ravel() for t in tracks]
+    if values and not np.isfinite(np.concatenate(values)).all():
+        for track in tracks:  # name the culprit
+            if not (np.all(np.isfinite(track.mean)) and np.all(np.isfinite(track.covariance))):
+                raise ValueError(f"track {track.track_id} has NaN or infinite state/covariance")
 
 
 def _mode_weights(preds: ModePredictions, intents: dict[int, IntentDistribution]
                   ) -> tuple[np.ndarray, np.ndarray]:
     """(n, 3) mode probabilities (impossible modes removed, renormalised) and (n,)
     aggressiveness, in the order of ``preds.track_ids``."""
-    n = len(preds)
-    probs = np.zeros((n, 3))
-    alpha = np.full(n, 0.5)
-    for k, tid in enumerate(preds.track_ids):
-        intent = intents[tid]
-        p = np.where(preds.possible[k], np.asarray(intent.probabilities, dtype=float), 0.0)
-        total = p.sum()
-        probs[k] = p / total if total > 0 else np.array([0.0, 1.0, 0.0])
-        alpha[k] = intent.aggressiveness
+    if len(preds) == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    chosen = [intents[tid] for tid in preds.track_ids]
+    p = np.where(preds.possible, np.array([i.probabilities for i in chosen], dtype=float), 0.0)
+    total = p.sum(axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        probs = np.where(total > 0, p / total, np.array([0.0, 1.0, 0.0]))
+    alpha = np.array([i.aggressiveness for i in chosen], dtype=float)
     return probs, alpha
-

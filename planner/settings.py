@@ -167,6 +167,11 @@ class IntentSettings:
 
     keep_prior: float = 0.97  # [-] P(keep) of a traffic row: the recorded label frequency
     # (predictors/data/highway_recorder.py, nominal: 96.9 % keep, 1.4 % left, 1.7 % right)
+    reachable_only: bool = True
+    """Ask the model only about vehicles that can reach the ego within the horizon
+    (planner.constraints.can_reach_ego); the others get the prior and take no share
+    of the risk budget. False: every vehicle in sensing range is predicted and
+    shares the budget."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.keep_prior < 1.0:

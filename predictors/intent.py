@@ -12,7 +12,7 @@ vehicle, passed as ``ego``, is one of the neighbours the others see.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
@@ -25,6 +25,7 @@ if TYPE_CHECKING:  # torch is imported lazily: the planner may run without a lea
     import torch
 
     from predictors.checkpoints import Checkpoint
+    from predictors.dataset import RowArrays
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_SA_LSTM = WEIGHTS_DIR / "sa_lstm.pt"
@@ -40,20 +41,23 @@ class IntentModel(Protocol):
 
 
 class EgoAwareIntentModel(Protocol):
-    """An IntentModel whose ``predict`` also takes the ego as a neighbour of the others."""
+    """An IntentModel whose ``predict`` also takes the ego as a neighbour of the
+    others, and ``targets``: the ids to predict, the other tracks being neighbours
+    only (the planner asks only for the vehicles that can reach the ego)."""
 
-    def predict(self, tracks: Sequence[Track], lanes: LaneLayout,
-                ego: Track | None = None) -> dict[int, IntentDistribution]:
+    def predict(self, tracks: Sequence[Track], lanes: LaneLayout, ego: Track | None = None,
+                targets: Collection[int] | None = None) -> dict[int, IntentDistribution]:
         ...
 
 
 class KeepLaneIntentModel:
     """The simplest honest model: everyone keeps their lane, style unknown."""
 
-    def predict(self, tracks: Sequence[Track], lanes: LaneLayout,
-                ego: Track | None = None) -> dict[int, IntentDistribution]:
+    def predict(self, tracks: Sequence[Track], lanes: LaneLayout, ego: Track | None = None,
+                targets: Collection[int] | None = None) -> dict[int, IntentDistribution]:
         keep = np.array([0.0, 1.0, 0.0])
-        return {t.track_id: IntentDistribution(t.track_id, keep.copy()) for t in tracks}
+        return {t.track_id: IntentDistribution(t.track_id, keep.copy()) for t in tracks
+                if targets is None or t.track_id in targets}
 
 
 def _window_rows(vehicle_id: np.ndarray, ids: np.ndarray, history: int) -> np.ndarray:
@@ -64,6 +68,25 @@ def _window_rows(vehicle_id: np.ndarray, ids: np.ndarray, history: int) -> np.nd
     last = np.searchsorted(vehicle_id, ids, side="right") - 1
     rows = last[:, None] - np.arange(history - 1, -1, -1)[None, :]
     return np.maximum(rows, first[:, None])
+
+
+def _recent_rows(rows: RowArrays, ids: np.ndarray, window: int) -> RowArrays:
+    """The rows the features of the last ``window`` rows of each of ``ids`` depend
+    on: every row from the slope windows' reach before the oldest window row on.
+
+    Features are causal: a row's trailing slopes reach LATERAL_SPEED_WINDOW - 1
+    rows back in its own run, its neighbour features only the rows of its frame,
+    so the result is exactly that of the whole histories at a fraction of the
+    cost (a 3 s history is 30 rows; the SA-LSTM window needs 6 + 9)."""
+    from predictors.dataset import ACCELERATION_WINDOW, LATERAL_SPEED_WINDOW, RowArrays
+
+    lookback = max(LATERAL_SPEED_WINDOW, ACCELERATION_WINDOW) - 1
+    oldest = _window_rows(rows.vehicle_id, ids, window)[:, 0]
+    keep = rows.frame >= int(rows.frame[oldest].min()) - lookback
+    if keep.all():
+        return rows
+    return RowArrays(rows.vehicle_id[keep], rows.frame[keep], rows.s_m[keep], rows.d_m[keep],
+                     rows.speed_mps[keep], rows.lane_id[keep])
 
 
 class LearnedIntentModel:
@@ -105,34 +128,49 @@ class LearnedIntentModel:
         self._style.clear()
         self._calls = 0
 
-    def predict(self, tracks: Sequence[Track], lanes: LaneLayout,
-                ego: Track | None = None) -> dict[int, IntentDistribution]:
+    def predict(self, tracks: Sequence[Track], lanes: LaneLayout, ego: Track | None = None,
+                targets: Collection[int] | None = None) -> dict[int, IntentDistribution]:
+        """One distribution per track of ``targets`` (default: every track); the
+        other tracks and ``ego`` are there as the neighbours the targets see."""
         import torch
 
         from predictors.dataset import row_features, rows_from_tracks
 
         if not tracks:
             return {}
-        ids = np.array([t.track_id for t in tracks], dtype=np.int64)
+        scene_ids = [t.track_id for t in tracks]
+        if targets is None:
+            ids = np.array(scene_ids, dtype=np.int64)
+        else:
+            unknown = set(targets).difference(scene_ids)
+            if unknown:
+                raise ValueError(f"targets {sorted(unknown)} are not ids of the given tracks")
+            ids = np.array([i for i in scene_ids if i in targets], dtype=np.int64)
+            if not ids.size:
+                return {}
         scene = list(tracks)
         if ego is not None:
-            if ego.track_id in set(ids.tolist()):
+            if ego.track_id in set(scene_ids):
                 raise ValueError(f"ego track id {ego.track_id} is also a surrounding track id")
             scene.append(ego)
-        rows = rows_from_tracks(scene, lanes)
+        refresh = self._calls % self.style_refresh_steps == 0
+        due = ids if refresh else ids[[i not in self._style for i in ids.tolist()]]
+        window = self.sa_lstm.history
+        if self.dsa_dlc is not None and due.size:
+            window = max(window, self.dsa_dlc.history)
+        rows = _recent_rows(rows_from_tracks(scene, lanes), ids, window)
         values = row_features(rows, lanes, self.sa_lstm.time_headway_s)
         logits = self._forward(self.sa_lstm, values, rows.vehicle_id, ids)
         probabilities = torch.softmax(logits, dim=-1).numpy().astype(float)
         if self.dsa_dlc is not None:
-            refresh = self._calls % self.style_refresh_steps == 0
-            due = ids if refresh else ids[[i not in self._style for i in ids.tolist()]]
             if due.size:
                 if self.dsa_dlc.time_headway_s != self.sa_lstm.time_headway_s:
                     values = row_features(rows, lanes, self.dsa_dlc.time_headway_s)
                 style = self._forward(self.dsa_dlc, values, rows.vehicle_id, due, style=True)
                 fresh = np.clip(style.numpy().astype(float), 0.0, 1.0)
                 self._style.update(zip(due.tolist(), fresh.tolist(), strict=True))
-            self._style = {i: self._style[i] for i in ids.tolist()}
+            in_scene = set(scene_ids)  # forget tracks that left; keep context tracks' styles
+            self._style = {i: a for i, a in self._style.items() if i in in_scene}
             aggressiveness = np.array([self._style[i] for i in ids.tolist()])
         else:
             aggressiveness = np.full(ids.size, 0.5)

@@ -54,3 +54,7 @@ intent:
   # A track with a shorter history than the model's window (its history_rows; the
   # SA-LSTM never saw a padded window) gets this prior: no evidence yet.
   keep_prior: 0.97
+  # Only vehicles that can reach the ego within the horizon (their gap constraint
+  # could bind on some ego plan, 5-sigma spreads) are predicted and share the risk
+  # budget; the others get the prior above: they cannot collide with the ego in 5 s.
+  reachable_only: true

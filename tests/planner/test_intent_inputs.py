@@ -96,3 +96,56 @@ def test_shipped_model_sees_steady_lane_keeping_as_keep_once_it_sees_the_ego():
     blind = _drive_steady_scene(HybridPlanner(intent_model=WithoutEgo()))
     # the cars behind the ego then see a free lane ahead of them where it drives
     assert min(i.probability("keep") for i in blind.values()) < 0.5
+
+
+class _RecordingModel:
+    """Remembers what the planner asks for; unsure about everyone it is asked about."""
+
+    def __init__(self) -> None:
+        self.scene_ids: set[int] = set()
+        self.targets: set[int] | None = None
+
+    def predict(self, tracks, lanes, ego=None, targets=None):
+        self.scene_ids = {t.track_id for t in tracks}
+        self.targets = None if targets is None else set(targets)
+        return {t.track_id: IntentDistribution(t.track_id, np.array([0.25, 0.5, 0.25]))
+                for t in tracks if targets is None or t.track_id in targets}
+
+
+def _far_scene_observation() -> Observation:
+    lanes = THREE_LANES
+    t = 0.1 * np.arange(10)
+    tracks = []
+    # (id, s at the last row, lane, speed): 1 close ahead, 2 far ahead at the ego's
+    # speed, 3 far ahead but much slower (the ego closes in), 4 far behind at the
+    # ego's speed, 5 far behind and much faster
+    for track_id, s_now, lane, speed in ((1, 20.0, 2, 25.0), (2, 140.0, 1, 25.0),
+                                         (3, 120.0, 3, 5.0), (4, -140.0, 1, 25.0),
+                                         (5, -130.0, 3, 40.0)):
+        s = s_now - speed * (t[-1] - t)
+        history = np.column_stack([t, s, np.full(t.size, float(lanes.lane_center_m(lane))),
+                                   np.full(t.size, speed), np.zeros(t.size)])
+        tracks.append(Track(track_id, history[-1, 1:].copy(), np.eye(4) * 0.01, history))
+    ego = EgoState(0.0, float(lanes.lane_center_m(2)), 25.0, 2)
+    return Observation(ego, tuple(tracks), lanes, 0.9)
+
+
+def test_only_vehicles_that_can_reach_the_ego_are_predicted_the_rest_get_the_prior():
+    model = _RecordingModel()
+    planner = HybridPlanner(intent_model=model)
+    planner.reset(THREE_LANES)
+    decision = planner.plan(_far_scene_observation())
+    assert model.scene_ids == {1, 2, 3, 4, 5}  # every track is a neighbour of the asked ones
+    assert model.targets == {1, 3, 5}
+    prior = np.asarray(planner.settings.intent.prior)
+    np.testing.assert_allclose(decision.intents[2].probabilities, prior)
+    np.testing.assert_allclose(decision.intents[4].probabilities, prior)
+    np.testing.assert_allclose(decision.intents[3].probabilities,  # the model's, re-weighted
+                               reweight_prior(np.array([0.25, 0.5, 0.25]), prior))
+
+    everyone = _RecordingModel()
+    settings = PlannerSettings.from_dict({"intent": {"reachable_only": False}})
+    planner = HybridPlanner(settings, intent_model=everyone)
+    planner.reset(THREE_LANES)
+    planner.plan(_far_scene_observation())
+    assert everyone.targets == {1, 2, 3, 4, 5}

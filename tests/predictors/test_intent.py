@@ -71,3 +71,51 @@ def test_real_ngsim_rows_run_through_the_whole_pipeline() -> None:
     metrics = evaluate_predictions(predict_rows(checkpoint, recording), recording.labels)
     assert metrics["labels"] == list(INTENT_LABELS)
     assert sum(sum(row) for row in metrics["counts"]) > 1000
+
+
+def test_predicting_from_the_recent_rows_equals_predicting_from_whole_histories(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import predictors.intent as intent
+
+    lanes = LaneLayout.uniform(3, 3.7)
+    sa, _ = tiny_checkpoint("sa-lstm", epochs=1)
+    dsa, _ = tiny_checkpoint("dsa-dlc", history=8, epochs=1)
+    rng = np.random.default_rng(3)
+
+    def noisy(track: Track) -> Track:  # slopes of noisy rows depend on every row they span
+        history = track.history.copy()
+        history[:, 0] += 2.9 - history[-1, 0]  # every history ends now
+        history[:, 2] += rng.normal(0.0, 0.2, len(history))
+        history[:, 3] += rng.normal(0.0, 0.5, len(history))
+        return Track(track.track_id, history[-1, 1:], track.covariance, history)
+
+    tracks = [noisy(_track(10 + k, 1 + k % 3, 12.0 * k, lanes,
+                           drift_mps=float(rng.choice([0, 1.2])))) for k in range(15)]
+    tracks.append(noisy(_track(99, 2, 300.0, lanes, drift_mps=-1.5, rows=12)))
+    ego = noisy(_track(0, 2, 90.0, lanes))
+    model = LearnedIntentModel(sa, dsa, style_refresh_steps=2)  # steps 1, 3 refresh, 2 not
+    recent = [model.predict(tracks, lanes, ego=ego) for _ in range(3)]
+    monkeypatch.setattr(intent, "_recent_rows", lambda rows, ids, window: rows)
+    model = LearnedIntentModel(sa, dsa, style_refresh_steps=2)
+    whole = [model.predict(tracks, lanes, ego=ego) for _ in range(3)]
+    for got, expected in zip(recent, whole, strict=True):
+        for track_id, intent_got in got.items():
+            np.testing.assert_array_equal(intent_got.probabilities,
+                                          expected[track_id].probabilities)
+            assert intent_got.aggressiveness == expected[track_id].aggressiveness
+
+
+def test_targets_are_predicted_with_every_track_as_their_neighbour() -> None:
+    lanes = LaneLayout.uniform(3, 3.7)
+    sa, _ = tiny_checkpoint("sa-lstm", epochs=1)
+    tracks = [_track(10 + k, 1 + k % 3, 15.0 * k, lanes, drift_mps=0.6 * (k % 2))
+              for k in range(9)]
+    ego = _track(0, 2, 70.0, lanes)
+    everyone = LearnedIntentModel(sa).predict(tracks, lanes, ego=ego)
+    some = LearnedIntentModel(sa).predict(tracks, lanes, ego=ego, targets={11, 14})
+    assert sorted(some) == [11, 14]
+    for track_id in some:
+        np.testing.assert_allclose(some[track_id].probabilities,
+                                   everyone[track_id].probabilities, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match=r"targets \[77\]"):
+        LearnedIntentModel(sa).predict(tracks, lanes, ego=ego, targets={11, 77})
