@@ -4,10 +4,14 @@
 # trains SA-LSTM and DSA-DLC with fixed seeds and evaluates them. The same seeds give
 # the same recordings and, with torch on one thread, the same weights.
 # Usage: benchmarks/train_shipped.sh [DATA_DIR]
+# WEIGHTS=DIR puts the new weights there instead of predictors/weights (to compare
+# them with the shipped ones before replacing them).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-runs/data}
 L=${LANECHANGE:-lanechange}
+W=${WEIGHTS:-predictors/weights}
+mkdir -p "$W"
 S=predictors/weights/scenarios
 mkdir -p "$DATA"
 
@@ -28,16 +32,17 @@ TRAIN=(--data "$DATA/train_a.csv" --data "$DATA/train_b.csv" --data "$DATA/train
 OPTS=(--epochs 30 --seed 0 --noise 0.5 --keep-multiplier 3)
 $L train --model sa-lstm "${TRAIN[@]}" --history 6 "${OPTS[@]}" --out "$DATA/shipped_sa_lstm"
 $L train --model dsa-dlc "${TRAIN[@]}" --history 20 "${OPTS[@]}" --out "$DATA/shipped_dsa_dlc"
-cp "$DATA/shipped_sa_lstm/model.pt" predictors/weights/sa_lstm.pt
-cp "$DATA/shipped_sa_lstm/train_log.json" predictors/weights/sa_lstm.train_log.json
-cp "$DATA/shipped_dsa_dlc/model.pt" predictors/weights/dsa_dlc.pt
-cp "$DATA/shipped_dsa_dlc/train_log.json" predictors/weights/dsa_dlc.train_log.json
-$L eval-predictor --model predictors/weights/sa_lstm.pt --data "$DATA/test_highway.csv" \
+cp "$DATA/shipped_sa_lstm/model.pt" "$W/sa_lstm.pt"
+cp "$DATA/shipped_sa_lstm/train_log.json" "$W/sa_lstm.train_log.json"
+cp "$DATA/shipped_dsa_dlc/model.pt" "$W/dsa_dlc.pt"
+cp "$DATA/shipped_dsa_dlc/train_log.json" "$W/dsa_dlc.train_log.json"
+$L eval-predictor --model "$W/sa_lstm.pt" --data "$DATA/test_highway.csv" \
   --json "$DATA/eval_sa_lstm_test_highway.json"
-$L eval-predictor --model predictors/weights/dsa_dlc.pt --data "$DATA/test_highway.csv" \
+$L eval-predictor --model "$W/dsa_dlc.pt" --data "$DATA/test_highway.csv" \
   --json "$DATA/eval_dsa_dlc_test_highway.json"
 # Transfer (records transfer_linear / transfer_cosine on first use) and speed:
-$L bench predictor-transfer --data-dir "$DATA" --json > "$DATA/bench_predictor_transfer.json"
+$L bench predictor-transfer --data-dir "$DATA" --model "$W/sa_lstm.pt" --model "$W/dsa_dlc.pt" \
+  --json > "$DATA/bench_predictor_transfer.json"
 $L bench predictor --json > "$DATA/bench_predictor.json"
 # Table I / Table II (paper balancing, keep-multiplier 1; test on another seed and density):
 $L reproduce --train "$DATA/train_a.csv" --train "$DATA/train_b.csv" --train "$DATA/train_c.csv" \
