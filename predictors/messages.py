@@ -74,6 +74,36 @@ class Track:
             _check_finite(f"Track {self.track_id} covariance", covariance)
             _check_finite(f"Track {self.track_id} history", history)
 
+    @classmethod
+    def from_validated(
+        cls,
+        track_id: int,
+        mean: np.ndarray,
+        covariance: np.ndarray,
+        history: np.ndarray,
+        length_m: float,
+        width_m: float,
+        acceleration_mps2: float,
+        history_covariance: np.ndarray | None,
+        lane_change_probability: float | None,
+    ) -> Track:
+        """A Track without the checks of the constructor, for producers that have
+        already checked, in batch, what the constructor would (the tracker builds
+        dozens of these every 0.1 s from finite filter states: ~1.5 instead of ~20 us).
+
+        The caller guarantees float64 arrays of the documented shapes with finite
+        values; nothing is converted or copied. Anything else: use ``Track(...)``.
+        """
+        track = object.__new__(cls)
+        # One write of the instance dict: a frozen dataclass refuses attribute writes.
+        object.__setattr__(track, "__dict__", {
+            "track_id": track_id, "mean": mean, "covariance": covariance, "history": history,
+            "length_m": length_m, "width_m": width_m, "acceleration_mps2": acceleration_mps2,
+            "history_covariance": history_covariance,
+            "lane_change_probability": lane_change_probability,
+        })
+        return track
+
     @property
     def s(self) -> float:
         return float(self.mean[0])

@@ -23,6 +23,7 @@ the predictors as ``Track.lane_change_probability``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -420,6 +421,16 @@ class Tracker:
             self._hist[slot, : cap - 1] = self._hist[slot, cap + 1 :]
             self._hist_cov[slot, : cap - 1] = self._hist_cov[slot, cap + 1 :]
             a["start"][i], a["end"][i] = 0, cap - 1
+        # The one finiteness check of what the tracks are built from (the messages skip
+        # theirs): a sum is finite only if every term is. Detections and times are
+        # checked on entry, so this fires only if the filter maths broke down.
+        if not math.isfinite(float(a["xc"].sum() + a["Pc"].sum() + a["mu"].sum())):
+            bad = ~(np.isfinite(a["xc"]).all(axis=1) & np.isfinite(a["Pc"]).all(axis=(1, 2))
+                    & np.isfinite(a["mu"]).all(axis=1))
+            raise ValueError(
+                f"tracker state of track(s) {a['id'][bad].tolist()} (0 = tentative) became "
+                f"NaN or infinite at t_s={t_s}"
+            )
         slots, end = a["slot"], a["end"]
         self._hist[slots, end, 0] = t_s
         self._hist[slots, end, 1:] = a["xc"][:, :4]
@@ -432,48 +443,44 @@ class Tracker:
         idx = np.flatnonzero(a["id"] > 0)
         if not idx.size:
             return ()
-        # Copies: the messages must not alias the tracker's buffers.
-        means = a["xc"][idx, :4]
-        covs = a["Pc"][idx, :4, :4]
-        accel = a["xc"][idx, 4] if s.motion_model == "ca" else self._regressed_acceleration(idx)
-        lane_change = a["mu"][idx, LANE_CHANGE] if s.imm else None
-        hist, hist_cov = self._hist, self._hist_cov
-        lane_change_list = [None] * idx.size if lane_change is None else lane_change.tolist()
+        # One gather of every confirmed history (the messages must not alias the pool,
+        # which later steps overwrite), handed out as read-only views. Rows before a
+        # young track's start are gathered too but never handed out; at least the
+        # acceleration window is gathered so that the regression reads the same rows.
+        end, length = a["end"][idx], a["end"][idx] - a["start"][idx]
+        columns = max(int(length.max()), s.acceleration_window)
+        rows = np.maximum(end[:, None] - columns + np.arange(columns), 0)
+        slots = a["slot"][idx][:, None]
+        hist, hist_cov = self._hist[slots, rows], self._hist_cov[slots, rows]
+        hist.flags.writeable = hist_cov.flags.writeable = False
+        if s.motion_model == "ca":
+            accel = a["xc"][idx, 4]
+        else:
+            accel = _regressed_acceleration(hist[:, -s.acceleration_window:], length)
+        lane_change = a["mu"][idx, LANE_CHANGE].tolist() if s.imm else [None] * idx.size
+        make = Track.from_validated  # finite and of the right shapes: see _append_history
+        # The last history row is the current estimate (appended this step).
         return tuple(
-            Track(
-                track_id=track_id,
-                mean=means[j],
-                covariance=covs[j],
-                history=hist[slot, start:end].copy(),
-                length_m=length,
-                width_m=width,
-                acceleration_mps2=acceleration,
-                history_covariance=hist_cov[slot, start:end].copy(),
-                lane_change_probability=p_change,
-            )
-            for j, (track_id, slot, start, end, length, width, acceleration, p_change)
-            in enumerate(zip(
-                a["id"][idx].tolist(), a["slot"][idx].tolist(), a["start"][idx].tolist(),
-                a["end"][idx].tolist(), a["length"][idx].tolist(), a["width"][idx].tolist(),
-                accel.tolist(), lane_change_list, strict=True,
-            ))
+            make(track_id, h[-1, 1:], c[-1], h[first:], track_length, width, acceleration,
+                 c[first:], p_change)
+            for track_id, h, c, first, track_length, width, acceleration, p_change
+            in zip(a["id"][idx].tolist(), list(hist), list(hist_cov),
+                   (columns - length).tolist(), a["length"][idx].tolist(),
+                   a["width"][idx].tolist(), accel.tolist(), lane_change, strict=True)
         )
 
-    def _regressed_acceleration(self, idx: np.ndarray) -> np.ndarray:
-        """(len(idx),) least-squares slope of s_dot over the last acceleration_window
-        history rows of the tracks ``idx`` [m/s^2]; 0 with fewer than two rows."""
-        a, w = self._a, self.settings.acceleration_window
-        end = a["end"][idx][:, None]
-        rows = end - w + np.arange(w)[None, :]
-        valid = rows >= a["start"][idx][:, None]
-        rows = np.maximum(rows, 0)
-        slots = a["slot"][idx][:, None]
-        t = self._hist[slots, rows, 0]
-        v = self._hist[slots, rows, 3]
-        count = valid.sum(axis=1)
-        t_mean = (t * valid).sum(axis=1) / count
-        v_mean = (v * valid).sum(axis=1) / count
-        dt = (t - t_mean[:, None]) * valid
-        sxx = (dt * dt).sum(axis=1)
-        sxy = (dt * (v - v_mean[:, None])).sum(axis=1)
-        return np.where(count >= 2, sxy / np.where(sxx > 0, sxx, 1.0), 0.0)
+
+def _regressed_acceleration(window: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """(n,) least-squares slope of s_dot over time [m/s^2] in the last rows of
+    ``window`` (n, w, 5), TRACK_HISTORY layout, of which the last ``length`` (n,)
+    rows are a track's history (the others are ignored); 0 with fewer than two rows."""
+    w = window.shape[1]
+    valid = np.arange(w)[None, :] >= (w - length)[:, None]
+    t, v = window[:, :, 0], window[:, :, 3]
+    count = valid.sum(axis=1)
+    t_mean = (t * valid).sum(axis=1) / count
+    v_mean = (v * valid).sum(axis=1) / count
+    dt = (t - t_mean[:, None]) * valid
+    sxx = (dt * dt).sum(axis=1)
+    sxy = (dt * (v - v_mean[:, None])).sum(axis=1)
+    return np.where(count >= 2, sxy / np.where(sxx > 0, sxx, 1.0), 0.0)

@@ -49,3 +49,13 @@ def test_lane_layout_geometry_and_unknown_lanes() -> None:
         lanes.lane_center_m(4)
     with pytest.raises(ValueError, match="increase strictly"):
         LaneLayout((0.0, 3.0, 3.0))
+
+
+def test_the_unchecked_constructor_builds_the_same_track() -> None:
+    args = (3, np.arange(4.0), np.eye(4), np.ones((2, 5)), 4.5, 1.8, -0.5, np.ones((2, 4, 4)), 0.2)
+    fast, checked = Track.from_validated(*args), Track(*args)
+    assert fast.mean is args[1] and fast.history_covariance is args[7]
+    for name in ("track_id", "mean", "covariance", "history", "length_m", "width_m",
+                 "acceleration_mps2", "history_covariance", "lane_change_probability"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(checked, name))
+    assert repr(fast) == repr(checked) and fast.speed_mps == 2.0

@@ -233,3 +233,33 @@ def test_other_scan_periods_rescale_the_mode_switches() -> None:
     (track,) = tracks
     assert abs(track.s - _straight(float(times[-1])).s[0]) < 0.8
     assert abs(track.speed_mps - 25.0) < 0.6
+
+
+def test_tracks_are_read_only_snapshots_of_their_step() -> None:
+    # The messages are views of one gather per step: later steps (pool compaction
+    # every history_length steps, slot reuse) must not change what was handed out.
+    sensing = SensingSettings(false_alarm_rate=0.0, detection_probability=1.0, range_m=1e4)
+    tracker = Tracker(TrackerSettings(history_length=5, acceleration_window=3))
+    steps = _run(tracker, _straight, 30, np.random.default_rng(9), sensing)
+    (track,) = steps[9]
+    kept = {name: np.array(getattr(track, name)) for name in
+            ("mean", "covariance", "history", "history_covariance")}
+    for name, value in kept.items():
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(track, name)[...] = 0.0
+        np.testing.assert_array_equal(getattr(steps[9][0], name), value)
+    assert track.history.shape == (5, 5) and track.history[-1, 0] == pytest.approx(1.0)
+    np.testing.assert_array_equal(track.history[-1, 1:], track.mean)
+    assert steps[2][0].history.shape == (3, 5)  # confirmed at the third hit
+    assert steps[2][0].history_covariance is not None
+    assert steps[2][0].history_covariance.shape == (3, 4, 4)
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+def test_a_filter_breakdown_is_reported_not_handed_out() -> None:
+    # A finite but absurd lateral speed: the two IMM modes' predictions differ by
+    # ~1e299 m/s, whose square overflows the combined covariance to infinity.
+    tracker = Tracker()
+    tracker.step(np.array([[10.0, 6.0, 25.0, 1e300]]), 0.1)
+    with pytest.raises(ValueError, match=r"track\(s\) \[0\].*NaN or infinite"):
+        tracker.step(np.array([[12.5, 6.0, 25.0, 0.0]]), 0.2)
