@@ -132,8 +132,12 @@ class HybridPlanner(Planner):
                               cfg.motion.max_lateral_std_m)
         reachable = (self._reachable(ego, preds) if cfg.intent.reachable_only
                      else np.ones(len(preds), dtype=bool))
-        reachable_ids = {tid for tid, r in zip(preds.track_ids, reachable, strict=True) if r}
-        intents = self._intents(observation, tracks, ego_track, reachable_ids)
+        # The model was trained on vehicles in the lanes: one off the modelled road (an
+        # on-ramp) gets the prior, and the model's answer once it is in a lane.
+        asked = reachable & ~preds.off_road
+        asked_ids = {tid for tid, a in zip(preds.track_ids, asked, strict=True) if a}
+        off_road = {tid for tid, o in zip(preds.track_ids, preds.off_road, strict=True) if o}
+        intents = self._intents(observation, tracks, ego_track, asked_ids, off_road)
         probs, alpha = _mode_weights(preds, intents)
 
         lane_now = ego.lane_id
@@ -148,7 +152,8 @@ class HybridPlanner(Planner):
 
         neighbours = find_neighbours(
             ego.s_m, ego.speed_mps, lane_now, ego.length_m,
-            preds.s_m[:, 1, 0], preds.speed_mps[:, 1, 0], preds.lane_id, preds.length_m,
+            preds.s_m[:, 1, 0], preds.speed_mps[:, 1, 0],
+            np.where(preds.off_road, 0, preds.lane_id), preds.length_m,  # off road: no lane
             preds.track_ids, lanes.lane_count, cfg.motion.free_gap_m,
             cfg.mpc.desired_speed_mps,
         )
@@ -223,10 +228,12 @@ class HybridPlanner(Planner):
 
     # -- pieces --------------------------------------------------------------
     def _intents(self, observation: Observation, tracks: Sequence[Track],
-                 ego_track: Track | None = None, reachable: set[int] | None = None
-                 ) -> dict[int, IntentDistribution]:
+                 ego_track: Track | None = None, asked_ids: set[int] | None = None,
+                 off_road_ids: set[int] | None = None) -> dict[int, IntentDistribution]:
         """Intent per track: observation.intents where given, else the model's for
-        the ``reachable`` ids (default: all) and the prior for the others."""
+        the ``asked_ids`` (default: all) and the prior for the others. The model
+        sees the tracks on the road as neighbours (not ``off_road_ids``: in
+        training no vehicle drove beside the road)."""
         given = observation.intents if self.use_observation_intents else None
         if given is None and self.require_observation_intents:
             raise ValueError(f"{type(self).__name__} ({self.name}) needs observation.intents "
@@ -236,19 +243,22 @@ class HybridPlanner(Planner):
             found = {t.track_id: given[t.track_id] for t in tracks if t.track_id in given}
         else:
             missing, found = list(tracks), {}
-        if reachable is not None:
+        if asked_ids is not None:
             prior = np.asarray(self.settings.intent.prior)
             found.update({t.track_id: IntentDistribution(t.track_id, prior.copy())
-                          for t in missing if t.track_id not in reachable})
-            asked = [t for t in missing if t.track_id in reachable]
+                          for t in missing if t.track_id not in asked_ids})
+            asked = [t for t in missing if t.track_id in asked_ids]
         else:
             asked = missing
         if asked:
             model: IntentModel = self.intent_model
-            if self._model_takes_targets and reachable is not None:
-                # every track stays in the scene: the asked ones see all their neighbours
+            if self._model_takes_targets and asked_ids is not None:
+                # every track on the road stays in the scene: the asked ones see all
+                # their neighbours
+                scene = [t for t in missing
+                         if off_road_ids is None or t.track_id not in off_road_ids]
                 predicted = cast(EgoAwareIntentModel, model).predict(
-                    missing, observation.lanes, ego=ego_track,
+                    scene, observation.lanes, ego=ego_track,
                     targets={t.track_id for t in asked})
             elif self._model_takes_ego and ego_track is not None:
                 # without the ego the vehicles around it see a free gap where it drives

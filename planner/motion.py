@@ -67,7 +67,10 @@ class ModePredictions:
     Arrays ``s_m, d_m, speed_mps, sigma_s_m, sigma_d_m``: shape (n, 3, N) on
     ``t_s`` (N,), modes in INTENT_LABELS order; ``possible``: (n, 3) whether
     the mode exists (no left mode in the leftmost lane). ``lane_id``: (n,)
-    current lane; ``length_m``, ``width_m``: (n,).
+    current lane; ``length_m``, ``width_m``: (n,). ``off_road``: (n,) whether
+    the vehicle is outside the modelled lanes (an on-ramp, a merge lane that
+    the layout does not hold): its ``lane_id`` is the outer lane next to it, its
+    mode towards the road enters that lane and the mode away from it does not exist.
     """
 
     track_ids: tuple[int, ...]
@@ -81,6 +84,7 @@ class ModePredictions:
     lane_id: np.ndarray
     length_m: np.ndarray
     width_m: np.ndarray
+    off_road: np.ndarray
 
     def __len__(self) -> int:
         return len(self.track_ids)
@@ -128,7 +132,8 @@ def predict_modes(
     if n == 0:
         empty = np.zeros((0, 3, t.size))
         return ModePredictions((), t, empty, empty, empty, empty, empty,
-                               np.zeros((0, 3), bool), np.zeros(0, int), np.zeros(0), np.zeros(0))
+                               np.zeros((0, 3), bool), np.zeros(0, int), np.zeros(0), np.zeros(0),
+                               np.zeros(0, bool))
     mean = np.stack([np.asarray(tr.mean, dtype=float) for tr in tracks])
     cov = np.stack([np.asarray(tr.covariance, dtype=float) for tr in tracks])
     lane = lanes.lane_at(mean[:, 1])
@@ -138,6 +143,10 @@ def predict_modes(
 
     offsets = np.asarray(MODE_OFFSETS)
     target_lane = lane[:, None] + offsets[None, :]  # (n, 3)
+    edges = lanes.boundaries_m
+    right_of_road, left_of_road = mean[:, 1] > edges[-1], mean[:, 1] < edges[0]
+    target_lane[right_of_road, 0] = lanes.lane_count  # merging in from the right
+    target_lane[left_of_road, 2] = 1
     possible = (target_lane >= 1) & (target_lane <= lanes.lane_count)
     centres = lanes.lane_center_m(np.clip(target_lane, 1, lanes.lane_count))
     width = float(np.mean(lanes.lane_widths_m))
@@ -157,6 +166,7 @@ def predict_modes(
         lane_id=lane,
         length_m=np.array([tr.length_m for tr in tracks], dtype=float),
         width_m=np.array([tr.width_m for tr in tracks], dtype=float),
+        off_road=right_of_road | left_of_road,
     )
 
 

@@ -36,6 +36,20 @@ def test_modes_move_to_the_adjacent_lanes_and_left_is_impossible_in_lane_1():
     assert pred.possible[1].tolist() == [False, True, True]
 
 
+def test_a_vehicle_off_the_modelled_road_can_only_merge_into_the_outer_lane():
+    # on an on-ramp right of lane 3 (the layout ends at d = 12 m), and left of lane 1
+    tracks = [track_from_state(1, 0.0, 15.0, 20.0), track_from_state(2, 0.0, -2.5, 20.0),
+              track_from_state(3, 0.0, 10.0, 20.0)]
+    pred = predict_modes(tracks, LANES, T, 4.0, 0.5, 0.15)
+    assert pred.off_road.tolist() == [True, True, False]
+    assert pred.possible.tolist() == [[True, True, False], [False, True, True],
+                                      [True, True, False]]
+    assert pred.d_m[0, 0, -1] == pytest.approx(10.0)  # merges into lane 3, not lane 2
+    assert pred.d_m[0, 1, -1] == pytest.approx(15.0)  # or stays on the ramp
+    assert pred.d_m[1, 2, -1] == pytest.approx(2.0)
+    assert pred.d_m[2, 0, -1] == pytest.approx(6.0)
+
+
 def test_best_response_follows_the_style():
     kwargs = dict(shortfall0_m=15.0, effect_per_mps2=5.0, preferred_mps2=0.0,
                   comfort_braking_mps2=2.0)
