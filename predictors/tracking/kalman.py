@@ -101,26 +101,35 @@ def predict(
 
 
 def innovation(
-    x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Residual y = z - H x (..., dim_z) and its covariance S = H P H^T + R (..., dim_z, dim_z)."""
+    """Residual y = z - H x (..., dim_z) and its covariance S = H P H^T + R (..., dim_z, dim_z).
+
+    H: (dim_z, dim_x), or None when z measures the first dim_z state entries
+    (H = measurement_matrix(dim_x)[:dim_z]): the same numbers from slices, without
+    the products by zeros and ones.
+    """
+    if H is None:
+        dz = z.shape[-1]
+        return z - x[..., :dz], P[..., :dz, :dz] + R
     y = z - np.einsum("ij,...j->...i", H, x)
     S = H @ P @ H.T + R
     return y, S
 
 
 def update(
-    x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Posterior after measurement ``z`` (the optimal-gain covariance, symmetrised).
 
     x: (..., dim_x); P: (..., dim_x, dim_x); z: (..., dim_z); R: (dim_z, dim_z);
-    H: (dim_z, dim_x). Returns (x_post, P_post, log_likelihood (...,)), the log
+    H: (dim_z, dim_x), or None for the first dim_z state entries (see
+    :func:`innovation`). Returns (x_post, P_post, log_likelihood (...,)), the log
     of the Gaussian density of ``z`` under the prior.
     """
     y, S = innovation(x, P, z, R, H)
     S_inv = np.linalg.inv(S)
-    K = P @ H.T @ S_inv
+    K = (P[..., :, : z.shape[-1]] if H is None else P @ H.T) @ S_inv
     x_post = x + np.einsum("...ij,...j->...i", K, y)
     # P - K S K^T equals filterpy's Joseph form for the optimal gain and costs half.
     P_post = P - K @ S @ np.swapaxes(K, -1, -2)
@@ -132,22 +141,26 @@ def update(
 
 
 def mahalanobis_sq(
-    x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray | None
 ) -> np.ndarray:
     """Squared Mahalanobis distance of every measurement to every track.
 
-    x: (n, dim_x) track means; P: (n, dim_x, dim_x); z: (m, dim_z) measurements.
-    Returns (n, m): (z_j - H x_i)^T S_i^-1 (z_j - H x_i), S_i = H P_i H^T + R.
+    x: (n, dim_x) track means; P: (n, dim_x, dim_x); z: (m, dim_z) measurements;
+    H: (dim_z, dim_x), or None for the first dim_z state entries (see
+    :func:`innovation`). Returns (n, m): (z_j - H x_i)^T S_i^-1 (z_j - H x_i),
+    S_i = H P_i H^T + R.
     """
-    S = H @ P @ H.T + R  # (n, dz, dz)
-    if S.shape[-1] == 2:  # position gating: a closed form beats LAPACK's call overhead
-        det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
-        S_inv = np.stack([S[:, 1, 1], -S[:, 0, 1], -S[:, 1, 0], S[:, 0, 0]], axis=-1)
-        S_inv = S_inv.reshape(-1, 2, 2) / det[:, None, None]
+    dz = z.shape[-1]
+    if H is None:
+        S, Hx = P[:, :dz, :dz] + R, x[:, :dz]
     else:
-        S_inv = np.linalg.inv(S)
-    y = z[None, :, :] - (x @ H.T)[:, None, :]  # (n, m, dz)
-    return ((y @ S_inv) * y).sum(axis=-1)
+        S, Hx = H @ P @ H.T + R, x @ H.T  # (n, dz, dz), (n, dz)
+    y = z[None, :, :] - Hx[:, None, :]  # (n, m, dz)
+    if dz == 2:  # position gating: closed forms beat LAPACK's and matmul's call overheads
+        a, b, c = S[:, 0, 0, None], S[:, 0, 1, None], S[:, 1, 1, None]
+        y0, y1 = y[..., 0], y[..., 1]
+        return (c * y0 * y0 - 2.0 * b * y0 * y1 + a * y1 * y1) / (a * c - b * b)
+    return ((y @ np.linalg.inv(S)) * y).sum(axis=-1)
 
 
 def imm_mix(

@@ -223,7 +223,6 @@ class Tracker:
     def __init__(self, settings: TrackerSettings | None = None) -> None:
         self.settings = settings or TrackerSettings()
         s = self.settings
-        self._H = kalman.measurement_matrix(s.dim_x)
         self._R = s.measurement_covariance
         self._gate_dims = len(kalman.MEASUREMENT) if s.gate_on_velocity else 2
         self._gate = float(chi2.ppf(s.gate_probability, self._gate_dims))
@@ -313,8 +312,9 @@ class Tracker:
         gated_by_any: np.ndarray = np.zeros(m, dtype=bool)
         if n and m:
             g = self._gate_dims
-            d2 = kalman.mahalanobis_sq(a["xc"], a["Pc"], z[:, :g], self._R[:g, :g],
-                                       self._H[:g])
+            # H = None: the detections measure the first entries of the state
+            # (kalman.measurement_matrix), so the maths slices instead of multiplying.
+            d2 = kalman.mahalanobis_sq(a["xc"], a["Pc"], z[:, :g], self._R[:g, :g], None)
             inside = d2 <= self._gate
             gated_by_any = np.asarray(inside.any(axis=0))
             r, c = linear_sum_assignment(np.where(inside, d2, _NO_MATCH_COST))
@@ -325,7 +325,7 @@ class Tracker:
         mu = cbar.copy()
         if rows.size:
             x_post, P_post, log_lik = kalman.update(a["x"][rows], a["P"][rows],
-                                                    z[cols][:, None, :], self._R, self._H)
+                                                    z[cols][:, None, :], self._R, None)
             a["x"][rows], a["P"][rows] = x_post, P_post
             if k > 1:
                 mu[rows] = kalman.imm_mode_probabilities(cbar[rows], log_lik)
@@ -448,35 +448,43 @@ class Tracker:
         # young track's start are gathered too but never handed out; at least the
         # acceleration window is gathered so that the regression reads the same rows.
         end, length = a["end"][idx], a["end"][idx] - a["start"][idx]
-        columns = max(int(length.max()), s.acceleration_window)
+        n, columns = idx.size, max(int(length.max()), s.acceleration_window)
         rows = np.maximum(end[:, None] - columns + np.arange(columns), 0)
-        slots = a["slot"][idx][:, None]
-        hist, hist_cov = self._hist[slots, rows], self._hist_cov[slots, rows]
+        # Flat row numbers and take(): a third of the time of a two-array fancy index.
+        flat = (rows + a["slot"][idx][:, None] * self._hist.shape[1]).ravel()
+        hist = self._hist.reshape(-1, len(TRACK_HISTORY)).take(flat, axis=0)
+        hist = hist.reshape(n, columns, len(TRACK_HISTORY))
+        hist_cov = self._hist_cov.reshape(-1, len(TRACK_STATE), len(TRACK_STATE))
+        hist_cov = hist_cov.take(flat, axis=0).reshape(n, columns, *hist_cov.shape[1:])
         hist.flags.writeable = hist_cov.flags.writeable = False
         if s.motion_model == "ca":
             accel = a["xc"][idx, 4]
         else:
             accel = _regressed_acceleration(hist[:, -s.acceleration_window:], length)
-        lane_change = a["mu"][idx, LANE_CHANGE].tolist() if s.imm else [None] * idx.size
+        lane_change = a["mu"][idx, LANE_CHANGE].tolist() if s.imm else [None] * n
         make = Track.from_validated  # finite and of the right shapes: see _append_history
-        # The last history row is the current estimate (appended this step).
+        # The last history row is the current estimate (appended this step). Whole
+        # gathered rows (first = 0, the usual case) are handed out without another view.
         return tuple(
-            make(track_id, h[-1, 1:], c[-1], h[first:], track_length, width, acceleration,
-                 c[first:], p_change)
-            for track_id, h, c, first, track_length, width, acceleration, p_change
-            in zip(a["id"][idx].tolist(), list(hist), list(hist_cov),
-                   (columns - length).tolist(), a["length"][idx].tolist(),
-                   a["width"][idx].tolist(), accel.tolist(), lane_change, strict=True)
+            make(track_id, mean, covariance, h[first:] if first else h, track_length, width,
+                 acceleration, c[first:] if first else c, p_change)
+            for track_id, mean, covariance, h, c, first, track_length, width, acceleration,
+            p_change in zip(a["id"][idx].tolist(), list(hist[:, -1, 1:]),
+                            list(hist_cov[:, -1]), list(hist), list(hist_cov),
+                            (columns - length).tolist(), a["length"][idx].tolist(),
+                            a["width"][idx].tolist(), accel.tolist(), lane_change, strict=True)
         )
-
 
 def _regressed_acceleration(window: np.ndarray, length: np.ndarray) -> np.ndarray:
     """(n,) least-squares slope of s_dot over time [m/s^2] in the last rows of
     ``window`` (n, w, 5), TRACK_HISTORY layout, of which the last ``length`` (n,)
     rows are a track's history (the others are ignored); 0 with fewer than two rows."""
     w = window.shape[1]
-    valid = np.arange(w)[None, :] >= (w - length)[:, None]
     t, v = window[:, :, 0], window[:, :, 3]
+    if w >= 2 and length.min() >= w:  # every track has a full window (the usual case): no masks
+        dt = t - t.mean(axis=1)[:, None]
+        return (dt * (v - v.mean(axis=1)[:, None])).sum(axis=1) / (dt * dt).sum(axis=1)
+    valid = np.arange(w)[None, :] >= (w - length)[:, None]
     count = valid.sum(axis=1)
     t_mean = (t * valid).sum(axis=1) / count
     v_mean = (v * valid).sum(axis=1) / count

@@ -135,3 +135,24 @@ def test_imm_matches_filterpy_imm_estimator() -> None:
         if k == 25:
             lane_change_mid_manoeuvre = mu[0, 1]
     assert lane_change_mid_manoeuvre > 0.5
+
+
+@pytest.mark.parametrize("dim_x", [4, 6])
+def test_no_measurement_matrix_slices_the_same_numbers(dim_x: int) -> None:
+    # H = None (z measures the first dim_z state entries) is the tracker's fast path:
+    # it skips products by zeros and ones, which are exact; only the order of the
+    # remaining sums may differ (in the last bit) where a slice is not contiguous.
+    rng = np.random.default_rng(7)
+    x = rng.normal(size=(5, 2, dim_x))
+    A = rng.normal(size=(5, 2, dim_x, dim_x))
+    P = A @ np.swapaxes(A, -1, -2) + np.eye(dim_x)
+    H, R = kalman.measurement_matrix(dim_x), np.diag([1.0, 0.09, 1.0, 0.09])
+    z = rng.normal(size=(5, 2, 4))
+    for fast, full in zip(kalman.update(x, P, z, R, None), kalman.update(x, P, z, R, H),
+                          strict=True):
+        np.testing.assert_allclose(fast, full, rtol=1e-14, atol=1e-14)
+    for dim_z in (2, 4):
+        np.testing.assert_allclose(
+            kalman.mahalanobis_sq(x[:, 0], P[:, 0], z[:, 0, :dim_z], R[:dim_z, :dim_z], None),
+            kalman.mahalanobis_sq(x[:, 0], P[:, 0], z[:, 0, :dim_z], R[:dim_z, :dim_z],
+                                  H[:dim_z]), rtol=1e-12)

@@ -255,7 +255,7 @@ def test_tracks_are_read_only_snapshots_of_their_step() -> None:
     assert steps[2][0].history_covariance.shape == (3, 4, 4)
 
 
-@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # overflow, then inf - inf
 def test_a_filter_breakdown_is_reported_not_handed_out() -> None:
     # A finite but absurd lateral speed: the two IMM modes' predictions differ by
     # ~1e299 m/s, whose square overflows the combined covariance to infinity.
