@@ -239,7 +239,7 @@ class Tracker:
     def reset(self) -> None:
         """Forget every track and the clock; the next id is 1 again."""
         s = self.settings
-        k, dx, cap = s.mode_count, s.dim_x, 2 * s.history_length
+        k, dx, cap = s.mode_count, s.dim_x, s.history_length
         self._t: float | None = None
         self._next_id = 1
         self._a: dict[str, np.ndarray] = {
@@ -254,12 +254,11 @@ class Tracker:
             "length": np.zeros(0),
             "width": np.zeros(0),
             "slot": np.zeros(0, dtype=np.int64),  # row of the history pool
-            "start": np.zeros(0, dtype=np.int64),
-            "end": np.zeros(0, dtype=np.int64),
+            "end": np.zeros(0, dtype=np.int64),  # history rows ever written
         }
         # Histories live in a pool of slots so that a birth or a death does not copy
-        # every other track's history; each slot holds 2 * history_length rows and is
-        # compacted when full.
+        # every other track's history; each slot is a ring of history_length rows
+        # (row end % history_length is written next).
         slots = 64
         self._hist = np.zeros((slots, cap, len(TRACK_HISTORY)))
         self._hist_cov = np.zeros((slots, cap, len(TRACK_STATE), len(TRACK_STATE)))
@@ -398,7 +397,6 @@ class Tracker:
             "length": scan.length_m[idx].copy(),
             "width": scan.width_m[idx].copy(),
             "slot": self._take_slots(b),
-            "start": np.zeros(b, dtype=np.int64),
             "end": np.zeros(b, dtype=np.int64),
         }
         for key in a:
@@ -416,11 +414,6 @@ class Tracker:
         a, cap = self._a, self.settings.history_length
         if not self.track_count:
             return
-        for i in np.flatnonzero(a["end"] == 2 * cap):  # once every history_length steps
-            slot = a["slot"][i]
-            self._hist[slot, : cap - 1] = self._hist[slot, cap + 1 :]
-            self._hist_cov[slot, : cap - 1] = self._hist_cov[slot, cap + 1 :]
-            a["start"][i], a["end"][i] = 0, cap - 1
         # The one finiteness check of what the tracks are built from (the messages skip
         # theirs): a sum is finite only if every term is. Detections and times are
         # checked on entry, so this fires only if the filter maths broke down.
@@ -431,12 +424,13 @@ class Tracker:
                 f"tracker state of track(s) {a['id'][bad].tolist()} (0 = tentative) became "
                 f"NaN or infinite at t_s={t_s}"
             )
-        slots, end = a["slot"], a["end"]
-        self._hist[slots, end, 0] = t_s
-        self._hist[slots, end, 1:] = a["xc"][:, :4]
-        self._hist_cov[slots, end] = a["Pc"][:, :4, :4]
+        # Flat row numbers of the (slots * cap) pool rows: one index array, not two.
+        rows = a["slot"] * cap + a["end"] % cap
+        hist = self._hist.reshape(-1, len(TRACK_HISTORY))
+        hist[rows, 0] = t_s
+        hist[rows, 1:] = a["xc"][:, :4]
+        self._hist_cov.reshape(-1, len(TRACK_STATE), len(TRACK_STATE))[rows] = a["Pc"][:, :4, :4]
         a["end"] += 1
-        a["start"] = np.maximum(a["start"], a["end"] - cap)
 
     def _confirmed_tracks(self) -> tuple[Track, ...]:
         a, s = self._a, self.settings
@@ -444,14 +438,16 @@ class Tracker:
         if not idx.size:
             return ()
         # One gather of every confirmed history (the messages must not alias the pool,
-        # which later steps overwrite), handed out as read-only views. Rows before a
-        # young track's start are gathered too but never handed out; at least the
-        # acceleration window is gathered so that the regression reads the same rows.
-        end, length = a["end"][idx], a["end"][idx] - a["start"][idx]
+        # which later steps overwrite), handed out as read-only views. A young track's
+        # gathered rows begin with ring rows not (yet) its history, never handed out;
+        # at least the acceleration window is gathered (the regression masks them).
+        cap = s.history_length
+        end = a["end"][idx]
+        length = np.minimum(end, cap)
         n, columns = idx.size, max(int(length.max()), s.acceleration_window)
-        rows = np.maximum(end[:, None] - columns + np.arange(columns), 0)
+        rows = (end[:, None] - columns + np.arange(columns)) % cap
         # Flat row numbers and take(): a third of the time of a two-array fancy index.
-        flat = (rows + a["slot"][idx][:, None] * self._hist.shape[1]).ravel()
+        flat = (rows + a["slot"][idx][:, None] * cap).ravel()
         hist = self._hist.reshape(-1, len(TRACK_HISTORY)).take(flat, axis=0)
         hist = hist.reshape(n, columns, len(TRACK_HISTORY))
         hist_cov = self._hist_cov.reshape(-1, len(TRACK_STATE), len(TRACK_STATE))
