@@ -33,6 +33,9 @@ SENSING_SOURCES: tuple[str, ...] = ("truth", "tracker")
 TRUTH_POSITION_STD_M = 0.1  # [m] covariance given to true tracks: the planner needs one > 0
 TRUTH_SPEED_STD_MPS = 0.1  # [m/s]
 TRUTH_HISTORY_ROWS = 30  # 3 s at 10 Hz, the tracker's default history length
+_TRUTH_COVARIANCE = np.diag([TRUTH_POSITION_STD_M**2, TRUTH_POSITION_STD_M**2,
+                             TRUTH_SPEED_STD_MPS**2, TRUTH_SPEED_STD_MPS**2])
+_TRUTH_COVARIANCE.flags.writeable = False
 STYLE_AGGRESSIVENESS: dict[str, float] = {"aggressive": 1.0, "idm": 0.5, "defensive": 0.0}
 """True driving style -> the IntentDistribution aggressiveness the oracle hands in."""
 
@@ -115,21 +118,23 @@ class Perception:
     def _truth_tracks(self, truth: TrueStates, ego_s: float, time_s: float
                       ) -> tuple[Track, ...]:
         visible = np.flatnonzero(np.abs(truth.s - ego_s) <= self.settings.sensing.range_m)
-        covariance = np.diag([TRUTH_POSITION_STD_M**2, TRUTH_POSITION_STD_M**2,
-                              TRUTH_SPEED_STD_MPS**2, TRUTH_SPEED_STD_MPS**2])
-        states = truth.states
+        rows_now = np.column_stack([np.full(visible.size, time_s), truth.states[visible]])
+        if not np.isfinite(rows_now).all():
+            bad = int(truth.ids[visible[~np.isfinite(rows_now).all(axis=1)][0]])
+            raise ValueError(f"highway-env vehicle {bad} has a NaN or infinite state")
+        covariance = _TRUTH_COVARIANCE  # read-only, shared: Tracks are never written to
         tracks = []
         alive = set()
-        for k in visible:
+        for k, row in zip(visible.tolist(), rows_now, strict=True):
             vid = int(truth.ids[k])
             alive.add(vid)
             rows = self._history.setdefault(vid, deque(maxlen=TRUTH_HISTORY_ROWS))
-            rows.append(np.concatenate([[time_s], states[k]]))
-            tracks.append(Track(
-                track_id=vid, mean=states[k].copy(), covariance=covariance.copy(),
-                history=np.array(rows), length_m=float(truth.length_m[k]),
-                width_m=float(truth.width_m[k]),
-            ))
+            rows.append(row)
+            # Checked above in one pass (finite, float64, right shapes): skip the per-Track
+            # checks, which cost as much as the rest of a truth step.
+            tracks.append(Track.from_validated(
+                vid, row[1:], covariance, np.array(rows), float(truth.length_m[k]),
+                float(truth.width_m[k]), 0.0, None, None))
             self._track_to_truth[vid] = vid
         for vid in set(self._history) - alive:
             del self._history[vid]
