@@ -22,6 +22,7 @@ import numpy as np
 
 from planner.base import Planner
 from planner.messages import Decision, Observation, PlannedTrajectory
+from planner.settings import PlannerSettings
 from predictors.road import LaneLayout
 
 IDM_DESIRED_SPEED_MPS = 30.0  # [m/s] highway-env's speed limit and the hybrid planner's cruise
@@ -123,31 +124,36 @@ def constant_acceleration_plan(s_m: float, speed_mps: float, acceleration_mps2: 
 
 
 # -- registry -----------------------------------------------------------------
-def _hybrid() -> Planner:
+def _hybrid(settings: PlannerSettings | None = None) -> Planner:
     from planner.hybrid import HybridPlanner
-    from planner.settings import PlannerSettings
 
     model = default_intent_model()
     # The model is shared within the process (loading it takes seconds); what it caches
     # per track (the driving styles) must not leak from one episode into the next.
     if hasattr(model, "reset"):
         model.reset()
-    return HybridPlanner(PlannerSettings.from_yaml(), intent_model=model,
+    return HybridPlanner(settings or PlannerSettings.from_yaml(), intent_model=model,
                          use_observation_intents=False)
 
 
-def _mpc_cv() -> Planner:
+def _mpc_cv(settings: PlannerSettings | None = None) -> Planner:
     from planner.baselines import constant_velocity_mpc
-    from planner.settings import PlannerSettings
 
-    return constant_velocity_mpc(PlannerSettings.from_yaml())
+    return constant_velocity_mpc(settings or PlannerSettings.from_yaml())
 
 
-def _mpc_oracle() -> Planner:
+def _mpc_oracle(settings: PlannerSettings | None = None) -> Planner:
     from planner.baselines import oracle_intent_mpc
-    from planner.settings import PlannerSettings
 
-    return oracle_intent_mpc(PlannerSettings.from_yaml())
+    return oracle_intent_mpc(settings or PlannerSettings.from_yaml())
+
+
+def _idm(enable_lane_change: bool) -> Callable[[PlannerSettings | None], Planner]:
+    def make(settings: PlannerSettings | None = None) -> Planner:
+        # IDM/MOBIL drives by highway-env's own parameters: planner settings do not apply
+        return IdmMobilPlanner(enable_lane_change=enable_lane_change)
+
+    return make
 
 
 @functools.cache
@@ -166,12 +172,12 @@ def default_intent_model() -> Any:
     return intent.KeepLaneIntentModel()
 
 
-PLANNERS: dict[str, Callable[[], Planner]] = {
+PLANNERS: dict[str, Callable[[PlannerSettings | None], Planner]] = {
     "hybrid": _hybrid,
-    "idm-mobil": IdmMobilPlanner,
+    "idm-mobil": _idm(True),
     "mpc-cv": _mpc_cv,
     "mpc-oracle": _mpc_oracle,
-    "idm-keep": lambda: IdmMobilPlanner(enable_lane_change=False),
+    "idm-keep": _idm(False),
 }
 """hybrid: the chance-constrained interaction-aware MPC with the learned intents;
 idm-mobil: highway-env's IDM + MOBIL; mpc-cv: the same MPC with every vehicle
@@ -181,9 +187,13 @@ with the true intents and driving styles; idm-keep: IDM, never changing lanes.""
 
 ORACLE_PLANNERS: frozenset[str] = frozenset({"mpc-oracle"})
 """Planners whose observations carry the true intents."""
+CONFIGURABLE_PLANNERS: frozenset[str] = frozenset({"hybrid", "mpc-cv", "mpc-oracle"})
+"""Planners built on planner.HybridPlanner, which take PlannerSettings."""
 
 
-def make_planner(name: str) -> Planner:
+def make_planner(name: str, settings: PlannerSettings | None = None) -> Planner:
+    """A fresh planner; ``settings`` (default: configs/planner/default.yaml) for the
+    CONFIGURABLE_PLANNERS, ignored by the IDM ones."""
     if name not in PLANNERS:
         raise ValueError(f"unknown planner {name!r}; available: {sorted(PLANNERS)}")
-    return PLANNERS[name]()
+    return PLANNERS[name](settings)

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.settings import PlannerSettings
 from sims.env import HighwayWorld, SimSettings
 from sims.episode import EpisodeResult, run_episode
 from sims.scenarios import Scenario
@@ -36,6 +37,8 @@ class EvaluationJob:
     settings: SimSettings = field(default_factory=SimSettings)
     sensing_source: str | None = None
     duration_s: float | None = None
+    planner_settings: PlannerSettings | None = None
+    """Settings of the MPC planners (default: configs/planner/default.yaml)."""
 
     def __post_init__(self) -> None:
         from sims.baselines import PLANNERS
@@ -67,7 +70,8 @@ def run_job_episode(job: EvaluationJob, episode: int) -> EpisodeResult:
     if world is None:
         world = _WORLDS[key] = HighwayWorld(job.scenario, job.settings)
     seed = episode_seeds(job.seed, job.episodes)[episode]
-    return run_episode(make_planner(job.planner), job.scenario, seed, episode=episode,
+    return run_episode(make_planner(job.planner, job.planner_settings), job.scenario, seed,
+                       episode=episode,
                        settings=job.settings, sensing_source=job.sensing_source,
                        oracle=job.planner in ORACLE_PLANNERS, duration_s=job.duration_s,
                        world=world)

@@ -67,6 +67,9 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--action", choices=("continuous", "meta"), default="continuous",
                         help="highway-env action space the decision is mapped onto")
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
+    parser.add_argument("--planner-config", type=Path, default=None,
+                        help="planner settings YAML for hybrid / mpc-cv / mpc-oracle (default: "
+                        "configs/planner/default.yaml; the IDM planners ignore it)")
 
 
 def _job(args: argparse.Namespace, planner: str, scenario_arg: str) -> Any:
@@ -74,11 +77,23 @@ def _job(args: argparse.Namespace, planner: str, scenario_arg: str) -> Any:
     from sims.evaluate import EvaluationJob
     from sims.scenarios import load_scenario
 
+    config = getattr(args, "planner_config", None)
+    planner_settings = None
+    if config is not None:
+        import yaml
+
+        from planner.settings import PlannerSettings
+        from sims.cli import CommandError
+
+        try:
+            planner_settings = PlannerSettings.from_yaml(config)
+        except (OSError, ValueError, yaml.YAMLError) as error:
+            raise CommandError(f"--planner-config: {error}") from error
     return EvaluationJob(planner=planner, scenario=load_scenario(scenario_arg),
                          episodes=args.episodes, seed=args.seed,
                          settings=SimSettings(action=getattr(args, "action", "continuous")),
                          sensing_source=getattr(args, "sensing", None),
-                         duration_s=args.duration)
+                         duration_s=args.duration, planner_settings=planner_settings)
 
 
 def _evaluate(args: argparse.Namespace) -> int:

@@ -185,3 +185,22 @@ def test_no_vehicle_starts_inside_the_ego_at_high_density() -> None:
             if v is not ego and abs(v.position[1] - ego.position[1]) < 2.0:
                 assert abs(v.position[0] - ego.position[0]) - 5.0 >= MIN_START_GAP_M
     world.close()
+
+
+def test_planner_config_reaches_the_mpc_planners_and_a_bad_one_is_refused(
+        light: Scenario, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from planner.settings import PlannerSettings
+    from sims.cli import main
+
+    slow = PlannerSettings.from_dict({"mpc": {"desired_speed_mps": 12.0}})
+    job = EvaluationJob("mpc-cv", light, episodes=1, seed=3, duration_s=3.0,
+                        planner_settings=slow)
+    default = EvaluationJob("mpc-cv", light, episodes=1, seed=3, duration_s=3.0)
+    assert evaluate(job)[0].mean_speed_mps < evaluate(default)[0].mean_speed_mps - 1.0
+
+    config = tmp_path / "planner.yaml"
+    config.write_text("mpc:\n  desired_sped_mps: 12.0\n")
+    status = main(["evaluate", "--planner", "mpc-cv", "--episodes", "1", "--duration", "1",
+                   "--planner-config", str(config)])
+    assert status == 2
+    assert "desired_sped_mps" in capsys.readouterr().err
