@@ -25,6 +25,7 @@ previous solution shifted by one step.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import casadi as ca
@@ -277,8 +278,15 @@ class LongitudinalMPC:
 def extreme_rollout(x0: np.ndarray, steps: int, dt: float, target_mps2: float,
                     jerk_mps3: float, max_speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
     """s, v (steps,) when the acceleration moves towards ``target_mps2`` as fast as
-    the jerk limit allows, with 0 <= v <= max_speed_mps."""
-    s, v, a = float(x0[0]), float(x0[1]), float(x0[2])
+    the jerk limit allows, with 0 <= v <= max_speed_mps (read-only arrays: every
+    candidate of a decision starts from the same x0, so the rollout is cached)."""
+    return _extreme_rollout(float(x0[0]), float(x0[1]), float(x0[2]), int(steps), float(dt),
+                            float(target_mps2), float(jerk_mps3), float(max_speed_mps))
+
+
+@functools.lru_cache(maxsize=16)
+def _extreme_rollout(s: float, v: float, a: float, steps: int, dt: float, target_mps2: float,
+                     jerk_mps3: float, max_speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
     out_s, out_v = np.empty(steps), np.empty(steps)
     step = jerk_mps3 * dt
     for k in range(steps):
@@ -292,6 +300,8 @@ def extreme_rollout(x0: np.ndarray, steps: int, dt: float, target_mps2: float,
             s += v * dt + (a / 3.0 + a_next / 6.0) * dt * dt
         v, a = v_next, a_next
         out_s[k], out_v[k] = s, v
+    out_s.flags.writeable = False
+    out_v.flags.writeable = False
     return out_s, out_v
 
 
