@@ -205,23 +205,25 @@ def rows_from_tracks(tracks: Sequence[Track], lanes: LaneLayout) -> RowArrays:
 
 def trailing_slope(values: np.ndarray, runs: Runs, window: int, dt_s: float) -> np.ndarray:
     """Least-squares slope of ``values`` over each row and up to ``window - 1``
-    rows before it in the same run [units / s]; 0 for a run's first row."""
+    rows before it in the same run [units / s]; 0 for a run's first row.
+
+    x is the row offset (0, -1, ...); the x sums have closed forms in the number
+    of rows c, the y sums are accumulated from the newest row back, in the same
+    order as a plain loop over the window (identical results)."""
     position = runs.position
-    count = np.zeros(values.size)
-    sx = np.zeros(values.size)
-    sxx = np.zeros(values.size)
-    sy = np.zeros(values.size)
-    sxy = np.zeros(values.size)
-    index = np.arange(values.size)
+    n = values.size
+    count = np.minimum(position + 1, window).astype(float)
+    sx = -0.5 * count * (count - 1.0)  # sum of -k for k < c
+    sxx = (count - 1.0) * count * (2.0 * count - 1.0) / 6.0  # sum of k^2
+    sy = np.zeros(n)
+    sxy = np.zeros(n)
+    shifted = np.empty(n)
     for k in range(window):
-        valid = position >= k
-        y = np.where(valid, values[np.maximum(index - k, 0)], 0.0)
-        x = -float(k) * valid
-        count += valid
-        sx += x
-        sxx += x * x
+        shifted[k:] = values[: n - k]
+        shifted[:k] = 0.0
+        y = np.where(position >= k, shifted, 0.0)  # the row k back, inside the run
         sy += y
-        sxy += x * y
+        sxy -= k * y
     denominator = count * sxx - sx * sx
     with np.errstate(invalid="ignore", divide="ignore"):
         slope = (count * sxy - sx * sy) / denominator

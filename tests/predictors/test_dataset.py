@@ -41,6 +41,22 @@ def test_trailing_slope_recovers_a_ramp_and_ignores_other_runs() -> None:
     np.testing.assert_allclose(slope[20:], 0.0)
 
 
+def test_trailing_slope_equals_a_least_squares_fit_over_each_trailing_window() -> None:
+    rng = np.random.default_rng(4)
+    lengths = [1, 3, 12, 25]  # a run shorter than the window, one longer
+    values = rng.normal(0.0, 2.0, sum(lengths))
+    starts = np.repeat(np.cumsum([0, *lengths[:-1]]), lengths)
+    runs = Runs(starts, np.repeat(np.cumsum(lengths), lengths))
+    slope = trailing_slope(values, runs, window=10, dt_s=0.1)
+    for i in range(values.size):
+        first = max(starts[i], i - 9)
+        if first == i:
+            assert slope[i] == 0.0
+            continue
+        fit = np.polyfit(0.1 * np.arange(first, i + 1), values[first:i + 1], 1)[0]
+        assert slope[i] == pytest.approx(fit, rel=1e-9, abs=1e-9)
+
+
 def test_features_are_causal() -> None:
     trajectories, _ = synthetic_traffic(30, 80, seed=1)
     rows = rows_from_trajectories(trajectories)
