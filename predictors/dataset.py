@@ -218,7 +218,7 @@ def trailing_slope(values: np.ndarray, runs: Runs, window: int, dt_s: float) -> 
     sy = np.zeros(n)
     sxy = np.zeros(n)
     shifted = np.empty(n)
-    for k in range(window):
+    for k in range(min(window, n)):  # no row has n or more rows before it
         shifted[k:] = values[: n - k]
         shifted[:k] = 0.0
         y = np.where(position >= k, shifted, 0.0)  # the row k back, inside the run

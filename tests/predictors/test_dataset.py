@@ -43,6 +43,8 @@ def test_trailing_slope_recovers_a_ramp_and_ignores_other_runs() -> None:
 
 def test_trailing_slope_equals_a_least_squares_fit_over_each_trailing_window() -> None:
     rng = np.random.default_rng(4)
+    assert trailing_slope(np.array([1.0, 2.0]), Runs(np.zeros(2, int), np.full(2, 2)),
+                          window=10, dt_s=0.1).tolist() == [0.0, 10.0]  # fewer rows than the window
     lengths = [1, 3, 12, 25]  # a run shorter than the window, one longer
     values = rng.normal(0.0, 2.0, sum(lengths))
     starts = np.repeat(np.cumsum([0, *lengths[:-1]]), lengths)
