@@ -237,14 +237,19 @@ def neighbour_rows(rows: RowArrays, lane_count: int) -> dict[str, np.ndarray]:
 
 
 def row_features(
-    rows: RowArrays, lanes: LaneLayout, time_headway_s: float = DEFAULT_TIME_HEADWAY_S
+    rows: RowArrays, lanes: LaneLayout, time_headway_s: float = DEFAULT_TIME_HEADWAY_S,
+    layouts: Sequence[FeatureLayout] | None = None,
 ) -> dict[str, np.ndarray]:
-    """Every named per-row quantity of every layout, (n_rows,) arrays.
+    """Every named per-row quantity of every layout, (n_rows,) arrays; with
+    ``layouts``, the DSA-DLC channels (neighbour DOPs, headway, eq. 6 factors)
+    only when one of them asks for one (the planner calls this every 0.1 s).
 
     Gaps are centre-to-centre distances capped at NO_VEHICLE_GAP_M, and
     NO_LANE_GAP_M towards a lane that does not exist (as in compute_features);
     a missing neighbour drives at our speed (relative speed 0).
     """
+    extended = layouts is None or any(
+        not _EXTENDED_FEATURES.isdisjoint(layout.features) for layout in layouts)
     runs = find_runs_of(rows.vehicle_id, rows.frame)
     lane = np.clip(rows.lane_id, 1, lanes.lane_count)
     speed = rows.speed_mps
@@ -277,13 +282,17 @@ def row_features(
         if side in exists:
             gap = np.where(exists[side], gap, NO_LANE_GAP_M)
         out[f"gap_{slot}_m"] = gap
-        out[f"{slot}_speed_mps"] = np.where(present, speed[safe], speed)
         out[f"rel_speed_{slot}_mps"] = np.where(present, speed[safe] - speed, 0.0)
+        if not extended:
+            continue
+        out[f"{slot}_speed_mps"] = np.where(present, speed[safe], speed)
         # Neighbour-DOP channels.
         out[f"gap_m_{slot}"] = gap
         out[f"rel_speed_mps_{slot}"] = out[f"rel_speed_{slot}_mps"]
         out[f"acceleration_mps2_{slot}"] = np.where(present, acceleration[safe], 0.0)
         out[f"lateral_speed_mps_{slot}"] = np.where(present, lateral_speed[safe], 0.0)
+    if not extended:
+        return out
     front_present = neighbours["front"] >= 0
     out["headway_s"] = np.where(
         front_present, np.minimum(out["gap_front_m"] / np.maximum(speed, 1.0), MAX_HEADWAY_S),
@@ -301,6 +310,12 @@ def row_features(
     out["factor_vE_minus_vFR"] = speed - out["right_rear_speed_mps"]
     out["factor_dP_minus_vE_th"] = d_p - speed * time_headway_s
     return out
+
+
+_EXTENDED_FEATURES: frozenset[str] = frozenset(
+    FACTOR_FEATURES + NEIGHBOUR_DOP_FEATURES + ("headway_s",)
+    + tuple(f"{slot}_speed_mps" for slot in NEIGHBOUR_SLOTS))
+"""What row_features computes only for a layout that asks for it."""
 
 
 def feature_matrix(

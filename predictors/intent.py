@@ -159,13 +159,18 @@ class LearnedIntentModel:
         if self.dsa_dlc is not None and due.size:
             window = max(window, self.dsa_dlc.history)
         rows = _recent_rows(rows_from_tracks(scene, lanes), ids, window)
-        values = row_features(rows, lanes, self.sa_lstm.time_headway_s)
+        dsa = self.dsa_dlc if due.size else None  # the style head runs this call
+        same_headway = dsa is not None and dsa.time_headway_s == self.sa_lstm.time_headway_s
+        layouts = [self.sa_lstm.layout] + ([dsa.layout] if dsa is not None and same_headway
+                                           else [])
+        values = row_features(rows, lanes, self.sa_lstm.time_headway_s, layouts)
         logits = self._forward(self.sa_lstm, values, rows.vehicle_id, ids)
         probabilities = torch.softmax(logits, dim=-1).numpy().astype(float)
         if self.dsa_dlc is not None:
             if due.size:
-                if self.dsa_dlc.time_headway_s != self.sa_lstm.time_headway_s:
-                    values = row_features(rows, lanes, self.dsa_dlc.time_headway_s)
+                if not same_headway:
+                    values = row_features(rows, lanes, self.dsa_dlc.time_headway_s,
+                                          [self.dsa_dlc.layout])
                 style = self._forward(self.dsa_dlc, values, rows.vehicle_id, due, style=True)
                 fresh = np.clip(style.numpy().astype(float), 0.0, 1.0)
                 self._style.update(zip(due.tolist(), fresh.tolist(), strict=True))

@@ -137,3 +137,13 @@ def test_heading_of_a_standing_vehicle_stays_small_under_position_noise() -> Non
                      rows.lane_id)
     np.testing.assert_allclose(row_features(fast, lanes)["heading_rad"],
                                np.arctan2(row_features(fast, lanes)["lateral_speed_mps"], 25.0))
+
+
+def test_row_features_for_given_layouts_are_those_of_the_full_set() -> None:
+    trajectories, _ = synthetic_traffic(20, 40, seed=2)
+    rows = rows_from_trajectories(trajectories)
+    full = row_features(rows, trajectories.lanes)
+    for layout in LAYOUTS.values():
+        some = row_features(rows, trajectories.lanes, layouts=[layout])
+        for name in layout.features:
+            np.testing.assert_array_equal(some[name], full[name], err_msg=name)
