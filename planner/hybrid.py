@@ -245,8 +245,9 @@ class HybridPlanner(Planner):
             missing, found = list(tracks), {}
         if asked_ids is not None:
             prior = np.asarray(self.settings.intent.prior)
-            found.update({t.track_id: IntentDistribution(t.track_id, prior.copy())
-                          for t in missing if t.track_id not in asked_ids})
+            unasked = [t.track_id for t in missing if t.track_id not in asked_ids]
+            found.update(IntentDistribution.batch(
+                unasked, np.broadcast_to(prior, (len(unasked), 3)), np.full(len(unasked), 0.5)))
             asked = [t for t in missing if t.track_id in asked_ids]
         else:
             asked = missing
@@ -308,13 +309,11 @@ class HybridPlanner(Planner):
         if not scored:
             return out
         p = np.array([predicted[t.track_id].probabilities for t in scored])
-        weighted = reweight_prior(p, prior)
-        for track, row in zip(scored, weighted, strict=True):
-            if track.history.shape[0] < min_rows:
-                out[track.track_id] = IntentDistribution(track.track_id, prior.copy())
-            else:
-                out[track.track_id] = IntentDistribution(
-                    track.track_id, row, predicted[track.track_id].aggressiveness)
+        style = np.array([predicted[t.track_id].aggressiveness for t in scored])
+        short = np.array([t.history.shape[0] < min_rows for t in scored])
+        p = np.where(short[:, None], prior, reweight_prior(p, prior))
+        out.update(IntentDistribution.batch([t.track_id for t in scored], p,
+                                            np.where(short, 0.5, style)))
         return out
 
     def _candidate(

@@ -181,8 +181,7 @@ class LearnedIntentModel:
             aggressiveness = np.full(ids.size, 0.5)
         self._calls += 1
         probabilities /= probabilities.sum(axis=1, keepdims=True)
-        return {int(i): IntentDistribution(int(i), p, float(a))
-                for i, p, a in zip(ids, probabilities, aggressiveness, strict=True)}
+        return IntentDistribution.batch(ids.tolist(), probabilities, aggressiveness)
 
     @staticmethod
     def _forward(checkpoint: Checkpoint, values: dict[str, np.ndarray], vehicle_id: np.ndarray,

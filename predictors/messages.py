@@ -4,6 +4,7 @@ coordinates (see :mod:`predictors.road`)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,3 +152,29 @@ class IntentDistribution:
 
     def probability(self, label: str) -> float:
         return float(self.probabilities[INTENT_LABELS.index(label)])
+
+    @classmethod
+    def batch(cls, vehicle_ids: Sequence[int], probabilities: np.ndarray,
+              aggressiveness: np.ndarray | Sequence[float]) -> dict[int, IntentDistribution]:
+        """One distribution per id from (n, 3) probabilities and (n,) styles, checked
+        in one pass (the same checks as the constructor; a failing row is then
+        built one by one for the constructor's message)."""
+        p = np.array(probabilities, dtype=float)  # a copy the distributions share, read-only
+        p.flags.writeable = False
+        a = np.asarray(aggressiveness, dtype=float)
+        ids = [int(i) for i in vehicle_ids]
+        if p.shape != (len(ids), 3) or a.shape != (len(ids),):
+            raise ValueError(f"intent batch: {len(ids)} ids need (n, 3) probabilities and (n,) "
+                             f"aggressiveness, got {p.shape} and {a.shape}")
+        ok = (np.isfinite(p).all(axis=1) & (p.min(axis=1) >= -1e-9)
+              & (np.abs(p.sum(axis=1) - 1.0) <= 1e-6) & (a >= 0.0) & (a <= 1.0))
+        if not ok.all():
+            k = int(np.flatnonzero(~ok)[0])
+            cls(ids[k], p[k], float(a[k]))  # raises, naming the vehicle and the problem
+        out = {}
+        for i, row, style in zip(ids, p, a.tolist(), strict=True):
+            intent = object.__new__(cls)
+            object.__setattr__(intent, "__dict__", {"vehicle_id": i, "probabilities": row,
+                                                    "aggressiveness": style})
+            out[i] = intent
+        return out

@@ -59,3 +59,25 @@ def test_the_unchecked_constructor_builds_the_same_track() -> None:
                  "acceleration_mps2", "history_covariance", "lane_change_probability"):
         np.testing.assert_array_equal(getattr(fast, name), getattr(checked, name))
     assert repr(fast) == repr(checked) and fast.speed_mps == 2.0
+
+
+def test_intent_batch_equals_one_by_one_and_names_a_bad_row() -> None:
+    import numpy as np
+    import pytest
+
+    from predictors.messages import IntentDistribution
+
+    p = np.array([[0.1, 0.8, 0.1], [0.0, 1.0, 0.0]])
+    batch = IntentDistribution.batch([4, 9], p, [0.2, 0.5])
+    for i, row, style in ((4, p[0], 0.2), (9, p[1], 0.5)):
+        single = IntentDistribution(i, row, style)
+        np.testing.assert_array_equal(batch[i].probabilities, single.probabilities)
+        assert batch[i].aggressiveness == single.aggressiveness and batch[i].vehicle_id == i
+    p[0, 0] = 0.5  # the batch holds its own copy
+    assert batch[4].probability("left") == 0.1
+    with pytest.raises(ValueError, match="vehicle 9: probabilities must be non-negative"):
+        IntentDistribution.batch([4, 9], [[0.1, 0.8, 0.1], [0.5, 0.6, 0.0]], [0.5, 0.5])
+    with pytest.raises(ValueError, match="vehicle 4 contains NaN"):
+        IntentDistribution.batch([4], [[np.nan, 0.5, 0.5]], [0.5])
+    with pytest.raises(ValueError, match="aggressiveness must lie"):
+        IntentDistribution.batch([4], [[0.0, 1.0, 0.0]], [1.5])
