@@ -61,10 +61,16 @@ class SimSettings:
     fast_road: bool = True
     """On straight roads, use the recorder's numpy neighbour search and collision
     check (same results, about 5x faster with 50 vehicles)."""
+    ego_target_speed_mps: float = 30.0
+    """The speed the other drivers' MOBIL assumes the ego wants when it judges a lane
+    change in front of it (see :meth:`HighwayWorld.reset`)."""
 
     def __post_init__(self) -> None:
         if self.decision_hz < 1 or self.substeps < 1:
             raise ValueError("decision_hz and substeps must be positive integers")
+        if not self.ego_target_speed_mps > 0:
+            raise ValueError(f"ego_target_speed_mps must be positive, got "
+                             f"{self.ego_target_speed_mps}")
         if self.action not in ACTION_TYPES:
             raise ValueError(f"action must be one of {ACTION_TYPES}, got {self.action!r}")
         low, high = self.acceleration_range_mps2
@@ -143,6 +149,13 @@ class HighwayWorld:
         self.time_s = 0.0
         self._clear_start()
         self._apply_driver_mix(np.random.default_rng([int(seed), 1]))
+        ego = self.ego_vehicle
+        if getattr(ego, "target_speed", None) is None:
+            # ContinuousAction's ego is a bare Vehicle without a target speed: MOBIL then
+            # predicts (IDM with a desired speed of ~0) that it would brake without limit
+            # behind anyone cutting in, so no other driver ever changed lanes in front of
+            # it. Give it the desired speed of an ordinary driver.
+            ego.target_speed = self.settings.ego_target_speed_mps
 
     def _clear_start(self) -> None:
         ego = self.ego_vehicle

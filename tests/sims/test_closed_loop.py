@@ -204,3 +204,20 @@ def test_planner_config_reaches_the_mpc_planners_and_a_bad_one_is_refused(
                    "--planner-config", str(config)])
     assert status == 2
     assert "desired_sped_mps" in capsys.readouterr().err
+
+
+def test_other_drivers_judge_cutting_in_front_of_the_ego_like_any_follower(
+        light: Scenario) -> None:
+    from sims.env import HighwayWorld, SimSettings
+
+    world = HighwayWorld(light, SimSettings())
+    world.reset(0)
+    ego = world.ego_vehicle
+    assert ego.target_speed == SimSettings().ego_target_speed_mps
+    # MOBIL's safety test: the braking a lane change would impose on its new follower.
+    # Without a target speed, highway-env's IDM predicted ~1e14 m/s^2 for the ego, so no
+    # one ever changed lanes in front of it.
+    other = next(v for v in world.road.vehicles if v is not ego)
+    other.position = ego.position + np.array([40.0, 0.0])
+    other.speed = ego.speed
+    assert -5.0 < other.acceleration(ego_vehicle=ego, front_vehicle=other) < 3.0
