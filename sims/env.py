@@ -33,6 +33,7 @@ from predictors.data.highway_recorder import (
     STYLE_PARAMETERS,
     STYLE_SPEED_FACTOR,
     RecorderSettings,
+    stop_reversing,
 )
 from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M, LaneLayout
 from sims.scenarios import Scenario, env_class
@@ -208,6 +209,8 @@ class HighwayWorld:
         base = self.base
         base.time += 1.0 / base.config["policy_frequency"]
         base._simulate(action)
+        # as in the recorder: stopped IDM drivers stand still instead of creeping backwards
+        stop_reversing(v for v in base.road.vehicles if v is not self.ego_vehicle)
         self.time_s = float(base.time)
         crashed = bool(self.ego_vehicle.crashed)
         done = crashed or bool(base._is_terminated()) or self.time_s >= self.duration_s - 1e-9
