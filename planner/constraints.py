@@ -98,8 +98,16 @@ def allocate_risk(
 
 
 REACH_QUANTILE = 5.0
-"""Spreads of the reachability test [std]: beyond any tightening the risk
-allocation can ask for (z = 5 is a conditional risk of 3e-7)."""
+"""Least spread of the reachability test [std] (z = 5: a conditional risk of 3e-7);
+see :func:`reach_quantile` for the one that covers a given budget."""
+
+
+def reach_quantile(budget: float, vehicles: int) -> float:
+    """A spread [std] beyond any tightening :func:`allocate_risk` can ask for with
+    ``budget`` over ``vehicles`` x 3 modes: a kept pair gets a conditional risk of at
+    least (budget / 2) / (3 n) (at most half the budget is charged, p <= 1)."""
+    smallest_risk = 0.5 * budget / (3 * max(vehicles, 1))
+    return max(REACH_QUANTILE, float(gaussian_quantile(1.0 - smallest_risk)))
 
 
 def can_reach_ego(
@@ -116,6 +124,7 @@ def can_reach_ego(
     leader_headway_s: float,
     follower_headway_s: float,
     follower_acceleration_mps2: float,
+    quantile: float = REACH_QUANTILE,
 ) -> np.ndarray:
     """(n,) whether a vehicle's gap constraint could bind on some ego plan within
     the horizon; a vehicle that cannot reach the ego needs no intent and no share
@@ -129,11 +138,11 @@ def can_reach_ego(
     the fastest ego plan comes within its gap (at the leader headway), a
     follower if the slowest ego plan lets it come within its gap while it
     accelerates at ``follower_acceleration_mps2`` (its best response never exceeds
-    that), both with REACH_QUANTILE spreads.
+    that), both with ``quantile`` spreads (:func:`reach_quantile`).
     """
     s_lo, s_hi = ego_s_range_m
     half = np.asarray(half_lengths_m, dtype=float)[:, None]
-    spread = REACH_QUANTILE * sigma_s_m
+    spread = quantile * sigma_s_m
     leader_room = rel_s_m - half - min_gap_m - spread
     leader = (s_hi[None, :] + leader_headway_s * ego_speed_max_mps[None, :] >= leader_room)
     boost = 0.5 * follower_acceleration_mps2 * np.asarray(t_s, dtype=float)[None, :] ** 2

@@ -10,12 +10,12 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
 from planner.base import Planner
-from planner.constraints import allocate_risk, can_reach_ego, gaussian_quantile
+from planner.constraints import allocate_risk, can_reach_ego, gaussian_quantile, reach_quantile
 from planner.factors import factor_table, find_neighbours
 from planner.interaction import apply_acceleration, follower_response
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
@@ -252,21 +252,25 @@ class HybridPlanner(Planner):
         else:
             asked = missing
         if asked:
-            model: IntentModel = self.intent_model
-            if self._model_takes_targets and asked_ids is not None:
-                # every track on the road stays in the scene: the asked ones see all
-                # their neighbours
-                scene = [t for t in missing
-                         if off_road_ids is None or t.track_id not in off_road_ids]
-                predicted = cast(EgoAwareIntentModel, model).predict(
-                    scene, observation.lanes, ego=ego_track,
-                    targets={t.track_id for t in asked})
-            elif self._model_takes_ego and ego_track is not None:
-                # without the ego the vehicles around it see a free gap where it drives
-                predicted = cast(EgoAwareIntentModel, model).predict(
-                    missing, observation.lanes, ego=ego_track)
+            # Every track on the road (observation intents or not) is in the scene, so
+            # the asked ones see all their neighbours; the ego too (without it the
+            # vehicles around it see a free gap where it drives).
+            scene = [t for t in tracks if off_road_ids is None or t.track_id not in off_road_ids]
+            scene += [t for t in asked if off_road_ids is not None
+                      and t.track_id in off_road_ids]  # asked explicitly: then it is in
+            options: dict[str, Any] = {}
+            if self._model_takes_ego and ego_track is not None:
+                options["ego"] = ego_track
+            if self._model_takes_targets:
+                options["targets"] = {t.track_id for t in asked}
+            if options:
+                predicted = cast(EgoAwareIntentModel, self.intent_model).predict(
+                    scene, observation.lanes, **options)
             else:
-                predicted = model.predict(missing, observation.lanes)
+                predicted = self.intent_model.predict(scene, observation.lanes)
+            # a model that answers for more vehicles than asked: only the asked count
+            predicted = {t.track_id: predicted[t.track_id] for t in asked
+                         if t.track_id in predicted}
             found.update(self._calibrated(asked, predicted))
         for t in asked:
             if t.track_id not in found:
@@ -295,7 +299,8 @@ class HybridPlanner(Planner):
             (s_lo, s_hi), v_hi, self._t[1:], min_gap_m=m.min_gap_m,
             leader_headway_s=max(m.min_time_headway_s, m.comfort_time_headway_s),
             follower_headway_s=m.follower_time_headway_s,
-            follower_acceleration_mps2=max(ic.aggressive_acceleration_mps2, 0.0))
+            follower_acceleration_mps2=max(ic.aggressive_acceleration_mps2, 0.0),
+            quantile=reach_quantile(self.settings.chance.risk_budget, len(preds)))
 
     def _calibrated(self, tracks: Sequence[Track], predicted: dict[int, IntentDistribution]
                     ) -> dict[int, IntentDistribution]:
@@ -400,7 +405,7 @@ class HybridPlanner(Planner):
         follower_acc = math.nan
         follower_k = None
         if cfg.interaction.enabled and target != lane_now:
-            behind = np.flatnonzero((~ahead) & (preds.lane_id == target))
+            behind = np.flatnonzero((~ahead) & (preds.lane_id == target) & ~preds.off_road)
             if behind.size:
                 follower_k = int(behind[np.argmax(rel_s0[behind])])
                 follower_id = preds.track_ids[follower_k]

@@ -174,8 +174,9 @@ class LearnedIntentModel:
                 style = self._forward(self.dsa_dlc, values, rows.vehicle_id, due, style=True)
                 fresh = np.clip(style.numpy().astype(float), 0.0, 1.0)
                 self._style.update(zip(due.tolist(), fresh.tolist(), strict=True))
-            in_scene = set(scene_ids)  # forget tracks that left; keep context tracks' styles
-            self._style = {i: a for i, a in self._style.items() if i in in_scene}
+            # keep the styles of this call's targets only: a track asked about again later
+            # gets a fresh style at once instead of one from whenever it was last asked
+            self._style = {i: self._style[i] for i in ids.tolist()}
             aggressiveness = np.array([self._style[i] for i in ids.tolist()])
         else:
             aggressiveness = np.full(ids.size, 0.5)

@@ -210,6 +210,7 @@ class HighwayWorld:
         base.time += 1.0 / base.config["policy_frequency"]
         base._simulate(action)
         # as in the recorder: stopped IDM drivers stand still instead of creeping backwards
+        # (once a decision period: after every simulation step at the default substeps 1)
         stop_reversing(v for v in base.road.vehicles if v is not self.ego_vehicle)
         self.time_s = float(base.time)
         crashed = bool(self.ego_vehicle.crashed)

@@ -122,6 +122,7 @@ class Perception:
         if not np.isfinite(rows_now).all():
             bad = int(truth.ids[visible[~np.isfinite(rows_now).all(axis=1)][0]])
             raise ValueError(f"highway-env vehicle {bad} has a NaN or infinite state")
+        rows_now.flags.writeable = False  # the tracks' means and histories share these rows
         covariance = _TRUTH_COVARIANCE  # read-only, shared: Tracks are never written to
         tracks = []
         alive = set()

@@ -149,3 +149,38 @@ def test_only_vehicles_that_can_reach_the_ego_are_predicted_the_rest_get_the_pri
     planner.reset(THREE_LANES)
     planner.plan(_far_scene_observation())
     assert everyone.targets == {1, 2, 3, 4, 5}
+
+
+def test_a_model_without_targets_is_asked_about_everyone_but_only_the_asked_count():
+    class EgoOnly(_RecordingModel):  # an older model: no targets keyword
+        def predict(self, tracks, lanes, ego=None):
+            return super().predict(tracks, lanes, ego)
+
+    model = EgoOnly()
+    planner = HybridPlanner(intent_model=model)
+    planner.reset(THREE_LANES)
+    decision = planner.plan(_far_scene_observation())
+    assert model.scene_ids == {1, 2, 3, 4, 5} and model.targets is None
+    prior = np.asarray(planner.settings.intent.prior)
+    for far in (2, 4):  # answered by the model, but not asked: they keep the prior
+        np.testing.assert_allclose(decision.intents[far].probabilities, prior)
+
+
+def test_a_vehicle_on_the_ramp_is_never_the_target_lane_follower():
+    lanes = THREE_LANES  # the road ends at d = 12 m; the ramp runs beside lane 3
+    t = 0.1 * np.arange(10)
+
+    def track(track_id: int, s_now: float, d: float) -> Track:
+        s = s_now - 25.0 * (t[-1] - t)
+        history = np.column_stack([t, s, np.full(t.size, d), np.full(t.size, 25.0),
+                                   np.zeros(t.size)])
+        return Track(track_id, history[-1, 1:].copy(), np.eye(4) * 0.01, history)
+
+    ego = EgoState(0.0, float(lanes.lane_center_m(2)), 25.0, 2)
+    ramp = Observation(ego, (track(1, -15.0, 14.5),), lanes, 0.9)
+    planner = HybridPlanner()
+    planner.reset(lanes)
+    assert np.isnan(planner.plan(ramp).factors["right"]["follower_acceleration_mps2"])
+    in_lane = Observation(ego, (track(1, -15.0, float(lanes.lane_center_m(3))),), lanes, 0.9)
+    planner.reset(lanes)
+    assert np.isfinite(planner.plan(in_lane).factors["right"]["follower_acceleration_mps2"])
