@@ -114,7 +114,8 @@ class LearnedIntentModel:
         self.style_refresh_steps = style_refresh_steps
         """Driving style changes slowly: DSA-DLC's style of a known track is
         recomputed every this many predict() calls (new tracks at once)."""
-        self._style: dict[int, float] = {}
+        self._style: dict[int, tuple[float, int]] = {}
+        """Track id -> (aggressiveness, the call that computed it)."""
         self._calls = 0
 
     @property
@@ -154,7 +155,9 @@ class LearnedIntentModel:
                 raise ValueError(f"ego track id {ego.track_id} is also a surrounding track id")
             scene.append(ego)
         refresh = self._calls % self.style_refresh_steps == 0
-        due = ids if refresh else ids[[i not in self._style for i in ids.tolist()]]
+        steps = self.style_refresh_steps
+        due = ids if refresh else ids[[self._calls - self._style.get(i, (0.0, -steps))[1] >= steps
+                                       for i in ids.tolist()]]  # new, or not asked for a while
         window = self.sa_lstm.history
         if self.dsa_dlc is not None and due.size:
             window = max(window, self.dsa_dlc.history)
@@ -173,11 +176,11 @@ class LearnedIntentModel:
                                           [self.dsa_dlc.layout])
                 style = self._forward(self.dsa_dlc, values, rows.vehicle_id, due, style=True)
                 fresh = np.clip(style.numpy().astype(float), 0.0, 1.0)
-                self._style.update(zip(due.tolist(), fresh.tolist(), strict=True))
-            # keep the styles of this call's targets only: a track asked about again later
-            # gets a fresh style at once instead of one from whenever it was last asked
-            self._style = {i: self._style[i] for i in ids.tolist()}
-            aggressiveness = np.array([self._style[i] for i in ids.tolist()])
+                self._style.update((i, (a, self._calls))
+                                   for i, a in zip(due.tolist(), fresh.tolist(), strict=True))
+            in_scene = set(scene_ids)  # forget tracks that left; keep the others' styles
+            self._style = {i: v for i, v in self._style.items() if i in in_scene}
+            aggressiveness = np.array([self._style[i][0] for i in ids.tolist()])
         else:
             aggressiveness = np.full(ids.size, 0.5)
         self._calls += 1
