@@ -17,7 +17,12 @@ import numpy as np
 from planner.base import Planner
 from planner.constraints import allocate_risk, can_reach_ego, gaussian_quantile, reach_quantile
 from planner.factors import factor_table, find_neighbours
-from planner.interaction import apply_acceleration, follower_response
+from planner.interaction import (
+    apply_acceleration,
+    cut_in_braking_mps2,
+    follower_response,
+    idm_acceleration,
+)
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
 from planner.motion import ModePredictions, lane_change_duration, predict_modes, quintic_profile
 from planner.mpc import LongitudinalMPC, MPCSolution, braking_profile, extreme_rollout
@@ -139,6 +144,12 @@ class HybridPlanner(Planner):
         off_road = {tid for tid, o in zip(preds.track_ids, preds.off_road, strict=True) if o}
         intents = self._intents(observation, tracks, ego_track, asked_ids, off_road)
         probs, alpha = _mode_weights(preds, intents)
+        if cfg.interaction.cut_in_check:
+            lateral_speed = np.array([t.mean[3] for t in tracks])  # preds' order
+            given = observation.intents if self.use_observation_intents else None
+            predicted = np.array([given is None or tid not in given for tid in preds.track_ids],
+                                 dtype=bool)  # true intents (the oracle's) are kept as given
+            probs = self._plausible_cut_ins(ego, preds, probs, alpha, lateral_speed, predicted)
 
         lane_now = ego.lane_id
         centre_now = float(lanes.lane_center_m(lane_now))
@@ -277,6 +288,37 @@ class HybridPlanner(Planner):
                 raise ValueError(f"intent model {type(self.intent_model).__name__} returned no "
                                  f"intent for track {t.track_id}")
         return found
+
+    def _plausible_cut_ins(self, ego: EgoState, preds: ModePredictions, probs: np.ndarray,
+                           alpha: np.ndarray, lateral_speed_mps: np.ndarray,
+                           predicted: np.ndarray) -> np.ndarray:
+        """Level-1 reasoning about the leaders in the next lanes: a driver cuts in front
+        of the ego only when its MOBIL safety test passes, i.e. the ego, as its new
+        follower, would need to brake no harder than the driver's style imposes.
+        A cut-in that fails the test and has not begun (no lateral speed towards the
+        ego's lane) loses its probability; once it begins, it is back."""
+        if len(preds) == 0:
+            return probs
+        ic = self.settings.interaction
+        lane_now = ego.lane_id
+        rel_s = preds.s_m[:, 1, 0] - ego.s_m
+        side = preds.lane_id - lane_now  # +1: in the lane to the right (cuts in going left)
+        towards = np.where(side == 1, 0, 2)  # mode index of the move into the ego's lane
+        # d grows to the right: a car on the right moves in with d_dot < 0
+        started = np.where(side == 1, -lateral_speed_mps, lateral_speed_mps) > ic.cut_in_started_mps
+        braking = -idm_acceleration(ego.speed_mps, self.settings.mpc.desired_speed_mps, rel_s,
+                                    preds.speed_mps[:, 1, 0])
+        unsafe = braking > cut_in_braking_mps2(alpha, ic.cut_in_braking_defensive_mps2,
+                                               ic.cut_in_braking_aggressive_mps2)
+        drop = ((np.abs(side) == 1) & (rel_s > 0.0) & ~preds.off_road & ~started & unsafe
+                & predicted & (probs[np.arange(len(preds)), towards] < 1.0))
+        if not drop.any():
+            return probs
+        out = probs.copy()
+        rows = np.flatnonzero(drop)
+        out[rows, towards[rows]] = 0.0
+        out[rows] /= out[rows].sum(axis=1, keepdims=True)  # the other modes share the rest
+        return out
 
     def _reachable(self, ego: EgoState, preds: ModePredictions) -> np.ndarray:
         """(n,) whether each predicted vehicle can reach the ego within the horizon

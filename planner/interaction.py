@@ -133,3 +133,34 @@ def apply_acceleration(
         tc = np.minimum(tau, stop_tau)
         ds = -speed0 * (tau - tc) + 0.5 * acceleration_mps2 * tc**2
     return s_m + ds, new_speed
+
+
+IDM_COMFORT_ACCELERATION_MPS2 = 3.0  # highway-env IDMVehicle.COMFORT_ACC_MAX
+IDM_COMFORT_BRAKING_MPS2 = 5.0  # -COMFORT_ACC_MIN
+IDM_TIME_HEADWAY_S = 1.5  # TIME_WANTED
+IDM_JAM_DISTANCE_M = 10.0  # DISTANCE_WANTED (5 m + a car length; centre to centre)
+IDM_EXPONENT = 4.0  # DELTA
+
+
+def idm_acceleration(speed_mps: np.ndarray | float, desired_speed_mps: float,
+                     gap_m: np.ndarray | float, leader_speed_mps: np.ndarray | float
+                     ) -> np.ndarray:
+    """IDM acceleration of a follower behind a leader ``gap_m`` ahead (centre to
+    centre), with highway-env's IDM parameters: what a MOBIL driver predicts for
+    the vehicle it would cut in front of."""
+    v = np.maximum(np.asarray(speed_mps, dtype=float), 0.0)
+    dv = v - np.asarray(leader_speed_mps, dtype=float)
+    wanted = (IDM_JAM_DISTANCE_M + v * IDM_TIME_HEADWAY_S
+              + v * dv / (2.0 * np.sqrt(IDM_COMFORT_ACCELERATION_MPS2 * IDM_COMFORT_BRAKING_MPS2)))
+    gap = np.maximum(np.asarray(gap_m, dtype=float), 1e-2)
+    return IDM_COMFORT_ACCELERATION_MPS2 * (
+        1.0 - (v / max(desired_speed_mps, 1e-2)) ** IDM_EXPONENT - (wanted / gap) ** 2)
+
+
+def cut_in_braking_mps2(aggressiveness: np.ndarray | float, defensive_mps2: float,
+                        aggressive_mps2: float) -> np.ndarray:
+    """Braking [m/s^2] a driver of this style imposes on its new follower at most
+    (MOBIL's b_safe), geometric between the defensive and the aggressive value:
+    unknown (0.5) gives their geometric mean (1 and 4 -> 2, highway-env's default)."""
+    a = np.clip(np.asarray(aggressiveness, dtype=float), 0.0, 1.0)
+    return defensive_mps2 * (aggressive_mps2 / defensive_mps2) ** a

@@ -133,6 +133,13 @@ class InteractionSettings:
     desired_time_headway_s: float = 1.0  # [s] headway the follower wants behind the ego
     acceleration_scale_mps2: float = 1.0  # [m/s^2] normaliser of the follower's effort cost
     gap_scale_m: float = 5.0  # [m] normaliser of the follower's gap-shortfall cost
+    # A vehicle in the next lane ahead cuts in front of the ego only if that is safe by its
+    # own MOBIL test: the ego, its new follower, would need no harder braking than the
+    # driver imposes by style (planner.interaction.cut_in_braking_mps2).
+    cut_in_check: bool = True
+    cut_in_braking_defensive_mps2: float = 1.0  # [m/s^2] braking a defensive driver imposes
+    cut_in_braking_aggressive_mps2: float = 4.0  # [m/s^2] ... an aggressive one (unknown: 2)
+    cut_in_started_mps: float = 0.3  # [m/s] lateral speed towards the ego: the move has begun
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> InteractionSettings:

@@ -36,6 +36,14 @@ interaction:
   style_margin: 0.5
   desired_gap_m: 2.0
   desired_time_headway_s: 1.0
+  # A car ahead in the next lane cuts in only if its own MOBIL safety test passes: the ego,
+  # its new follower, would brake (IDM) no harder than the driver's style imposes
+  # (defensive 1, unknown 2, aggressive 4 m/s^2); a move that has begun (lateral speed
+  # towards the ego's lane above cut_in_started_mps) always counts.
+  cut_in_check: true
+  cut_in_braking_defensive_mps2: 1.0
+  cut_in_braking_aggressive_mps2: 4.0
+  cut_in_started_mps: 0.3
 decision:
   cost_scale: 600.0
   lane_change_penalty: 0.3

@@ -184,3 +184,43 @@ def test_a_vehicle_on_the_ramp_is_never_the_target_lane_follower():
     in_lane = Observation(ego, (track(1, -15.0, float(lanes.lane_center_m(3))),), lanes, 0.9)
     planner.reset(lanes)
     assert np.isfinite(planner.plan(in_lane).factors["right"]["follower_acceleration_mps2"])
+
+
+class _CutInModel:
+    """Says the car in the left lane is about to cut in to the right."""
+
+    def predict(self, tracks, lanes, ego=None, targets=None):
+        return {t.track_id: IntentDistribution(t.track_id, np.array([0.0, 0.5, 0.5]))
+                for t in tracks if targets is None or t.track_id in targets}
+
+
+def _cut_in_scene(gap_m: float, lateral_speed_mps: float) -> Observation:
+    lanes = THREE_LANES
+    t = 0.1 * np.arange(10)
+    s = gap_m - 20.0 * (t[-1] - t)
+    d = float(lanes.lane_center_m(1)) + lateral_speed_mps * (t - t[-1])
+    history = np.column_stack([t, s, d, np.full(t.size, 20.0), np.full(t.size, lateral_speed_mps)])
+    track = Track(7, history[-1, 1:].copy(), np.eye(4) * 0.01, history)
+    return Observation(EgoState(0.0, float(lanes.lane_center_m(2)), 27.0, 2), (track,), lanes,
+                       0.9)
+
+
+@pytest.mark.parametrize("check", [True, False])
+def test_a_cut_in_its_driver_would_not_risk_does_not_hold_the_ego_back(check: bool):
+    settings = PlannerSettings.from_dict({"intent": {"keep_prior": 0.5},
+                                          "interaction": {"cut_in_check": check}})
+
+    def keep_cost(lateral_speed_mps: float) -> float:
+        planner = HybridPlanner(settings, _CutInModel())
+        planner.reset(THREE_LANES)
+        return planner.plan(_cut_in_scene(30.0, lateral_speed_mps)).costs["keep"]
+
+    # 30 m ahead, 7 m/s slower: cutting in would make the ego brake ~5 m/s^2 (IDM), more
+    # than the 2 m/s^2 an unknown driver imposes, so MOBIL's driver stays in its lane;
+    # staying in lane behind a possible cut-in means braking now, a costly plan
+    free = 100.0
+    assert keep_cost(0.8) > 10 * free  # the cut-in has begun: it counts whatever MOBIL says
+    if check:
+        assert keep_cost(0.0) < free
+    else:
+        assert keep_cost(0.0) > 10 * free
