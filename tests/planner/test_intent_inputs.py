@@ -215,7 +215,7 @@ def test_a_cut_in_its_driver_would_not_risk_does_not_hold_the_ego_back(check: bo
         planner.reset(THREE_LANES)
         return planner.plan(_cut_in_scene(30.0, lateral_speed_mps)).costs["keep"]
 
-    # 30 m ahead, 7 m/s slower: cutting in would make the ego brake ~5 m/s^2 (IDM), more
+    # 30 m ahead, 7 m/s slower: cutting in would make the ego brake ~18 m/s^2 (IDM), more
     # than the 2 m/s^2 an unknown driver imposes, so MOBIL's driver stays in its lane;
     # staying in lane behind a possible cut-in means braking now, a costly plan
     free = 100.0
