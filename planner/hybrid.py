@@ -238,13 +238,12 @@ class HybridPlanner(Planner):
         )
 
     # -- pieces --------------------------------------------------------------
-    def _intents(self, observation: Observation, tracks: Sequence[Track],
-                 ego_track: Track | None = None, asked_ids: set[int] | None = None,
-                 off_road_ids: set[int] | None = None) -> dict[int, IntentDistribution]:
+    def _intents(self, observation: Observation, tracks: Sequence[Track], ego_track: Track,
+                 asked_ids: set[int], off_road_ids: set[int]) -> dict[int, IntentDistribution]:
         """Intent per track: observation.intents where given, else the model's for
-        the ``asked_ids`` (default: all) and the prior for the others. The model
-        sees the tracks on the road as neighbours (not ``off_road_ids``: in
-        training no vehicle drove beside the road)."""
+        the ``asked_ids`` and the prior for the others. The model sees the tracks on
+        the road as neighbours (not ``off_road_ids``: in training no vehicle drove
+        beside the road)."""
         given = observation.intents if self.use_observation_intents else None
         if given is None and self.require_observation_intents:
             raise ValueError(f"{type(self).__name__} ({self.name}) needs observation.intents "
@@ -254,23 +253,18 @@ class HybridPlanner(Planner):
             found = {t.track_id: given[t.track_id] for t in tracks if t.track_id in given}
         else:
             missing, found = list(tracks), {}
-        if asked_ids is not None:
-            prior = np.asarray(self.settings.intent.prior)
-            unasked = [t.track_id for t in missing if t.track_id not in asked_ids]
-            found.update(IntentDistribution.batch(
-                unasked, np.broadcast_to(prior, (len(unasked), 3)), np.full(len(unasked), 0.5)))
-            asked = [t for t in missing if t.track_id in asked_ids]
-        else:
-            asked = missing
+        prior = np.asarray(self.settings.intent.prior)
+        unasked = [t.track_id for t in missing if t.track_id not in asked_ids]
+        found.update(IntentDistribution.batch(
+            unasked, np.broadcast_to(prior, (len(unasked), 3)), np.full(len(unasked), 0.5)))
+        asked = [t for t in missing if t.track_id in asked_ids]
         if asked:
             # Every track on the road (observation intents or not) is in the scene, so
             # the asked ones see all their neighbours; the ego too (without it the
             # vehicles around it see a free gap where it drives).
-            scene = [t for t in tracks if off_road_ids is None or t.track_id not in off_road_ids]
-            scene += [t for t in asked if off_road_ids is not None
-                      and t.track_id in off_road_ids]  # asked explicitly: then it is in
+            scene = [t for t in tracks if t.track_id not in off_road_ids]
             options: dict[str, Any] = {}
-            if self._model_takes_ego and ego_track is not None:
+            if self._model_takes_ego:
                 options["ego"] = ego_track
             if self._model_takes_targets:
                 options["targets"] = {t.track_id for t in asked}
@@ -351,17 +345,15 @@ class HybridPlanner(Planner):
         one) gets the prior itself."""
         prior = np.asarray(self.settings.intent.prior)
         min_rows = int(getattr(self.intent_model, "history_rows", 1))
-        out = dict(predicted)
         scored = [t for t in tracks if t.track_id in predicted]  # a gap is reported by _intents
         if not scored:
-            return out
+            return {}
         p = np.array([predicted[t.track_id].probabilities for t in scored])
         style = np.array([predicted[t.track_id].aggressiveness for t in scored])
         short = np.array([t.history.shape[0] < min_rows for t in scored])
         p = np.where(short[:, None], prior, reweight_prior(p, prior))
-        out.update(IntentDistribution.batch([t.track_id for t in scored], p,
-                                            np.where(short, 0.5, style)))
-        return out
+        return IntentDistribution.batch([t.track_id for t in scored], p,
+                                        np.where(short, 0.5, style))
 
     def _candidate(
         self,
