@@ -187,13 +187,12 @@ with the true intents and driving styles; idm-keep: IDM, never changing lanes.""
 
 ORACLE_PLANNERS: frozenset[str] = frozenset({"mpc-oracle"})
 """Planners whose observations carry the true intents."""
-CONFIGURABLE_PLANNERS: frozenset[str] = frozenset({"hybrid", "mpc-cv", "mpc-oracle"})
-"""Planners built on planner.HybridPlanner, which take PlannerSettings."""
 
 
 def make_planner(name: str, settings: PlannerSettings | None = None) -> Planner:
     """A fresh planner; ``settings`` (default: configs/planner/default.yaml) for the
-    CONFIGURABLE_PLANNERS, ignored by the IDM ones."""
+    planners built on planner.HybridPlanner (hybrid, mpc-cv, mpc-oracle), ignored by
+    the IDM ones."""
     if name not in PLANNERS:
         raise ValueError(f"unknown planner {name!r}; available: {sorted(PLANNERS)}")
     return PLANNERS[name](settings)
