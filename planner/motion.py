@@ -4,7 +4,9 @@ Gaussian spread that grows with time (pure functions).
 Longitudinal: constant speed, spread from the tracker covariance of
 (s, s_dot) propagated through the constant-velocity model plus white-noise
 acceleration. Lateral: a quintic lane-change primitive to the adjacent lane
-centre for the left / right modes, the current lateral position for keep.
+centre for the left / right modes, the current lateral position for keep. A car
+moves sideways only by driving forwards at a heading: a slow one changes lanes
+slowly, a stopped one (a crashed car) not at all.
 """
 
 from __future__ import annotations
@@ -32,12 +34,16 @@ def quintic_profile(
     A quintic from (d0, lateral_speed0, 0 acceleration) to (d_target, 0, 0) in
     ``duration_s``, held at ``d_target`` afterwards. Inputs broadcast against
     each other; ``t_s`` is the last axis: returns shape ``broadcast + (len(t_s),)``.
+    An infinite duration is a move that never happens: d0 + lateral_speed0 * t.
     """
     d0 = np.asarray(d0_m, dtype=float)[..., None]
     v0 = np.asarray(lateral_speed0_mps, dtype=float)[..., None]
     d1 = np.asarray(d_target_m, dtype=float)[..., None]
-    T = np.maximum(np.asarray(duration_s, dtype=float), 1e-3)[..., None]
-    t = np.minimum(np.asarray(t_s, dtype=float), T)
+    T_given = np.maximum(np.asarray(duration_s, dtype=float), 1e-3)[..., None]
+    never = ~np.isfinite(T_given)
+    T = np.where(never, 1.0, T_given)
+    t_all = np.asarray(t_s, dtype=float)
+    t = np.minimum(t_all, T)
     x = t / T
     delta = d1 - d0 - v0 * T
     # d(x) = d0 + v0*T*x + c3 x^3 + c4 x^4 + c5 x^5 with d(1)=d1, d'(1)=d''(1)=0.
@@ -47,7 +53,12 @@ def quintic_profile(
     c3 = 10.0 * delta + 4.0 * w
     c4 = -15.0 * delta - 7.0 * w
     c5 = 6.0 * delta + 3.0 * w
-    return d0 + v0 * T * x + c3 * x**3 + c4 * x**4 + c5 * x**5
+    d = d0 + v0 * T * x + c3 * x**3 + c4 * x**4 + c5 * x**5
+    return np.where(never, d0 + v0 * t_all, d) if never.any() else d
+
+
+QUINTIC_PEAK_SPEED_FACTOR = 1.875
+"""Peak lateral speed of a rest-to-rest quintic over distance D and time T: 1.875 D / T."""
 
 
 def lane_change_duration(
@@ -58,6 +69,18 @@ def lane_change_duration(
     proportionally less, but at least 1 s so the profile stays comfortable."""
     fraction = np.abs(np.asarray(distance_m, dtype=float)) / lane_width_m
     return np.maximum(1.0, full_duration_s * fraction)
+
+
+def kinematic_lane_change_duration(
+    distance_m: np.ndarray | float, speed_mps: np.ndarray | float, max_heading_rad: float
+) -> np.ndarray:
+    """Shortest duration of a quintic lateral move of ``distance_m`` for a car driving
+    at ``speed_mps``: its lateral speed is at most speed * tan(max_heading), and the
+    quintic's peak is 1.875 distance / duration. ``inf`` for a stopped car."""
+    reach = np.maximum(np.asarray(speed_mps, dtype=float), 0.0) * np.tan(max_heading_rad)
+    need = QUINTIC_PEAK_SPEED_FACTOR * np.abs(np.asarray(distance_m, dtype=float))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(need > 0.0, need / reach, 0.0)
 
 
 @dataclass(frozen=True)
@@ -121,11 +144,15 @@ def predict_modes(
     acceleration_noise_mps2: float,
     lateral_noise_mps: float,
     max_lateral_std_m: float = np.inf,
+    max_heading_rad: float | None = None,
 ) -> ModePredictions:
     """Per-mode motion of every track over ``t_s`` (see :class:`ModePredictions`).
 
     The lateral spread saturates at ``max_lateral_std_m``: within a mode a car
-    keeps to its lane (or its lane change); leaving it is another mode.
+    keeps to its lane (or its lane change); leaving it is another mode. A lane
+    change takes at least what the car's speed allows at ``max_heading_rad``
+    (:func:`kinematic_lane_change_duration`; None: no bound), so a stopped car's
+    lane-change modes do not move it within the horizon.
     """
     t = np.asarray(t_s, dtype=float)
     n = len(tracks)
@@ -152,6 +179,9 @@ def predict_modes(
     width = float(np.mean(lanes.lane_widths_m))
     d0 = mean[:, 1, None]
     duration = lane_change_duration(centres - d0, width, lane_change_duration_s)
+    if max_heading_rad is not None:
+        duration = np.maximum(duration, kinematic_lane_change_duration(
+            centres - d0, mean[:, 2, None], max_heading_rad))
     d = quintic_profile(d0, 0.0, centres, duration, t)  # (n, 3, N)
     d[:, 1, :] = d0  # keep: stay where it is
     return ModePredictions(
@@ -175,6 +205,7 @@ __all__ = [
     "RIGHT",
     "MODE_OFFSETS",
     "ModePredictions",
+    "kinematic_lane_change_duration",
     "lane_change_duration",
     "lateral_spread",
     "longitudinal_spread",

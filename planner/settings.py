@@ -7,6 +7,7 @@ keys by name, so a misspelt YAML key is an error instead of a silent default.
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -88,12 +89,21 @@ class MotionSettings:
     """How the others' motion is predicted per intent mode."""
 
     lane_change_duration_s: float = 4.0  # [s] typical human lane change (NGSIM medians 4-5 s)
+    # [rad] steepest heading of a lane change: a car's lateral speed is at most its speed
+    # times tan of this, so slow cars change lanes slowly and stopped (crashed) ones not at
+    # all; pi/4 is the clip of highway-env's lane-change controller (real drivers: < 0.1)
+    max_lane_change_heading_rad: float = 0.785
     acceleration_noise_mps2: float = 0.5  # [m/s^2] white-noise acceleration std growing the spread
     lateral_noise_mps: float = 0.15  # [m/s] lateral speed std growing the lateral spread
     max_lateral_std_m: float = 0.5  # [m] within one mode a car stays in its lane; leaving
     # it is another mode, so the lateral spread of a mode saturates
     sensing_range_m: float = 150.0  # [m] vehicles farther than this are ignored
     free_gap_m: float = 150.0  # [m] gap assumed when a lane has no vehicle ahead
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.max_lane_change_heading_rad < math.pi / 2:
+            raise ValueError("MotionSettings.max_lane_change_heading_rad must lie in "
+                             f"(0, pi/2), got {self.max_lane_change_heading_rad}")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> MotionSettings:

@@ -19,6 +19,7 @@ mpc:
   follower_time_headway_s: 0.4
 motion:
   lane_change_duration_s: 4.0
+  max_lane_change_heading_rad: 0.785  # lateral speed <= speed * tan(this): stopped cars stay
   acceleration_noise_mps2: 0.5
   lateral_noise_mps: 0.15
   max_lateral_std_m: 0.5

@@ -36,6 +36,21 @@ def test_modes_move_to_the_adjacent_lanes_and_left_is_impossible_in_lane_1():
     assert pred.possible[1].tolist() == [False, True, True]
 
 
+def test_a_stopped_car_cannot_change_lanes_and_a_slow_one_changes_slowly():
+    # lateral speed <= speed * tan(heading): at pi/4 a car at 1 m/s needs 1.875 * 4 / 1 s
+    tracks = [track_from_state(1, 0.0, 6.0, 0.0), track_from_state(2, 0.0, 6.0, 1.0),
+              track_from_state(3, 0.0, 6.0, 25.0)]
+    pred = predict_modes(tracks, LANES, T, 4.0, 0.5, 0.15, max_heading_rad=np.pi / 4)
+    assert np.all(np.isfinite(pred.d_m))
+    assert pred.d_m[0, :, -1] == pytest.approx([6.0, 6.0, 6.0])  # crashed: stays put
+    slow = quintic_profile(6.0, 0.0, 2.0, 1.875 * 4.0 / 1.0, T)
+    assert pred.d_m[1, 0] == pytest.approx(slow)
+    assert pred.d_m[1, 0, -1] > 2.5  # not across within the horizon
+    assert pred.d_m[2, 0, -1] == pytest.approx(2.0)  # at speed: the 4 s lane change
+    unbounded = predict_modes(tracks, LANES, T, 4.0, 0.5, 0.15)
+    assert unbounded.d_m[0, 0, -1] == pytest.approx(2.0)
+
+
 def test_a_vehicle_off_the_modelled_road_can_only_merge_into_the_outer_lane():
     # on an on-ramp right of lane 3 (the layout ends at d = 12 m), and left of lane 1
     tracks = [track_from_state(1, 0.0, 15.0, 20.0), track_from_state(2, 0.0, -2.5, 20.0),

@@ -27,6 +27,11 @@ def test_short_horizon_is_rejected():
         PlannerSettings.from_dict({"mpc": {"horizon_steps": 10}})
 
 
+def test_lane_change_heading_outside_zero_to_right_angle_is_rejected():
+    with pytest.raises(ValueError, match="max_lane_change_heading_rad must lie in"):
+        PlannerSettings.from_dict({"motion": {"max_lane_change_heading_rad": 1.6}})
+
+
 def test_yaml_error_names_the_file(tmp_path):
     path = tmp_path / "bad.yaml"
     path.write_text("chance:\n  risk: 0.1\n")
