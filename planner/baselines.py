@@ -25,7 +25,9 @@ def constant_velocity_mpc(settings: PlannerSettings | None = None) -> HybridPlan
     """The MPC with constant-velocity, keep-lane predictions and no game model."""
     base = settings if settings is not None else PlannerSettings()
     no_game = dataclasses.replace(
-        base, interaction=dataclasses.replace(base.interaction, enabled=False))
+        base, interaction=dataclasses.replace(base.interaction, enabled=False),
+        # no intents at all: not even a lane change already under way
+        intent=dataclasses.replace(base.intent, begun_probability=0.0))
     planner = HybridPlanner(no_game, KeepLaneIntentModel(), use_observation_intents=False)
     planner.name = "mpc-cv"
     return planner

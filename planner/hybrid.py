@@ -145,11 +145,15 @@ class HybridPlanner(Planner):
         off_road = {tid for tid, o in zip(preds.track_ids, preds.off_road, strict=True) if o}
         intents = self._intents(observation, tracks, ego_track, asked_ids, off_road)
         probs, alpha = _mode_weights(preds, intents)
+        lateral_speed = np.array([t.mean[3] for t in tracks])  # preds' order
+        given = observation.intents if self.use_observation_intents else None
+        predicted = np.array([given is None or tid not in given for tid in preds.track_ids],
+                             dtype=bool)  # true intents (the oracle's) are kept as given
+        offset = preds.d_m[:, 1, 0] - lanes.lane_center_m(preds.lane_id)
+        probs = begun_moves(probs, preds.possible, lateral_speed, offset, preds.off_road,
+                            predicted, cfg.intent.begun_lateral_speed_mps,
+                            cfg.intent.begun_probability)
         if cfg.interaction.cut_in_check:
-            lateral_speed = np.array([t.mean[3] for t in tracks])  # preds' order
-            given = observation.intents if self.use_observation_intents else None
-            predicted = np.array([given is None or tid not in given for tid in preds.track_ids],
-                                 dtype=bool)  # true intents (the oracle's) are kept as given
             probs = self._plausible_cut_ins(ego, preds, probs, alpha, lateral_speed, predicted)
 
         lane_now = ego.lane_id
@@ -560,6 +564,40 @@ def _validate(observation: Observation) -> None:
         for track in tracks:  # name the culprit
             if not (np.all(np.isfinite(track.mean)) and np.all(np.isfinite(track.covariance))):
                 raise ValueError(f"track {track.track_id} has NaN or infinite state/covariance")
+
+
+RECENTRING_OFFSET_M = 0.5
+"""[m] a car this far from its lane centre, moving back towards it, is settling into
+its lane (the end of a lane change), not starting another one."""
+
+
+def begun_moves(probs: np.ndarray, possible: np.ndarray, lateral_speed_mps: np.ndarray,
+                offset_m: np.ndarray, off_road: np.ndarray, predicted: np.ndarray,
+                threshold_mps: float, floor: float) -> np.ndarray:
+    """(n, 3) mode probabilities where a predicted vehicle already moving sideways faster
+    than ``threshold_mps`` gets at least ``floor`` for the mode it is moving into (d grows
+    to the right: d_dot < 0 is the left mode); the other modes share the rest in their
+    old proportions. ``offset_m``: d minus the centre of the vehicle's lane; one moving
+    back towards its centre is settling, unless it is off the road (merging from a ramp,
+    which has the prior alone)."""
+    if len(probs) == 0:
+        return probs
+    index = np.arange(len(probs))
+    mode = np.where(lateral_speed_mps < 0.0, 0, 2)
+    settling = (offset_m * np.sign(lateral_speed_mps) < -RECENTRING_OFFSET_M) & ~off_road
+    rows = np.flatnonzero(predicted & (np.abs(lateral_speed_mps) > threshold_mps) & ~settling
+                          & possible[index, mode] & (probs[index, mode] < floor))
+    if rows.size == 0:
+        return probs
+    out = probs.copy()
+    rest = out[rows].copy()
+    rest[np.arange(rows.size), mode[rows]] = 0.0
+    rest_total = rest.sum(axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(rest_total > 0, rest / rest_total, 0.0)
+    out[rows] = share * (1.0 - floor)
+    out[rows, mode[rows]] = floor
+    return out
 
 
 def _mode_weights(preds: ModePredictions, intents: dict[int, IntentDistribution]

@@ -189,11 +189,21 @@ class IntentSettings:
     (planner.constraints.can_reach_ego); the others get the prior and take no share
     of the risk budget. False: every vehicle in sensing range is predicted and
     shares the budget."""
+    begun_lateral_speed_mps: float = 0.5  # [m/s] lateral speed towards the next lane (or
+    # from a ramp onto the road): the lane change has begun...
+    begun_probability: float = 0.5  # [-] ...and its mode gets at least this probability
+    # (the prior re-weighting and the ramp prior would otherwise all but drop it)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.keep_prior < 1.0:
             raise ValueError(f"IntentSettings.keep_prior must lie in (0, 1), got "
                              f"{self.keep_prior}")
+        if not 0.0 <= self.begun_probability <= 1.0:
+            raise ValueError(f"IntentSettings.begun_probability must lie in [0, 1], got "
+                             f"{self.begun_probability}")
+        if not self.begun_lateral_speed_mps > 0.0:
+            raise ValueError("IntentSettings.begun_lateral_speed_mps must be positive, got "
+                             f"{self.begun_lateral_speed_mps}")
 
     @property
     def prior(self) -> tuple[float, float, float]:

@@ -67,3 +67,8 @@ intent:
   # could bind on some ego plan, 5-sigma spreads) are predicted and share the risk
   # budget; the others get the prior above: they cannot collide with the ego in 5 s.
   reachable_only: true
+  # A car already moving sideways faster than this, towards the next lane or from a ramp
+  # onto the road (and not settling back to its lane centre), gets at least
+  # begun_probability for that lane change, whatever the model and the prior say.
+  begun_lateral_speed_mps: 0.5
+  begun_probability: 0.5

@@ -208,3 +208,17 @@ def test_intent_model_without_ego_keyword_still_works():
     decision = plan_once(HybridPlanner(intent_model=_OldIntentModel()), TWO_LANES,
                          ego_in_lane(TWO_LANES, 2), [car(1, 60.0, 2, 25.0, TWO_LANES)])
     assert decision.intents[1].probability("keep") == 1.0
+
+
+def test_a_car_already_moving_into_the_ego_lane_is_planned_around():
+    # 8 m ahead in the next lane, drifting towards the ego at 1 m/s; the intent model
+    # (keep lane) says nothing about it, the begun move does
+    lanes = TWO_LANES
+    ego = ego_in_lane(lanes, 2)
+    cutting_in = track_from_state(1, 8.0, float(lanes.lane_center_m(1)) + 0.5, 25.0, 1.0)
+    warned = plan_once(HybridPlanner(), lanes, ego, [cutting_in])
+    blind = plan_once(HybridPlanner(PlannerSettings.from_dict(
+        {"intent": {"begun_probability": 0.0}})), lanes, ego, [cutting_in])
+    assert blind.acceleration_mps2 > 0.0  # towards 30 m/s as if the car were not there
+    assert warned.acceleration_mps2 < blind.acceleration_mps2 - 0.5
+    assert warned.trajectory.s_m[-1] < blind.trajectory.s_m[-1] - 5.0

@@ -3,6 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from planner.hybrid import begun_moves
 from planner.interaction import apply_acceleration, best_response_acceleration, follower_response
 from planner.motion import longitudinal_spread, predict_modes, quintic_profile
 from planner.scene import track_from_state
@@ -92,3 +93,25 @@ def test_braking_response_stops_and_stays():
     s, v = apply_acceleration(np.zeros(26) + 5.0 * T, np.full(26, 5.0), T, -2.0, 0.0)
     assert v[-1] == 0.0
     assert s[-1] == pytest.approx(5.0**2 / (2 * 2.0))
+
+
+def test_a_lane_change_under_way_gets_at_least_the_begun_probability():
+    prior = [0.015, 0.97, 0.015]
+    probs = np.array([prior, prior, prior, prior, prior, [0.6, 0.4, 0.0]])
+    possible = np.ones((6, 3), dtype=bool)
+    possible[4, 0] = False  # in the leftmost lane: no left mode
+    lateral = np.array([-1.0, 1.0, -1.0, 0.2, -1.0, -1.0])
+    offset = np.array([0.0, 0.3, 1.5, 0.0, 0.0, 0.0])  # car 2: right of centre, settling
+    off_road = np.zeros(6, dtype=bool)
+    predicted = np.ones(6, dtype=bool)
+    out = begun_moves(probs, possible, lateral, offset, off_road, predicted, 0.5, 0.5)
+    assert out[0] == pytest.approx([0.5, 0.5 * 0.97 / 0.985, 0.5 * 0.015 / 0.985])
+    assert out[1] == pytest.approx([0.5 * 0.015 / 0.985, 0.5 * 0.97 / 0.985, 0.5])
+    assert out[2:].tolist() == probs[2:].tolist()  # settling, slow, impossible, already likely
+    off_road[2] = True  # merging from a ramp right of the road: not settling
+    out = begun_moves(probs, possible, lateral, offset, off_road, predicted, 0.5, 0.5)
+    assert out[2, 0] == pytest.approx(0.5)
+    predicted[0] = False  # true intents (the oracle's) are kept as given
+    out = begun_moves(probs, possible, lateral, offset, off_road, predicted, 0.5, 0.5)
+    assert out[0].tolist() == prior
+    assert np.allclose(out.sum(axis=1), 1.0)
