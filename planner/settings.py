@@ -63,7 +63,8 @@ class MPCSettings:
     weight_headway_slack: float = 2.0  # cost per m^2 of missing comfort headway per step
     min_gap_m: float = 2.0  # [m] bumper-to-bumper standstill gap that is never violated
     min_time_headway_s: float = 0.4  # [s] hard headway on top of min_gap_m (reaction time)
-    comfort_time_headway_s: float = 1.2  # [s] soft headway (slack-penalised)
+    comfort_time_headway_s: float = 1.0  # [s] soft headway (slack-penalised); ACC time
+    # gaps are 0.8-2.2 s (ISO 15622: shortest setting >= 0.8 s); 1.2 s cost 1-2 % of speed
     follower_time_headway_s: float = 0.4  # [s] hard headway the target-lane follower needs
     osqp_max_iter: int = 500  # unconverged at 500 -> judged by its constraint violation
     osqp_eps: float = 1e-4

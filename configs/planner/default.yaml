@@ -15,7 +15,7 @@ mpc:
   weight_headway_slack: 2.0
   min_gap_m: 2.0
   min_time_headway_s: 0.4
-  comfort_time_headway_s: 1.2
+  comfort_time_headway_s: 1.0  # soft: ACC time gaps are 0.8-2.2 s
   follower_time_headway_s: 0.4
 motion:
   lane_change_duration_s: 4.0

@@ -32,7 +32,7 @@ def test_slow_leader_keeps_the_gap(mpc):
     assert sol.feasible
     gap = room - sol.s_m[1:] - SETTINGS.min_time_headway_s * sol.speed_mps[1:]
     assert np.all(gap >= -TOL)
-    assert sol.speed_mps[-1] < 21.0  # slowing down towards the leader's 18 m/s
+    assert sol.speed_mps[-1] < 22.0  # slowing down towards the leader's 18 m/s
 
 
 def test_infeasible_problem_is_reported(mpc):
