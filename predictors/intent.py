@@ -114,6 +114,13 @@ class LearnedIntentModel:
         self.style_refresh_steps = style_refresh_steps
         """Driving style changes slowly: DSA-DLC's style of a known track is
         recomputed every this many predict() calls (new tracks at once)."""
+        from predictors.models.sa_lstm import SALSTM, FrozenSALSTM
+
+        self._sa_lstm_raw = (
+            FrozenSALSTM(sa_lstm.model, sa_lstm.normalisation.mean, sa_lstm.normalisation.std)
+            if isinstance(sa_lstm.model, SALSTM) else None)
+        """SA-LSTM on raw features (normalisation folded in), the same logits to float32
+        round-off and faster; other model kinds run through their module."""
         self._style: dict[int, tuple[float, int]] = {}
         """Track id -> (aggressiveness, the call that computed it)."""
         self._calls = 0
@@ -135,7 +142,7 @@ class LearnedIntentModel:
         other tracks and ``ego`` are there as the neighbours the targets see."""
         import torch
 
-        from predictors.dataset import row_features, rows_from_tracks
+        from predictors.dataset import row_features, rows_from_tracks, select_features
 
         if not tracks:
             return {}
@@ -167,7 +174,12 @@ class LearnedIntentModel:
         layouts = [self.sa_lstm.layout] + ([dsa.layout] if dsa is not None and same_headway
                                            else [])
         values = row_features(rows, lanes, self.sa_lstm.time_headway_s, layouts)
-        logits = self._forward(self.sa_lstm, values, rows.vehicle_id, ids)
+        if self._sa_lstm_raw is not None:
+            matrix = select_features(values, self.sa_lstm.layout)
+            windows = _window_rows(rows.vehicle_id, ids, self.sa_lstm.history)
+            logits = self._sa_lstm_raw(torch.from_numpy(matrix[windows]))
+        else:
+            logits = self._forward(self.sa_lstm, values, rows.vehicle_id, ids)
         probabilities = torch.softmax(logits, dim=-1).numpy().astype(float)
         if self.dsa_dlc is not None:
             if due.size:

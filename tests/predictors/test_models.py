@@ -95,3 +95,22 @@ def test_noise_augmentation_changes_features_not_labels() -> None:
     offset = layout.features.index("lateral_offset_lanes")
     spread = np.std(noisy.matrix[:, offset] - clean.matrix[:, offset])
     assert 0.02 < spread < 0.2  # up to 0.5 m on 3.66 m lanes, per-vehicle std U(0, 0.5)
+
+
+@pytest.mark.parametrize("kind", ["sa-lstm", "lstm"])
+def test_frozen_sa_lstm_on_raw_features_equals_the_module_on_normalised_ones(kind: str) -> None:
+    from predictors.models.sa_lstm import FrozenSALSTM
+
+    layout = get_layout("lane_relative")
+    torch.manual_seed(0)
+    model = build_model(kind, 6, group_sizes(layout)).eval()
+    rng = np.random.default_rng(0)
+    n = len(layout.features)
+    mean = rng.normal(0.0, 20.0, n).astype(np.float32)
+    std = rng.uniform(0.1, 10.0, n).astype(np.float32)
+    raw = (mean + std * rng.standard_normal((50, 6, n))).astype(np.float32)
+    with torch.inference_mode():
+        expected = model(torch.from_numpy((raw - mean) / std))
+    got = FrozenSALSTM(model, mean, std)(torch.from_numpy(raw))
+    assert got.shape == (50, 3)
+    torch.testing.assert_close(got, expected, rtol=0.0, atol=1e-5)
