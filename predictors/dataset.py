@@ -27,6 +27,7 @@ from predictors.features import (
     NEIGHBOUR_SLOTS,
     NO_LANE_GAP_M,
     NO_VEHICLE_GAP_M,
+    neighbour_row_matrix,
     neighbour_rows_of,
 )
 from predictors.labelling import Labels, Runs, find_runs_of, make_segments
@@ -203,25 +204,28 @@ def rows_from_tracks(tracks: Sequence[Track], lanes: LaneLayout) -> RowArrays:
                      lanes.lane_at(stacked[:, 2]).astype(np.int64))
 
 
-def trailing_slope(values: np.ndarray, runs: Runs, window: int, dt_s: float) -> np.ndarray:
+def trailing_slope(values: np.ndarray, runs: Runs, window: int, dt_s: float,
+                   at: np.ndarray | None = None) -> np.ndarray:
     """Least-squares slope of ``values`` over each row and up to ``window - 1``
-    rows before it in the same run [units / s]; 0 for a run's first row.
+    rows before it in the same run [units / s]; 0 for a run's first row. With
+    ``at`` ((m,) row indices), the slopes of those rows only.
 
     x is the row offset (0, -1, ...); the x sums have closed forms in the number
     of rows c, the y sums are accumulated from the newest row back, in the same
     order as a plain loop over the window (identical results)."""
     position = runs.position
     n = values.size
+    rows = np.arange(n) if at is None else np.asarray(at)
+    if at is not None:
+        position = position[rows]
     count = np.minimum(position + 1, window).astype(float)
     sx = -0.5 * count * (count - 1.0)  # sum of -k for k < c
     sxx = (count - 1.0) * count * (2.0 * count - 1.0) / 6.0  # sum of k^2
-    sy = np.zeros(n)
-    sxy = np.zeros(n)
-    shifted = np.empty(n)
+    sy = np.zeros(rows.size)
+    sxy = np.zeros(rows.size)
     for k in range(min(window, n)):  # no row has n or more rows before it
-        shifted[k:] = values[: n - k]
-        shifted[:k] = 0.0
-        y = np.where(position >= k, shifted, 0.0)  # the row k back, inside the run
+        inside = position >= k
+        y = np.where(inside, values[np.where(inside, rows - k, 0)], 0.0)  # the row k back
         sy += y
         sxy -= k * y
     denominator = count * sxx - sx * sx
@@ -238,11 +242,14 @@ def neighbour_rows(rows: RowArrays, lane_count: int) -> dict[str, np.ndarray]:
 
 def row_features(
     rows: RowArrays, lanes: LaneLayout, time_headway_s: float = DEFAULT_TIME_HEADWAY_S,
-    layouts: Sequence[FeatureLayout] | None = None,
+    layouts: Sequence[FeatureLayout] | None = None, at: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Every named per-row quantity of every layout, (n_rows,) arrays; with
     ``layouts``, the DSA-DLC channels (neighbour DOPs, headway, eq. 6 factors)
     only when one of them asks for one (the planner calls this every 0.1 s).
+    With ``at`` ((m,) row indices, repeats allowed), the quantities of those rows
+    only, (m,) arrays: the same values as ``row_features(...)[name][at]``, at the
+    cost of the m rows (the slopes and neighbours they read are looked up).
 
     Gaps are centre-to-centre distances capped at NO_VEHICLE_GAP_M, and
     NO_LANE_GAP_M towards a lane that does not exist (as in compute_features);
@@ -251,19 +258,29 @@ def row_features(
     extended = layouts is None or any(
         not _EXTENDED_FEATURES.isdisjoint(layout.features) for layout in layouts)
     runs = find_runs_of(rows.vehicle_id, rows.frame)
-    lane = np.clip(rows.lane_id, 1, lanes.lane_count)
-    speed = rows.speed_mps
-    lateral_speed = trailing_slope(rows.d_m, runs, LATERAL_SPEED_WINDOW, FRAME_DT_S)
-    acceleration = trailing_slope(speed, runs, ACCELERATION_WINDOW, FRAME_DT_S)
+    every_speed = rows.speed_mps
+    if extended or at is None:  # the neighbour DOPs read the neighbours' slopes
+        every_lateral_speed = trailing_slope(rows.d_m, runs, LATERAL_SPEED_WINDOW, FRAME_DT_S)
+        every_acceleration = trailing_slope(every_speed, runs, ACCELERATION_WINDOW, FRAME_DT_S)
+        lateral_speed = every_lateral_speed if at is None else every_lateral_speed[at]
+        acceleration = every_acceleration if at is None else every_acceleration[at]
+    else:
+        lateral_speed = trailing_slope(rows.d_m, runs, LATERAL_SPEED_WINDOW, FRAME_DT_S, at)
+        acceleration = trailing_slope(every_speed, runs, ACCELERATION_WINDOW, FRAME_DT_S, at)
+    if at is None:
+        s, d, speed, lane_id = rows.s_m, rows.d_m, every_speed, rows.lane_id
+    else:
+        s, d, speed, lane_id = rows.s_m[at], rows.d_m[at], every_speed[at], rows.lane_id[at]
+    lane = np.clip(lane_id, 1, lanes.lane_count)
     width = lanes.lane_width_m(lane)
-    offset = rows.d_m - lanes.lane_center_m(lane)
+    offset = d - lanes.lane_center_m(lane)
     has_left = lanes.has_left(lane)
     has_right = lanes.has_right(lane)
     out: dict[str, np.ndarray] = {
         "acceleration_mps2": acceleration,
         "heading_rad": np.arctan2(lateral_speed, np.maximum(speed, HEADING_SPEED_FLOOR_MPS)),
         "lateral_offset_m": offset,
-        "longitudinal_position_m": rows.s_m,
+        "longitudinal_position_m": s,
         "left_lane_exists": has_left.astype(float),
         "right_lane_exists": has_right.astype(float),
         "speed_mps": speed,
@@ -271,29 +288,33 @@ def row_features(
         "lane_width_m": width,
         "lateral_offset_lanes": offset / width,
     }
-    neighbours = neighbour_rows(rows, lanes.lane_count)
-    exists = {"left": has_left, "right": has_right}
-    for slot, other in neighbours.items():
-        present = other >= 0
-        safe = np.maximum(other, 0)
-        gap = np.where(present, np.abs(rows.s_m[safe] - rows.s_m), NO_VEHICLE_GAP_M)
-        gap = np.minimum(gap, NO_VEHICLE_GAP_M)
-        side = slot.split("_")[0]
-        if side in exists:
-            gap = np.where(exists[side], gap, NO_LANE_GAP_M)
-        out[f"gap_{slot}_m"] = gap
-        out[f"rel_speed_{slot}_mps"] = np.where(present, speed[safe] - speed, 0.0)
-        if not extended:
-            continue
-        out[f"{slot}_speed_mps"] = np.where(present, speed[safe], speed)
-        # Neighbour-DOP channels.
-        out[f"gap_m_{slot}"] = gap
-        out[f"rel_speed_mps_{slot}"] = out[f"rel_speed_{slot}_mps"]
-        out[f"acceleration_mps2_{slot}"] = np.where(present, acceleration[safe], 0.0)
-        out[f"lateral_speed_mps_{slot}"] = np.where(present, lateral_speed[safe], 0.0)
+    # (slot, row) matrices, slots in NEIGHBOUR_SLOTS order.
+    neighbours = neighbour_row_matrix(rows.frame, rows.lane_id, rows.s_m, lanes.lane_count, at)
+    present = neighbours >= 0
+    safe = np.maximum(neighbours, 0)
+    gap = np.minimum(np.where(present, np.abs(rows.s_m[safe] - s), NO_VEHICLE_GAP_M),
+                     NO_VEHICLE_GAP_M)
+    for side, exists in (("left", has_left), ("right", has_right)):
+        slots = _SIDE_SLOTS[side]
+        gap[slots] = np.where(exists, gap[slots], NO_LANE_GAP_M)
+    neighbour_speed = every_speed[safe]
+    rel_speed = np.where(present, neighbour_speed - speed, 0.0)
+    for k, slot in enumerate(NEIGHBOUR_SLOTS):
+        out[f"gap_{slot}_m"] = gap[k]
+        out[f"rel_speed_{slot}_mps"] = rel_speed[k]
     if not extended:
         return out
-    front_present = neighbours["front"] >= 0
+    slot_speed = np.where(present, neighbour_speed, speed)
+    slot_acceleration = np.where(present, every_acceleration[safe], 0.0)
+    slot_lateral_speed = np.where(present, every_lateral_speed[safe], 0.0)
+    for k, slot in enumerate(NEIGHBOUR_SLOTS):
+        out[f"{slot}_speed_mps"] = slot_speed[k]
+        # Neighbour-DOP channels.
+        out[f"gap_m_{slot}"] = gap[k]
+        out[f"rel_speed_mps_{slot}"] = rel_speed[k]
+        out[f"acceleration_mps2_{slot}"] = slot_acceleration[k]
+        out[f"lateral_speed_mps_{slot}"] = slot_lateral_speed[k]
+    front_present = present[NEIGHBOUR_SLOTS.index("front")]
     out["headway_s"] = np.where(
         front_present, np.minimum(out["gap_front_m"] / np.maximum(speed, 1.0), MAX_HEADWAY_S),
         MAX_HEADWAY_S)
@@ -310,6 +331,12 @@ def row_features(
     out["factor_vE_minus_vFR"] = speed - out["right_rear_speed_mps"]
     out["factor_dP_minus_vE_th"] = d_p - speed * time_headway_s
     return out
+
+
+_SIDE_SLOTS: dict[str, list[int]] = {
+    side: [k for k, slot in enumerate(NEIGHBOUR_SLOTS) if slot.startswith(side + "_")]
+    for side in ("left", "right")}
+"""Indices of NEIGHBOUR_SLOTS in the left and the right lane."""
 
 
 _EXTENDED_FEATURES: frozenset[str] = frozenset(

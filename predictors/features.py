@@ -85,27 +85,43 @@ def find_neighbours(trajectories: Trajectories) -> Neighbours:
 
 
 def neighbour_rows_of(
-    frame: np.ndarray, lane: np.ndarray, s: np.ndarray, lane_count: int
+    frame: np.ndarray, lane: np.ndarray, s: np.ndarray, lane_count: int,
+    at: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """For rows given as (n,) frame, lane id and s arrays: the row of each
-    NEIGHBOUR_SLOTS neighbour at the same frame, -1 if none."""
+    NEIGHBOUR_SLOTS neighbour at the same frame, -1 if none; with ``at`` ((m,)
+    row indices), of those rows only (among all n rows)."""
+    return dict(zip(NEIGHBOUR_SLOTS, neighbour_row_matrix(frame, lane, s, lane_count, at),
+                    strict=True))
+
+
+def neighbour_row_matrix(
+    frame: np.ndarray, lane: np.ndarray, s: np.ndarray, lane_count: int,
+    at: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`neighbour_rows_of` as one (len(NEIGHBOUR_SLOTS), m) int64 matrix, rows
+    in NEIGHBOUR_SLOTS order (m = n without ``at``): all slots in one search."""
     lane_slots = lane_count + 2  # room for lane 0 and lane_count + 1
     group = (frame - frame.min()) * lane_slots + lane
+    offset = s - s.min()
     span = float(s.max() - s.min()) + 1.0
     # One sortable float key per row: group first, then position inside the group.
-    key = group.astype(float) * span + (s - s.min())
+    key = group.astype(float) * span + offset
     order = np.argsort(key, kind="stable")
     sorted_key, sorted_group = key[order], group[order]
+    if at is not None:
+        group, offset = group[at], offset[at]
+    # Own, left and right lane; each gives NEIGHBOUR_SLOTS' front then rear.
+    target = group[None, :] + _LANE_STEPS[:, None]
+    query = (target.astype(float) * span + offset).ravel()
+    ahead = np.searchsorted(sorted_key, query, side="right").reshape(target.shape)
+    behind = np.searchsorted(sorted_key, query, side="left").reshape(target.shape) - 1
+    position = np.stack([ahead, behind], axis=1).reshape(2 * target.shape[0], -1)
+    return _row_in_group(position, order, sorted_group, np.repeat(target, 2, axis=0))
 
-    rows: dict[str, np.ndarray] = {}
-    for prefix, lane_step in (("", 0), ("left_", -1), ("right_", 1)):
-        target_group = group + lane_step
-        query = target_group.astype(float) * span + (s - s.min())
-        ahead = np.searchsorted(sorted_key, query, side="right")
-        behind = np.searchsorted(sorted_key, query, side="left") - 1
-        rows[prefix + "front"] = _row_in_group(ahead, order, sorted_group, target_group)
-        rows[prefix + "rear"] = _row_in_group(behind, order, sorted_group, target_group)
-    return {slot: rows[slot] for slot in NEIGHBOUR_SLOTS}
+
+_LANE_STEPS = np.array([0, -1, 1])
+"""Lane id steps of the own, left and right lane, the order of NEIGHBOUR_SLOTS' pairs."""
 
 
 def _row_in_group(

@@ -173,20 +173,29 @@ class LearnedIntentModel:
         same_headway = dsa is not None and dsa.time_headway_s == self.sa_lstm.time_headway_s
         layouts = [self.sa_lstm.layout] + ([dsa.layout] if dsa is not None and same_headway
                                            else [])
-        values = row_features(rows, lanes, self.sa_lstm.time_headway_s, layouts)
+        # Features of the window rows only: SA-LSTM's, then DSA-DLC's when it runs.
+        sa_windows = _window_rows(rows.vehicle_id, ids, self.sa_lstm.history)
+        dsa_windows = (_window_rows(rows.vehicle_id, due, dsa.history) if dsa is not None
+                       else np.empty((0, 0), dtype=np.int64))
+        at = sa_windows.ravel()
+        if same_headway:
+            at = np.concatenate([at, dsa_windows.ravel()])
+        values = row_features(rows, lanes, self.sa_lstm.time_headway_s, layouts, at=at)
+        x = _windows_of(select_features(values, self.sa_lstm.layout), sa_windows.shape)
         if self._sa_lstm_raw is not None:
-            matrix = select_features(values, self.sa_lstm.layout)
-            windows = _window_rows(rows.vehicle_id, ids, self.sa_lstm.history)
-            logits = self._sa_lstm_raw(torch.from_numpy(matrix[windows]))
+            logits = self._sa_lstm_raw(torch.from_numpy(x))
         else:
-            logits = self._forward(self.sa_lstm, values, rows.vehicle_id, ids)
+            logits = self._forward(self.sa_lstm, x)
         probabilities = torch.softmax(logits, dim=-1).numpy().astype(float)
         if self.dsa_dlc is not None:
-            if due.size:
-                if not same_headway:
-                    values = row_features(rows, lanes, self.dsa_dlc.time_headway_s,
-                                          [self.dsa_dlc.layout])
-                style = self._forward(self.dsa_dlc, values, rows.vehicle_id, due, style=True)
+            if dsa is not None:
+                if same_headway:
+                    matrix = select_features(values, dsa.layout)[sa_windows.size:]
+                else:
+                    matrix = select_features(row_features(
+                        rows, lanes, dsa.time_headway_s, [dsa.layout], at=dsa_windows.ravel()),
+                        dsa.layout)
+                style = self._forward(dsa, _windows_of(matrix, dsa_windows.shape), style=True)
                 fresh = np.clip(style.numpy().astype(float), 0.0, 1.0)
                 self._style.update((i, (a, self._calls))
                                    for i, a in zip(due.tolist(), fresh.tolist(), strict=True))
@@ -200,20 +209,24 @@ class LearnedIntentModel:
         return IntentDistribution.batch(ids.tolist(), probabilities, aggressiveness)
 
     @staticmethod
-    def _forward(checkpoint: Checkpoint, values: dict[str, np.ndarray], vehicle_id: np.ndarray,
-                 ids: np.ndarray, style: bool = False) -> torch.Tensor:
+    def _forward(checkpoint: Checkpoint, x: np.ndarray, style: bool = False) -> torch.Tensor:
+        """Logits (or with ``style``, the style estimate) of raw windows x:
+        (batch, history, n_features) in the checkpoint's layout."""
         import torch
 
-        from predictors.dataset import select_features
-
-        matrix = select_features(values, checkpoint.layout)
-        window = _window_rows(vehicle_id, ids, checkpoint.history)
-        x = checkpoint.normalisation.apply(matrix[window])
+        x = checkpoint.normalisation.apply(x)
         with torch.inference_mode():
             if style:  # only the style head is used: skip the decision branch
                 return checkpoint.model.style(torch.from_numpy(x))  # type: ignore[operator]
             out = checkpoint.model(torch.from_numpy(x))
         return out[0] if isinstance(out, tuple) else out
+
+
+def _windows_of(matrix: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """(batch, history, n_features) windows from the leading rows of a feature
+    matrix whose rows are the (batch, history) window rows in C order."""
+    count = int(np.prod(shape))
+    return matrix[:count].reshape(*shape, matrix.shape[1])
 
 
 def load_intent_model(sa_lstm_path: str | Path = DEFAULT_SA_LSTM,

@@ -17,7 +17,7 @@ from predictors.dataset import (
     trailing_slope,
 )
 from predictors.features import compute_features
-from predictors.labelling import Runs
+from predictors.labelling import Runs, find_runs_of
 from predictors.messages import Track
 from predictors.road import LaneLayout
 
@@ -147,3 +147,23 @@ def test_row_features_for_given_layouts_are_those_of_the_full_set() -> None:
         some = row_features(rows, trajectories.lanes, layouts=[layout])
         for name in layout.features:
             np.testing.assert_array_equal(some[name], full[name], err_msg=name)
+
+
+def test_row_features_at_some_rows_equal_the_full_features_at_those_rows() -> None:
+    trajectories, _ = synthetic_traffic(20, 40, seed=4)
+    rows = rows_from_trajectories(trajectories)
+    full = row_features(rows, trajectories.lanes)
+    at = np.random.default_rng(0).integers(0, len(rows), 300)  # repeats included
+    for layouts in (None, [get_layout("lane_relative")]):
+        some = row_features(rows, trajectories.lanes, layouts=layouts, at=at)
+        for name, values in some.items():
+            np.testing.assert_array_equal(values, full[name][at], err_msg=name)
+
+
+def test_trailing_slope_at_some_rows_equals_the_full_slopes_at_those_rows() -> None:
+    trajectories, _ = synthetic_traffic(10, 30, seed=5)
+    rows = rows_from_trajectories(trajectories)
+    runs = find_runs_of(rows.vehicle_id, rows.frame)
+    at = np.arange(0, len(rows), 7)
+    np.testing.assert_array_equal(trailing_slope(rows.d_m, runs, 10, 0.1, at),
+                                  trailing_slope(rows.d_m, runs, 10, 0.1)[at])
