@@ -215,19 +215,29 @@ def trailing_slope(values: np.ndarray, runs: Runs, window: int, dt_s: float,
     order as a plain loop over the window (identical results)."""
     position = runs.position
     n = values.size
-    rows = np.arange(n) if at is None else np.asarray(at)
     if at is not None:
-        position = position[rows]
+        position = position[at]
     count = np.minimum(position + 1, window).astype(float)
     sx = -0.5 * count * (count - 1.0)  # sum of -k for k < c
     sxx = (count - 1.0) * count * (2.0 * count - 1.0) / 6.0  # sum of k^2
-    sy = np.zeros(rows.size)
-    sxy = np.zeros(rows.size)
-    for k in range(min(window, n)):  # no row has n or more rows before it
-        inside = position >= k
-        y = np.where(inside, values[np.where(inside, rows - k, 0)], 0.0)  # the row k back
-        sy += y
-        sxy -= k * y
+    if at is not None and n:
+        # (window, m): row k back of each asked row, 0 outside its run; a sum over
+        # axis 0 adds the rows one after the other, the order of the loop below.
+        back = np.arange(window)[:, None]
+        inside = position >= back
+        y = np.where(inside, values[np.where(inside, at - back, 0)], 0.0)
+        sy = y.sum(axis=0)
+        sxy = -(back * y).sum(axis=0)
+    else:
+        sy = np.zeros(n)
+        sxy = np.zeros(n)
+        shifted = np.empty(n)
+        for k in range(min(window, n)):  # no row has n or more rows before it
+            shifted[k:] = values[: n - k]
+            shifted[:k] = 0.0
+            y = np.where(position >= k, shifted, 0.0)  # the row k back, inside the run
+            sy += y
+            sxy -= k * y
     denominator = count * sxx - sx * sx
     with np.errstate(invalid="ignore", divide="ignore"):
         slope = (count * sxy - sx * sy) / denominator
