@@ -189,19 +189,27 @@ def rows_from_tracks(tracks: Sequence[Track], lanes: LaneLayout) -> RowArrays:
     braking."""
     if not tracks:
         raise ValueError("rows_from_tracks needs at least one track")
+    tracks = sorted(tracks, key=_track_id)  # stable: as the (id, frame) sort below
     histories = [np.asarray(t.history, dtype=float) for t in tracks]
     lengths = np.array([h.shape[0] for h in histories])
     stacked = np.concatenate(histories, axis=0)
     ids = np.repeat(np.array([t.track_id for t in tracks], dtype=np.int64), lengths)
     frame = np.rint(stacked[:, 0] * FRAME_RATE_HZ).astype(np.int64)
-    order = np.lexsort((frame, ids))
-    stacked, ids, frame = stacked[order], ids[order], frame[order]
-    keep = np.ones(ids.size, dtype=bool)
-    keep[1:] = (ids[1:] != ids[:-1]) | (frame[1:] != frame[:-1])
-    stacked, ids, frame = stacked[keep], ids[keep], frame[keep]
+    step = np.diff(ids)
+    if not ((step > 0) | ((step == 0) & (np.diff(frame) > 0))).all():
+        # Histories out of order or with repeated frames (a tracker's are neither).
+        order = np.lexsort((frame, ids))
+        stacked, ids, frame = stacked[order], ids[order], frame[order]
+        keep = np.ones(ids.size, dtype=bool)
+        keep[1:] = (ids[1:] != ids[:-1]) | (frame[1:] != frame[:-1])
+        stacked, ids, frame = stacked[keep], ids[keep], frame[keep]
     return RowArrays(ids, frame, stacked[:, 1], stacked[:, 2],
                      np.hypot(stacked[:, 3], stacked[:, 4]),
                      lanes.lane_at(stacked[:, 2]).astype(np.int64))
+
+
+def _track_id(track: Track) -> int:
+    return track.track_id
 
 
 def trailing_slope(values: np.ndarray, runs: Runs, window: int, dt_s: float,

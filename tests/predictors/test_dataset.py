@@ -90,6 +90,23 @@ def test_features_from_tracks_equal_features_from_the_table() -> None:
                                               trajectories.lanes, layout), atol=1e-5)
 
 
+def test_rows_from_tracks_sort_by_vehicle_and_frame_and_drop_repeated_frames() -> None:
+    t = np.arange(5) * 0.1
+    def track(track_id: int, times: np.ndarray, s0: float) -> Track:
+        history = np.column_stack([times, s0 + 20.0 * times, np.full(times.size, 1.8),
+                                   np.full(times.size, 20.0), np.zeros(times.size)])
+        return Track(track_id, history[-1, 1:], np.eye(4), history)
+
+    lanes = LaneLayout.uniform(2, 3.6)
+    tidy = rows_from_tracks([track(1, t, 0.0), track(2, t, 50.0), track(3, t, 90.0)], lanes)
+    repeated = np.concatenate([t[:3], t[2:3], t[3:]])  # frame 2 twice
+    messy = rows_from_tracks([track(3, t, 90.0), track(1, t[::-1], 0.0),
+                              track(2, repeated, 50.0)], lanes)
+    for name in ("vehicle_id", "frame", "s_m", "d_m", "speed_mps", "lane_id"):
+        np.testing.assert_array_equal(getattr(messy, name), getattr(tidy, name), err_msg=name)
+    assert tidy.vehicle_id.tolist() == [1] * 5 + [2] * 5 + [3] * 5
+
+
 def test_layouts_are_named_and_the_paper_layout_is_a_to_l() -> None:
     assert get_layout("paper").features[:4] == (
         "acceleration_mps2", "heading_rad", "lateral_offset_m", "longitudinal_position_m")
