@@ -273,11 +273,12 @@ def row_features(
     NO_LANE_GAP_M towards a lane that does not exist (as in compute_features);
     a missing neighbour drives at our speed (relative speed 0).
     """
-    extended = layouts is None or any(
-        not _EXTENDED_FEATURES.isdisjoint(layout.features) for layout in layouts)
+    wanted = None if layouts is None else {f for layout in layouts for f in layout.features}
+    extended = wanted is None or not _EXTENDED_FEATURES.isdisjoint(wanted)
+    neighbour_slopes = wanted is None or not _NEIGHBOUR_SLOPE_FEATURES.isdisjoint(wanted)
     runs = find_runs_of(rows.vehicle_id, rows.frame)
     every_speed = rows.speed_mps
-    if extended or at is None:  # the neighbour DOPs read the neighbours' slopes
+    if neighbour_slopes or at is None:  # the neighbour DOPs read the neighbours' slopes
         every_lateral_speed = trailing_slope(rows.d_m, runs, LATERAL_SPEED_WINDOW, FRAME_DT_S)
         every_acceleration = trailing_slope(every_speed, runs, ACCELERATION_WINDOW, FRAME_DT_S)
         lateral_speed = every_lateral_speed if at is None else every_lateral_speed[at]
@@ -323,15 +324,17 @@ def row_features(
     if not extended:
         return out
     slot_speed = np.where(present, neighbour_speed, speed)
-    slot_acceleration = np.where(present, every_acceleration[safe], 0.0)
-    slot_lateral_speed = np.where(present, every_lateral_speed[safe], 0.0)
     for k, slot in enumerate(NEIGHBOUR_SLOTS):
         out[f"{slot}_speed_mps"] = slot_speed[k]
         # Neighbour-DOP channels.
         out[f"gap_m_{slot}"] = gap[k]
         out[f"rel_speed_mps_{slot}"] = rel_speed[k]
-        out[f"acceleration_mps2_{slot}"] = slot_acceleration[k]
-        out[f"lateral_speed_mps_{slot}"] = slot_lateral_speed[k]
+    if neighbour_slopes:
+        slot_acceleration = np.where(present, every_acceleration[safe], 0.0)
+        slot_lateral_speed = np.where(present, every_lateral_speed[safe], 0.0)
+        for k, slot in enumerate(NEIGHBOUR_SLOTS):
+            out[f"acceleration_mps2_{slot}"] = slot_acceleration[k]
+            out[f"lateral_speed_mps_{slot}"] = slot_lateral_speed[k]
     front_present = present[NEIGHBOUR_SLOTS.index("front")]
     out["headway_s"] = np.where(
         front_present, np.minimum(out["gap_front_m"] / np.maximum(speed, 1.0), MAX_HEADWAY_S),
@@ -361,6 +364,10 @@ _EXTENDED_FEATURES: frozenset[str] = frozenset(
     FACTOR_FEATURES + NEIGHBOUR_DOP_FEATURES + ("headway_s",)
     + tuple(f"{slot}_speed_mps" for slot in NEIGHBOUR_SLOTS))
 """What row_features computes only for a layout that asks for it."""
+_NEIGHBOUR_SLOPE_FEATURES: frozenset[str] = frozenset(
+    f"{kind}_{slot}" for kind in ("acceleration_mps2", "lateral_speed_mps")
+    for slot in NEIGHBOUR_SLOTS)
+"""The neighbour-DOP channels that need every row's slopes, not only those asked for."""
 
 
 def feature_matrix(

@@ -121,6 +121,17 @@ class LearnedIntentModel:
             if isinstance(sa_lstm.model, SALSTM) else None)
         """SA-LSTM on raw features (normalisation folded in), the same logits to float32
         round-off and faster; other model kinds run through their module."""
+        from predictors.dataset import FeatureLayout, Normalisation
+
+        self._style_layout: FeatureLayout | None = None
+        """DSA-DLC's own-DOP columns: all its style head reads."""
+        self._style_normalisation: Normalisation | None = None
+        if dsa_dlc is not None:
+            own = dsa_dlc.layout.group_slice("own_dop")
+            self._style_layout = FeatureLayout(f"{dsa_dlc.layout.name}.own_dop", (
+                ("own_dop", dsa_dlc.layout.group("own_dop")),))
+            self._style_normalisation = Normalisation(dsa_dlc.normalisation.mean[own],
+                                                      dsa_dlc.normalisation.std[own])
         self._style: dict[int, tuple[float, int]] = {}
         """Track id -> (aggressiveness, the call that computed it)."""
         self._calls = 0
@@ -171,8 +182,9 @@ class LearnedIntentModel:
         rows = _recent_rows(rows_from_tracks(scene, lanes), ids, window)
         dsa = self.dsa_dlc if due.size else None  # the style head runs this call
         same_headway = dsa is not None and dsa.time_headway_s == self.sa_lstm.time_headway_s
-        layouts = [self.sa_lstm.layout] + ([dsa.layout] if dsa is not None and same_headway
-                                           else [])
+        style_layout = self._style_layout
+        layouts = [self.sa_lstm.layout] + ([style_layout] if style_layout is not None
+                                           and same_headway else [])
         # Features of the window rows only: SA-LSTM's, then DSA-DLC's when it runs.
         sa_windows = _window_rows(rows.vehicle_id, ids, self.sa_lstm.history)
         dsa_windows = (_window_rows(rows.vehicle_id, due, dsa.history) if dsa is not None
@@ -188,14 +200,18 @@ class LearnedIntentModel:
             logits = self._forward(self.sa_lstm, x)
         probabilities = torch.softmax(logits, dim=-1).numpy().astype(float)
         if self.dsa_dlc is not None:
-            if dsa is not None:
+            if (dsa is not None and style_layout is not None
+                    and self._style_normalisation is not None):
                 if same_headway:
-                    matrix = select_features(values, dsa.layout)[sa_windows.size:]
+                    matrix = select_features(values, style_layout)[sa_windows.size:]
                 else:
                     matrix = select_features(row_features(
-                        rows, lanes, dsa.time_headway_s, [dsa.layout], at=dsa_windows.ravel()),
-                        dsa.layout)
-                style = self._forward(dsa, _windows_of(matrix, dsa_windows.shape), style=True)
+                        rows, lanes, dsa.time_headway_s, [style_layout], at=dsa_windows.ravel()),
+                        style_layout)
+                own = self._style_normalisation.apply(_windows_of(matrix, dsa_windows.shape))
+                with torch.inference_mode():
+                    style = dsa.model.style_of_own_dop(  # type: ignore[operator]
+                        torch.from_numpy(own))
                 fresh = np.clip(style.numpy().astype(float), 0.0, 1.0)
                 self._style.update((i, (a, self._calls))
                                    for i, a in zip(due.tolist(), fresh.tolist(), strict=True))
@@ -209,15 +225,12 @@ class LearnedIntentModel:
         return IntentDistribution.batch(ids.tolist(), probabilities, aggressiveness)
 
     @staticmethod
-    def _forward(checkpoint: Checkpoint, x: np.ndarray, style: bool = False) -> torch.Tensor:
-        """Logits (or with ``style``, the style estimate) of raw windows x:
-        (batch, history, n_features) in the checkpoint's layout."""
+    def _forward(checkpoint: Checkpoint, x: np.ndarray) -> torch.Tensor:
+        """Logits of raw windows x: (batch, history, n_features) in the checkpoint's layout."""
         import torch
 
         x = checkpoint.normalisation.apply(x)
         with torch.inference_mode():
-            if style:  # only the style head is used: skip the decision branch
-                return checkpoint.model.style(torch.from_numpy(x))  # type: ignore[operator]
             out = checkpoint.model(torch.from_numpy(x))
         return out[0] if isinstance(out, tuple) else out
 

@@ -44,8 +44,12 @@ class DSADLC(nn.Module):
     def style(self, x: torch.Tensor) -> torch.Tensor:
         """(batch,) driving-style estimate alone: the own-DOP CNN and F_DS only."""
         n_f, n_o, _ = self.sizes
-        own = x[:, :, n_f: n_f + n_o].transpose(1, 2)
-        return torch.sigmoid(self.style_head(self.own_cnn(own))).squeeze(-1)
+        return self.style_of_own_dop(x[:, :, n_f: n_f + n_o])
+
+    def style_of_own_dop(self, own: torch.Tensor) -> torch.Tensor:
+        """:meth:`style` from the own-DOP columns alone: own (batch, history, n_own),
+        normalised."""
+        return torch.sigmoid(self.style_head(self.own_cnn(own.transpose(1, 2)))).squeeze(-1)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         n_f, n_o, n_n = self.sizes

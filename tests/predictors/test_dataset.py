@@ -8,6 +8,7 @@ from predictors.dataset import (
     GAP_FEATURES,
     HEADING_SPEED_FLOOR_MPS,
     LAYOUTS,
+    FeatureLayout,
     RowArrays,
     feature_matrix,
     get_layout,
@@ -171,8 +172,10 @@ def test_row_features_at_some_rows_equal_the_full_features_at_those_rows() -> No
     rows = rows_from_trajectories(trajectories)
     full = row_features(rows, trajectories.lanes)
     at = np.random.default_rng(0).integers(0, len(rows), 300)  # repeats included
-    for layouts in (None, [get_layout("lane_relative")]):
+    own_dop = FeatureLayout("own_dop", (("own_dop", get_layout("dsa_dlc").group("own_dop")),))
+    for layouts in (None, [get_layout("lane_relative")], [get_layout("lane_relative"), own_dop]):
         some = row_features(rows, trajectories.lanes, layouts=layouts, at=at)
+        assert layouts is None or {f for la in layouts for f in la.features} <= set(some)
         for name, values in some.items():
             np.testing.assert_array_equal(values, full[name][at], err_msg=name)
 
