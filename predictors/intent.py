@@ -114,13 +114,12 @@ class LearnedIntentModel:
         self.style_refresh_steps = style_refresh_steps
         """Driving style changes slowly: DSA-DLC's style of a known track is
         recomputed every this many predict() calls (new tracks at once)."""
-        from predictors.models.sa_lstm import SALSTM, FrozenSALSTM
+        from predictors.models.sa_lstm import SALSTM, InferenceSALSTM
 
-        self._sa_lstm_raw = (
-            FrozenSALSTM(sa_lstm.model, sa_lstm.normalisation.mean, sa_lstm.normalisation.std)
-            if isinstance(sa_lstm.model, SALSTM) else None)
-        """SA-LSTM on raw features (normalisation folded in), the same logits to float32
-        round-off and faster; other model kinds run through their module."""
+        self._sa_lstm_pass = (InferenceSALSTM(sa_lstm.model)
+                              if isinstance(sa_lstm.model, SALSTM) else None)
+        """SA-LSTM's forward pass without the nn.Module overhead (bitwise the same);
+        other model kinds run through their module."""
         from predictors.dataset import FeatureLayout, Normalisation
 
         self._style_layout: FeatureLayout | None = None
@@ -194,8 +193,8 @@ class LearnedIntentModel:
             at = np.concatenate([at, dsa_windows.ravel()])
         values = row_features(rows, lanes, self.sa_lstm.time_headway_s, layouts, at=at)
         x = _windows_of(select_features(values, self.sa_lstm.layout), sa_windows.shape)
-        if self._sa_lstm_raw is not None:
-            logits = self._sa_lstm_raw(torch.from_numpy(x))
+        if self._sa_lstm_pass is not None:
+            logits = self._sa_lstm_pass(torch.from_numpy(self.sa_lstm.normalisation.apply(x)))
         else:
             logits = self._forward(self.sa_lstm, x)
         probabilities = torch.softmax(logits, dim=-1).numpy().astype(float)

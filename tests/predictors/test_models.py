@@ -98,19 +98,15 @@ def test_noise_augmentation_changes_features_not_labels() -> None:
 
 
 @pytest.mark.parametrize("kind", ["sa-lstm", "lstm"])
-def test_frozen_sa_lstm_on_raw_features_equals_the_module_on_normalised_ones(kind: str) -> None:
-    from predictors.models.sa_lstm import FrozenSALSTM
+def test_inference_sa_lstm_gives_bitwise_the_module_logits(kind: str) -> None:
+    from predictors.models.sa_lstm import InferenceSALSTM
 
     layout = get_layout("lane_relative")
     torch.manual_seed(0)
     model = build_model(kind, 6, group_sizes(layout)).eval()
-    rng = np.random.default_rng(0)
-    n = len(layout.features)
-    mean = rng.normal(0.0, 20.0, n).astype(np.float32)
-    std = rng.uniform(0.1, 10.0, n).astype(np.float32)
-    raw = (mean + std * rng.standard_normal((50, 6, n))).astype(np.float32)
+    x = torch.randn(50, 6, len(layout.features))
     with torch.inference_mode():
-        expected = model(torch.from_numpy((raw - mean) / std))
-    got = FrozenSALSTM(model, mean, std)(torch.from_numpy(raw))
+        expected = model(x)
+    got = InferenceSALSTM(model)(x)
     assert got.shape == (50, 3)
-    torch.testing.assert_close(got, expected, rtol=0.0, atol=1e-5)
+    assert torch.equal(got, expected)
