@@ -114,6 +114,23 @@ class LearnedIntentModel:
         self.style_refresh_steps = style_refresh_steps
         """Driving style changes slowly: DSA-DLC's style of a known track is
         recomputed every this many predict() calls (new tracks at once)."""
+        from predictors.models.sa_lstm import SALSTM, InferenceSALSTM
+
+        self._sa_lstm_pass = (InferenceSALSTM(sa_lstm.model)
+                              if isinstance(sa_lstm.model, SALSTM) else None)
+        """SA-LSTM's forward pass without the nn.Module overhead (bitwise the same);
+        other model kinds run through their module."""
+        from predictors.dataset import FeatureLayout, Normalisation
+
+        self._style_layout: FeatureLayout | None = None
+        """DSA-DLC's own-DOP columns: all its style head reads."""
+        self._style_normalisation: Normalisation | None = None
+        if dsa_dlc is not None:
+            own = dsa_dlc.layout.group_slice("own_dop")
+            self._style_layout = FeatureLayout(f"{dsa_dlc.layout.name}.own_dop", (
+                ("own_dop", dsa_dlc.layout.group("own_dop")),))
+            self._style_normalisation = Normalisation(dsa_dlc.normalisation.mean[own],
+                                                      dsa_dlc.normalisation.std[own])
         self._style: dict[int, tuple[float, int]] = {}
         """Track id -> (aggressiveness, the call that computed it)."""
         self._calls = 0
@@ -135,7 +152,7 @@ class LearnedIntentModel:
         other tracks and ``ego`` are there as the neighbours the targets see."""
         import torch
 
-        from predictors.dataset import row_features, rows_from_tracks
+        from predictors.dataset import row_features, rows_from_tracks, select_features
 
         if not tracks:
             return {}
@@ -164,17 +181,36 @@ class LearnedIntentModel:
         rows = _recent_rows(rows_from_tracks(scene, lanes), ids, window)
         dsa = self.dsa_dlc if due.size else None  # the style head runs this call
         same_headway = dsa is not None and dsa.time_headway_s == self.sa_lstm.time_headway_s
-        layouts = [self.sa_lstm.layout] + ([dsa.layout] if dsa is not None and same_headway
-                                           else [])
-        values = row_features(rows, lanes, self.sa_lstm.time_headway_s, layouts)
-        logits = self._forward(self.sa_lstm, values, rows.vehicle_id, ids)
+        style_layout = self._style_layout
+        layouts = [self.sa_lstm.layout] + ([style_layout] if style_layout is not None
+                                           and same_headway else [])
+        # Features of the window rows only: SA-LSTM's, then DSA-DLC's when it runs.
+        sa_windows = _window_rows(rows.vehicle_id, ids, self.sa_lstm.history)
+        dsa_windows = (_window_rows(rows.vehicle_id, due, dsa.history) if dsa is not None
+                       else np.empty((0, 0), dtype=np.int64))
+        at = sa_windows.ravel()
+        if same_headway:
+            at = np.concatenate([at, dsa_windows.ravel()])
+        values = row_features(rows, lanes, self.sa_lstm.time_headway_s, layouts, at=at)
+        x = _windows_of(select_features(values, self.sa_lstm.layout), sa_windows.shape)
+        if self._sa_lstm_pass is not None:
+            logits = self._sa_lstm_pass(torch.from_numpy(self.sa_lstm.normalisation.apply(x)))
+        else:
+            logits = self._forward(self.sa_lstm, x)
         probabilities = torch.softmax(logits, dim=-1).numpy().astype(float)
         if self.dsa_dlc is not None:
-            if due.size:
-                if not same_headway:
-                    values = row_features(rows, lanes, self.dsa_dlc.time_headway_s,
-                                          [self.dsa_dlc.layout])
-                style = self._forward(self.dsa_dlc, values, rows.vehicle_id, due, style=True)
+            if (dsa is not None and style_layout is not None
+                    and self._style_normalisation is not None):
+                if same_headway:
+                    matrix = select_features(values, style_layout)[sa_windows.size:]
+                else:
+                    matrix = select_features(row_features(
+                        rows, lanes, dsa.time_headway_s, [style_layout], at=dsa_windows.ravel()),
+                        style_layout)
+                own = self._style_normalisation.apply(_windows_of(matrix, dsa_windows.shape))
+                with torch.inference_mode():
+                    style = dsa.model.style_of_own_dop(  # type: ignore[operator]
+                        torch.from_numpy(own))
                 fresh = np.clip(style.numpy().astype(float), 0.0, 1.0)
                 self._style.update((i, (a, self._calls))
                                    for i, a in zip(due.tolist(), fresh.tolist(), strict=True))
@@ -188,20 +224,21 @@ class LearnedIntentModel:
         return IntentDistribution.batch(ids.tolist(), probabilities, aggressiveness)
 
     @staticmethod
-    def _forward(checkpoint: Checkpoint, values: dict[str, np.ndarray], vehicle_id: np.ndarray,
-                 ids: np.ndarray, style: bool = False) -> torch.Tensor:
+    def _forward(checkpoint: Checkpoint, x: np.ndarray) -> torch.Tensor:
+        """Logits of raw windows x: (batch, history, n_features) in the checkpoint's layout."""
         import torch
 
-        from predictors.dataset import select_features
-
-        matrix = select_features(values, checkpoint.layout)
-        window = _window_rows(vehicle_id, ids, checkpoint.history)
-        x = checkpoint.normalisation.apply(matrix[window])
+        x = checkpoint.normalisation.apply(x)
         with torch.inference_mode():
-            if style:  # only the style head is used: skip the decision branch
-                return checkpoint.model.style(torch.from_numpy(x))  # type: ignore[operator]
             out = checkpoint.model(torch.from_numpy(x))
         return out[0] if isinstance(out, tuple) else out
+
+
+def _windows_of(matrix: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """(batch, history, n_features) windows from the leading rows of a feature
+    matrix whose rows are the (batch, history) window rows in C order."""
+    count = int(np.prod(shape))
+    return matrix[:count].reshape(*shape, matrix.shape[1])
 
 
 def load_intent_model(sa_lstm_path: str | Path = DEFAULT_SA_LSTM,

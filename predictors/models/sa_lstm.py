@@ -42,3 +42,49 @@ class SALSTM(nn.Module):
             parts.append(self.neighbour_embedding(neighbours))
         _, (h, _) = self.lstm(torch.cat(parts, dim=-1))
         return self.head(h[-1])
+
+
+class InferenceSALSTM:
+    """The forward pass of a trained :class:`SALSTM` without the per-call Python
+    overhead of ``nn.Module`` and of ``nn.LSTM``'s argument checks: the same
+    kernels on the same parameters in the same order, so bitwise the same logits
+    (the planner's chance constraints and solver react to differences far below
+    float32 round-off, so the intent model must not move even by one ulp).
+
+    Takes normalised x: (batch, history, n_ego + n_neighbour) float32; returns
+    (batch, 3) logits. Holds the model's parameters, not copies.
+    """
+
+    def __init__(self, model: SALSTM) -> None:
+        lstm = model.lstm
+        if lstm.num_layers != 1 or lstm.bidirectional or lstm.proj_size or not lstm.batch_first:
+            raise ValueError("InferenceSALSTM needs a one-layer, one-direction, batch-first LSTM")
+        self.n_ego = model.n_ego
+        self.n_neighbour = model.n_neighbour if model.use_neighbours else 0
+        self.hidden = lstm.hidden_size
+        self._ego = (_param(model.ego_embedding[0], "weight"),
+                     _param(model.ego_embedding[0], "bias"))
+        self._neighbour = ((_param(model.neighbour_embedding[0], "weight"),
+                            _param(model.neighbour_embedding[0], "bias"))
+                           if model.use_neighbours else None)
+        self._lstm_weights = [_param(lstm, name) for name in
+                              ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0")]
+        self._head = (_param(model.head, "weight"), _param(model.head, "bias"))
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        linear = nn.functional.linear
+        with torch.inference_mode():
+            parts = [torch.relu(linear(x[..., : self.n_ego], *self._ego))]
+            if self._neighbour is not None:
+                parts.append(torch.relu(linear(
+                    x[..., self.n_ego: self.n_ego + self.n_neighbour], *self._neighbour)))
+            zeros = torch.zeros(1, x.shape[0], self.hidden, dtype=x.dtype)
+            # nn.LSTM.forward's call: (input, hx, weights, bias, layers, dropout, train,
+            # bidirectional, batch_first) -> (output, h, c).
+            _, h, _ = torch.lstm(torch.cat(parts, dim=-1), (zeros, zeros), self._lstm_weights,
+                                 True, 1, 0.0, False, False, True)
+            return linear(h[-1], *self._head)
+
+
+def _param(module: nn.Module, name: str) -> torch.Tensor:
+    return module.get_parameter(name).detach()

@@ -8,6 +8,7 @@ from predictors.dataset import (
     GAP_FEATURES,
     HEADING_SPEED_FLOOR_MPS,
     LAYOUTS,
+    FeatureLayout,
     RowArrays,
     feature_matrix,
     get_layout,
@@ -17,7 +18,7 @@ from predictors.dataset import (
     trailing_slope,
 )
 from predictors.features import compute_features
-from predictors.labelling import Runs
+from predictors.labelling import Runs, find_runs_of
 from predictors.messages import Track
 from predictors.road import LaneLayout
 
@@ -90,6 +91,23 @@ def test_features_from_tracks_equal_features_from_the_table() -> None:
                                               trajectories.lanes, layout), atol=1e-5)
 
 
+def test_rows_from_tracks_sort_by_vehicle_and_frame_and_drop_repeated_frames() -> None:
+    t = np.arange(5) * 0.1
+    def track(track_id: int, times: np.ndarray, s0: float) -> Track:
+        history = np.column_stack([times, s0 + 20.0 * times, np.full(times.size, 1.8),
+                                   np.full(times.size, 20.0), np.zeros(times.size)])
+        return Track(track_id, history[-1, 1:], np.eye(4), history)
+
+    lanes = LaneLayout.uniform(2, 3.6)
+    tidy = rows_from_tracks([track(1, t, 0.0), track(2, t, 50.0), track(3, t, 90.0)], lanes)
+    repeated = np.concatenate([t[:3], t[2:3], t[3:]])  # frame 2 twice
+    messy = rows_from_tracks([track(3, t, 90.0), track(1, t[::-1], 0.0),
+                              track(2, repeated, 50.0)], lanes)
+    for name in ("vehicle_id", "frame", "s_m", "d_m", "speed_mps", "lane_id"):
+        np.testing.assert_array_equal(getattr(messy, name), getattr(tidy, name), err_msg=name)
+    assert tidy.vehicle_id.tolist() == [1] * 5 + [2] * 5 + [3] * 5
+
+
 def test_layouts_are_named_and_the_paper_layout_is_a_to_l() -> None:
     assert get_layout("paper").features[:4] == (
         "acceleration_mps2", "heading_rad", "lateral_offset_m", "longitudinal_position_m")
@@ -147,3 +165,25 @@ def test_row_features_for_given_layouts_are_those_of_the_full_set() -> None:
         some = row_features(rows, trajectories.lanes, layouts=[layout])
         for name in layout.features:
             np.testing.assert_array_equal(some[name], full[name], err_msg=name)
+
+
+def test_row_features_at_some_rows_equal_the_full_features_at_those_rows() -> None:
+    trajectories, _ = synthetic_traffic(20, 40, seed=4)
+    rows = rows_from_trajectories(trajectories)
+    full = row_features(rows, trajectories.lanes)
+    at = np.random.default_rng(0).integers(0, len(rows), 300)  # repeats included
+    own_dop = FeatureLayout("own_dop", (("own_dop", get_layout("dsa_dlc").group("own_dop")),))
+    for layouts in (None, [get_layout("lane_relative")], [get_layout("lane_relative"), own_dop]):
+        some = row_features(rows, trajectories.lanes, layouts=layouts, at=at)
+        assert layouts is None or {f for la in layouts for f in la.features} <= set(some)
+        for name, values in some.items():
+            np.testing.assert_array_equal(values, full[name][at], err_msg=name)
+
+
+def test_trailing_slope_at_some_rows_equals_the_full_slopes_at_those_rows() -> None:
+    trajectories, _ = synthetic_traffic(10, 30, seed=5)
+    rows = rows_from_trajectories(trajectories)
+    runs = find_runs_of(rows.vehicle_id, rows.frame)
+    at = np.arange(0, len(rows), 7)
+    np.testing.assert_array_equal(trailing_slope(rows.d_m, runs, 10, 0.1, at),
+                                  trailing_slope(rows.d_m, runs, 10, 0.1)[at])

@@ -95,3 +95,18 @@ def test_noise_augmentation_changes_features_not_labels() -> None:
     offset = layout.features.index("lateral_offset_lanes")
     spread = np.std(noisy.matrix[:, offset] - clean.matrix[:, offset])
     assert 0.02 < spread < 0.2  # up to 0.5 m on 3.66 m lanes, per-vehicle std U(0, 0.5)
+
+
+@pytest.mark.parametrize("kind", ["sa-lstm", "lstm"])
+def test_inference_sa_lstm_gives_bitwise_the_module_logits(kind: str) -> None:
+    from predictors.models.sa_lstm import InferenceSALSTM
+
+    layout = get_layout("lane_relative")
+    torch.manual_seed(0)
+    model = build_model(kind, 6, group_sizes(layout)).eval()
+    x = torch.randn(50, 6, len(layout.features))
+    with torch.inference_mode():
+        expected = model(x)
+    got = InferenceSALSTM(model)(x)
+    assert got.shape == (50, 3)
+    assert torch.equal(got, expected)
