@@ -185,6 +185,9 @@ predicted to keep its lane at constant speed, no intents, no interaction model
 (planner.baselines); mpc-oracle: the MPC
 with the true intents and driving styles; idm-keep: IDM, never changing lanes."""
 
+SETTINGS_PLANNERS: frozenset[str] = frozenset({"hybrid", "mpc-cv", "mpc-oracle"})
+"""Planners built on planner.HybridPlanner: planner settings (--planner-config) apply."""
+
 ORACLE_PLANNERS: frozenset[str] = frozenset({"mpc-oracle"})
 """Planners whose observations carry the true intents."""
 

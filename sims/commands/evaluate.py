@@ -96,6 +96,19 @@ def _job(args: argparse.Namespace, planner: str, scenario_arg: str) -> Any:
                          duration_s=args.duration, planner_settings=planner_settings)
 
 
+def _with_provenance(summary: dict[str, Any], job: Any, args: argparse.Namespace
+                     ) -> dict[str, Any]:
+    """The summary plus what reproduces it: the base seed and the planner settings file
+    (null for the IDM planners, which drive by highway-env's parameters)."""
+    from planner.settings import DEFAULT_CONFIG_PATH
+    from sims.baselines import SETTINGS_PLANNERS
+
+    config = getattr(args, "planner_config", None)
+    uses_settings = job.planner in SETTINGS_PLANNERS
+    return {**summary, "seed": job.seed,
+            "planner_config": (str(config or DEFAULT_CONFIG_PATH) if uses_settings else None)}
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from sims.cli import CommandError
     from sims.commands.bench import print_figures
@@ -108,7 +121,7 @@ def _evaluate(args: argparse.Namespace) -> int:
                            progress=args.progress)
     except ImportError as error:
         raise CommandError(str(error)) from error
-    summary = summarize(results)
+    summary = _with_provenance(summarize(results), job, args)
     print_figures(summary, as_json=True)
     if args.json:
         print(f"summary: {write_json(summary, args.json)}")
@@ -130,7 +143,7 @@ def run_comparison(args: argparse.Namespace, planners: list[str], scenarios: lis
             results = evaluate(job, workers=args.workers, backend=args.backend,
                                progress=getattr(args, "progress", False))
             write_csv(results, out / f"{planner}__{job.scenario.name}.csv")
-            summaries.append(summarize(results))
+            summaries.append(_with_provenance(summarize(results), job, args))
             write_json(summaries[-1], out / f"{planner}__{job.scenario.name}.json")
     return summaries
 

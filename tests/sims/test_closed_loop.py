@@ -206,6 +206,22 @@ def test_planner_config_reaches_the_mpc_planners_and_a_bad_one_is_refused(
     assert "desired_sped_mps" in capsys.readouterr().err
 
 
+def test_the_summary_records_the_seed_and_the_planner_settings_file(tmp_path: Path) -> None:
+    import json
+
+    from sims.cli import main
+
+    config = tmp_path / "planner.yaml"
+    config.write_text("mpc:\n  desired_speed_mps: 25.0\n")
+    for planner, expected in (("mpc-cv", str(config)), ("idm-mobil", None)):
+        out = tmp_path / f"{planner}.json"
+        assert main(["evaluate", "--planner", planner, "--episodes", "1", "--duration", "0.5",
+                     "--seed", "7", "--planner-config", str(config), "--json", str(out)]) == 0
+        summary = json.loads(out.read_text())
+        assert summary["seed"] == 7
+        assert summary["planner_config"] == expected  # the IDM planners ignore it
+
+
 def test_other_drivers_judge_cutting_in_front_of_the_ego_like_any_follower(
         light: Scenario) -> None:
     from sims.env import HighwayWorld, SimSettings
