@@ -284,7 +284,8 @@ class Tracker:
 
         detections: a :class:`Detections` scan or an (m, 4) array in the MEASUREMENT
         layout (s, d, s_dot, d_dot). Raises ValueError for NaN, wrong shapes or a
-        time that does not increase. Returns the confirmed tracks.
+        time that does not increase, and, naming the tracks, if the filter maths break
+        down (a state or covariance turns NaN or infinite). Returns the confirmed tracks.
         """
         scan = _validated_measurements(detections)
         if not np.isfinite(t_s):
