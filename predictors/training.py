@@ -79,6 +79,14 @@ class TrainSettings:
     from positions with per-vehicle noise of std up to this [m]; 0 = none."""
     time_headway_s: float = DEFAULT_TIME_HEADWAY_S
     """t_h of the DSA-DLC tolerance factor d_P - v_E t_h (eq. 5) [s]."""
+    dropout: float = 0.0
+    """Dropout while training (see models.build_model for where); 0 = none."""
+    weight_decay: float = 0.0
+    """Adam's L2 penalty on all parameters; 0 = none."""
+    grad_clip_norm: float = 0.0
+    """Clip the gradient's global norm to this before each step; 0 = no clipping."""
+    lstm_forget_bias: float | None = None
+    """LSTMs: forget-gate bias at initialisation; None = PyTorch's default init."""
     seed: int = 0
     threads: int = 1
     """torch intra-op threads; fixed so that the same seed gives the same weights."""
@@ -94,6 +102,11 @@ class TrainSettings:
         if not 0.0 < self.validation_fraction < 1.0:
             raise ValueError(f"validation_fraction must lie in (0, 1), got "
                              f"{self.validation_fraction}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
+        for name in ("weight_decay", "grad_clip_norm"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0 (0 = off), got {getattr(self, name)}")
         if not self.learning_rate >= 0:
             raise ValueError(f"learning_rate must be >= 0 (0 = default), got "
                              f"{self.learning_rate}")
@@ -267,8 +280,10 @@ def train_model(
     y_train = torch.from_numpy(train.label)
     s_train = torch.from_numpy(train.style)
     x_val, y_val = norm.apply(val.x), val.label
-    model = build_model(settings.model, settings.history, group_sizes(layout))
-    optimiser = torch.optim.Adam(model.parameters(), lr=settings.step_size)
+    model = build_model(settings.model, settings.history, group_sizes(layout),
+                        dropout=settings.dropout, lstm_forget_bias=settings.lstm_forget_bias)
+    optimiser = torch.optim.Adam(model.parameters(), lr=settings.step_size,
+                                 weight_decay=settings.weight_decay)
     generator = torch.Generator().manual_seed(settings.seed)
     history_log: list[dict[str, float]] = []
     best = (float("inf"), copy.deepcopy(model.state_dict()), 0)
@@ -288,6 +303,8 @@ def train_model(
                          class_weight)
             optimiser.zero_grad()
             loss.backward()
+            if settings.grad_clip_norm > 0:
+                nn.utils.clip_grad_norm_(model.parameters(), settings.grad_clip_norm)
             optimiser.step()
             total += loss.item()
             batches += 1

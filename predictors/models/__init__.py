@@ -19,14 +19,20 @@ MODEL_KINDS: tuple[str, ...] = ("sa-lstm", "lstm", "ffnn", "logreg", "dsa-dlc")
 logistic regression, DSA-DLC."""
 
 
-def build_model(kind: str, history: int, group_sizes: dict[str, int]) -> nn.Module:
-    """A freshly initialised model; ``group_sizes`` maps layout group -> width."""
+def build_model(kind: str, history: int, group_sizes: dict[str, int], dropout: float = 0.0,
+                lstm_forget_bias: float | None = None) -> nn.Module:
+    """A freshly initialised model; ``group_sizes`` maps layout group -> width.
+
+    ``dropout`` (LSTMs: embeddings and last hidden state; feed-forward: hidden
+    layers; logistic regression and DSA-DLC: none) and ``lstm_forget_bias``
+    (LSTMs only) are training options that add no parameters."""
     if kind in ("sa-lstm", "lstm"):
         return SALSTM(group_sizes["ego"], group_sizes["neighbour"],
-                      use_neighbours=kind == "sa-lstm")
+                      use_neighbours=kind == "sa-lstm", dropout=dropout,
+                      forget_bias=lstm_forget_bias)
     total = sum(group_sizes.values())
     if kind == "ffnn":
-        return FeedForward(history, total)
+        return FeedForward(history, total, dropout=dropout)
     if kind == "logreg":
         return LogisticRegression(history, total)
     if kind == "dsa-dlc":

@@ -10,10 +10,15 @@ from torch import nn
 
 
 class FeedForward(nn.Module):
-    """x: (batch, history, n_features) -> (batch, 3) logits."""
+    """x: (batch, history, n_features) -> (batch, 3) logits; ``dropout`` after
+    each hidden layer while training (no parameters: checkpoints load either way)."""
 
-    def __init__(self, history: int, n_features: int, hidden: tuple[int, ...] = (256, 128)) -> None:
+    def __init__(self, history: int, n_features: int, hidden: tuple[int, ...] = (256, 128),
+                 dropout: float = 0.0) -> None:
         super().__init__()
+        if not 0.0 <= dropout < 1.0:
+            raise ValueError(f"dropout must lie in [0, 1), got {dropout}")
+        self.dropout = dropout
         layers: list[nn.Module] = [nn.Flatten()]
         width = history * n_features
         for size in hidden:
@@ -23,7 +28,11 @@ class FeedForward(nn.Module):
         self.net = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x)
+        for layer in self.net:
+            x = layer(x)
+            if isinstance(layer, nn.ReLU) and self.dropout > 0:
+                x = nn.functional.dropout(x, self.dropout, self.training)
+        return x
 
 
 class LogisticRegression(nn.Module):

@@ -5,6 +5,11 @@ concatenated embeddings run through an LSTM (hidden 128) over the segment's
 history, and a linear layer on its last hidden state gives the logits of
 (left, keep, right). With ``use_neighbours=False`` it is the paper's "LSTM
 without adjacent feature inputs" baseline.
+
+Training-only options (none changes the parameters, so any checkpoint loads
+into a model built without them): ``dropout`` on the embeddings and on the
+last hidden state; ``forget_bias`` sets the forget-gate bias at initialisation
+(None keeps PyTorch's uniform initialisation).
 """
 
 from __future__ import annotations
@@ -18,10 +23,13 @@ class SALSTM(nn.Module):
     first; returns (batch, 3) logits."""
 
     def __init__(self, n_ego: int, n_neighbour: int, embedding: int = 64, hidden: int = 128,
-                 use_neighbours: bool = True) -> None:
+                 use_neighbours: bool = True, dropout: float = 0.0,
+                 forget_bias: float | None = None) -> None:
         super().__init__()
         if n_ego < 1:
             raise ValueError(f"SA-LSTM needs at least one ego feature, got {n_ego}")
+        if not 0.0 <= dropout < 1.0:
+            raise ValueError(f"dropout must lie in [0, 1), got {dropout}")
         if use_neighbours and n_neighbour < 1:
             raise ValueError("SA-LSTM with neighbours needs at least one neighbour feature")
         self.n_ego = n_ego
@@ -33,6 +41,15 @@ class SALSTM(nn.Module):
             self.neighbour_embedding = nn.Sequential(nn.Linear(n_neighbour, embedding), nn.ReLU())
             width += embedding
         self.lstm = nn.LSTM(width, hidden, batch_first=True)
+        if forget_bias is not None:
+            # Gate order i, f, g, o; the two biases add, so all of it goes on bias_ih.
+            biases = dict(self.lstm.named_parameters())
+            with torch.no_grad():
+                biases["bias_ih_l0"][hidden:2 * hidden] = forget_bias
+                biases["bias_hh_l0"][hidden:2 * hidden] = 0.0
+        # Built only when asked for: the default path draws no extra random numbers,
+        # so the same seed still gives the shipped weights.
+        self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
         self.head = nn.Linear(hidden, 3)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -40,5 +57,5 @@ class SALSTM(nn.Module):
         if self.use_neighbours:
             neighbours = x[..., self.n_ego: self.n_ego + self.n_neighbour]
             parts.append(self.neighbour_embedding(neighbours))
-        _, (h, _) = self.lstm(torch.cat(parts, dim=-1))
-        return self.head(h[-1])
+        _, (h, _) = self.lstm(self.dropout(torch.cat(parts, dim=-1)))
+        return self.head(self.dropout(h[-1]))

@@ -44,6 +44,7 @@ def register(subparsers: Any) -> None:
                        "copy of each recording [m]; 0 = no copy")
     train.add_argument("--keep-multiplier", type=float, default=1.0,
                        help="draw this many times N keep segments, down-weighted in the loss")
+    _add_regularisation_arguments(train)
     train.set_defaults(handler=train_command)
 
     ev = subparsers.add_parser("eval-predictor",
@@ -65,9 +66,28 @@ def register(subparsers: Any) -> None:
     rep.add_argument("--noise", type=float, default=0.5,
                      help="position-noise augmentation of the training copies [m]")
     rep.add_argument("--keep-multiplier", type=float, default=1.0)
+    _add_regularisation_arguments(rep)
     rep.add_argument("--history-models", default="sa-lstm",
                      help="comma-separated models compared at n = 6, 9, 12")
     rep.set_defaults(handler=reproduce_command)
+
+
+def _add_regularisation_arguments(parser: Any) -> None:
+    """Training options that reproduce applies alike to every model (defaults: off)."""
+    parser.add_argument("--dropout", type=float, default=0.0,
+                        help="dropout while training (LSTMs: embeddings and last hidden "
+                        "state; FFNN: hidden layers; none in logistic regression, DSA-DLC)")
+    parser.add_argument("--weight-decay", type=float, default=0.0, help="Adam L2 penalty")
+    parser.add_argument("--grad-clip", type=float, default=0.0,
+                        help="clip the gradient norm to this; 0 = no clipping")
+    parser.add_argument("--forget-bias", type=float, default=None,
+                        help="LSTMs: forget-gate bias at initialisation (default: PyTorch's)")
+
+
+def _regularisation(args: argparse.Namespace) -> dict[str, Any]:
+    """The TrainSettings fields of :func:`_add_regularisation_arguments`."""
+    return {"dropout": args.dropout, "weight_decay": args.weight_decay,
+            "grad_clip_norm": args.grad_clip, "lstm_forget_bias": args.forget_bias}
 
 
 def _progress() -> bool:
@@ -96,14 +116,17 @@ def _load_recordings(paths: list[str], layout_name: str, time_headway_s: float) 
 def train_one(model: str, data: list[str], history: int, out: str | Path, epochs: int,
               seed: int, layout: str = "", max_per_class: int = 30_000, lr: float = 0.0,
               recordings: list[Any] | None = None, command: str = "",
-              noise_m: float = 0.5, keep_multiplier: float = 1.0) -> dict[str, Any]:
+              noise_m: float = 0.5, keep_multiplier: float = 1.0,
+              regularisation: dict[str, Any] | None = None) -> dict[str, Any]:
     from predictors.checkpoints import save_checkpoint
     from predictors.training import TrainSettings, train_model
 
-    settings = TrainSettings(model=model, history=history, epochs=epochs, seed=seed,
-                             layout=layout, max_segments_per_class=max_per_class,
-                             learning_rate=lr, augment_position_noise_m=noise_m,
-                             keep_multiplier=keep_multiplier)
+    # regularisation: TrainSettings fields (dropout, ...); TrainSettings rejects typos.
+    settings = TrainSettings.from_dict({
+        "model": model, "history": history, "epochs": epochs, "seed": seed, "layout": layout,
+        "max_segments_per_class": max_per_class, "learning_rate": lr,
+        "augment_position_noise_m": noise_m, "keep_multiplier": keep_multiplier,
+        **(regularisation or {})})
     started = time.perf_counter()
     if recordings is None:
         from predictors.data.ngsim import read_ngsim
@@ -125,7 +148,8 @@ def train_command(args: argparse.Namespace) -> int:
     command = "lanechange " + " ".join(sys.argv[1:])
     log = train_one(args.model, args.data, args.history, args.out, args.epochs, args.seed,
                     args.layout, args.max_per_class, args.lr, command=command,
-                    noise_m=args.noise, keep_multiplier=args.keep_multiplier)
+                    noise_m=args.noise, keep_multiplier=args.keep_multiplier,
+                    regularisation=_regularisation(args))
     last = log["epochs"][-1] if log["epochs"] else {}
     print(f"trained {args.model} (n={args.history}) on {log['train_segments']} segments in "
           f"{log['train_seconds']} s; best epoch {log['best_epoch']}, last val macro F1 "
@@ -260,7 +284,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
         if not (folder / "model.pt").exists():  # resume an interrupted reproduce
             train_one(model, args.train, n, folder, args.epochs, args.seed,
                       max_per_class=args.max_per_class, command=f"reproduce {model} n={n}",
-                      noise_m=args.noise, keep_multiplier=args.keep_multiplier)
+                      noise_m=args.noise, keep_multiplier=args.keep_multiplier,
+                      regularisation=_regularisation(args))
         metrics = evaluate_paths(folder, args.test)
         (folder / "eval.json").write_text(json.dumps(metrics, indent=2))
         if n == args.history or model == "dsa-dlc":

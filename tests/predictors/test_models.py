@@ -95,3 +95,42 @@ def test_noise_augmentation_changes_features_not_labels() -> None:
     offset = layout.features.index("lateral_offset_lanes")
     spread = np.std(noisy.matrix[:, offset] - clean.matrix[:, offset])
     assert 0.02 < spread < 0.2  # up to 0.5 m on 3.66 m lanes, per-vehicle std U(0, 0.5)
+
+
+def test_the_forget_gate_bias_option_sets_only_the_forget_gate() -> None:
+    layout = get_layout("lane_relative")
+    torch.manual_seed(2)
+    model = build_model("lstm", 9, group_sizes(layout), lstm_forget_bias=1.0)
+    lstm = model.lstm
+    hidden = lstm.hidden_size
+    total = (lstm.bias_ih_l0 + lstm.bias_hh_l0).detach()
+    torch.testing.assert_close(total[hidden:2 * hidden], torch.ones(hidden))
+    assert float(total[:hidden].abs().max()) < 1.0  # input gate: PyTorch's U(-k, k) init
+
+
+@pytest.mark.parametrize("kind", ["sa-lstm", "ffnn"])
+def test_dropout_acts_only_while_training_and_adds_no_parameters(kind: str) -> None:
+    layout = get_layout("lane_relative")
+    torch.manual_seed(3)
+    plain = build_model(kind, 6, group_sizes(layout))
+    dropped = build_model(kind, 6, group_sizes(layout), dropout=0.5)
+    dropped.load_state_dict(plain.state_dict())  # same parameter names and shapes
+    x = torch.randn(4, 6, len(layout.features))
+    plain.eval()
+    dropped.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(dropped(x), plain(x))
+        dropped.train()
+        assert not torch.allclose(dropped(x), plain(x))
+
+
+def test_regularised_training_runs_and_rejects_bad_values() -> None:
+    settings = TrainSettings(model="ffnn", history=6, epochs=2, seed=5, dropout=0.2,
+                             weight_decay=1e-4, grad_clip_norm=1.0,
+                             max_segments_per_class=200, batch_size=64)
+    _, log = train_model([tiny_recording()], settings)
+    assert log["settings"]["dropout"] == 0.2
+    with pytest.raises(ValueError, match="dropout"):
+        TrainSettings(dropout=1.0)
+    with pytest.raises(ValueError, match="grad_clip_norm"):
+        TrainSettings(grad_clip_norm=-1.0)
