@@ -151,8 +151,8 @@ class HybridPlanner(Planner):
                              dtype=bool)  # true intents (the oracle's) are kept as given
         offset = preds.d_m[:, 1, 0] - lanes.lane_center_m(preds.lane_id)
         probs = begun_moves(probs, preds.possible, lateral_speed, offset, preds.off_road,
-                            predicted, cfg.intent.begun_lateral_speed_mps,
-                            cfg.intent.begun_probability)
+                            predicted, threshold_mps=cfg.intent.begun_lateral_speed_mps,
+                            floor=cfg.intent.begun_probability)
         if cfg.interaction.cut_in_check:
             probs = self._plausible_cut_ins(ego, preds, probs, alpha, lateral_speed, predicted)
 
@@ -566,13 +566,15 @@ def _validate(observation: Observation) -> None:
                 raise ValueError(f"track {track.track_id} has NaN or infinite state/covariance")
 
 
-RECENTRING_OFFSET_M = 0.5
-"""[m] a car this far from its lane centre, moving back towards it, is settling into
-its lane (the end of a lane change), not starting another one."""
+SETTLING_DEAD_BAND_M = 0.15
+"""[m] a car more than this from its lane centre and moving back towards it is settling
+into its lane (the end of a lane change: highway-env's cars still move sideways at
+0.5-0.9 m/s 0.2-0.3 m from the centre), not starting another one; a new lane change
+leaves the centre moving outwards."""
 
 
 def begun_moves(probs: np.ndarray, possible: np.ndarray, lateral_speed_mps: np.ndarray,
-                offset_m: np.ndarray, off_road: np.ndarray, predicted: np.ndarray,
+                offset_m: np.ndarray, off_road: np.ndarray, predicted: np.ndarray, *,
                 threshold_mps: float, floor: float) -> np.ndarray:
     """(n, 3) mode probabilities where a predicted vehicle already moving sideways faster
     than ``threshold_mps`` gets at least ``floor`` for the mode it is moving into (d grows
@@ -584,7 +586,7 @@ def begun_moves(probs: np.ndarray, possible: np.ndarray, lateral_speed_mps: np.n
         return probs
     index = np.arange(len(probs))
     mode = np.where(lateral_speed_mps < 0.0, 0, 2)
-    settling = (offset_m * np.sign(lateral_speed_mps) < -RECENTRING_OFFSET_M) & ~off_road
+    settling = (offset_m * np.sign(lateral_speed_mps) < -SETTLING_DEAD_BAND_M) & ~off_road
     rows = np.flatnonzero(predicted & (np.abs(lateral_speed_mps) > threshold_mps) & ~settling
                           & possible[index, mode] & (probs[index, mode] < floor))
     if rows.size == 0:

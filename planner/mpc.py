@@ -215,7 +215,7 @@ class LongitudinalMPC:
         violation = float(max(np.max(lower - Az), np.max(Az - upper), 0.0))
         if violation > 0.05:  # [m, m/s] a "solution" that breaks a gap is no solution
             self._last_z = None
-            return self._infeasible(x0, f"infeasible: {status}, violation {violation:.2g}",
+            return self._infeasible(x0, f"rejected: {status}, violation {violation:.2g} > 0.05",
                                     int(res.info.iter))
         self._last_z = z
         X = z[:3 * N].reshape(N, 3)

@@ -100,18 +100,27 @@ def test_a_lane_change_under_way_gets_at_least_the_begun_probability():
     probs = np.array([prior, prior, prior, prior, prior, [0.6, 0.4, 0.0]])
     possible = np.ones((6, 3), dtype=bool)
     possible[4, 0] = False  # in the leftmost lane: no left mode
-    lateral = np.array([-1.0, 1.0, -1.0, 0.2, -1.0, -1.0])
-    offset = np.array([0.0, 0.3, 1.5, 0.0, 0.0, 0.0])  # car 2: right of centre, settling
+    lateral = np.array([-1.0, 1.0, -0.8, 0.45, -1.0, -1.0])
+    # car 2: 0.4 m right of its centre, moving back to it: settling after a lane change
+    offset = np.array([0.0, 0.1, 0.4, 0.0, 0.0, 0.0])
     off_road = np.zeros(6, dtype=bool)
     predicted = np.ones(6, dtype=bool)
-    out = begun_moves(probs, possible, lateral, offset, off_road, predicted, 0.5, 0.5)
-    assert out[0] == pytest.approx([0.5, 0.5 * 0.97 / 0.985, 0.5 * 0.015 / 0.985])
-    assert out[1] == pytest.approx([0.5 * 0.015 / 0.985, 0.5 * 0.97 / 0.985, 0.5])
-    assert out[2:].tolist() == probs[2:].tolist()  # settling, slow, impossible, already likely
+    out = begun_moves(probs, possible, lateral, offset, off_road, predicted,
+                      threshold_mps=0.4, floor=0.6)
+    assert out[0] == pytest.approx([0.6, 0.4 * 0.97 / 0.985, 0.4 * 0.015 / 0.985])
+    assert out[1] == pytest.approx([0.4 * 0.015 / 0.985, 0.4 * 0.97 / 0.985, 0.6])
+    assert out[3, 2] == pytest.approx(0.6)  # 0.45 m/s: above this threshold
+    assert out[2].tolist() == probs[2].tolist()  # settling
+    assert out[4:].tolist() == probs[4:].tolist()  # impossible mode, already likely
+    out = begun_moves(probs, possible, lateral, offset, off_road, predicted,
+                      threshold_mps=0.5, floor=0.6)
+    assert out[3].tolist() == prior  # 0.45 m/s: below this one
     off_road[2] = True  # merging from a ramp right of the road: not settling
-    out = begun_moves(probs, possible, lateral, offset, off_road, predicted, 0.5, 0.5)
-    assert out[2, 0] == pytest.approx(0.5)
+    out = begun_moves(probs, possible, lateral, offset, off_road, predicted,
+                      threshold_mps=0.4, floor=0.6)
+    assert out[2, 0] == pytest.approx(0.6)
     predicted[0] = False  # true intents (the oracle's) are kept as given
-    out = begun_moves(probs, possible, lateral, offset, off_road, predicted, 0.5, 0.5)
+    out = begun_moves(probs, possible, lateral, offset, off_road, predicted,
+                      threshold_mps=0.4, floor=0.6)
     assert out[0].tolist() == prior
     assert np.allclose(out.sum(axis=1), 1.0)
