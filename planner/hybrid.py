@@ -156,6 +156,9 @@ class HybridPlanner(Planner):
         if cfg.interaction.cut_in_check:
             probs = self._plausible_cut_ins(ego, preds, probs, alpha, lateral_speed, predicted)
 
+        modes = {tid: (float(p[0]), float(p[1]), float(p[2]))
+                 for tid, p in zip(preds.track_ids, probs, strict=True)}
+
         lane_now = ego.lane_id
         centre_now = float(lanes.lane_center_m(lane_now))
         in_lane = abs(ego.d_m - centre_now) <= cfg.decision.lane_tolerance_m
@@ -213,7 +216,7 @@ class HybridPlanner(Planner):
             self._committed_lane = lane_now
             self._changing = False
             self._lateral_end_s = None
-            return self._fallback(ego, lanes, costs, factors, intents, status,
+            return self._fallback(ego, lanes, costs, factors, intents, modes, status,
                                   aborted=was_changing)
         best = min(feasible, key=lambda m: scores[m])
         if committed is not None and plans[committed].feasible and (
@@ -238,8 +241,8 @@ class HybridPlanner(Planner):
         return Decision(
             action=chosen, target_lane_id=plan.target_lane_id, trajectory=trajectory,
             acceleration_mps2=float(sol.acceleration_mps2[1]), target_d_m=float(plan.d_m[1]),
-            costs=costs, factors=factors, intents=intents, solver_status=status,
-            fallback=False, aborted=aborted,
+            costs=costs, factors=factors, intents=intents, mode_probabilities=modes,
+            solver_status=status, fallback=False, aborted=aborted,
         )
 
     # -- pieces --------------------------------------------------------------
@@ -504,7 +507,8 @@ class HybridPlanner(Planner):
 
     def _fallback(self, ego: EgoState, lanes: LaneLayout, costs: dict[str, float],
                   factors: dict[str, dict[str, float]],
-                  intents: dict[int, IntentDistribution], status: dict[str, str],
+                  intents: dict[int, IntentDistribution],
+                  modes: dict[int, tuple[float, float, float]], status: dict[str, str],
                   aborted: bool) -> Decision:
         """Keep the lane under the ego and brake as hard as allowed."""
         b = self.settings.mpc.max_braking_mps2
@@ -514,8 +518,8 @@ class HybridPlanner(Planner):
         return Decision(
             action="keep", target_lane_id=ego.lane_id, trajectory=trajectory,
             acceleration_mps2=-b if ego.speed_mps > 0 else 0.0, target_d_m=centre,
-            costs=costs, factors=factors, intents=intents, solver_status=status,
-            fallback=True, aborted=aborted,
+            costs=costs, factors=factors, intents=intents, mode_probabilities=modes,
+            solver_status=status, fallback=True, aborted=aborted,
         )
 
 

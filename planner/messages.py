@@ -77,6 +77,11 @@ class Decision:
     costs: per manoeuvre, its cost; ``inf`` where infeasible or not offered.
     factors: per manoeuvre, the named factor values (incentive, safety,
         tolerance, ...).
+    intents: per track, the intent the planner was given or predicted (model,
+        traffic prior, or ``observation.intents``).
+    mode_probabilities: per track, the (left, keep, right) weights its motion
+        modes got in the chance constraints: ``intents`` after impossible modes
+        are removed, begun lane changes raised and implausible cut-ins dropped.
     solver_status: per manoeuvre, the solver's status string.
     solve_time_s: wall time of the whole decision.
     fallback: no manoeuvre was feasible; the plan is keep lane and brake as
@@ -93,6 +98,7 @@ class Decision:
     costs: dict[str, float] = field(default_factory=dict)
     factors: dict[str, dict[str, float]] = field(default_factory=dict)
     intents: dict[int, IntentDistribution] = field(default_factory=dict)
+    mode_probabilities: dict[int, tuple[float, float, float]] = field(default_factory=dict)
     solver_status: dict[str, str] = field(default_factory=dict)
     solve_time_s: float = 0.0
     fallback: bool = False

@@ -40,7 +40,9 @@ def quintic_profile(
     v0 = np.asarray(lateral_speed0_mps, dtype=float)[..., None]
     d1 = np.asarray(d_target_m, dtype=float)[..., None]
     T_given = np.maximum(np.asarray(duration_s, dtype=float), 1e-3)[..., None]
-    never = ~np.isfinite(T_given)
+    if np.isnan(T_given).any():
+        raise ValueError("quintic_profile: duration_s contains NaN")
+    never = np.isposinf(T_given)
     T = np.where(never, 1.0, T_given)
     t_all = np.asarray(t_s, dtype=float)
     t = np.minimum(t_all, T)
@@ -77,6 +79,8 @@ def kinematic_lane_change_duration(
     """Shortest duration of a quintic lateral move of ``distance_m`` for a car driving
     at ``speed_mps``: its lateral speed is at most speed * tan(max_heading), and the
     quintic's peak is 1.875 distance / duration. ``inf`` for a stopped car."""
+    if not 0.0 < max_heading_rad < np.pi / 2:
+        raise ValueError(f"max_heading_rad must lie in (0, pi/2), got {max_heading_rad}")
     reach = np.maximum(np.asarray(speed_mps, dtype=float), 0.0) * np.tan(max_heading_rad)
     need = QUINTIC_PEAK_SPEED_FACTOR * np.abs(np.asarray(distance_m, dtype=float))
     with np.errstate(divide="ignore", invalid="ignore"):

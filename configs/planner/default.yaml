@@ -70,5 +70,7 @@ intent:
   # A car already moving sideways faster than this, towards the next lane or from a ramp
   # onto the road (and not settling back to its lane centre), gets at least
   # begun_probability for that lane change, whatever the model and the prior say.
+  # (Stricter than interaction.cut_in_started_mps, which only keeps a cut-in from being
+  # dropped: raising a mode to 0.5 on tracker noise would cost more than keeping one.)
   begun_lateral_speed_mps: 0.5
   begun_probability: 0.5

@@ -106,7 +106,8 @@ def _with_provenance(summary: dict[str, Any], job: Any, args: argparse.Namespace
     config = getattr(args, "planner_config", None)
     uses_settings = job.planner in SETTINGS_PLANNERS
     return {**summary, "seed": job.seed,
-            "planner_config": (str(config or DEFAULT_CONFIG_PATH) if uses_settings else None)}
+            "planner_config": (str(Path(config or DEFAULT_CONFIG_PATH).resolve())
+                               if uses_settings else None)}
 
 
 def _evaluate(args: argparse.Namespace) -> int:

@@ -222,3 +222,7 @@ def test_a_car_already_moving_into_the_ego_lane_is_planned_around():
     assert blind.acceleration_mps2 > 0.0  # towards 30 m/s as if the car were not there
     assert warned.acceleration_mps2 < blind.acceleration_mps2 - 0.5
     assert warned.trajectory.s_m[-1] < blind.trajectory.s_m[-1] - 5.0
+    # the weights the constraints used, beside the intent the model gave
+    assert warned.intents[1].probabilities.tolist() == [0.0, 1.0, 0.0]
+    assert warned.mode_probabilities[1] == pytest.approx((0.0, 0.5, 0.5))
+    assert blind.mode_probabilities[1] == pytest.approx((0.0, 1.0, 0.0))

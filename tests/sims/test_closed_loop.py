@@ -213,7 +213,7 @@ def test_the_summary_records_the_seed_and_the_planner_settings_file(tmp_path: Pa
 
     config = tmp_path / "planner.yaml"
     config.write_text("mpc:\n  desired_speed_mps: 25.0\n")
-    for planner, expected in (("mpc-cv", str(config)), ("idm-mobil", None)):
+    for planner, expected in (("mpc-cv", str(config.resolve())), ("idm-mobil", None)):
         out = tmp_path / f"{planner}.json"
         assert main(["evaluate", "--planner", planner, "--episodes", "1", "--duration", "0.5",
                      "--seed", "7", "--planner-config", str(config), "--json", str(out)]) == 0
