@@ -143,10 +143,10 @@ class HybridPlanner(Planner):
         asked = reachable & ~preds.off_road
         asked_ids = {tid for tid, a in zip(preds.track_ids, asked, strict=True) if a}
         off_road = {tid for tid, o in zip(preds.track_ids, preds.off_road, strict=True) if o}
-        intents = self._intents(observation, tracks, ego_track, asked_ids, off_road)
+        given = observation.intents if self.use_observation_intents else None
+        intents = self._intents(observation, given, tracks, ego_track, asked_ids, off_road)
         probs, alpha = _mode_weights(preds, intents)
         lateral_speed = np.array([t.mean[3] for t in tracks])  # preds' order
-        given = observation.intents if self.use_observation_intents else None
         predicted = np.array([given is None or tid not in given for tid in preds.track_ids],
                              dtype=bool)  # true intents (the oracle's) are kept as given
         offset = preds.d_m[:, 1, 0] - lanes.lane_center_m(preds.lane_id)
@@ -246,13 +246,13 @@ class HybridPlanner(Planner):
         )
 
     # -- pieces --------------------------------------------------------------
-    def _intents(self, observation: Observation, tracks: Sequence[Track], ego_track: Track,
-                 asked_ids: set[int], off_road_ids: set[int]) -> dict[int, IntentDistribution]:
-        """Intent per track: observation.intents where given, else the model's for
-        the ``asked_ids`` and the prior for the others. The model sees the tracks on
-        the road as neighbours (not ``off_road_ids``: in training no vehicle drove
-        beside the road)."""
-        given = observation.intents if self.use_observation_intents else None
+    def _intents(self, observation: Observation, given: dict[int, IntentDistribution] | None,
+                 tracks: Sequence[Track], ego_track: Track, asked_ids: set[int],
+                 off_road_ids: set[int]) -> dict[int, IntentDistribution]:
+        """Intent per track: ``given`` (observation.intents, when the planner uses them)
+        where it has one, else the model's for the ``asked_ids`` and the prior for the
+        others. The model sees the tracks on the road as neighbours (not
+        ``off_road_ids``: in training no vehicle drove beside the road)."""
         if given is None and self.require_observation_intents:
             raise ValueError(f"{type(self).__name__} ({self.name}) needs observation.intents "
                              "(the true intents) but the observation has none")
@@ -314,13 +314,8 @@ class HybridPlanner(Planner):
                                                ic.cut_in_braking_aggressive_mps2)
         drop = ((np.abs(side) == 1) & (rel_s > 0.0) & ~preds.off_road & ~started & unsafe
                 & predicted & (probs[np.arange(len(preds)), towards] < 1.0))
-        if not drop.any():
-            return probs
-        out = probs.copy()
         rows = np.flatnonzero(drop)
-        out[rows, towards[rows]] = 0.0
-        out[rows] /= out[rows].sum(axis=1, keepdims=True)  # the other modes share the rest
-        return out
+        return _with_mode_probability(probs, rows, towards[rows], 0.0)
 
     def _reachable(self, ego: EgoState, preds: ModePredictions) -> np.ndarray:
         """(n,) whether each predicted vehicle can reach the ego within the horizon
@@ -593,16 +588,24 @@ def begun_moves(probs: np.ndarray, possible: np.ndarray, lateral_speed_mps: np.n
     settling = (offset_m * np.sign(lateral_speed_mps) < -SETTLING_DEAD_BAND_M) & ~off_road
     rows = np.flatnonzero(predicted & (np.abs(lateral_speed_mps) > threshold_mps) & ~settling
                           & possible[index, mode] & (probs[index, mode] < floor))
+    return _with_mode_probability(probs, rows, mode[rows], floor)
+
+
+def _with_mode_probability(probs: np.ndarray, rows: np.ndarray, mode: np.ndarray,
+                           value: float) -> np.ndarray:
+    """A copy of the (n, 3) ``probs`` where mode ``mode[i]`` of row ``rows[i]`` has
+    probability ``value`` and that row's other modes share the rest in their old
+    proportions (``probs`` itself when ``rows`` is empty)."""
     if rows.size == 0:
         return probs
     out = probs.copy()
     rest = out[rows].copy()
-    rest[np.arange(rows.size), mode[rows]] = 0.0
+    rest[np.arange(rows.size), mode] = 0.0
     rest_total = rest.sum(axis=1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         share = np.where(rest_total > 0, rest / rest_total, 0.0)
-    out[rows] = share * (1.0 - floor)
-    out[rows, mode[rows]] = floor
+    out[rows] = share * (1.0 - value)
+    out[rows, mode] = value
     return out
 
 
