@@ -35,7 +35,10 @@ import scipy.sparse as sp
 
 from planner.settings import MPCSettings
 
-INF = 1e20  # OSQP's infinity
+# OSQP's infinity: a bound at or beyond it is no bound. A smaller stand-in (1e20 here
+# until 2026-12-13) is a finite bound to OSQP, and its duality-gap termination test then
+# never passes (the gap sums bound x dual over those rows), so solves ran to the cap.
+INF = float(osqp.constant("OSQP_INFTY"))
 
 STATE_LAYOUT: tuple[str, str, str] = ("s", "v", "a")
 """Layout of the ego's longitudinal state [m, m/s, m/s^2]."""

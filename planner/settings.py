@@ -67,8 +67,8 @@ class MPCSettings:
     # gaps are 0.8-2.2 s (ISO 15622: shortest setting >= 0.8 s); 1.2 s cost 1-2 % of speed
     follower_time_headway_s: float = 0.4  # [s] hard headway the target-lane follower needs
     osqp_max_iter: int = 200  # unconverged at 200 -> judged by its constraint violation;
-    # converged solves take 30 (median) to 80 (p90) iterations, and the ones that run on
-    # (near-conflicting constraints, in stretches) cost 1-2 ms each at a 500 cap
+    # planner-bench solves converge in 30 (median) to 110 (p90) iterations, about 2.5 % of them
+    # (near-conflicting constraints) run to the cap
     osqp_eps: float = 1e-4
 
     def __post_init__(self) -> None:

@@ -56,3 +56,22 @@ def test_warm_start_reduces_iterations():
     room1 = room - first.s_m[1] + 18.0 * SETTINGS.dt_s
     second = fresh.solve(x1, 30.0, room1, room1, -FREE)
     assert second.feasible and second.iterations <= first.iterations
+
+
+@pytest.mark.parametrize("gap_m", [25.0, 40.0, 60.0])
+def test_warm_started_solves_converge_while_following(gap_m):
+    """Closing in on a slower leader, the comfort headway's slack active: every solve of
+    the receding horizon converges (an "infinite" bound OSQP takes for a finite one
+    stops its duality-gap test from ever passing, and each solve ran to the cap)."""
+    planner = LongitudinalMPC(SETTINGS)
+    x = np.array([0.0, 25.0, 0.0])
+    leader_s = gap_m
+    statuses = []
+    for _ in range(30):
+        room = leader_s + 18.0 * T - 5.0 - SETTINGS.min_gap_m
+        sol = planner.solve(x, 30.0, room, room, -FREE)
+        statuses.append(sol.status)
+        # advance one MPC step; positions stay ego-relative
+        x = np.array([0.0, sol.speed_mps[1], sol.acceleration_mps2[1]])
+        leader_s += 18.0 * SETTINGS.dt_s - sol.s_m[1]
+    assert statuses == ["solved"] * 30
