@@ -43,7 +43,7 @@ from predictors.labelling import (
     settings_from_dict,
 )
 from predictors.messages import INTENT_LABELS, KEEP
-from predictors.models import MODEL_KINDS, build_model
+from predictors.models import DROPOUT_MODELS, LSTM_MODELS, MODEL_KINDS, build_model
 
 PAPER_LEARNING_RATE = 0.000125  # section III.B
 DSA_DLC_LEARNING_RATE = 0.001  # the CNN barely moves at the paper's LSTM rate in 30 epochs
@@ -104,6 +104,13 @@ class TrainSettings:
                              f"{self.validation_fraction}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
+        # an option the model has no place for is an error, not silently a no-op
+        if self.dropout > 0 and self.model not in DROPOUT_MODELS:
+            raise ValueError(f"dropout does not apply to {self.model}; it applies to "
+                             f"{list(DROPOUT_MODELS)}")
+        if self.lstm_forget_bias is not None and self.model not in LSTM_MODELS:
+            raise ValueError(f"lstm_forget_bias does not apply to {self.model}; it applies "
+                             f"to {list(LSTM_MODELS)}")
         for name in ("weight_decay", "grad_clip_norm"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0 (0 = off), got {getattr(self, name)}")

@@ -17,6 +17,10 @@ from predictors.models.sa_lstm import SALSTM
 MODEL_KINDS: tuple[str, ...] = ("sa-lstm", "lstm", "ffnn", "logreg", "dsa-dlc")
 """``--model`` choices: SA-LSTM, LSTM without neighbours, feed-forward,
 logistic regression, DSA-DLC."""
+DROPOUT_MODELS: tuple[str, ...] = ("sa-lstm", "lstm", "ffnn")
+"""The models :func:`build_model` gives a ``dropout``."""
+LSTM_MODELS: tuple[str, ...] = ("sa-lstm", "lstm")
+"""The models with an LSTM (``lstm_forget_bias``)."""
 
 
 def build_model(kind: str, history: int, group_sizes: dict[str, int], dropout: float = 0.0,

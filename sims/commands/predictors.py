@@ -73,7 +73,7 @@ def register(subparsers: Any) -> None:
 
 
 def _add_regularisation_arguments(parser: Any) -> None:
-    """Training options that reproduce applies alike to every model (defaults: off)."""
+    """Training options (defaults: off); reproduce applies each to every model it fits."""
     parser.add_argument("--dropout", type=float, default=0.0,
                         help="dropout while training (LSTMs: embeddings and last hidden "
                         "state; FFNN: hidden layers; none in logistic regression, DSA-DLC)")
@@ -84,10 +84,20 @@ def _add_regularisation_arguments(parser: Any) -> None:
                         help="LSTMs: forget-gate bias at initialisation (default: PyTorch's)")
 
 
-def _regularisation(args: argparse.Namespace) -> dict[str, Any]:
-    """The TrainSettings fields of :func:`_add_regularisation_arguments`."""
-    return {"dropout": args.dropout, "weight_decay": args.weight_decay,
-            "grad_clip_norm": args.grad_clip, "lstm_forget_bias": args.forget_bias}
+def _regularisation(args: argparse.Namespace, model: str | None = None) -> dict[str, Any]:
+    """The TrainSettings fields of :func:`_add_regularisation_arguments`; with ``model``,
+    only those that apply to it (reproduce trains every model with the same flags, and
+    logistic regression has nothing to drop out)."""
+    from predictors.models import DROPOUT_MODELS, LSTM_MODELS
+
+    options = {"dropout": args.dropout, "weight_decay": args.weight_decay,
+               "grad_clip_norm": args.grad_clip, "lstm_forget_bias": args.forget_bias}
+    if model is not None:
+        if model not in DROPOUT_MODELS:
+            del options["dropout"]
+        if model not in LSTM_MODELS:
+            del options["lstm_forget_bias"]
+    return options
 
 
 def _progress() -> bool:
@@ -285,7 +295,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
             train_one(model, args.train, n, folder, args.epochs, args.seed,
                       max_per_class=args.max_per_class, command=f"reproduce {model} n={n}",
                       noise_m=args.noise, keep_multiplier=args.keep_multiplier,
-                      regularisation=_regularisation(args))
+                      regularisation=_regularisation(args, model))
         metrics = evaluate_paths(folder, args.test)
         (folder / "eval.json").write_text(json.dumps(metrics, indent=2))
         if n == args.history or model == "dsa-dlc":

@@ -149,3 +149,26 @@ def test_regularised_training_runs_and_rejects_bad_values() -> None:
         TrainSettings(dropout=1.0)
     with pytest.raises(ValueError, match="grad_clip_norm"):
         TrainSettings(grad_clip_norm=-1.0)
+
+
+def test_an_option_the_model_has_no_place_for_is_refused() -> None:
+    with pytest.raises(ValueError, match="dropout does not apply to logreg"):
+        TrainSettings(model="logreg", dropout=0.2)
+    with pytest.raises(ValueError, match="dropout does not apply to dsa-dlc"):
+        TrainSettings(model="dsa-dlc", dropout=0.2)
+    with pytest.raises(ValueError, match="lstm_forget_bias does not apply to ffnn"):
+        TrainSettings(model="ffnn", lstm_forget_bias=1.0)
+    TrainSettings(model="lstm", dropout=0.2, lstm_forget_bias=1.0)  # both apply
+
+
+def test_reproduce_hands_each_model_only_the_options_it_has() -> None:
+    import argparse
+
+    from sims.commands.predictors import _regularisation
+
+    args = argparse.Namespace(dropout=0.3, weight_decay=1e-4, grad_clip=1.0, forget_bias=1.0)
+    for model in ("sa-lstm", "lstm", "ffnn", "logreg", "dsa-dlc"):
+        TrainSettings(model=model, **_regularisation(args, model))  # accepted
+    assert "dropout" not in _regularisation(args, "logreg")
+    assert _regularisation(args, "ffnn")["dropout"] == 0.3
+    assert _regularisation(args)["lstm_forget_bias"] == 1.0  # train: all, checked by TrainSettings
