@@ -98,16 +98,25 @@ def _job(args: argparse.Namespace, planner: str, scenario_arg: str) -> Any:
 
 def _with_provenance(summary: dict[str, Any], job: Any, args: argparse.Namespace
                      ) -> dict[str, Any]:
-    """The summary plus what reproduces it: the base seed and the planner settings file
-    (null for the IDM planners, which drive by highway-env's parameters)."""
-    from planner.settings import DEFAULT_CONFIG_PATH
+    """The summary plus what reproduces it: the base seed, the planner settings file and
+    the settings themselves (null for the IDM planners, which drive by highway-env's
+    parameters), the scenario as it was read, and the run's overrides (null: the
+    scenario's own sensing / duration)."""
+    from dataclasses import asdict
+
+    from planner.settings import DEFAULT_CONFIG_PATH, PlannerSettings
     from sims.baselines import SETTINGS_PLANNERS
 
     config = getattr(args, "planner_config", None)
     uses_settings = job.planner in SETTINGS_PLANNERS
+    settings = job.planner_settings or PlannerSettings.from_yaml()
     return {**summary, "seed": job.seed,
             "planner_config": (str(Path(config or DEFAULT_CONFIG_PATH).resolve())
-                               if uses_settings else None)}
+                               if uses_settings else None),
+            "planner_settings": asdict(settings) if uses_settings else None,
+            "scenario_definition": asdict(job.scenario),
+            "sim": asdict(job.settings),
+            "sensing_source": job.sensing_source, "duration_s": job.duration_s}
 
 
 def _evaluate(args: argparse.Namespace) -> int:

@@ -206,7 +206,8 @@ def test_planner_config_reaches_the_mpc_planners_and_a_bad_one_is_refused(
     assert "desired_sped_mps" in capsys.readouterr().err
 
 
-def test_the_summary_records_the_seed_and_the_planner_settings_file(tmp_path: Path) -> None:
+def test_the_summary_records_the_seed_the_planner_settings_and_the_run_options(
+        tmp_path: Path) -> None:
     import json
 
     from sims.cli import main
@@ -220,6 +221,12 @@ def test_the_summary_records_the_seed_and_the_planner_settings_file(tmp_path: Pa
         summary = json.loads(out.read_text())
         assert summary["seed"] == 7
         assert summary["planner_config"] == expected  # the IDM planners ignore it
+        if expected is None:
+            assert summary["planner_settings"] is None
+        else:
+            assert summary["planner_settings"]["mpc"]["desired_speed_mps"] == 25.0
+        assert summary["duration_s"] == 0.5 and summary["sim"]["action"] == "continuous"
+        assert summary["scenario_definition"]["name"] == "nominal"
 
 
 def test_other_drivers_judge_cutting_in_front_of_the_ego_like_any_follower(
