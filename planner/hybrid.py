@@ -24,7 +24,13 @@ from planner.interaction import (
     idm_acceleration,
 )
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
-from planner.motion import ModePredictions, lane_change_duration, predict_modes, quintic_profile
+from planner.motion import (
+    ModePredictions,
+    kinematic_lane_change_duration,
+    lane_change_duration,
+    predict_modes,
+    quintic_profile,
+)
 from planner.mpc import LongitudinalMPC, MPCSolution, braking_profile, extreme_rollout
 from planner.settings import PlannerSettings
 from predictors.intent import EgoAwareIntentModel, IntentModel, KeepLaneIntentModel
@@ -396,6 +402,13 @@ class HybridPlanner(Planner):
         else:
             duration = float(lane_change_duration(centre - ego.d_m, width,
                                                   cfg.motion.lane_change_duration_s))
+            if target != lane_now:
+                # the ego, like the others, moves sideways no faster than its speed allows
+                duration = max(duration, float(kinematic_lane_change_duration(
+                    centre - ego.d_m, ego.speed_mps, cfg.motion.max_lane_change_heading_rad)))
+                if duration > t[-1]:
+                    return CandidatePlan(maneuver, target, False, "too slow to change lanes",
+                                         math.inf, np.full(t.size, ego.d_m), None)
         d_e = quintic_profile(ego.d_m, ego.lateral_speed_mps, centre, duration, t)
         edges = np.asarray(lanes.boundaries_m)
         half_w = 0.5 * ego.width_m
