@@ -34,6 +34,48 @@ def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def paired_speed_gain(results: Sequence[EpisodeResult], reference: Sequence[EpisodeResult],
+                      resamples: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """Mean-speed gain of ``results`` over ``reference`` on the same episode seeds,
+    mean_speed / reference mean_speed - 1 (time-weighted as in :func:`summarize`), with
+    a 95 % paired bootstrap interval: episodes are resampled together with their
+    reference twins, so the traffic each seed brings cancels out of the spread. Seeded:
+    the same results give the same interval."""
+    mine = {r.seed: r for r in results}
+    theirs = {r.seed: r for r in reference}
+    seeds = sorted(set(mine) & set(theirs))
+    if not seeds:
+        raise ValueError("no episode seeds in common to compare")
+    if resamples < 1:
+        raise ValueError(f"resamples must be at least 1, got {resamples}")
+    # per episode: distance (speed x duration) and duration, planner and reference
+    d = np.array([[mine[k].mean_speed_mps * mine[k].duration_s, mine[k].duration_s,
+                   theirs[k].mean_speed_mps * theirs[k].duration_s, theirs[k].duration_s]
+                  for k in seeds])
+
+    def gain(rows: np.ndarray) -> np.ndarray:
+        sums = rows.sum(axis=-2)
+        return (sums[..., 0] / sums[..., 1]) / (sums[..., 2] / sums[..., 3]) - 1.0
+
+    picks = np.random.default_rng(seed).integers(0, len(seeds), size=(resamples, len(seeds)))
+    lo, hi = np.percentile(gain(d[picks]), [2.5, 97.5])
+    return {"reference": reference[0].planner, "episodes": len(seeds),
+            "gain": float(gain(d)), "ci95": [float(lo), float(hi)]}
+
+
+def speed_gain_table(summaries: Sequence[dict[str, Any]]) -> str:
+    """One line per planner and scenario that carries a ``speed_vs_reference``."""
+    lines = []
+    for s in summaries:
+        g = s.get("speed_vs_reference")
+        if g:
+            lines.append(f"{s['planner']} vs {g['reference']} on {s['scenario']}: mean speed "
+                         f"{100 * g['gain']:+.1f} % (95 % paired bootstrap CI "
+                         f"[{100 * g['ci95'][0]:+.1f}, {100 * g['ci95'][1]:+.1f}] %, "
+                         f"{g['episodes']} episodes)")
+    return "\n".join(lines)
+
+
 def summarize(results: Sequence[EpisodeResult]) -> dict[str, Any]:
     """The JSON summary of one planner on one scenario."""
     if not results:

@@ -144,26 +144,39 @@ def run_comparison(args: argparse.Namespace, planners: list[str], scenarios: lis
                    out: Path) -> list[dict[str, Any]]:
     """Every planner on every scenario with the same seeds; writes per-run CSVs."""
     from sims.evaluate import evaluate
-    from sims.report import summarize, write_csv, write_json
+    from sims.report import paired_speed_gain, summarize, write_csv, write_json
 
+    reference = reference_planner(planners)
     summaries = []
     for scenario in scenarios:
+        runs = {}
         for planner in planners:
             job = _job(args, planner, scenario)
-            results = evaluate(job, workers=args.workers, backend=args.backend,
-                               progress=getattr(args, "progress", False))
-            write_csv(results, out / f"{planner}__{job.scenario.name}.csv")
-            summaries.append(_with_provenance(summarize(results), job, args))
-            write_json(summaries[-1], out / f"{planner}__{job.scenario.name}.json")
+            runs[planner] = evaluate(job, workers=args.workers, backend=args.backend,
+                                     progress=getattr(args, "progress", False))
+            write_csv(runs[planner], out / f"{planner}__{job.scenario.name}.csv")
+            summaries.append(_with_provenance(summarize(runs[planner]), job, args))
+        for summary, (planner, results) in zip(summaries[-len(planners):], runs.items(),
+                                                strict=True):
+            summary["speed_vs_reference"] = (
+                paired_speed_gain(results, runs[reference]) if planner != reference else None)
+            write_json(summary, out / f"{planner}__{job.scenario.name}.json")
     return summaries
 
 
+def reference_planner(planners: list[str]) -> str:
+    """The baseline the others' speeds are compared with: IDM/MOBIL when it runs (the
+    issue's +5 % target is against it), else the first planner."""
+    return "idm-mobil" if "idm-mobil" in planners else planners[0]
+
+
 def _compare(args: argparse.Namespace) -> int:
-    from sims.report import bar_chart, comparison_table, write_json
+    from sims.report import bar_chart, comparison_table, speed_gain_table, write_json
 
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]
     summaries = run_comparison(args, planners, args.scenario, args.out)
     print(comparison_table(summaries))
+    print(speed_gain_table(summaries))
     print(f"summary: {write_json(summaries, args.out / 'summary.json')}")
     print(f"chart:   {bar_chart(summaries, args.out / 'compare.png')}")
     return 0
@@ -174,7 +187,13 @@ def _demo(args: argparse.Namespace) -> int:
     from sims.env import HighwayWorld, SimSettings
     from sims.episode import run_episode
     from sims.evaluate import episode_seeds, single_threaded
-    from sims.report import FrameRecorder, bar_chart, comparison_table, write_json
+    from sims.report import (
+        FrameRecorder,
+        bar_chart,
+        comparison_table,
+        speed_gain_table,
+        write_json,
+    )
     from sims.scenarios import load_scenario
 
     start = time.perf_counter()
@@ -184,6 +203,7 @@ def _demo(args: argparse.Namespace) -> int:
           f"episodes x {args.duration:g} s, seed {args.seed}, {args.workers} workers")
     summaries = run_comparison(args, list(DEMO_PLANNERS), ["nominal"], out)
     print(comparison_table(summaries))
+    print(speed_gain_table(summaries))
     paths = {"summary": write_json(summaries, out / "summary.json"),
              "chart": bar_chart(summaries, out / "compare.png")}
     for planner in DEMO_PLANNERS:
@@ -197,7 +217,8 @@ def _demo(args: argparse.Namespace) -> int:
                     args.episodes)[0], duration_s=args.duration, world=world, on_step=recorder)
         world.close()
         paths["video"] = recorder.save(out / f"hybrid_episode.{args.video}", fps=5.0)
-    (out / "table.txt").write_text(comparison_table(summaries) + "\n")
+    (out / "table.txt").write_text(comparison_table(summaries) + "\n"
+                                   + speed_gain_table(summaries) + "\n")
     paths["table"] = out / "table.txt"
     for name, path in paths.items():
         print(f"{name + ':':<22} {path}")

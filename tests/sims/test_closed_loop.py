@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,9 +14,15 @@ from planner.base import Planner
 from planner.messages import Decision, EgoState, Observation
 from sims.baselines import IdmMobilPlanner, constant_acceleration_plan, make_planner
 from sims.drive import ContinuousDriver, LateralControllerSettings, steering_angle
-from sims.episode import ego_at_fault, min_ttc, run_episode
+from sims.episode import EpisodeResult, ego_at_fault, min_ttc, run_episode
 from sims.evaluate import EvaluationJob, episode_seeds, evaluate
-from sims.report import comparison_table, summarize, wilson_interval, write_csv
+from sims.report import (
+    comparison_table,
+    paired_speed_gain,
+    summarize,
+    wilson_interval,
+    write_csv,
+)
 from sims.scenarios import Scenario, load_scenario
 
 SHORT_S = 4.0  # [s] episodes long enough for traffic to interact, short enough for CI
@@ -119,6 +126,28 @@ def test_wilson_interval_rejects_impossible_counts() -> None:
         wilson_interval(0, 0)
     with pytest.raises(ValueError, match="successes"):
         wilson_interval(4, 3)
+
+
+def _episode(planner: str, seed: int, speed: float, duration: float = 40.0) -> EpisodeResult:
+    return EpisodeResult(planner, "nominal", seed, seed, False, False, math.nan, 400, duration,
+                         speed, speed * duration, 0, 5.0, 1.0, 1.0, 2.0, 0, 1.0)
+
+
+def test_paired_speed_gain_pairs_episodes_by_seed() -> None:
+    reference = [_episode("idm-mobil", k, 20.0 + k) for k in range(8)]
+    # 10 % faster than the reference on every seed, handed in shuffled
+    faster = [_episode("hybrid", k, 1.1 * (20.0 + k)) for k in (3, 0, 7, 1, 5, 2, 6, 4)]
+    gain = paired_speed_gain(faster, reference)
+    assert gain["gain"] == pytest.approx(0.10)
+    assert gain["ci95"] == pytest.approx([0.10, 0.10])  # pairing removes the seeds' spread
+    assert gain["reference"] == "idm-mobil" and gain["episodes"] == 8
+    # faster on some seeds, slower on others: the interval straddles 0 and is seeded
+    mixed = [_episode("hybrid", k, (20.0 + k) * (1.3 if k % 2 else 0.8)) for k in range(8)]
+    first, again = paired_speed_gain(mixed, reference), paired_speed_gain(mixed, reference)
+    assert first == again
+    assert first["ci95"][0] < 0.0 < first["ci95"][1]
+    with pytest.raises(ValueError, match="no episode seeds in common"):
+        paired_speed_gain(faster, [_episode("idm-mobil", 99, 20.0)])
 
 
 def test_fault_rule() -> None:
@@ -244,3 +273,22 @@ def test_other_drivers_judge_cutting_in_front_of_the_ego_like_any_follower(
     other.position = ego.position + np.array([40.0, 0.0])
     other.speed = ego.speed
     assert -5.0 < other.acceleration(ego_vehicle=ego, front_vehicle=other) < 3.0
+
+
+def test_compare_writes_the_table_chart_and_paired_speed_gains(tmp_path: Path,
+                                                               capsys: Any) -> None:
+    import json
+
+    from sims.cli import main
+
+    out = tmp_path / "cmp"
+    assert main(["compare", "--planners", "idm-keep,idm-mobil", "--episodes", "2",
+                 "--duration", "1", "--seed", "4", "--out", str(out)]) == 0
+    summaries = json.loads((out / "summary.json").read_text())
+    by_planner = {s["planner"]: s for s in summaries}
+    assert by_planner["idm-mobil"]["speed_vs_reference"] is None  # the reference itself
+    gain = by_planner["idm-keep"]["speed_vs_reference"]
+    assert gain["reference"] == "idm-mobil" and gain["episodes"] == 2
+    assert gain["ci95"][0] <= gain["gain"] <= gain["ci95"][1]
+    assert (out / "compare.png").stat().st_size > 0
+    assert "idm-keep vs idm-mobil on nominal" in capsys.readouterr().out
