@@ -114,12 +114,13 @@ class LearnedIntentModel:
         self.style_refresh_steps = style_refresh_steps
         """Driving style changes slowly: DSA-DLC's style of a known track is
         recomputed every this many predict() calls (new tracks at once)."""
-        from predictors.models.sa_lstm import SALSTM, InferenceSALSTM
+        from predictors.models.sa_lstm import SALSTM, FrozenSALSTM
 
-        self._sa_lstm_pass = (InferenceSALSTM(sa_lstm.model)
-                              if isinstance(sa_lstm.model, SALSTM) else None)
-        """SA-LSTM's forward pass without the nn.Module overhead (bitwise the same);
-        other model kinds run through their module."""
+        self._sa_lstm_pass = (
+            FrozenSALSTM(sa_lstm.model, sa_lstm.normalisation.mean, sa_lstm.normalisation.std)
+            if isinstance(sa_lstm.model, SALSTM) else None)
+        """SA-LSTM on raw features (normalisation folded in): the module's logits to float32
+        round-off, faster; other model kinds run through their module."""
         from predictors.dataset import FeatureLayout, Normalisation
 
         self._style_layout: FeatureLayout | None = None
@@ -194,7 +195,7 @@ class LearnedIntentModel:
         values = row_features(rows, lanes, self.sa_lstm.time_headway_s, layouts, at=at)
         x = _windows_of(select_features(values, self.sa_lstm.layout), sa_windows.shape)
         if self._sa_lstm_pass is not None:
-            logits = self._sa_lstm_pass(torch.from_numpy(self.sa_lstm.normalisation.apply(x)))
+            logits = self._sa_lstm_pass(torch.from_numpy(x.astype(np.float32, copy=False)))
         else:
             logits = self._forward(self.sa_lstm, x)
         probabilities = torch.softmax(logits, dim=-1).numpy().astype(float)

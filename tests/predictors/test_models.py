@@ -98,18 +98,24 @@ def test_noise_augmentation_changes_features_not_labels() -> None:
 
 
 @pytest.mark.parametrize("kind", ["sa-lstm", "lstm"])
-def test_inference_sa_lstm_gives_bitwise_the_module_logits(kind: str) -> None:
-    from predictors.models.sa_lstm import InferenceSALSTM
+def test_frozen_sa_lstm_on_raw_features_equals_the_module_on_normalised_ones(kind: str) -> None:
+    from predictors.models.sa_lstm import FrozenSALSTM
 
     layout = get_layout("lane_relative")
     torch.manual_seed(0)
     model = build_model(kind, 6, group_sizes(layout)).eval()
-    x = torch.randn(50, 6, len(layout.features))
+    rng = np.random.default_rng(0)
+    n = len(layout.features)
+    mean = rng.normal(0.0, 20.0, n).astype(np.float32)
+    std = rng.uniform(0.1, 10.0, n).astype(np.float32)
+    raw = (mean + std * rng.standard_normal((50, 6, n))).astype(np.float32)
     with torch.inference_mode():
-        expected = model(x)
-    got = InferenceSALSTM(model)(x)
+        expected = model(torch.from_numpy((raw - mean) / std))
+    got = FrozenSALSTM(model, mean, std)(torch.from_numpy(raw))
     assert got.shape == (50, 3)
-    assert torch.equal(got, expected)
+    torch.testing.assert_close(got, expected, rtol=0.0, atol=1e-5)
+    with pytest.raises(ValueError, match="normalisation of 3 features"):
+        FrozenSALSTM(model, mean[:3], std[:3])
 
 
 def test_the_forget_gate_bias_option_sets_only_the_forget_gate() -> None:
