@@ -121,6 +121,11 @@ def test_wilson_interval_matches_known_values(k: int, n: int,
     assert hi == pytest.approx(expected[1], abs=1e-5)
 
 
+def test_wilson_interval_is_exactly_0_or_1_at_the_ends() -> None:
+    assert wilson_interval(0, 300)[0] == 0.0  # not 8.7e-19
+    assert wilson_interval(7, 7)[1] == 1.0
+
+
 def test_wilson_interval_rejects_impossible_counts() -> None:
     with pytest.raises(ValueError, match="trials"):
         wilson_interval(0, 0)
