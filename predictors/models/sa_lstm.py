@@ -64,8 +64,10 @@ class SALSTM(nn.Module):
 
 class FrozenSALSTM:
     """Inference-only copy of a trained :class:`SALSTM` that takes the raw
-    (unnormalised) features: the same logits to float32 round-off, ~30 % faster
-    on one core for a scene's batch (50 x 6 steps).
+    (unnormalised) features: the same logits to float32 round-off (within 1e-5),
+    0.1-0.15 ms faster than ``nn.LSTM`` for a scene's batch (50 x 6 steps) on one
+    core. (The planner's decisions do not move with that round-off now that its QP
+    solves converge; while they ran to the iteration cap, 21 of 1028 did.)
 
     At construction the input normalisation x -> (x - mean) / std is folded into
     the embedding weights (in float64), the two embeddings become one
