@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -172,12 +173,23 @@ def default_intent_model() -> Any:
     return intent.KeepLaneIntentModel()
 
 
-PLANNERS: dict[str, Callable[[PlannerSettings | None], Planner]] = {
-    "hybrid": _hybrid,
-    "idm-mobil": _idm(True),
-    "mpc-cv": _mpc_cv,
-    "mpc-oracle": _mpc_oracle,
-    "idm-keep": _idm(False),
+@dataclass(frozen=True)
+class PlannerEntry:
+    """One ``--planner`` choice: how to build it and what the loop owes it."""
+
+    make: Callable[[PlannerSettings | None], Planner]
+    uses_settings: bool
+    """Built on planner.HybridPlanner: planner settings (--planner-config) apply."""
+    oracle: bool = False
+    """Its observations carry the true intents and driving styles."""
+
+
+PLANNERS: dict[str, PlannerEntry] = {
+    "hybrid": PlannerEntry(_hybrid, uses_settings=True),
+    "idm-mobil": PlannerEntry(_idm(True), uses_settings=False),
+    "mpc-cv": PlannerEntry(_mpc_cv, uses_settings=True),
+    "mpc-oracle": PlannerEntry(_mpc_oracle, uses_settings=True, oracle=True),
+    "idm-keep": PlannerEntry(_idm(False), uses_settings=False),
 }
 """hybrid: the chance-constrained interaction-aware MPC with the learned intents;
 idm-mobil: highway-env's IDM + MOBIL; mpc-cv: the same MPC with every vehicle
@@ -185,10 +197,12 @@ predicted to keep its lane at constant speed, no intents, no interaction model
 (planner.baselines); mpc-oracle: the MPC
 with the true intents and driving styles; idm-keep: IDM, never changing lanes."""
 
-SETTINGS_PLANNERS: frozenset[str] = frozenset({"hybrid", "mpc-cv", "mpc-oracle"})
+SETTINGS_PLANNERS: frozenset[str] = frozenset(
+    name for name, entry in PLANNERS.items() if entry.uses_settings)
 """Planners built on planner.HybridPlanner: planner settings (--planner-config) apply."""
 
-ORACLE_PLANNERS: frozenset[str] = frozenset({"mpc-oracle"})
+ORACLE_PLANNERS: frozenset[str] = frozenset(
+    name for name, entry in PLANNERS.items() if entry.oracle)
 """Planners whose observations carry the true intents."""
 
 
@@ -198,4 +212,4 @@ def make_planner(name: str, settings: PlannerSettings | None = None) -> Planner:
     the IDM ones."""
     if name not in PLANNERS:
         raise ValueError(f"unknown planner {name!r}; available: {sorted(PLANNERS)}")
-    return PLANNERS[name](settings)
+    return PLANNERS[name].make(settings)
