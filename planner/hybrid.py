@@ -24,13 +24,7 @@ from planner.interaction import (
     idm_acceleration,
 )
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
-from planner.motion import (
-    ModePredictions,
-    kinematic_lane_change_duration,
-    lane_change_duration,
-    predict_modes,
-    quintic_profile,
-)
+from planner.motion import ModePredictions, lane_change_duration, predict_modes, quintic_profile
 from planner.mpc import LongitudinalMPC, MPCSolution, braking_profile, extreme_rollout
 from planner.settings import PlannerSettings
 from predictors.intent import EgoAwareIntentModel, IntentModel, KeepLaneIntentModel
@@ -400,15 +394,13 @@ class HybridPlanner(Planner):
             # remaining distance each step would make the profile overshoot)
             duration = max(self._lateral_end_s - observation.time_s, MIN_LATERAL_TIME_S)
         else:
+            # No kinematic bound from the ego's current speed (unlike the others'
+            # predictions): the ego accelerates into a free lane, and from standstill
+            # at 2 m/s^2 it is at 4 m/s half-way through a 4 s change, more than the
+            # quintic's 1.875 m/s peak needs. Bounding by the current speed kept a
+            # stopped ego behind a stopped car for good.
             duration = float(lane_change_duration(centre - ego.d_m, width,
                                                   cfg.motion.lane_change_duration_s))
-            if target != lane_now:
-                # the ego, like the others, moves sideways no faster than its speed allows
-                duration = max(duration, float(kinematic_lane_change_duration(
-                    centre - ego.d_m, ego.speed_mps, cfg.motion.max_lane_change_heading_rad)))
-                if duration > t[-1]:
-                    return CandidatePlan(maneuver, target, False, "too slow to change lanes",
-                                         math.inf, np.full(t.size, ego.d_m), None)
         d_e = quintic_profile(ego.d_m, ego.lateral_speed_mps, centre, duration, t)
         edges = np.asarray(lanes.boundaries_m)
         half_w = 0.5 * ego.width_m

@@ -226,15 +226,3 @@ def test_a_car_already_moving_into_the_ego_lane_is_planned_around():
     assert warned.intents[1].probabilities.tolist() == [0.0, 1.0, 0.0]
     assert warned.mode_probabilities[1] == pytest.approx((0.0, 0.5, 0.5))
     assert blind.mode_probabilities[1] == pytest.approx((0.0, 1.0, 0.0))
-
-
-def test_a_stopped_ego_does_not_plan_a_lane_change(planner):
-    """Sideways speed <= speed x tan(max heading): from standstill the free left lane is
-    out of reach until the ego moves; at 10 m/s it is taken."""
-    slow_leader = [car(1, 12.0, 2, 0.0, TWO_LANES)]
-    stopped = plan_once(planner, TWO_LANES, ego_in_lane(TWO_LANES, 2, speed_mps=0.0), slow_leader)
-    assert stopped.action == "keep"
-    assert stopped.solver_status["left"] == "too slow to change lanes"
-    rolling = plan_once(planner, TWO_LANES, ego_in_lane(TWO_LANES, 2, speed_mps=10.0),
-                        [car(1, 40.0, 2, 0.0, TWO_LANES)])
-    assert rolling.action == "left"
