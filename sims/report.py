@@ -55,6 +55,10 @@ def paired_speed_gain(results: Sequence[EpisodeResult], reference: Sequence[Epis
     d = np.array([[mine[k].mean_speed_mps * mine[k].duration_s, mine[k].duration_s,
                    theirs[k].mean_speed_mps * theirs[k].duration_s, theirs[k].duration_s]
                   for k in seeds])
+    if not np.all(d[:, 1] > 0) or not np.all(d[:, 3] > 0) or not np.all(d[:, 2] > 0):
+        # a zero-length episode, or a reference that never moved: no ratio to give
+        raise ValueError("paired_speed_gain: every episode needs a positive duration and "
+                         "the reference a positive distance")
 
     def gain(rows: np.ndarray) -> np.ndarray:
         sums = rows.sum(axis=-2)

@@ -109,11 +109,11 @@ def _with_provenance(summary: dict[str, Any], job: Any, args: argparse.Namespace
 
     config = getattr(args, "planner_config", None)
     uses_settings = job.planner in SETTINGS_PLANNERS
-    settings = job.planner_settings or PlannerSettings.from_yaml()
+    settings = (job.planner_settings or PlannerSettings.from_yaml()) if uses_settings else None
     return {**summary, "seed": job.seed,
             "planner_config": (str(Path(config or DEFAULT_CONFIG_PATH).resolve())
                                if uses_settings else None),
-            "planner_settings": asdict(settings) if uses_settings else None,
+            "planner_settings": asdict(settings) if settings is not None else None,
             "scenario_definition": asdict(job.scenario),
             "sim": asdict(job.settings),
             "sensing_source": job.sensing_source, "duration_s": job.duration_s}
@@ -149,19 +149,31 @@ def run_comparison(args: argparse.Namespace, planners: list[str], scenarios: lis
     reference = reference_planner(planners)
     summaries = []
     for scenario in scenarios:
-        runs = {}
+        runs, mine = {}, {}
         for planner in planners:
             job = _job(args, planner, scenario)
             runs[planner] = evaluate(job, workers=args.workers, backend=args.backend,
                                      progress=getattr(args, "progress", False))
             write_csv(runs[planner], out / f"{planner}__{job.scenario.name}.csv")
-            summaries.append(_with_provenance(summarize(runs[planner]), job, args))
-        for summary, (planner, results) in zip(summaries[-len(planners):], runs.items(),
-                                                strict=True):
-            summary["speed_vs_reference"] = (
-                paired_speed_gain(results, runs[reference]) if planner != reference else None)
+            mine[planner] = _with_provenance(summarize(runs[planner]), job, args)
+            # written now, so an interrupted compare keeps what has run
+            write_json(mine[planner], out / f"{planner}__{job.scenario.name}.json")
+        for planner, summary in mine.items():
+            summary["speed_vs_reference"] = (paired_speed_gain(runs[planner], runs[reference])
+                                             if planner != reference else None)
             write_json(summary, out / f"{planner}__{job.scenario.name}.json")
+            summaries.append(summary)
     return summaries
+
+
+def planner_list(text: str) -> list[str]:
+    """``--planners``: comma-separated names, repeats dropped (first kept), none refused."""
+    from sims.cli import CommandError
+
+    planners = list(dict.fromkeys(p.strip() for p in text.split(",") if p.strip()))
+    if not planners:
+        raise CommandError("--planners: no planner named")
+    return planners
 
 
 def reference_planner(planners: list[str]) -> str:
@@ -173,8 +185,7 @@ def reference_planner(planners: list[str]) -> str:
 def _compare(args: argparse.Namespace) -> int:
     from sims.report import bar_chart, comparison_table, speed_gain_table, write_json
 
-    planners = [p.strip() for p in args.planners.split(",") if p.strip()]
-    summaries = run_comparison(args, planners, args.scenario, args.out)
+    summaries = run_comparison(args, planner_list(args.planners), args.scenario, args.out)
     print(comparison_table(summaries))
     print(speed_gain_table(summaries))
     print(f"summary: {write_json(summaries, args.out / 'summary.json')}")

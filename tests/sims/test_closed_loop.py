@@ -297,3 +297,17 @@ def test_compare_writes_the_table_chart_and_paired_speed_gains(tmp_path: Path,
     assert gain["ci95"][0] <= gain["gain"] <= gain["ci95"][1]
     assert (out / "compare.png").stat().st_size > 0
     assert "idm-keep vs idm-mobil on nominal" in capsys.readouterr().out
+
+
+def test_compare_planner_list_drops_repeats_and_refuses_none() -> None:
+    from sims.cli import CommandError
+    from sims.commands.evaluate import planner_list
+
+    assert planner_list("hybrid, idm-mobil,hybrid") == ["hybrid", "idm-mobil"]
+    with pytest.raises(CommandError, match="no planner"):
+        planner_list(" , ")
+
+
+def test_paired_speed_gain_refuses_a_reference_that_never_moved() -> None:
+    with pytest.raises(ValueError, match="positive distance"):
+        paired_speed_gain([_episode("hybrid", 0, 20.0)], [_episode("idm-mobil", 0, 0.0)])
