@@ -55,7 +55,7 @@ def paired_speed_gain(results: Sequence[EpisodeResult], reference: Sequence[Epis
     d = np.array([[mine[k].mean_speed_mps * mine[k].duration_s, mine[k].duration_s,
                    theirs[k].mean_speed_mps * theirs[k].duration_s, theirs[k].duration_s]
                   for k in seeds])
-    if not np.all(d[:, 1] > 0) or not np.all(d[:, 3] > 0) or not np.all(d[:, 2] > 0):
+    if not (np.all(d[:, [1, 3]] > 0) and d[:, 2].sum() > 0):
         # a zero-length episode, or a reference that never moved: no ratio to give
         raise ValueError("paired_speed_gain: every episode needs a positive duration and "
                          "the reference a positive distance")
@@ -65,7 +65,10 @@ def paired_speed_gain(results: Sequence[EpisodeResult], reference: Sequence[Epis
         return (sums[..., 0] / sums[..., 1]) / (sums[..., 2] / sums[..., 3]) - 1.0
 
     picks = np.random.default_rng(seed).integers(0, len(seeds), size=(resamples, len(seeds)))
-    lo, hi = np.percentile(gain(d[picks]), [2.5, 97.5])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # a resample of only standing reference episodes has no ratio: left out
+        samples = gain(d[picks])
+    lo, hi = np.percentile(samples[np.isfinite(samples)], [2.5, 97.5])
     return {"reference": reference[0].planner, "episodes": len(seeds),
             "gain": float(gain(d)), "ci95": [float(lo), float(hi)]}
 
