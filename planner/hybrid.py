@@ -25,7 +25,13 @@ from planner.interaction import (
 )
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
 from planner.motion import ModePredictions, lane_change_duration, predict_modes, quintic_profile
-from planner.mpc import LongitudinalMPC, MPCSolution, braking_profile, extreme_rollout
+from planner.mpc import (
+    LongitudinalMPC,
+    MPCSolution,
+    braking_profile,
+    extreme_rollout,
+    fallback_braking,
+)
 from planner.settings import PlannerSettings
 from predictors.intent import EgoAwareIntentModel, IntentModel, KeepLaneIntentModel
 from predictors.messages import IntentDistribution, Track
@@ -216,8 +222,8 @@ class HybridPlanner(Planner):
             self._committed_lane = lane_now
             self._changing = False
             self._lateral_end_s = None
-            return self._fallback(ego, lanes, costs, factors, intents, modes, status,
-                                  aborted=was_changing)
+            return self._fallback(ego, observation.tracks, lanes, costs, factors, intents,
+                                  modes, status, aborted=was_changing)
         best = min(feasible, key=lambda m: scores[m])
         if committed is not None and plans[committed].feasible and (
             scores[committed] <= scores[best] + d.hysteresis
@@ -505,13 +511,24 @@ class HybridPlanner(Planner):
         lower = np.where(follower_mask, need, -math.inf).max(axis=(0, 1))[1:]
         return mpc.solve(x0, m.desired_speed_mps, upper, upper, lower)
 
-    def _fallback(self, ego: EgoState, lanes: LaneLayout, costs: dict[str, float],
-                  factors: dict[str, dict[str, float]],
+    def _fallback(self, ego: EgoState, tracks: tuple[Track, ...], lanes: LaneLayout,
+                  costs: dict[str, float], factors: dict[str, dict[str, float]],
                   intents: dict[int, IntentDistribution],
                   modes: dict[int, tuple[float, float, float]], status: dict[str, str],
                   aborted: bool) -> Decision:
-        """Keep the lane under the ego and brake as hard as allowed."""
-        b = self.settings.mpc.max_braking_mps2
+        """Keep the lane under the ego and brake: at max_braking, or harder, up to the
+        emergency braking, when that would still hit the car ahead as it brakes now."""
+        m = self.settings.mpc
+        gap, speed, acceleration = math.inf, 0.0, 0.0
+        for track in tracks:
+            s_other, d_other, v_other = (float(x) for x in track.mean[:3])
+            beside = abs(d_other - ego.d_m) < (0.5 * (ego.width_m + track.width_m)
+                                               + self.settings.chance.lateral_margin_m)
+            bumper = s_other - ego.s_m - 0.5 * (ego.length_m + track.length_m)
+            if beside and s_other > ego.s_m and bumper < gap:
+                gap, speed, acceleration = bumper, v_other, recent_acceleration(track)
+        b = fallback_braking(ego.speed_mps, gap, speed, acceleration, m.max_braking_mps2,
+                             m.emergency_braking_mps2, horizon_s=float(self._t[-1]))
         s, v, a = braking_profile(np.array([ego.s_m, ego.speed_mps, 0.0]), self._t, b)
         centre = float(lanes.lane_center_m(ego.lane_id))
         trajectory = PlannedTrajectory(self._t.copy(), s, np.full(self._t.size, centre), v, a)
@@ -521,6 +538,20 @@ class HybridPlanner(Planner):
             costs=costs, factors=factors, intents=intents, mode_probabilities=modes,
             solver_status=status, fallback=True, aborted=aborted,
         )
+
+
+def recent_acceleration(track: Track, window_s: float = 0.3) -> float:
+    """The track's longitudinal acceleration over its last ``window_s`` of history (the
+    speed's slope; its ``acceleration_mps2`` when the history is a single row). Neither
+    the truth tracks nor the constant-velocity tracker fill ``acceleration_mps2``."""
+    history = track.history
+    if history.shape[0] < 2:
+        return float(track.acceleration_mps2)
+    t, v = history[:, 0], history[:, 3]
+    first = int(np.searchsorted(t, t[-1] - window_s - 1e-9))
+    first = min(first, history.shape[0] - 2)
+    span = float(t[-1] - t[first])
+    return float((v[-1] - v[first]) / span) if span > 0 else float(track.acceleration_mps2)
 
 
 TRAINING_PRIOR = np.full(3, 1.0 / 3.0)

@@ -54,7 +54,9 @@ class MPCSettings:
     desired_speed_mps: float = 30.0  # [m/s] the ego's cruise speed (highway-env's top speed)
     max_speed_mps: float = 40.0  # [m/s] hard speed cap
     max_acceleration_mps2: float = 2.0  # [m/s^2] comfortable engine limit
-    max_braking_mps2: float = 6.0  # [m/s^2] strongest allowed braking (also the fallback)
+    max_braking_mps2: float = 6.0  # [m/s^2] strongest braking a plan may use
+    emergency_braking_mps2: float = 8.0  # [m/s^2] the fallback's braking when max_braking
+    # would hit the car ahead: a full emergency stop on dry road (~0.8 g)
     max_jerk_mps3: float = 5.0  # [m/s^3] jerk limit, both signs
     weight_speed: float = 1.0  # cost per (m/s)^2 of speed error per step
     weight_terminal_speed: float = 10.0  # cost per (m/s)^2 at the last step: lane value beyond N
@@ -81,6 +83,10 @@ class MPCSettings:
             )
         if min(self.max_acceleration_mps2, self.max_braking_mps2, self.max_jerk_mps3) <= 0:
             raise ValueError("MPCSettings: acceleration, braking and jerk limits must be positive")
+        if not self.emergency_braking_mps2 >= self.max_braking_mps2:
+            raise ValueError(f"MPCSettings: emergency_braking_mps2 "
+                             f"({self.emergency_braking_mps2}) must be at least "
+                             f"max_braking_mps2 ({self.max_braking_mps2})")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> MPCSettings:

@@ -78,7 +78,9 @@ def test_infeasible_problem_gives_the_fallback(planner):
     assert decision.action == "keep"
     assert decision.target_lane_id == 2
     assert decision.target_d_m == pytest.approx(6.0)
-    assert decision.acceleration_mps2 == pytest.approx(-PlannerSettings().mpc.max_braking_mps2)
+    # 4 m of bumper gap at 25 m/s: max braking (6 m/s^2) would hit it, so full braking
+    assert decision.acceleration_mps2 == pytest.approx(
+        -PlannerSettings().mpc.emergency_braking_mps2)
     assert all(math.isinf(c) for c in decision.costs.values())
     assert np.all(np.diff(decision.trajectory.speed_mps) <= 0.0)
 
@@ -226,3 +228,28 @@ def test_a_car_already_moving_into_the_ego_lane_is_planned_around():
     assert warned.intents[1].probabilities.tolist() == [0.0, 1.0, 0.0]
     assert warned.mode_probabilities[1] == pytest.approx((0.0, 0.5, 0.5))
     assert blind.mode_probabilities[1] == pytest.approx((0.0, 1.0, 0.0))
+
+
+def test_fallback_brakes_harder_only_when_max_braking_would_hit_the_braking_car_ahead():
+    """Spawned 6.5 m behind a car that brakes at 6 m/s^2, 3.7 m/s faster than it (a
+    highway-env episode start): at 6 m/s^2 the ego would close the gap; it brakes
+    harder, but no harder than keeps it clear (7.5 of the 8 allowed)."""
+    from planner.hybrid import recent_acceleration
+
+    lanes = TWO_LANES
+    leader = track_from_state(1, 11.5, float(lanes.lane_center_m(2)), 20.7)
+    history = np.array([[-0.1, 11.5 - 2.1, float(lanes.lane_center_m(2)), 21.3, 0.0],
+                        [0.0, 11.5, float(lanes.lane_center_m(2)), 20.7, 0.0]])
+    braking = type(leader)(1, leader.mean, leader.covariance, history)
+    assert recent_acceleration(braking) == pytest.approx(-6.0)
+    beside = track_from_state(2, 0.0, float(lanes.lane_center_m(1)), 25.0)
+    ego = ego_in_lane(lanes, 2, speed_mps=24.4)
+    fresh = HybridPlanner(PlannerSettings())
+    decision = plan_once(fresh, lanes, ego, [braking, beside])
+    assert decision.fallback
+    assert decision.acceleration_mps2 == pytest.approx(-7.5)
+    steady = type(leader)(1, leader.mean, leader.covariance,
+                          np.array([[-0.1, 11.5 - 2.07, 6.0, 20.7, 0.0], history[1]]))
+    decision = plan_once(HybridPlanner(PlannerSettings()), lanes, ego, [steady, beside])
+    assert decision.fallback  # too close for the 0.4 s headway, but max braking keeps clear
+    assert decision.acceleration_mps2 == pytest.approx(-6.0)
