@@ -541,17 +541,16 @@ class HybridPlanner(Planner):
 
 
 def recent_acceleration(track: Track, window_s: float = 0.3) -> float:
-    """The track's longitudinal acceleration over its last ``window_s`` of history (the
-    speed's slope; its ``acceleration_mps2`` when the history is a single row). Neither
-    the truth tracks nor the constant-velocity tracker fill ``acceleration_mps2``."""
-    history = track.history
-    if history.shape[0] < 2:
-        return float(track.acceleration_mps2)
-    t, v = history[:, 0], history[:, 3]
-    first = int(np.searchsorted(t, t[-1] - window_s - 1e-9))
-    first = min(first, history.shape[0] - 2)
-    span = float(t[-1] - t[first])
-    return float((v[-1] - v[first]) / span) if span > 0 else float(track.acceleration_mps2)
+    """The track's longitudinal acceleration now: the least-squares slope of its speed
+    over the last ``window_s`` of history. (``acceleration_mps2`` is 0 on truth tracks,
+    and the tracker's is a 2 s fit, too slow for a car that has just started braking.)
+    With fewer than two rows in the window, ``acceleration_mps2``."""
+    t, v = track.history[:, 0], track.history[:, 3]
+    recent = t >= t[-1] - window_s - 1e-9
+    t, v = t[recent], v[recent]
+    dt = t - t.mean()
+    sxx = float(dt @ dt)
+    return float(dt @ (v - v.mean())) / sxx if sxx > 0 else float(track.acceleration_mps2)
 
 
 TRAINING_PRIOR = np.full(3, 1.0 / 3.0)

@@ -314,21 +314,25 @@ def fallback_braking(ego_speed_mps: float, gap_m: float, leader_speed_mps: float
                      emergency_braking_mps2: float, horizon_s: float = 5.0,
                      margin_m: float = 0.5) -> float:
     """The gentlest constant braking in [braking, emergency] (0.5 m/s^2 steps) that
-    keeps at least ``margin_m`` of bumper gap to the car ahead while it goes on braking
-    as now (``leader_acceleration_mps2`` if negative) until it stops; the emergency
-    braking when none does. With no car ahead (``gap_m`` inf), ``braking_mps2``."""
+    keeps at least ``margin_m`` of bumper gap (or, if the gap is already smaller, no
+    less than now) to the car ahead while it goes on braking as now
+    (``leader_acceleration_mps2`` if negative) until it stops, checked until both have
+    stopped or ``horizon_s`` has passed, whichever is later; the emergency braking
+    when none does. With no car ahead (``gap_m`` inf), ``braking_mps2``."""
     if not math.isfinite(gap_m):
         return braking_mps2
-    t = np.linspace(0.0, horizon_s, 101)
     a_lead = min(float(leader_acceleration_mps2), 0.0)
     v_lead = max(float(leader_speed_mps), 0.0)
-    t_lead = np.minimum(t, v_lead / -a_lead) if a_lead < 0 else t
-    s_lead = gap_m + v_lead * t_lead + 0.5 * a_lead * t_lead**2
     v_ego = max(float(ego_speed_mps), 0.0)
+    lead_stop = v_lead / -a_lead if a_lead < 0 else 0.0
+    t = np.linspace(0.0, max(horizon_s, v_ego / braking_mps2, lead_stop), 201)
+    t_lead = np.minimum(t, lead_stop) if a_lead < 0 else t
+    s_lead = gap_m + v_lead * t_lead + 0.5 * a_lead * t_lead**2
+    keep = min(margin_m, gap_m)
     levels = np.arange(braking_mps2, emergency_braking_mps2, 0.5)
     for b in [*levels.tolist(), emergency_braking_mps2]:
         t_ego = np.minimum(t, v_ego / b)
-        if np.min(s_lead - (v_ego * t_ego - 0.5 * b * t_ego**2)) >= margin_m:
+        if np.min(s_lead - (v_ego * t_ego - 0.5 * b * t_ego**2)) >= keep - 1e-9:
             return float(b)
     return float(emergency_braking_mps2)
 

@@ -7,7 +7,7 @@ mpc:
   max_speed_mps: 40.0
   max_acceleration_mps2: 2.0
   max_braking_mps2: 6.0     # the strongest braking a plan may use
-  emergency_braking_mps2: 8.0  # the fallback's, when max_braking would hit the car ahead
+  emergency_braking_mps2: 8.0  # the fallback's, when max_braking would hit the car ahead (>= max_braking)
   max_jerk_mps3: 5.0
   weight_speed: 1.0
   weight_terminal_speed: 10.0

@@ -242,6 +242,7 @@ def test_fallback_brakes_harder_only_when_max_braking_would_hit_the_braking_car_
                         [0.0, 11.5, float(lanes.lane_center_m(2)), 20.7, 0.0]])
     braking = type(leader)(1, leader.mean, leader.covariance, history)
     assert recent_acceleration(braking) == pytest.approx(-6.0)
+    assert recent_acceleration(leader) == 0.0  # one row: its acceleration_mps2
     beside = track_from_state(2, 0.0, float(lanes.lane_center_m(1)), 25.0)
     ego = ego_in_lane(lanes, 2, speed_mps=24.4)
     fresh = HybridPlanner(PlannerSettings())

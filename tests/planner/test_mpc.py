@@ -93,3 +93,9 @@ def test_fallback_braking_is_the_gentlest_level_that_keeps_clear():
     # which leaves 0.5 m of the 6.5 from b = 7.15 on -> 7.5
     assert fallback_braking(25.0, 6.5, 21.3, -6.0, **args) == 7.5
     assert fallback_braking(25.0, 6.5, 21.3, 0.0, **args) == 6.0
+    # checked past the 5 s horizon until the ego stops: 40^2 / 12 = 133 m > 130 m
+    assert fallback_braking(40.0, 130.0, 0.0, 0.0, **args) == 6.5
+    # already closer than the margin, but the car ahead pulls away: no need for more
+    assert fallback_braking(20.0, 0.3, 25.0, 0.0, **args) == 6.0
+    assert fallback_braking(25.0, 4.0, 0.0, 0.0, braking_mps2=6.0,
+                            emergency_braking_mps2=6.0) == 6.0  # no harder level allowed
