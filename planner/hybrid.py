@@ -36,6 +36,7 @@ from planner.settings import PlannerSettings
 from predictors.intent import EgoAwareIntentModel, IntentModel, KeepLaneIntentModel
 from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
+from predictors.tracking.kalman import regressed_acceleration
 
 LANE_OFFSET: dict[str, int] = {"left": -1, "keep": 0, "right": 1}
 MIN_LATERAL_TIME_S = 0.6  # [s] the last part of a lateral move is never squeezed shorter
@@ -545,12 +546,11 @@ def recent_acceleration(track: Track, window_s: float = 0.3) -> float:
     over the last ``window_s`` of history. (``acceleration_mps2`` is 0 on truth tracks,
     and the tracker's is a 2 s fit, too slow for a car that has just started braking.)
     With fewer than two rows in the window, ``acceleration_mps2``."""
-    t, v = track.history[:, 0], track.history[:, 3]
-    recent = t >= t[-1] - window_s - 1e-9
-    t, v = t[recent], v[recent]
-    dt = t - t.mean()
-    sxx = float(dt @ dt)
-    return float(dt @ (v - v.mean())) / sxx if sxx > 0 else float(track.acceleration_mps2)
+    t = track.history[:, 0]
+    window = track.history[t >= t[-1] - window_s - 1e-9]
+    if window.shape[0] < 2 or window[-1, 0] <= window[0, 0]:
+        return float(track.acceleration_mps2)
+    return float(regressed_acceleration(window[None], np.array([window.shape[0]]))[0])
 
 
 TRAINING_PRIOR = np.full(3, 1.0 / 3.0)

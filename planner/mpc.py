@@ -326,13 +326,13 @@ def fallback_braking(ego_speed_mps: float, gap_m: float, leader_speed_mps: float
     v_ego = max(float(ego_speed_mps), 0.0)
     lead_stop = v_lead / -a_lead if a_lead < 0 else 0.0
     t = np.linspace(0.0, max(horizon_s, v_ego / braking_mps2, lead_stop), 201)
-    t_lead = np.minimum(t, lead_stop) if a_lead < 0 else t
-    s_lead = gap_m + v_lead * t_lead + 0.5 * a_lead * t_lead**2
+    s_lead = (braking_profile(np.array([gap_m, v_lead, 0.0]), t, -a_lead)[0] if a_lead < 0
+              else gap_m + v_lead * t)
     keep = min(margin_m, gap_m)
     levels = np.arange(braking_mps2, emergency_braking_mps2, 0.5)
     for b in [*levels.tolist(), emergency_braking_mps2]:
-        t_ego = np.minimum(t, v_ego / b)
-        if np.min(s_lead - (v_ego * t_ego - 0.5 * b * t_ego**2)) >= keep - 1e-9:
+        s_ego = braking_profile(np.array([0.0, v_ego, 0.0]), t, b)[0]
+        if np.min(s_lead - s_ego) >= keep - 1e-9:
             return float(b)
     return float(emergency_braking_mps2)
 

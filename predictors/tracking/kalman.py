@@ -201,3 +201,22 @@ def imm_combine(
     dev = x - x_c[:, None, :]
     spread = P + dev[..., :, None] * dev[..., None, :]
     return x_c, np.einsum("nk,nkab->nab", mu, spread)
+
+
+def regressed_acceleration(window: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """(n,) least-squares slope of s_dot over time [m/s^2] in the last rows of
+    ``window`` (n, w, 5), TRACK_HISTORY layout, of which the last ``length`` (n,)
+    rows are a track's history (the others are ignored); 0 with fewer than two rows."""
+    w = window.shape[1]
+    t, v = window[:, :, 0], window[:, :, 3]
+    if w >= 2 and length.min() >= w:  # every track has a full window (the usual case): no masks
+        dt = t - t.mean(axis=1)[:, None]
+        return (dt * (v - v.mean(axis=1)[:, None])).sum(axis=1) / (dt * dt).sum(axis=1)
+    valid = np.arange(w)[None, :] >= (w - length)[:, None]
+    count = valid.sum(axis=1)
+    t_mean = (t * valid).sum(axis=1) / count
+    v_mean = (v * valid).sum(axis=1) / count
+    dt = (t - t_mean[:, None]) * valid
+    sxx = (dt * dt).sum(axis=1)
+    sxy = (dt * (v - v_mean[:, None])).sum(axis=1)
+    return np.where(count >= 2, sxy / np.where(sxx > 0, sxx, 1.0), 0.0)

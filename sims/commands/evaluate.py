@@ -213,8 +213,8 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"demo: {', '.join(DEMO_PLANNERS)} on the nominal scenario, {args.episodes} "
           f"episodes x {args.duration:g} s, seed {args.seed}, {args.workers} workers")
     summaries = run_comparison(args, list(DEMO_PLANNERS), ["nominal"], out)
-    print(comparison_table(summaries))
-    print(speed_gain_table(summaries))
+    report = comparison_table(summaries) + "\n" + speed_gain_table(summaries)
+    print(report)
     paths = {"summary": write_json(summaries, out / "summary.json"),
              "chart": bar_chart(summaries, out / "compare.png")}
     for planner in DEMO_PLANNERS:
@@ -228,8 +228,7 @@ def _demo(args: argparse.Namespace) -> int:
                     args.episodes)[0], duration_s=args.duration, world=world, on_step=recorder)
         world.close()
         paths["video"] = recorder.save(out / f"hybrid_episode.{args.video}", fps=5.0)
-    (out / "table.txt").write_text(comparison_table(summaries) + "\n"
-                                   + speed_gain_table(summaries) + "\n")
+    (out / "table.txt").write_text(report + "\n")
     paths["table"] = out / "table.txt"
     for name, path in paths.items():
         print(f"{name + ':':<22} {path}")
