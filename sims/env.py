@@ -2,9 +2,9 @@
 
 :class:`HighwayWorld` is the closed-loop world: ``reset(seed)`` builds the
 scenario's road (``env_id`` + ``env_config``), re-parameterises every other
-vehicle with a driving style drawn from ``traffic.driver_mix`` (the
-recorder's :data:`STYLE_PARAMETERS`), and ``step(action)`` advances one
-decision period. The ego's state is read in road coordinates
+vehicle with a driving style drawn from ``traffic.driver_mix`` (the recorder's
+:data:`STYLE_PARAMETERS`, with the scenario's ``style_parameters`` on top), and
+``step(action)`` advances one decision period. The ego's state is read in road coordinates
 (:mod:`predictors.road`: ``s = x``, ``d = y + lane_width / 2``).
 
 Start clearance: highway-env places its other vehicles one after another at
@@ -13,6 +13,13 @@ vehicle can start 1-2 m ahead of the ego in its lane, a crash within 0.2 s that
 no planner can avoid. ``reset`` removes other vehicles that start less than
 :data:`MIN_START_GAP_M` (bumper to bumper) ahead of or behind the ego in its lane;
 at density <= 2 highway-env never places one that close.
+
+Native traffic (``traffic: {native: true}``): ``reset`` leaves the vehicles exactly as
+highway-env created them, with their own IDM/MOBIL parameters and
+``randomize_behavior``, no start clearance, the ego where the environment spawned it:
+the settings of other people's published results (``configs/scenarios/peers/``). Only
+the ego's desired speed is set (below), as highway-env's own DiscreteMetaAction ego
+has one; the loop's decision and simulation rate (10 Hz) stay the loop's.
 
 Driver styles ("randomised"): besides its style, every driver draws its own
 IDM exponent, lane-change time constant and desired speed; IDM-style drivers
@@ -30,7 +37,6 @@ import numpy as np
 from planner.messages import EgoState
 from predictors.data.highway_recorder import (
     DRIVER_STYLES,
-    STYLE_PARAMETERS,
     STYLE_SPEED_FACTOR,
     RecorderSettings,
     stop_reversing,
@@ -121,7 +127,9 @@ class HighwayWorld:
             os.environ["SDL_VIDEODRIVER"] = "offscreen"
         self.scenario = scenario
         self.settings = settings or SimSettings()
-        self.traffic: RecorderSettings = scenario.recorder_settings()
+        self.native_traffic = scenario.native_traffic
+        self.traffic: RecorderSettings | None = (
+            None if self.native_traffic else scenario.recorder_settings())
         self.config = env_config(scenario, self.settings)
         if render:
             for key, value in RENDER_CONFIG.items():
@@ -130,14 +138,24 @@ class HighwayWorld:
             config=self.config, render_mode="rgb_array" if render else None)
         self.base: Any = self.env
         self.lane_width_m = HIGHWAY_ENV_LANE_WIDTH_M
-        self.lanes = LaneLayout.uniform(int(self.base.config.get("lanes_count", 4)),
-                                        self.lane_width_m)
+        self.lanes = LaneLayout.uniform(self._main_lane_count(), self.lane_width_m)
         self.duration_s = float(self.base.config.get("duration", DEFAULT_DURATION_S))
         self.styles: dict[int, str] = {}
         """Index in road.vehicles -> driving style of that vehicle."""
         self.time_s = 0.0
         self.removed_at_start = 0
         """Other vehicles the last reset removed for starting inside the ego (see above)."""
+
+    def _main_lane_count(self) -> int:
+        """The lanes the planner models: the config's ``lanes_count`` where the
+        environment has one, else (merge-v0) the lanes of the road section the ego
+        starts on, which a reset builds."""
+        lanes_count = self.base.config.get("lanes_count")
+        if lanes_count is not None:
+            return int(lanes_count)
+        self.env.reset(seed=0)
+        start, end, _ = self.base.vehicle.lane_index
+        return len(self.base.road.network.graph[start][end])
 
     # -- episode -------------------------------------------------------------
     def reset(self, seed: int) -> None:
@@ -148,8 +166,11 @@ class HighwayWorld:
 
             self.base.road.__class__ = fast_straight_road_class()
         self.time_s = 0.0
-        self._clear_start()
-        self._apply_driver_mix(np.random.default_rng([int(seed), 1]))
+        self.removed_at_start = 0
+        self.styles = {}
+        if not self.native_traffic:
+            self._clear_start()
+            self._apply_driver_mix(np.random.default_rng([int(seed), 1]))
         ego = self.ego_vehicle
         if getattr(ego, "target_speed", None) is None:
             # ContinuousAction's ego is a bare Vehicle without a target speed: MOBIL then
@@ -177,6 +198,7 @@ class HighwayWorld:
         from highway_env.vehicle.behavior import IDMVehicle
 
         traffic = self.traffic
+        assert traffic is not None  # only non-native traffic has a driver mix
         shares = np.array([traffic.driver_mix.get(s, 0.0) for s in DRIVER_STYLES], dtype=float)
         shares = shares / shares.sum()
         self.styles = {}
@@ -186,7 +208,7 @@ class HighwayWorld:
             style = DRIVER_STYLES[int(rng.choice(len(DRIVER_STYLES), p=shares))]
             self.styles[index] = style
             # Per-vehicle parameters are instance attributes shadowing the class ones.
-            for name, value in STYLE_PARAMETERS[style].items():
+            for name, value in traffic.parameters_of(style).items():
                 setattr(vehicle, name, value)
             vehicle.DELTA = rng.uniform(3.5, 4.5)
             if style == "idm":

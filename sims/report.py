@@ -103,6 +103,9 @@ def summarize(results: Sequence[EpisodeResult]) -> dict[str, Any]:
         "collisions": int(collisions),
         "collision_rate": collisions / n,
         "collision_rate_ci95": [lo, hi],
+        # DiLu's metric: the share of episodes without a crash
+        "success_rate": (n - collisions) / n,
+        "success_rate_ci95": [1.0 - hi, 1.0 - lo],
         "ego_at_fault_collisions": int(sum(r.ego_at_fault for r in results)),
         # time-weighted: a crashed short episode counts for its duration only
         "mean_speed": float(sum(r.mean_speed_mps * r.duration_s for r in results)
@@ -138,6 +141,7 @@ def write_json(data: Any, path: str | Path) -> Path:
 TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
     ("planner", "planner"), ("scenario", "scenario"), ("episodes", "n"),
     ("collisions", "crashes"), ("collision_rate", "rate"), ("collision_rate_ci95", "95% CI"),
+    ("success_rate", "success"),
     ("ego_at_fault_collisions", "at fault"), ("mean_speed", "speed m/s"),
     ("lane_changes_per_episode", "LC/ep"), ("min_ttc_s_p5", "TTC p5 s"),
     ("rms_jerk", "jerk"), ("decision_ms", "ms p50/p99"),
@@ -152,7 +156,7 @@ def comparison_table(summaries: Sequence[dict[str, Any]]) -> str:
         if key == "decision_ms":
             return f"{value['p50']:.1f}/{value['p99']:.1f}"
         if isinstance(value, float):
-            return f"{value:.3f}" if key == "collision_rate" else f"{value:.2f}"
+            return f"{value:.3f}" if key in ("collision_rate", "success_rate") else f"{value:.2f}"
         return str(value)
 
     rows = [[title for _, title in TABLE_COLUMNS]]

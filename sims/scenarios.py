@@ -4,7 +4,8 @@
     description: free text
     env_id: highway-v0            # the highway-env environment of closed-loop runs
     env_config: {...}             # highway-env config overrides (lanes_count, ...)
-    traffic: {...}                # the other drivers: RecorderSettings keys (driver_mix, ...)
+    traffic: {...}                # the other drivers: RecorderSettings keys (driver_mix, ...),
+                                  # or {native: true}: highway-env's own traffic, untouched
     sensing: {...}                # closed-loop perception: source (truth | tracker),
                                   # SensingSettings keys, tracker: {TrackerSettings keys}
 
@@ -27,6 +28,8 @@ from predictors.data.highway_recorder import RecorderSettings
 from sims.perception import PerceptionSettings
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
+NATIVE_TRAFFIC_KEY = "native"
+"""``traffic: {native: true}``: the environment's vehicles exactly as highway-env makes them."""
 SCENARIO_KEYS: tuple[str, ...] = ("name", "description", "env_id", "env_config", "traffic",
                                   "sensing")
 DEFAULT_DENSITY_VEH_PER_KM_PER_LANE = 20.0
@@ -42,10 +45,21 @@ class Scenario:
     traffic: dict[str, Any] = field(default_factory=dict)
     sensing: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def native_traffic(self) -> bool:
+        """highway-env's own traffic: no driver mix, no start clearance, the ego as the
+        environment spawns it (see :class:`sims.env.HighwayWorld`)."""
+        return self.traffic.get(NATIVE_TRAFFIC_KEY) is True
+
     def recorder_settings(self) -> RecorderSettings:
         """The recorder's traffic: ``traffic`` keys, with lanes and density taken
-        from ``env_config`` where ``traffic`` leaves them out."""
-        values = dict(self.traffic)
+        from ``env_config`` where ``traffic`` leaves them out. Native traffic has no
+        recorder settings: it is whatever highway-env's environment makes."""
+        if self.native_traffic:
+            raise ValueError(f"scenario {self.name!r} has native highway-env traffic "
+                             "(traffic: {native: true}), which the 600 m recorder cannot "
+                             "reproduce; record a scenario with a traffic section instead")
+        values = {k: v for k, v in self.traffic.items() if k != NATIVE_TRAFFIC_KEY}
         if "lanes_count" in self.env_config:
             values.setdefault("lanes_count", int(self.env_config["lanes_count"]))
         if "vehicles_density" in self.env_config:
@@ -75,8 +89,25 @@ class Scenario:
         if unknown:
             raise ValueError(f"scenario {self.name!r}: unknown env_config key(s) {unknown} for "
                              f"{self.env_id}; known: {sorted(defaults)}")
-        self.recorder_settings()
+        self._validate_traffic()
         self.perception_settings()
+
+    def _validate_traffic(self) -> None:
+        if NATIVE_TRAFFIC_KEY not in self.traffic:
+            self.recorder_settings()
+            return
+        native = self.traffic[NATIVE_TRAFFIC_KEY]
+        if not isinstance(native, bool):
+            raise ValueError(f"scenario {self.name!r}: traffic.native must be true or false, "
+                             f"got {native!r}")
+        if not native:
+            self.recorder_settings()
+            return
+        others = sorted(set(self.traffic) - {NATIVE_TRAFFIC_KEY})
+        if others:
+            raise ValueError(f"scenario {self.name!r}: traffic.native cannot be combined with "
+                             f"other traffic keys {others}: native traffic is highway-env's "
+                             "own, unchanged")
 
 
 def env_class(env_id: str) -> Any:
@@ -106,11 +137,15 @@ def env_default_config(env_id: str) -> dict[str, Any]:
 
 
 def available_scenarios() -> list[str]:
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+    """Names ``--scenario`` takes: files of configs/scenarios/, with their sub-folder
+    (``peers/dilu_5lanes_density3``)."""
+    return sorted(p.relative_to(SCENARIO_DIR).with_suffix("").as_posix()
+                  for p in SCENARIO_DIR.rglob("*.yaml"))
 
 
 def load_scenario(name_or_path: str) -> Scenario:
-    """A scenario by name (configs/scenarios/NAME.yaml) or by path to a YAML file."""
+    """A scenario by name (configs/scenarios/NAME.yaml, e.g. ``dense`` or
+    ``peers/dilu_5lanes_density3``) or by path to a YAML file."""
     path = Path(name_or_path)
     if path.suffix.lower() not in (".yaml", ".yml"):
         path = SCENARIO_DIR / f"{name_or_path}.yaml"

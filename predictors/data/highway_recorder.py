@@ -54,6 +54,11 @@ STYLE_PARAMETERS: dict[str, dict[str, float]] = {
         "LANE_CHANGE_DELAY": 2.0,
     },
 }
+STYLE_PARAMETER_NAMES: tuple[str, ...] = (
+    "TIME_WANTED", "DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "POLITENESS",
+    "LANE_CHANGE_MIN_ACC_GAIN", "LANE_CHANGE_MAX_BRAKING_IMPOSED", "LANE_CHANGE_DELAY",
+)
+"""IDMVehicle parameters a scenario's ``traffic.style_parameters`` may set per style."""
 STYLE_SPEED_FACTOR = {"idm": 1.0, "aggressive": 1.12, "defensive": 0.9}
 """Desired speed of a style relative to the drawn desired speed."""
 
@@ -84,6 +89,10 @@ class RecorderSettings:
     """Share of each driving style; normalised to sum to one."""
     lane_change_time_range_s: tuple[float, float] = (0.4, 1.0)
     """Range of the lateral controller's time constant: how briskly drivers change lanes."""
+    style_parameters: dict[str, dict[str, float]] = field(default_factory=dict)
+    """Per style, IDMVehicle parameters that replace :data:`STYLE_PARAMETERS`' (e.g.
+    ``{aggressive: {LANE_CHANGE_MAX_BRAKING_IMPOSED: 9.0}}`` for drivers who cut in
+    whatever braking they force on the follower)."""
     position_noise_m: float = 0.0
     """Std of Gaussian noise added to recorded positions, to mimic sensed data [m]."""
     substeps: int = 2
@@ -106,6 +115,22 @@ class RecorderSettings:
         if shares.size == 0 or np.any(shares < 0) or shares.sum() <= 0:
             raise ValueError(f"driver_mix needs non-negative shares with a positive sum, got "
                              f"{self.driver_mix}")
+        for style, parameters in self.style_parameters.items():
+            if style not in DRIVER_STYLES:
+                raise ValueError(f"unknown driver style {style!r} in style_parameters; known: "
+                                 f"{list(DRIVER_STYLES)}")
+            if not isinstance(parameters, dict):
+                raise ValueError(f"style_parameters.{style} must be a mapping of IDMVehicle "
+                                 f"parameters, got {parameters!r}")
+            bad = sorted(set(parameters) - set(STYLE_PARAMETER_NAMES))
+            if bad:
+                raise ValueError(f"unknown parameter(s) {bad} in style_parameters.{style}; "
+                                 f"known: {list(STYLE_PARAMETER_NAMES)}")
+            for name, value in parameters.items():
+                if isinstance(value, bool) or not isinstance(value, int | float) \
+                        or not np.isfinite(value):
+                    raise ValueError(f"style_parameters.{style}.{name} must be a finite "
+                                     f"number, got {value!r}")
         low, high = self.desired_speed_range_mps
         if not 0 < low <= high:
             raise ValueError(f"desired_speed_range_mps must be 0 < low <= high, got "
@@ -120,6 +145,11 @@ class RecorderSettings:
             if key in values:
                 values[key] = tuple(values[key])
         return settings_from_dict(cls, values, "traffic")
+
+    def parameters_of(self, style: str) -> dict[str, float]:
+        """The IDMVehicle parameters of a driving style: :data:`STYLE_PARAMETERS`
+        with this traffic's ``style_parameters`` on top."""
+        return {**STYLE_PARAMETERS[style], **self.style_parameters.get(style, {})}
 
     @property
     def lanes(self) -> LaneLayout:
@@ -242,7 +272,7 @@ class _Section:
             speed=desired if speed is None else min(speed, desired), target_speed=desired,
         )
         # Per-vehicle parameters are instance attributes shadowing IDMVehicle's class ones.
-        for name, value in STYLE_PARAMETERS[style].items():
+        for name, value in settings.parameters_of(style).items():
             setattr(vehicle, name, value)
         vehicle.DELTA = self.rng.uniform(3.5, 4.5)
         if style == "idm":

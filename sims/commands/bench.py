@@ -18,6 +18,7 @@ BENCHMARKS: dict[str, str] = {
     "closed-loop": "benchmarks.closed_loop",
     "planner": "benchmarks.planner",
     "tracker": "benchmarks.tracker",
+    "native-reference": "benchmarks.native_reference",
 }
 
 
