@@ -124,17 +124,38 @@ def _progress(items: Any, enabled: bool, job: EvaluationJob) -> Any:
                 unit="episode", mininterval=2.0)
 
 
+def _ray_episode(job: EvaluationJob, episode: int) -> EpisodeResult:
+    """A Ray task: one episode on a worker set to one torch thread, as the local
+    pool's workers are (Ray only sets OMP_NUM_THREADS for its tasks)."""
+    single_threaded()
+    return run_job_episode(job, episode)
+
+
 def _evaluate_ray(job: EvaluationJob, workers: int) -> list[EpisodeResult]:
+    """The episodes as Ray tasks of one CPU each. Without RAY_ADDRESS: a new local Ray
+    of ``workers`` CPUs, shut down afterwards. With RAY_ADDRESS (``ray.init`` reads
+    it): that cluster, whose own CPUs set the parallelism (``num_cpus`` must not be
+    passed when joining a running cluster). An already initialised Ray is used as
+    it is and left running."""
     try:
         import ray
     except ImportError as error:
         raise ValueError("the ray backend needs Ray: pip install 'lanechange[ray]' "
                          "(or pip install ray), or use --backend local") from error
-    if not ray.is_initialized():
-        ray.init(num_cpus=workers if "RAY_ADDRESS" not in os.environ else None,
-                 ignore_reinit_error=True, log_to_driver=False)
-    remote = ray.remote(num_cpus=1)(run_job_episode)
-    job_ref = ray.put(job)
-    futures = [remote.remote(job_ref, k) for k in range(job.episodes)]
-    results: list[EpisodeResult] = ray.get(futures)
+    started = not ray.is_initialized()
+    if started:
+        if os.environ.get("RAY_ADDRESS"):
+            ray.init(log_to_driver=False)
+        else:
+            # "local": a fresh instance even when another Ray runs on this machine.
+            ray.init(address="local", num_cpus=workers, include_dashboard=False,
+                     log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=1)(_ray_episode)
+        job_ref = ray.put(job)
+        futures = [remote.remote(job_ref, k) for k in range(job.episodes)]
+        results: list[EpisodeResult] = ray.get(futures)
+    finally:
+        if started:
+            ray.shutdown()
     return sorted(results, key=lambda r: r.episode)

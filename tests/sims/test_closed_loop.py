@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -97,13 +98,12 @@ def test_episode_seeds_do_not_depend_on_the_run_length() -> None:
     assert len(set(episode_seeds(0, 100))) == 100
 
 
-def test_ray_backend_without_ray_is_a_clear_error(light: Scenario) -> None:
-    try:
-        import ray  # noqa: F401
-    except ImportError:
-        job = EvaluationJob("idm-keep", light, episodes=1, seed=0, duration_s=1.0)
-        with pytest.raises(ValueError, match="pip install"):
-            evaluate(job, backend="ray")
+def test_ray_backend_without_ray_is_a_clear_error(light: Scenario,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray fails, installed or not
+    job = EvaluationJob("idm-keep", light, episodes=1, seed=0, duration_s=1.0)
+    with pytest.raises(ValueError, match="pip install"):
+        evaluate(job, backend="ray")
 
 
 # -- scoring ---------------------------------------------------------------------
