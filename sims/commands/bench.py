@@ -15,6 +15,7 @@ BENCHMARKS: dict[str, str] = {
     "data": "benchmarks.data_pipeline",
     "predictor": "benchmarks.predictor_inference",
     "predictor-transfer": "benchmarks.predictor_transfer",
+    "agent": "benchmarks.agent_episodes",
     "closed-loop": "benchmarks.closed_loop",
     "planner": "benchmarks.planner",
     "tracker": "benchmarks.tracker",
