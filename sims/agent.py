@@ -60,7 +60,7 @@ from planner.settings import PlannerSettings
 from predictors.messages import IntentDistribution, Track
 from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M, LaneLayout
 from predictors.tracking.tracker import Tracker, TrackerSettings
-from sims.drive import ContinuousDriver
+from sims.drive import ContinuousDriver, LateralControllerSettings
 
 OBSERVATION_TYPE = "Kinematics"
 ACTION_TYPES: tuple[str, str] = ("DiscreteMetaAction", "ContinuousAction")
@@ -214,21 +214,20 @@ def road_rows(observation: Any, layout: KinematicsLayout,
     """A Kinematics observation -> the ego and the other vehicles in road coordinates.
 
     dead_reckoned_s_m: the ego's s to use when its x was clipped (default 0: the
-    others are still placed exactly relative to the ego). Raises ValueError when the
-    ego's x or y is clipped in an absolute observation or its y in any (nothing can
-    be placed then).
+    others are still placed exactly relative to the ego). A clipped ego y (the ego off
+    the road, beyond the default +-4 m x lanes) is kept at the range's edge. Raises
+    ValueError when the ego's x is clipped in an absolute observation (nothing can be
+    placed then).
     """
     rows = decode_kinematics(observation, layout)
     cols = [layout.features.index(name) for name in POSITION_FEATURES]
     xyv = rows.values[:, cols]
     clipped = rows.saturated[:, cols]
-    if clipped[0, 1] or (layout.absolute and clipped[0, 0]):
-        axis = "y" if clipped[0, 1] else "x"
-        bound = layout.features_range[axis]
+    if layout.absolute and clipped[0, 0]:
         raise ValueError(
-            f"the ego's {axis} lies beyond features_range[{axis!r}] = {list(bound)} and was "
-            f"clipped: {'an absolute' if axis == 'x' else 'the'} observation then places "
-            f"nobody; widen features_range or set clip False")
+            f"the ego's x lies beyond features_range['x'] = {list(layout.features_range['x'])}"
+            f" and was clipped: an absolute observation then places nobody; widen "
+            f"features_range['x'] or set clip False")
     ego_xy = xyv[0].copy()
     ego_s_observed = not clipped[0, 0]
     lateral_offset = 0.5 * lane_width_m  # lane 0 is centred on y = 0
@@ -411,9 +410,17 @@ class ContinuousActions:
         acceleration = tuple(config.get("acceleration_range")
                              or ContinuousAction.ACCELERATION_RANGE)
         steering = tuple(config.get("steering_range") or ContinuousAction.STEERING_RANGE)
+        # The steering holds a whole period: aim the heading over at least that long, and
+        # the lateral speed at the plan two periods ahead (the 10 Hz tuning overshoots
+        # and leaves the road at 1 Hz).
+        lateral = LateralControllerSettings(
+            preview_s=max(LateralControllerSettings.preview_s, 2.0 * period_s),
+            heading_time_constant_s=max(LateralControllerSettings.heading_time_constant_s,
+                                        period_s),
+            max_steering_rad=float(max(abs(steering[0]), abs(steering[1]))))
         self.driver = ContinuousDriver((float(acceleration[0]), float(acceleration[1])),
                                        (float(steering[0]), float(steering[1])),
-                                       dt_s=period_s)
+                                       settings=lateral, dt_s=period_s)
 
     def reset(self) -> None:
         """No state."""

@@ -108,9 +108,9 @@ def test_meta_actions_replay_the_ego_set_points():
     env.close()
 
 
-@pytest.mark.parametrize("axes", [{}, {"lateral": False}])
-def test_continuous_actions_in_the_env_ranges(axes):
-    env = _env(None, policy_frequency=5, action={
+@pytest.mark.parametrize("axes, frequency_hz", [({}, 5), ({"lateral": False}, 5), ({}, 1)])
+def test_continuous_actions_in_the_env_ranges(axes, frequency_hz):
+    env = _env(None, policy_frequency=frequency_hz, action={
         "type": "ContinuousAction", "acceleration_range": [-6.0, 4.0], **axes})
     agent = PlannerAgent(env, planner="mpc-cv")
     obs, _ = env.reset(seed=2)
