@@ -19,7 +19,7 @@ def test_ray_with_two_workers_equals_the_local_pool(monkeypatch: pytest.MonkeyPa
     light = replace(nominal, name="light", env_config={**nominal.env_config,
                                                        "vehicles_count": 15})
     job = EvaluationJob("hybrid", light, episodes=4, seed=7, duration_s=1.5)
-    local = evaluate(job, workers=1)
+    local = evaluate(job, workers=2)  # the local process pool
     start = time.perf_counter()
     on_ray = evaluate(job, workers=2, backend="ray")
     elapsed = time.perf_counter() - start
