@@ -285,6 +285,8 @@ class TenHzIntents:
         self.model = model
 
     def __getattr__(self, name: str) -> Any:
+        if name == "model":  # not set yet (copy, unpickling): no recursion
+            raise AttributeError(name)
         return getattr(self.model, name)
 
     def reset(self) -> None:

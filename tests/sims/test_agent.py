@@ -12,8 +12,9 @@ import pytest
 gym = pytest.importorskip("gymnasium")
 pytest.importorskip("highway_env")
 
+from predictors.messages import Track  # noqa: E402
 from predictors.tracking.highway_truth import true_states_from_road  # noqa: E402
-from sims.agent import KinematicsLayout, PlannerAgent, road_rows  # noqa: E402
+from sims.agent import KinematicsLayout, PlannerAgent, resample_history, road_rows  # noqa: E402
 
 LAYOUTS: dict[str, dict[str, Any]] = {
     "normalised relative (highway-fast-v0 default)": {"type": "Kinematics"},
@@ -74,6 +75,22 @@ def test_observation_rows_are_the_true_road_states(name):
         assert len(matched) == rows.others.shape[0]
     assert seen_ahead
     env.close()
+
+
+def test_a_1_hz_history_becomes_10_hz_rows_on_the_same_motion():
+    t = np.arange(4.0)  # 1 Hz scans
+    history = np.column_stack([t, 100.0 + 20.0 * t, 6.0 - 0.5 * t, np.full(4, 20.0),
+                               np.full(4, -0.5)])
+    covariance = np.broadcast_to(np.diag([0.01, 0.01, 0.01, 0.01]), (4, 4, 4)).copy()
+    track = Track(7, history[-1, 1:], covariance[-1], history, history_covariance=covariance)
+    tenth = resample_history(track)
+    assert tenth.history.shape == (30, 5)  # 2.9 s back: the 30 rows the tracker keeps
+    np.testing.assert_allclose(np.diff(tenth.history[:, 0]), 0.1)
+    np.testing.assert_allclose(tenth.history[-1], history[-1])
+    s_expected = 100.0 + 20.0 * tenth.history[:, 0]
+    np.testing.assert_allclose(tenth.history[:, 1], s_expected)
+    assert tenth.history_covariance is not None and tenth.history_covariance.shape == (30, 4, 4)
+    np.testing.assert_array_equal(tenth.mean, track.mean)
 
 
 def test_a_clipped_absolute_ego_is_an_error():
