@@ -72,7 +72,10 @@ class HybridPlanner(Planner):
     intent_model: anything with ``predict(tracks, lanes)``; called once per
         scene (default: KeepLaneIntentModel). When its ``predict`` also takes
         ``ego=`` (LearnedIntentModel does), it gets the ego as a Track with the
-        ego's history (:meth:`ego_track`).
+        ego's history (:meth:`ego_track`). Its probabilities are used as they
+        are when it has a true ``calibrated`` attribute (a LearnedIntentModel on a
+        calibrated checkpoint, KeepLaneIntentModel), else re-weighted from the
+        balanced training classes to ``settings.intent.prior`` (:func:`reweight_prior`).
     use_observation_intents: use ``observation.intents`` when given (oracle).
     """
 
@@ -350,9 +353,12 @@ class HybridPlanner(Planner):
 
     def _calibrated(self, tracks: Sequence[Track], predicted: dict[int, IntentDistribution]
                     ) -> dict[int, IntentDistribution]:
-        """The model's intents under the traffic prior (settings.intent); a track with
-        a shorter history than the model's window (its ``history_rows``, when it has
-        one) gets the prior itself."""
+        """The model's intents as per-step probabilities under the traffic prior. A model
+        whose ``calibrated`` attribute is true (LearnedIntentModel on a checkpoint with a
+        calibration: its fitted class offsets are the prior correction) is used as it is;
+        any other is taken as a classifier trained on class-balanced segments and
+        re-weighted to the traffic prior (settings.intent). A track with a shorter history
+        than the model's window (its ``history_rows``, when it has one) gets the prior."""
         prior = np.asarray(self.settings.intent.prior)
         min_rows = int(getattr(self.intent_model, "history_rows", 1))
         scored = [t for t in tracks if t.track_id in predicted]  # a gap is reported by _intents
@@ -361,9 +367,17 @@ class HybridPlanner(Planner):
         p = np.array([predicted[t.track_id].probabilities for t in scored])
         style = np.array([predicted[t.track_id].aggressiveness for t in scored])
         short = np.array([t.history.shape[0] < min_rows for t in scored])
-        p = np.where(short[:, None], prior, reweight_prior(p, prior))
+        if not self.model_is_calibrated:
+            p = reweight_prior(p, prior)
+        p = np.where(short[:, None], prior, p)
         return IntentDistribution.batch([t.track_id for t in scored], p,
                                         np.where(short, 0.5, style))
+
+    @property
+    def model_is_calibrated(self) -> bool:
+        """Whether the intent model says its probabilities are calibrated per-step ones
+        (then no prior is applied on top: the calibration holds it)."""
+        return bool(getattr(self.intent_model, "calibrated", False))
 
     def _candidate(
         self,
@@ -554,7 +568,8 @@ def recent_acceleration(track: Track, window_s: float = 0.3) -> float:
 
 
 TRAINING_PRIOR = np.full(3, 1.0 / 3.0)
-"""Class prior of the intent models' training segments: predictors.training balances them."""
+"""Class prior of the intent models' training segments: predictors.training balances them.
+Only for uncalibrated models: a calibrated checkpoint's fitted offsets replace the re-weighting."""
 
 
 def reweight_prior(probabilities: np.ndarray, prior: np.ndarray,

@@ -11,10 +11,14 @@ lists, dicts, numbers, strings) so that it loads with ``weights_only=True``:
     settings    the training settings (dict) incl. seed and time headway
     state_dict  the model's parameters
     provenance  data files, command line, metrics (free-form plain data)
+    calibration {"temperature": float, "class_offsets": [3 floats]} or None
+                (predictors.calibration.Calibration); absent in older files = None
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from predictors.calibration import Calibration
 from predictors.dataset import FeatureLayout, Normalisation
 from predictors.models import build_model
 
@@ -36,6 +41,8 @@ class Checkpoint:
     """A trained intent model with everything needed to feed it.
 
     settings: the training settings as a plain dict (TrainSettings fields).
+    calibration: temperature and class offsets for the model's logits, fitted on
+        every-step validation rows (None: the softmax as trained, under balanced classes).
     """
 
     kind: str
@@ -45,6 +52,7 @@ class Checkpoint:
     model: nn.Module
     settings: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
+    calibration: Calibration | None = None
 
     @property
     def time_headway_s(self) -> float:
@@ -73,9 +81,76 @@ def save_checkpoint(checkpoint: Checkpoint, path: str | Path) -> Path:
         "settings": dict(checkpoint.settings),
         "state_dict": {k: v.detach().clone() for k, v in checkpoint.model.state_dict().items()},
         "provenance": checkpoint.provenance,
+        "calibration": (None if checkpoint.calibration is None
+                        else checkpoint.calibration.to_dict()),
     }
-    torch.save(payload, path)
+    _save_atomically(payload, path)
     return path
+
+
+def _save_atomically(payload: dict[str, Any], path: Path) -> None:
+    """torch.save to a temporary file beside ``path``, then rename it over ``path``:
+    an interrupted write never leaves a half-written checkpoint."""
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(handle)
+    try:
+        torch.save(payload, temporary)
+        # mkstemp makes the file private; keep the mode of the file it replaces
+        mode = path.stat().st_mode & 0o777 if path.exists() else 0o644
+        os.chmod(temporary, mode)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def _resolve(path: str | Path) -> Path:
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"no intent-model checkpoint at {path}")
+    return path
+
+
+def _read_payload(path: Path) -> dict[str, Any]:
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a lanechange intent checkpoint "
+                         f"(expected format {CHECKPOINT_FORMAT!r})")
+    return payload
+
+
+def _calibration_of(payload: dict[str, Any], path: Path) -> Calibration | None:
+    stored = payload.get("calibration")
+    if stored is None:
+        return None
+    try:
+        return Calibration.from_dict(stored)
+    except ValueError as error:
+        raise ValueError(f"checkpoint {path}: invalid calibration: {error}") from None
+
+
+def write_calibration(path: str | Path, calibration: Calibration | None,
+                      out: str | Path | None = None,
+                      provenance: dict[str, Any] | None = None) -> Path:
+    """Set the calibration of the checkpoint at ``path`` (None removes it) and write
+    it to ``out`` (default: ``path`` itself), atomically. Everything else in the file,
+    the parameters included, is copied as stored; ``provenance`` (plain data) is kept
+    under the checkpoint's provenance["calibration"]."""
+    source = _resolve(path)
+    payload = _read_payload(source)
+    payload["calibration"] = None if calibration is None else calibration.to_dict()
+    if provenance is not None:
+        payload["provenance"] = {**dict(payload.get("provenance", {})),
+                                 "calibration": provenance}
+    target = source if out is None else Path(out)
+    if target.suffix != ".pt":
+        target.mkdir(parents=True, exist_ok=True)
+        target = target / CHECKPOINT_FILE
+    target.parent.mkdir(parents=True, exist_ok=True)
+    _save_atomically(payload, target)
+    return target
 
 
 def load_checkpoint(
@@ -84,15 +159,9 @@ def load_checkpoint(
 ) -> Checkpoint:
     """Load a checkpoint file or ``--out`` folder; with ``history`` / ``layout``
     / ``kind`` given, refuse a checkpoint trained for anything else."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / CHECKPOINT_FILE
-    if not path.exists():
-        raise FileNotFoundError(f"no intent-model checkpoint at {path}")
-    payload = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a lanechange intent checkpoint "
-                         f"(expected format {CHECKPOINT_FORMAT!r})")
+    path = _resolve(path)
+    payload = _read_payload(path)
+    calibration = _calibration_of(payload, path)
     stored_layout = FeatureLayout.from_dict(payload["layout"])
     stored_history = int(payload["history"])
     if history is not None and history != stored_history:
@@ -120,4 +189,4 @@ def load_checkpoint(
     model.eval()
     return Checkpoint(str(payload["model"]), stored_history, stored_layout,
                       Normalisation(mean, std), model, dict(payload["settings"]),
-                      dict(payload.get("provenance", {})))
+                      dict(payload.get("provenance", {})), calibration)

@@ -10,12 +10,15 @@ changes are, while precisions do.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from predictors.labelling import Labels
 from predictors.messages import INTENT_LABELS, KEEP
+
+if TYPE_CHECKING:
+    from predictors.calibration import Calibration
 
 CONSECUTIVE_STEPS = 3
 """A lane change is predicted once this many consecutive steps predict it (paper)."""
@@ -193,15 +196,26 @@ def predict_rows(checkpoint: Any, recording: Any, chunk: int = 20_000,
     """(n_rows,) predicted class of every row with a full history, -1 elsewhere;
     with ``with_style`` also the (n_rows,) style estimate (NaN where none).
 
+    The predicted class is the argmax of the model's logits (its decision under the
+    balanced classes it was trained on; a calibration does not change it).
     checkpoint: a :class:`predictors.checkpoints.Checkpoint`; recording: a
     :class:`predictors.training.Recording` prepared for its layout.
     """
+    logits, style = logits_rows(checkpoint, recording, chunk)
+    predicted = decisions(logits)
+    return (predicted, style) if with_style else predicted
+
+
+def logits_rows(checkpoint: Any, recording: Any, chunk: int = 20_000
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(n_rows, 3) logits of every row with a full history (NaN elsewhere) and the
+    (n_rows,) style estimate (NaN where none)."""
     import torch
 
     from predictors.labelling import make_segments
 
     segments = make_segments(recording.labels, checkpoint.history)
-    predicted = np.full(recording.labels.label.size, -1, dtype=np.int64)
+    logits = np.full((recording.labels.label.size, len(INTENT_LABELS)), np.nan)
     style = np.full(recording.labels.label.size, np.nan)
     rows = segments.rows()
     checkpoint.model.eval()
@@ -210,11 +224,52 @@ def predict_rows(checkpoint: Any, recording: Any, chunk: int = 20_000,
         end = segments.end_row[start:start + chunk]
         with torch.no_grad():
             out = checkpoint.model(torch.from_numpy(x))
-        logits = out[0] if isinstance(out, tuple) else out
-        predicted[end] = logits.numpy().argmax(axis=1)
+        logits[end] = (out[0] if isinstance(out, tuple) else out).numpy()
         if isinstance(out, tuple):
             style[end] = out[1].numpy()
-    return (predicted, style) if with_style else predicted
+    return logits, style
+
+
+def decisions(logits: np.ndarray) -> np.ndarray:
+    """(n,) argmax of (n, 3) logits or probabilities, -1 on rows with NaN (no prediction)."""
+    scored = np.isfinite(logits).all(axis=1)
+    out = np.full(logits.shape[0], -1, dtype=np.int64)
+    out[scored] = logits[scored].argmax(axis=1)
+    return out
+
+
+def probability_metrics(logits: np.ndarray, labels: Labels,
+                        calibration: Calibration | None) -> dict[str, Any]:
+    """The calibration part of the eval-predictor JSON over every scored row
+    (finite logits): ``ece``, ``brier`` (per class and overall), ``nll`` and
+    ``reliability`` of the probabilities the planner gets, i.e. calibrated when
+    ``calibration`` is given; then ``calibration`` itself (or None) and, for a
+    calibrated model, ``uncalibrated`` (the same report of the plain softmax) and
+    ``calibrated_decision`` (the Table I scores of the calibrated probabilities'
+    argmax, which the class offsets move towards keep)."""
+    from predictors.calibration import calibration_report, softmax
+
+    scored = np.isfinite(logits).all(axis=1)
+    y = labels.label[scored]
+    plain = softmax(logits[scored])
+    if calibration is None:
+        out = calibration_report(plain, y)
+        out["calibration"] = None
+        return out
+    calibrated = calibration.apply(logits[scored])
+    out = calibration_report(calibrated, y)
+    out["calibration"] = calibration.to_dict()
+    raw = calibration_report(plain, y)
+    out["uncalibrated"] = raw
+    decided = np.full(labels.label.size, -1, dtype=np.int64)
+    decided[scored] = calibrated.argmax(axis=1)
+    summary = evaluate_predictions(decided, labels)
+    out["calibrated_decision"] = {
+        "macro_recall": summary["macro_recall"],
+        "recall": {c: summary["per_class"][c]["recall"] for c in INTENT_LABELS},
+        "false_alarm_rate": summary["false_alarm_rate"],
+        "lead_time_s": summary["lead_time_s"]}
+    return out
 
 
 def style_summary(style: np.ndarray, driver_style: np.ndarray) -> dict[str, Any]:

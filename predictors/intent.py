@@ -7,7 +7,10 @@ one IntentDistribution per track id, in one batched pass.
 right) probabilities, DSA-DLC's style head the aggressiveness. Features are
 built from the tracks' histories with the same code as in training
 (:mod:`predictors.dataset`), so they are causal and lane-relative; the ego
-vehicle, passed as ``ego``, is one of the neighbours the others see.
+vehicle, passed as ``ego``, is one of the neighbours the others see. Its
+probabilities are the SA-LSTM checkpoint's calibrated ones,
+softmax(logits / T + b) (predictors.calibration), when the checkpoint carries a
+calibration; then ``calibrated`` is True and the planner uses them as they are.
 """
 
 from __future__ import annotations
@@ -36,7 +39,12 @@ class IntentModel(Protocol):
     def predict(self, tracks: Sequence[Track], lanes: LaneLayout) -> dict[int, IntentDistribution]:
         """One intent distribution per ``track.track_id``. A model may also take
         ``ego: Track | None`` (the planner's own car, a neighbour of the others);
-        the hybrid planner passes it when ``predict`` accepts it."""
+        the hybrid planner passes it when ``predict`` accepts it.
+
+        A model with ``calibrated = True`` returns per-step probabilities under the
+        traffic prior, which the hybrid planner uses as they are; without it (or
+        False) the planner takes them as posteriors of a classifier trained on
+        class-balanced segments and re-weights them to its ``intent.keep_prior``."""
         ...
 
 
@@ -52,6 +60,9 @@ class EgoAwareIntentModel(Protocol):
 
 class KeepLaneIntentModel:
     """The simplest honest model: everyone keeps their lane, style unknown."""
+
+    calibrated = True
+    """Its probabilities are meant as they are (the planner applies no prior to them)."""
 
     def predict(self, tracks: Sequence[Track], lanes: LaneLayout, ego: Track | None = None,
                 targets: Collection[int] | None = None) -> dict[int, IntentDistribution]:
@@ -93,8 +104,9 @@ class LearnedIntentModel:
     """SA-LSTM intent probabilities and DSA-DLC driving style, batched per scene.
 
     sa_lstm: checkpoint whose logits give the probabilities (any LSTM-family or
-        baseline checkpoint works); dsa_dlc: checkpoint whose style head gives
-        the aggressiveness, or None (aggressiveness 0.5 = unknown).
+        baseline checkpoint works), through its calibration when it has one;
+        dsa_dlc: checkpoint whose style head gives the aggressiveness, or None
+        (aggressiveness 0.5 = unknown).
     """
 
     def __init__(self, sa_lstm: Checkpoint, dsa_dlc: Checkpoint | None = None,
@@ -111,6 +123,10 @@ class LearnedIntentModel:
             raise ValueError(f"style_refresh_steps must be at least 1, got {style_refresh_steps}")
         self.sa_lstm = sa_lstm
         self.dsa_dlc = dsa_dlc
+        self.calibrated = sa_lstm.calibration is not None
+        """Whether the probabilities are the calibrated, every-step ones (the fitted class
+        offsets carry the traffic prior); False: the softmax of a model trained on
+        class-balanced segments, a posterior under equal priors."""
         self.style_refresh_steps = style_refresh_steps
         """Driving style changes slowly: DSA-DLC's style of a known track is
         recomputed every this many predict() calls (new tracks at once)."""
@@ -198,7 +214,11 @@ class LearnedIntentModel:
             logits = self._sa_lstm_pass(torch.from_numpy(x.astype(np.float32, copy=False)))
         else:
             logits = self._forward(self.sa_lstm, x)
-        probabilities = torch.softmax(logits, dim=-1).numpy().astype(float)
+        calibration = self.sa_lstm.calibration
+        if calibration is not None:  # in float64, as eval-predictor scores it
+            probabilities = calibration.apply(logits.numpy())
+        else:
+            probabilities = torch.softmax(logits, dim=-1).numpy().astype(float)
         if self.dsa_dlc is not None:
             if (dsa is not None and style_layout is not None
                     and self._style_normalisation is not None):

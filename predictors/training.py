@@ -4,6 +4,9 @@ Per recording, vehicles are split into training and validation (no vehicle on
 both sides); segments are balanced the paper's way (the same number N from
 the left, keep and right pools); Adam minimises the cross-entropy (plus, for
 DSA-DLC, the auxiliary style loss) with early stopping on the validation loss.
+Then the checkpoint's calibration (temperature and class offsets,
+predictors.calibration) is fitted on every step of the validation vehicles,
+not on their balanced segments: the offsets must learn the per-step prior.
 The same data, settings and seed give the same weights (fixed thread count,
 seeded shuffling and initialisation).
 """
@@ -20,6 +23,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from predictors.calibration import (
+    Calibration,
+    calibration_report,
+    fit_calibration,
+    softmax,
+)
 from predictors.checkpoints import Checkpoint, group_sizes
 from predictors.data.schema import Trajectories
 from predictors.dataset import (
@@ -46,6 +55,9 @@ from predictors.messages import INTENT_LABELS, KEEP
 from predictors.models import DROPOUT_MODELS, LSTM_MODELS, MODEL_KINDS, build_model
 
 PAPER_LEARNING_RATE = 0.000125  # section III.B
+CALIBRATION_MAX_ROWS = 200_000
+"""Every-step validation rows the calibration is fitted on, at most (a seeded uniform
+draw beyond: the class frequencies stay those of the rows; four parameters need few)."""
 DSA_DLC_LEARNING_RATE = 0.001  # the CNN barely moves at the paper's LSTM rate in 30 epochs
 
 
@@ -334,12 +346,72 @@ def train_model(
                 break
     model.load_state_dict(best[1])
     model.eval()
+    calibration, calibration_log = calibrate_on_validation(
+        model, recordings, val_masks, settings.history, norm, settings.seed)
     log = {
         "settings": asdict(settings), "train_segments": train.counts(),
         "val_segments": val.counts(), "best_epoch": best[2], "epochs": history_log,
+        "calibration": calibration_log,
         "train_seconds": round(time.perf_counter() - started, 1),
     }
     checkpoint = Checkpoint(settings.model, settings.history, layout, norm, model,
                             asdict(settings), {**(provenance or {}), "best_epoch": best[2],
-                                               "train_segments": train.counts()})
+                                               "train_segments": train.counts(),
+                                               "calibration": calibration_log},
+                            calibration)
     return checkpoint, log
+
+
+def validation_logits(
+    model: nn.Module, recordings: Sequence[Recording], masks: Sequence[np.ndarray],
+    history: int, norm: Normalisation, max_rows: int = CALIBRATION_MAX_ROWS, seed: int = 0,
+    chunk: int = 20_000,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(k, 3) logits and (k,) labels of every window that ends on a ``masks`` row of
+    its recording (every step of the validation vehicles, unbalanced), at most
+    ``max_rows`` of them drawn uniformly (seeded)."""
+    parts = [(k, make_segments(rec.labels, history, mask))
+             for k, (rec, mask) in enumerate(zip(recordings, masks, strict=True))]
+    total = sum(len(seg) for _, seg in parts)
+    keep = np.ones(total, dtype=bool)
+    if total > max_rows:
+        keep[:] = False
+        keep[np.random.default_rng(seed).choice(total, size=max_rows, replace=False)] = True
+    logits, labels, offset = [], [], 0
+    for k, seg in parts:
+        chosen = seg.subset(np.flatnonzero(keep[offset:offset + len(seg)]))
+        offset += len(seg)
+        rows = chosen.rows()
+        for start in range(0, len(chosen), chunk):
+            x = norm.apply(recordings[k].matrix[rows[start:start + chunk]])
+            logits.append(predict_logits(model, x))
+        labels.append(chosen.label)
+    if not logits:
+        return np.zeros((0, len(INTENT_LABELS))), np.zeros(0, dtype=np.int64)
+    return np.concatenate(logits).astype(float), np.concatenate(labels).astype(np.int64)
+
+
+def calibrate_on_validation(
+    model: nn.Module, recordings: Sequence[Recording], masks: Sequence[np.ndarray],
+    history: int, norm: Normalisation, seed: int = 0,
+) -> tuple[Calibration | None, dict[str, Any]]:
+    """The calibration fitted on every step of the validation vehicles and a log of
+    it (plain data: the fit, the rows, their class frequencies, ECE / NLL before and
+    after); None with the reason in the log when it cannot be fitted (a class absent)."""
+    z, y = validation_logits(model, recordings, masks, history, norm, seed=seed + 2)
+    frequencies = np.bincount(y, minlength=len(INTENT_LABELS)) / max(y.size, 1)
+    log: dict[str, Any] = {
+        "data": "every step of the training recordings' validation vehicles",
+        "rows": int(y.size),
+        "class_frequencies": {c: float(f) for c, f in zip(INTENT_LABELS, frequencies,
+                                                          strict=True)}}
+    try:
+        calibration = fit_calibration(z, y)
+    except ValueError as error:
+        log["error"] = str(error)
+        return None, log
+    before, after = calibration_report(softmax(z), y), calibration_report(calibration.apply(z), y)
+    log["calibration"] = calibration.to_dict()
+    log["before"] = {k: before[k] for k in ("ece", "nll", "brier")}
+    log["after"] = {k: after[k] for k in ("ece", "nll", "brier")}
+    return calibration, log

@@ -1,7 +1,8 @@
-"""``lanechange train | eval-predictor | reproduce``: the intent predictors.
+"""``lanechange train | eval-predictor | calibrate | reproduce``: the intent predictors.
 
     lanechange train --model sa-lstm --data A.csv --data B.csv --history 12 --out DIR
-    lanechange eval-predictor --model DIR --data TEST.csv --json metrics.json
+    lanechange eval-predictor --model DIR --data TEST.csv --json metrics.json [--plot R.png]
+    lanechange calibrate --model DIR --data VAL.csv [--out model.pt]
     lanechange reproduce --train A.csv --test TEST.csv --out DIR
 
 Heavy imports (torch) happen inside the handlers.
@@ -52,7 +53,21 @@ def register(subparsers: Any) -> None:
     ev.add_argument("--model", required=True, help="training folder or model.pt file")
     ev.add_argument("--data", required=True, action="append", help="NGSIM-layout test CSV")
     ev.add_argument("--json", default=None, help="write the metrics JSON here")
+    ev.add_argument("--plot", default=None, metavar="PNG",
+                    help="draw the reliability diagram of the top probability here")
     ev.set_defaults(handler=eval_command)
+
+    cal = subparsers.add_parser(
+        "calibrate", help="fit a checkpoint's temperature and class-prior offsets on "
+        "every-step validation data and write them into it")
+    cal.add_argument("--model", required=True, help="training folder or model.pt file")
+    cal.add_argument("--data", required=True, action="append",
+                     help="NGSIM-layout validation CSV, every step scored (repeat for several; "
+                     "never the test data)")
+    cal.add_argument("--out", default=None,
+                     help="write the calibrated checkpoint here (default: over --model)")
+    cal.add_argument("--json", default=None, help="write the fit report JSON here")
+    cal.set_defaults(handler=calibrate_command)
 
     rep = subparsers.add_parser(
         "reproduce", help="regenerate Table I and the history-length comparison (Table II)")
@@ -167,20 +182,21 @@ def train_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def evaluate_paths(model_path: str | Path, data: list[str]) -> dict[str, Any]:
+def _scored_rows(checkpoint: Any, data: list[str]) -> tuple[Any, Any, Any, Any]:
+    """(n, 3) logits (NaN rows: too little history), (n,) style estimates, (n,) recorded
+    driver styles and the merged Labels of every row of the ``data`` recordings."""
     import numpy as np
+    import pandas as pd
 
-    from predictors.checkpoints import load_checkpoint
-    from predictors.evaluation import evaluate_predictions, predict_rows, style_summary
+    from predictors.evaluation import logits_rows
     from predictors.labelling import Labels, Runs
 
-    checkpoint = load_checkpoint(model_path)
     recordings = _load_recordings(data, checkpoint.layout.name, checkpoint.time_headway_s)
-    predicted, label_parts, changes, starts, ends, offset = [], [], [], [], [], 0
+    logits, label_parts, changes, starts, ends, offset = [], [], [], [], [], 0
     styles, driver_styles = [], []
     for rec in recordings:
-        rows_predicted, rows_style = predict_rows(checkpoint, rec, with_style=True)
-        predicted.append(rows_predicted)
+        rows_logits, rows_style = logits_rows(checkpoint, rec)
+        logits.append(rows_logits)
         styles.append(rows_style)
         driver_styles.append(rec.trajectories.table["driver_style"].to_numpy())
         label_parts.append(rec.labels)
@@ -191,16 +207,33 @@ def evaluate_paths(model_path: str | Path, data: list[str]) -> dict[str, Any]:
         starts.append(rec.labels.runs.run_start + offset)
         ends.append(rec.labels.runs.run_end + offset)
         offset += rec.labels.label.size
-    import pandas as pd
-
     merged = Labels(np.concatenate([p.label for p in label_parts]),
                     np.concatenate([p.heading_rad for p in label_parts]),
                     np.concatenate([p.lateral_speed_mps for p in label_parts]),
                     pd.concat(changes, ignore_index=True),
                     Runs(np.concatenate(starts), np.concatenate(ends)))
-    metrics = evaluate_predictions(np.concatenate(predicted), merged)
+    return (np.concatenate(logits), np.concatenate(styles), np.concatenate(driver_styles),
+            merged)
+
+
+def evaluate_paths(model_path: str | Path, data: list[str]) -> dict[str, Any]:
+    """The eval-predictor JSON: Table I scores of the model's argmax decisions, lead
+    times, and the calibration scores (ece, brier, nll) of the probabilities the planner
+    gets (calibrated when the checkpoint carries a calibration)."""
+    from predictors.checkpoints import load_checkpoint
+    from predictors.evaluation import (
+        decisions,
+        evaluate_predictions,
+        probability_metrics,
+        style_summary,
+    )
+
+    checkpoint = load_checkpoint(model_path)
+    logits, styles, driver_styles, merged = _scored_rows(checkpoint, data)
+    metrics = evaluate_predictions(decisions(logits), merged)
+    metrics.update(probability_metrics(logits, merged, checkpoint.calibration))
     if checkpoint.kind == "dsa-dlc":
-        metrics["style"] = style_summary(np.concatenate(styles), np.concatenate(driver_styles))
+        metrics["style"] = style_summary(styles, driver_styles)
     metrics["model"] = checkpoint.kind
     metrics["history"] = checkpoint.history
     metrics["layout"] = checkpoint.layout.name
@@ -224,9 +257,135 @@ def eval_command(args: argparse.Namespace) -> int:
         print(f"driving style: mean estimate by recorded style "
               f"{metrics['style']['mean_by_style']}, AUC aggressive vs defensive "
               f"{metrics['style']['auc_aggressive_vs_defensive']}")
+    brier = metrics["brier"]
+    which = "calibrated" if metrics["calibration"] is not None else "uncalibrated softmax"
+    print(f"probabilities ({which}): ECE {metrics['ece']:.4f}, NLL {metrics['nll']:.4f}, "
+          f"Brier {brier['overall']:.4f} (left {brier['left']:.4f}, keep {brier['keep']:.4f}, "
+          f"right {brier['right']:.4f})")
+    if "uncalibrated" in metrics:
+        raw = metrics["uncalibrated"]
+        print(f"  before calibration: ECE {raw['ece']:.4f}, NLL {raw['nll']:.4f}, Brier "
+              f"{raw['brier']['overall']:.4f}; calibration {metrics['calibration']}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(metrics, indent=2))
+    if args.plot:
+        title = f"{MODEL_TITLES.get(metrics['model'], metrics['model'])}: " + ", ".join(
+            Path(p).stem for p in metrics["data"])
+        plot_reliability(metrics, Path(args.plot), title)
+    return 0
+
+
+def plot_reliability(metrics: dict[str, Any], path: Path, title: str) -> None:
+    """Reliability diagram of eval-predictor ``metrics``: accuracy against mean top
+    probability per bin (the uncalibrated softmax beside it for a calibrated model),
+    the diagonal, and the rows per bin below."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    curves = [("calibrated" if metrics["calibration"] is not None else "softmax", metrics,
+               "tab:blue")]
+    if "uncalibrated" in metrics:
+        curves.append(("uncalibrated softmax", metrics["uncalibrated"], "tab:gray"))
+    fig, (ax, counts_ax) = plt.subplots(2, 1, figsize=(5.0, 6.0), sharex=True,
+                                        gridspec_kw={"height_ratios": [3, 1]})
+    ax.plot([0, 1], [0, 1], color="black", linestyle="--", linewidth=1, label="perfect")
+    edges = np.asarray(metrics["reliability"]["edges"], dtype=float)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    width = edges[1] - edges[0]
+    for k, (name, m, colour) in enumerate(curves):
+        rel = m["reliability"]
+        conf = np.array([np.nan if v is None else v for v in rel["confidence"]], dtype=float)
+        acc = np.array([np.nan if v is None else v for v in rel["accuracy"]], dtype=float)
+        used = np.isfinite(acc)
+        ax.plot(conf[used], acc[used], marker="o", color=colour,
+                label=f"{name} (ECE {m['ece']:.3f})")
+        shift = (k - 0.5 * (len(curves) - 1)) * width / len(curves)
+        counts_ax.bar(centres + shift, rel["counts"], width=width / len(curves), color=colour,
+                      alpha=0.8, label=name)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("accuracy of the top class")
+    ax.legend(fontsize=8, loc="upper left")
+    ax.grid(alpha=0.3)
+    ax.set_title(f"{title}\nECE {metrics['ece']:.4f} ({len(centres)} bins, "
+                 f"{sum(metrics['reliability']['counts'])} steps)", fontsize=9)
+    counts_ax.set_yscale("log")
+    counts_ax.set_xlabel("top probability (bin)")
+    counts_ax.set_ylabel("steps per bin")
+    counts_ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def calibrate_paths(model_path: str | Path, data: list[str], out: str | Path | None = None,
+                    command: str = "") -> dict[str, Any]:
+    """Fit the calibration of the checkpoint at ``model_path`` on every scored step of
+    ``data`` and write it into the checkpoint (``out``, default the same file); the
+    parameters are copied unchanged. Returns the fit report (before / after scores on
+    that data, the fitted values, the class frequencies of the rows)."""
+    import numpy as np
+
+    from predictors.calibration import (
+        calibration_report,
+        fit_calibration,
+        softmax,
+    )
+    from predictors.checkpoints import load_checkpoint, write_calibration
+    from predictors.messages import INTENT_LABELS
+
+    checkpoint = load_checkpoint(model_path)
+    logits, _, _, merged = _scored_rows(checkpoint, data)
+    scored = np.isfinite(logits).all(axis=1)
+    z, y = logits[scored], merged.label[scored]
+    if not z.shape[0]:
+        raise ValueError(f"no row of {data} has the {checkpoint.history}-frame history the "
+                         f"model needs")
+    calibration = fit_calibration(z, y)
+    before, after = calibration_report(softmax(z), y), calibration_report(calibration.apply(z), y)
+    frequencies = np.bincount(y, minlength=len(INTENT_LABELS)) / y.size
+    report = {
+        "calibration": calibration.to_dict(),
+        "data": [str(p) for p in data], "rows": int(y.size),
+        "class_frequencies": {c: float(f) for c, f in zip(INTENT_LABELS, frequencies,
+                                                          strict=True)},
+        "before": {k: before[k] for k in ("ece", "nll", "brier")},
+        "after": {k: after[k] for k in ("ece", "nll", "brier")},
+        "command": command,
+    }
+    if checkpoint.calibration is not None:
+        replaced = calibration_report(checkpoint.calibration.apply(z), y)
+        report["replaced"] = {"calibration": checkpoint.calibration.to_dict(),
+                              **{k: replaced[k] for k in ("ece", "nll", "brier")}}
+    report["path"] = str(write_calibration(model_path, calibration, out, provenance={
+        k: report[k] for k in ("data", "rows", "class_frequencies", "before", "after",
+                               "command")}))
+    return report
+
+
+def calibrate_command(args: argparse.Namespace) -> int:
+    command = "lanechange " + " ".join(sys.argv[1:])
+    report = calibrate_paths(args.model, args.data, args.out, command)
+    cal, before, after = report["calibration"], report["before"], report["after"]
+    offsets = ", ".join(f"{b:+.3f}" for b in cal["class_offsets"])
+    freq = ", ".join(f"{c} {f:.4f}" for c, f in report["class_frequencies"].items())
+    print(f"fitted on {report['rows']} steps ({freq}): temperature "
+          f"{cal['temperature']:.4f}, class offsets (left, keep, right) {offsets}")
+    print(f"on this data: ECE {before['ece']:.4f} -> {after['ece']:.4f}, NLL "
+          f"{before['nll']:.4f} -> {after['nll']:.4f}, Brier {before['brier']['overall']:.4f} "
+          f"-> {after['brier']['overall']:.4f}")
+    if "replaced" in report:
+        print(f"replaced the earlier calibration {report['replaced']['calibration']} (ECE "
+              f"{report['replaced']['ece']:.4f}, NLL {report['replaced']['nll']:.4f} here)")
+    print(f"wrote {report['path']}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=2))
     return 0
 
 

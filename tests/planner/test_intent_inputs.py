@@ -73,6 +73,60 @@ def test_model_intents_get_the_prior_and_short_histories_get_only_the_prior():
     assert short[1].aggressiveness == 0.5  # no evidence on the style either
 
 
+class _CalibratedWindowedModel(_WindowedModel):
+    """The same answers, said to be calibrated per-step probabilities."""
+
+    calibrated = True
+
+
+def test_a_calibrated_model_is_used_as_it_is_without_the_prior_on_top():
+    settings = PlannerSettings.from_dict({"intent": {"keep_prior": 0.9}})
+    planner = HybridPlanner(settings, _CalibratedWindowedModel())
+    assert planner.model_is_calibrated
+    intents = _drive_steady_scene(planner, steps=6)
+    np.testing.assert_allclose(intents[1].probabilities, [0.25, 0.5, 0.25])
+    # the traffic prior still stands in where the model has no evidence
+    short = _drive_steady_scene(HybridPlanner(settings, _CalibratedWindowedModel()), steps=5)
+    np.testing.assert_allclose(short[1].probabilities, [0.05, 0.9, 0.05])
+    assert not HybridPlanner(settings, _WindowedModel()).model_is_calibrated
+
+
+class _Spy:
+    """Forwards to a LearnedIntentModel and keeps its last answer."""
+
+    def __init__(self, model):
+        self.model = model
+        self.calibrated = model.calibrated
+        self.history_rows = model.history_rows
+        self.last = {}
+
+    def predict(self, tracks, lanes, ego=None, targets=None):
+        self.last = self.model.predict(tracks, lanes, ego=ego, targets=targets)
+        return self.last
+
+
+def test_the_planner_gets_the_calibrated_probabilities_of_a_learned_model():
+    from dataclasses import replace
+
+    from predictors.calibration import Calibration
+    from predictors.intent import LearnedIntentModel
+    from tests.predictors._intent_fixtures import tiny_checkpoint
+
+    checkpoint, _ = tiny_checkpoint("sa-lstm", epochs=3)
+    fitted = Calibration(1.5, (-1.2, 2.4, -1.2))
+    prior = np.asarray(PlannerSettings().intent.prior)
+    calibrated = _Spy(LearnedIntentModel(replace(checkpoint, calibration=fitted)))
+    intents = _drive_steady_scene(HybridPlanner(intent_model=calibrated))
+    assert calibrated.last  # the scene has vehicles that can reach the ego
+    for track_id, intent in calibrated.last.items():  # as the model gave them: no prior
+        np.testing.assert_allclose(intents[track_id].probabilities, intent.probabilities)
+    plain = _Spy(LearnedIntentModel(replace(checkpoint, calibration=None)))
+    intents = _drive_steady_scene(HybridPlanner(intent_model=plain))
+    for track_id, intent in plain.last.items():  # balanced posteriors: moved to the prior
+        np.testing.assert_allclose(intents[track_id].probabilities,
+                                   reweight_prior(intent.probabilities, prior))
+
+
 def test_keep_prior_outside_zero_one_is_rejected():
     with pytest.raises(ValueError, match="keep_prior"):
         PlannerSettings.from_dict({"intent": {"keep_prior": 1.0}})

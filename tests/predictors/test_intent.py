@@ -1,10 +1,12 @@
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from predictors.calibration import Calibration
 from predictors.intent import DEFAULT_DSA_DLC, DEFAULT_SA_LSTM, LearnedIntentModel
 from predictors.messages import INTENT_LABELS, Track
 from predictors.road import LaneLayout
@@ -119,3 +121,21 @@ def test_targets_are_predicted_with_every_track_as_their_neighbour() -> None:
                                    everyone[track_id].probabilities, rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match=r"targets \[77\]"):
         LearnedIntentModel(sa).predict(tracks, lanes, ego=ego, targets={11, 77})
+
+
+def test_the_checkpoint_calibration_is_applied_to_the_logits() -> None:
+    lanes = LaneLayout.uniform(3, 3.7)
+    sa, _ = tiny_checkpoint("sa-lstm", epochs=3)
+    tracks = [_track(10 + k, 1 + k % 3, 20.0 * k, lanes, drift_mps=0.4 * (k % 2))
+              for k in range(8)]
+    plain = LearnedIntentModel(replace(sa, calibration=None))
+    fitted = Calibration(2.0, (-1.0, 2.0, -1.0))
+    calibrated = LearnedIntentModel(replace(sa, calibration=fitted))
+    assert not plain.calibrated and calibrated.calibrated
+    raw = plain.predict(tracks, lanes)
+    out = calibrated.predict(tracks, lanes)
+    for track_id, intent in out.items():
+        # softmax(z / T + b) = softmax(log softmax(z) / T + b): the softmax is shift-invariant
+        expected = fitted.apply(np.log(raw[track_id].probabilities))
+        np.testing.assert_allclose(intent.probabilities, expected, rtol=1e-5, atol=1e-7)
+        assert intent.probability("keep") > raw[track_id].probability("keep")
