@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import inspect
 import math
+import warnings
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -107,6 +108,15 @@ class HybridPlanner(Planner):
             maxlen=EGO_HISTORY_ROWS)
         self._model_takes_ego = _accepts_keyword(self.intent_model, "ego")
         self._model_takes_targets = _accepts_keyword(self.intent_model, "targets")
+        if not hasattr(self.intent_model, "calibrated"):
+            # a wrapper around a calibrated model that drops the attribute would get the
+            # prior twice: say what is assumed
+            warnings.warn(
+                f"intent model {type(self.intent_model).__name__} has no 'calibrated' "
+                "attribute: its probabilities are taken as posteriors of a classifier trained "
+                "on class-balanced segments and re-weighted to intent.keep_prior; set "
+                "calibrated = True on it if they already are per-step probabilities",
+                UserWarning, stacklevel=2)
 
     # -- state ---------------------------------------------------------------
     def _reset(self, lanes: LaneLayout) -> None:

@@ -192,7 +192,11 @@ class IntentSettings:
     e.g. the oracle's, are used as given)."""
 
     keep_prior: float = 0.97  # [-] P(keep) of a traffic row: the recorded label frequency
-    # (predictors/data/highway_recorder.py, nominal: 96.9 % keep, 1.4 % left, 1.7 % right)
+    # (predictors/data/highway_recorder.py, nominal: 96.9 % keep, 1.4 % left, 1.7 % right;
+    # the shipped model's every-step validation rows: 96.7 %). The intent of a track the
+    # model is not asked about or has too short a history for; for an uncalibrated model
+    # also the prior its balanced posteriors are re-weighted to. A calibrated model's
+    # probabilities are used as they are: its fitted class offsets hold the prior.
     reachable_only: bool = True
     """Ask the model only about vehicles that can reach the ego within the horizon
     (planner.constraints.can_reach_ego); the others get the prior and take no share
@@ -201,7 +205,8 @@ class IntentSettings:
     begun_lateral_speed_mps: float = 0.5  # [m/s] lateral speed towards the next lane (or
     # from a ramp onto the road): the lane change has begun...
     begun_probability: float = 0.5  # [-] ...and its mode gets at least this probability
-    # (the prior re-weighting and the ramp prior would otherwise all but drop it)
+    # (the traffic prior, calibrated or re-weighted, and the ramp prior would otherwise
+    # all but drop it)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.keep_prior < 1.0:

@@ -56,11 +56,16 @@ decision:
   hysteresis: 0.2
   min_dwell_s: 2.0
 intent:
-  # The shipped SA-LSTM was trained on class-balanced segments (predictors.training),
-  # so its softmax is a posterior under a uniform prior; the planner re-weights it to
-  # the prior of real traffic rows, p(c) ~ p_model(c) * prior(c) / (1/3). 0.97 is the
-  # keep share of the recorded rows (nominal recorder: 96.9 % keep, 1.4 % left,
-  # 1.7 % right); 1/3 uses the model's probabilities unchanged.
+  # Traffic prior P(keep); the two lane changes share the rest. The shipped SA-LSTM was
+  # trained on class-balanced segments, so its plain softmax is a posterior under a
+  # uniform prior; its checkpoint carries a calibration (temperature and class offsets
+  # fitted on every-step validation rows, `lanechange calibrate`) whose offsets move it
+  # to the per-step prior, so the planner uses its probabilities as they are. A model
+  # without a calibration (an older checkpoint, or your own model without
+  # `calibrated = True`) is re-weighted to this prior instead,
+  # p(c) ~ p_model(c) * prior(c) / (1/3); 1/3 uses its probabilities unchanged.
+  # 0.97 is the keep share of the recorded rows (nominal recorder: 96.9 % keep, 1.4 % left,
+  # 1.7 % right; the shipped model's validation rows: 96.7 %).
   # A track with a shorter history than the model's window (its history_rows; the
   # SA-LSTM never saw a padded window) gets this prior: no evidence yet.
   keep_prior: 0.97

@@ -173,6 +173,8 @@ def test_lane_change_in_progress_is_aborted_when_it_becomes_unsafe(planner):
 class _RecordingIntentModel:
     """Keep-lane intents; remembers the ego Track of every predict() call."""
 
+    calibrated = True
+
     def __init__(self) -> None:
         self.egos: list = []
 
@@ -207,7 +209,9 @@ def test_planner_hands_the_ego_with_its_history_to_the_intent_model():
 
 
 def test_intent_model_without_ego_keyword_still_works():
-    decision = plan_once(HybridPlanner(intent_model=_OldIntentModel()), TWO_LANES,
+    with pytest.warns(UserWarning, match="no 'calibrated' attribute"):  # older still
+        planner = HybridPlanner(intent_model=_OldIntentModel())
+    decision = plan_once(planner, TWO_LANES,
                          ego_in_lane(TWO_LANES, 2), [car(1, 60.0, 2, 25.0, TWO_LANES)])
     assert decision.intents[1].probability("keep") == 1.0
 

@@ -45,6 +45,7 @@ class _WindowedModel:
     """A model with a 6-row window that is unsure about everyone."""
 
     history_rows = 6
+    calibrated = False  # a classifier trained on balanced classes
 
     def predict(self, tracks, lanes, ego=None):
         return {t.track_id: IntentDistribution(t.track_id, np.array([0.25, 0.5, 0.25]), 0.9)
@@ -89,6 +90,17 @@ def test_a_calibrated_model_is_used_as_it_is_without_the_prior_on_top():
     short = _drive_steady_scene(HybridPlanner(settings, _CalibratedWindowedModel()), steps=5)
     np.testing.assert_allclose(short[1].probabilities, [0.05, 0.9, 0.05])
     assert not HybridPlanner(settings, _WindowedModel()).model_is_calibrated
+
+
+def test_a_model_that_does_not_say_whether_it_is_calibrated_is_re_weighted_with_a_warning():
+    class Unsaid:
+        def predict(self, tracks, lanes):
+            return {t.track_id: IntentDistribution(t.track_id, np.array([0.25, 0.5, 0.25]))
+                    for t in tracks}
+
+    with pytest.warns(UserWarning, match="Unsaid has no 'calibrated' attribute"):
+        planner = HybridPlanner(intent_model=Unsaid())
+    assert not planner.model_is_calibrated
 
 
 class _Spy:
@@ -143,6 +155,8 @@ def test_shipped_model_sees_steady_lane_keeping_as_keep_once_it_sees_the_ego():
     assert min(i.probability("keep") for i in intents.values()) > 0.9
 
     class WithoutEgo:  # the planner's call before it passed the ego
+        calibrated = model.calibrated
+
         def predict(self, tracks, lanes):
             return model.predict(tracks, lanes)
 
@@ -154,6 +168,8 @@ def test_shipped_model_sees_steady_lane_keeping_as_keep_once_it_sees_the_ego():
 
 class _RecordingModel:
     """Remembers what the planner asks for; unsure about everyone it is asked about."""
+
+    calibrated = False
 
     def __init__(self) -> None:
         self.scene_ids: set[int] = set()
@@ -242,6 +258,8 @@ def test_a_vehicle_on_the_ramp_is_never_the_target_lane_follower():
 
 class _CutInModel:
     """Says the car in the left lane is about to cut in to the right."""
+
+    calibrated = False
 
     def predict(self, tracks, lanes, ego=None, targets=None):
         return {t.track_id: IntentDistribution(t.track_id, np.array([0.0, 0.5, 0.5]))
