@@ -179,6 +179,15 @@ def train_command(args: argparse.Namespace) -> int:
     print(f"trained {args.model} (n={args.history}) on {log['train_segments']} segments in "
           f"{log['train_seconds']} s; best epoch {log['best_epoch']}, last val macro F1 "
           f"{last.get('val_macro_f1', float('nan')):.4f}; wrote {args.out}", file=sys.stderr)
+    fit = log.get("calibration", {})
+    if "calibration" in fit:
+        print(f"calibration fitted on {fit['rows']} every-step validation rows (keep "
+              f"{fit['class_frequencies']['keep']:.4f}): {fit['calibration']}; ECE "
+              f"{fit['before']['ece']:.4f} -> {fit['after']['ece']:.4f}, NLL "
+              f"{fit['before']['nll']:.4f} -> {fit['after']['nll']:.4f}", file=sys.stderr)
+    else:
+        print(f"no calibration: {fit.get('error', 'not fitted')}; run lanechange calibrate "
+              f"on every-step validation data", file=sys.stderr)
     return 0
 
 
