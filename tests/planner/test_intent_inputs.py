@@ -45,6 +45,7 @@ class _WindowedModel:
     """A model with a 6-row window that is unsure about everyone."""
 
     history_rows = 6
+    calibrated = False  # a classifier trained on balanced classes
 
     def predict(self, tracks, lanes, ego=None):
         return {t.track_id: IntentDistribution(t.track_id, np.array([0.25, 0.5, 0.25]), 0.9)
@@ -73,6 +74,71 @@ def test_model_intents_get_the_prior_and_short_histories_get_only_the_prior():
     assert short[1].aggressiveness == 0.5  # no evidence on the style either
 
 
+class _CalibratedWindowedModel(_WindowedModel):
+    """The same answers, said to be calibrated per-step probabilities."""
+
+    calibrated = True
+
+
+def test_a_calibrated_model_is_used_as_it_is_without_the_prior_on_top():
+    settings = PlannerSettings.from_dict({"intent": {"keep_prior": 0.9}})
+    planner = HybridPlanner(settings, _CalibratedWindowedModel())
+    assert planner.model_is_calibrated
+    intents = _drive_steady_scene(planner, steps=6)
+    np.testing.assert_allclose(intents[1].probabilities, [0.25, 0.5, 0.25])
+    # the traffic prior still stands in where the model has no evidence
+    short = _drive_steady_scene(HybridPlanner(settings, _CalibratedWindowedModel()), steps=5)
+    np.testing.assert_allclose(short[1].probabilities, [0.05, 0.9, 0.05])
+    assert not HybridPlanner(settings, _WindowedModel()).model_is_calibrated
+
+
+def test_a_model_that_does_not_say_whether_it_is_calibrated_is_re_weighted_with_a_warning():
+    class Unsaid:
+        def predict(self, tracks, lanes):
+            return {t.track_id: IntentDistribution(t.track_id, np.array([0.25, 0.5, 0.25]))
+                    for t in tracks}
+
+    with pytest.warns(UserWarning, match="Unsaid has no 'calibrated' attribute"):
+        planner = HybridPlanner(intent_model=Unsaid())
+    assert not planner.model_is_calibrated
+
+
+class _Spy:
+    """Forwards to a LearnedIntentModel and keeps its last answer."""
+
+    def __init__(self, model):
+        self.model = model
+        self.calibrated = model.calibrated
+        self.history_rows = model.history_rows
+        self.last = {}
+
+    def predict(self, tracks, lanes, ego=None, targets=None):
+        self.last = self.model.predict(tracks, lanes, ego=ego, targets=targets)
+        return self.last
+
+
+def test_the_planner_gets_the_calibrated_probabilities_of_a_learned_model():
+    from dataclasses import replace
+
+    from predictors.calibration import Calibration
+    from predictors.intent import LearnedIntentModel
+    from tests.predictors._intent_fixtures import tiny_checkpoint
+
+    checkpoint, _ = tiny_checkpoint("sa-lstm", epochs=3)
+    fitted = Calibration(1.5, (-1.2, 2.4, -1.2))
+    prior = np.asarray(PlannerSettings().intent.prior)
+    calibrated = _Spy(LearnedIntentModel(replace(checkpoint, calibration=fitted)))
+    intents = _drive_steady_scene(HybridPlanner(intent_model=calibrated))
+    assert calibrated.last  # the scene has vehicles that can reach the ego
+    for track_id, intent in calibrated.last.items():  # as the model gave them: no prior
+        np.testing.assert_allclose(intents[track_id].probabilities, intent.probabilities)
+    plain = _Spy(LearnedIntentModel(replace(checkpoint, calibration=None)))
+    intents = _drive_steady_scene(HybridPlanner(intent_model=plain))
+    for track_id, intent in plain.last.items():  # balanced posteriors: moved to the prior
+        np.testing.assert_allclose(intents[track_id].probabilities,
+                                   reweight_prior(intent.probabilities, prior))
+
+
 def test_keep_prior_outside_zero_one_is_rejected():
     with pytest.raises(ValueError, match="keep_prior"):
         PlannerSettings.from_dict({"intent": {"keep_prior": 1.0}})
@@ -89,6 +155,8 @@ def test_shipped_model_sees_steady_lane_keeping_as_keep_once_it_sees_the_ego():
     assert min(i.probability("keep") for i in intents.values()) > 0.9
 
     class WithoutEgo:  # the planner's call before it passed the ego
+        calibrated = model.calibrated
+
         def predict(self, tracks, lanes):
             return model.predict(tracks, lanes)
 
@@ -100,6 +168,8 @@ def test_shipped_model_sees_steady_lane_keeping_as_keep_once_it_sees_the_ego():
 
 class _RecordingModel:
     """Remembers what the planner asks for; unsure about everyone it is asked about."""
+
+    calibrated = False
 
     def __init__(self) -> None:
         self.scene_ids: set[int] = set()
@@ -188,6 +258,8 @@ def test_a_vehicle_on_the_ramp_is_never_the_target_lane_follower():
 
 class _CutInModel:
     """Says the car in the left lane is about to cut in to the right."""
+
+    calibrated = False
 
     def predict(self, tracks, lanes, ego=None, targets=None):
         return {t.track_id: IntentDistribution(t.track_id, np.array([0.0, 0.5, 0.5]))
