@@ -44,6 +44,7 @@ INF = float(osqp.constant("OSQP_INFTY"))
 STATE_LAYOUT: tuple[str, str, str] = ("s", "v", "a")
 """Layout of the ego's longitudinal state [m, m/s, m/s^2]."""
 
+_INTERRUPTED = osqp.SolverStatus.OSQP_SIGINT
 _INFEASIBLE = {
     osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
     osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
@@ -210,6 +211,11 @@ class LongitudinalMPC:
         else:
             self._solver.warm_start(x=self._rollout_guess(x0))
         res = self._solver.solve(raise_error=False)
+        if res.info.status_val == _INTERRUPTED:
+            # OSQP installs its own SIGINT handler during a solve: a Ctrl-C then only
+            # ends the solve ("interrupted") and never reaches Python. Hand it on.
+            self._last_z = None
+            raise KeyboardInterrupt("OSQP solve interrupted (Ctrl-C)")
         status = res.info.status
         if res.info.status_val in _INFEASIBLE or res.x is None or not np.all(np.isfinite(res.x)):
             self._last_z = None

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -109,10 +110,31 @@ def evaluate(job: EvaluationJob, workers: int = 1, backend: str = "local",
         return [_run_indexed(task) for task in _progress(tasks, progress, job)]
     # fork: the workers inherit the imported modules instead of re-importing torch
     context = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(max_workers=min(workers, job.episodes), mp_context=context,
-                             initializer=single_threaded) as pool:
+    pool = ProcessPoolExecutor(max_workers=min(workers, job.episodes), mp_context=context,
+                               initializer=_worker_init)
+    try:
         results = list(_progress(pool.map(_run_indexed, tasks), progress, job))
+    except BaseException:
+        _stop_pool(pool)
+        raise
+    pool.shutdown()
     return results
+
+
+def _worker_init() -> None:
+    """Workers leave Ctrl-C to the parent (which stops them): a worker's own
+    KeyboardInterrupt would only print a traceback per process."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    single_threaded()
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Stop the workers now rather than after their running episodes (Ctrl-C, or one
+    episode failed): queued episodes are cancelled, running ones terminated."""
+    processes = dict(getattr(pool, "_processes", None) or {})  # private, but no public way
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes.values():
+        process.terminate()
 
 
 def _progress(items: Any, enabled: bool, job: EvaluationJob) -> Any:
