@@ -4,7 +4,6 @@ comparison tables, a PNG bar chart, and an annotated GIF of an episode."""
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -12,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from predictors.outputs import atomic_path, write_json_atomic
 from sims.episode import CSV_COLUMNS, EpisodeResult
 
 Z_95 = 1.959963984540054  # two-sided 95 % standard normal quantile
@@ -118,9 +118,9 @@ def summarize(results: Sequence[EpisodeResult]) -> dict[str, Any]:
 
 
 def write_csv(results: Sequence[EpisodeResult], path: str | Path) -> Path:
+    """One row per episode, written atomically (never a half-written file)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as handle:
+    with atomic_path(path) as temporary, temporary.open("x", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(CSV_COLUMNS))
         writer.writeheader()
         for result in results:
@@ -129,10 +129,9 @@ def write_csv(results: Sequence[EpisodeResult], path: str | Path) -> Path:
 
 
 def write_json(data: Any, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2) + "\n")
-    return path
+    """Strict JSON, written atomically: a NaN or infinity is written as null
+    (:func:`predictors.outputs.to_strict_json`)."""
+    return write_json_atomic(data, path)
 
 
 TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
@@ -173,7 +172,6 @@ def bar_chart(summaries: Sequence[dict[str, Any]], path: str | Path) -> Path:
     import matplotlib.pyplot as plt
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     scenarios = list(dict.fromkeys(s["scenario"] for s in summaries))
     planners = list(dict.fromkeys(s["planner"] for s in summaries))
     by_key = {(s["planner"], s["scenario"]): s for s in summaries}
@@ -203,7 +201,8 @@ def bar_chart(summaries: Sequence[dict[str, Any]], path: str | Path) -> Path:
     n = sorted({s["episodes"] for s in summaries})
     fig.suptitle(f"closed-loop highway-env, {', '.join(map(str, n))} episodes per bar")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as temporary:
+        fig.savefig(temporary, dpi=110)
     plt.close(fig)
     return path
 
@@ -232,11 +231,11 @@ class FrameRecorder:
         if not self.frames:
             raise ValueError("no frames were recorded")
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if path.suffix.lower() == ".gif":
-            imageio.mimsave(path, list[Any](self.frames), duration=1.0 / fps, loop=0)
-        else:
-            imageio.mimsave(path, list[Any](self.frames), fps=fps)
+        with atomic_path(path) as temporary:
+            if path.suffix.lower() == ".gif":
+                imageio.mimsave(temporary, list[Any](self.frames), duration=1.0 / fps, loop=0)
+            else:
+                imageio.mimsave(temporary, list[Any](self.frames), fps=fps)
         return path
 
 

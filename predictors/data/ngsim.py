@@ -9,7 +9,6 @@ Everything is converted to SI at this edge.
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from predictors.data.schema import FRAME_DT_S, Trajectories, estimate_lane_layout, make_trajectories
+from predictors.outputs import atomic_path
 from predictors.road import LaneLayout
 
 FOOT_M = 0.3048  # [m] one international foot
@@ -219,15 +219,8 @@ def write_ngsim(
     })
     if (table["driver_style"] != "").any():
         out[DRIVER_STYLE_COLUMN] = table["driver_style"]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, "w", newline="") as stream:
-            out.to_csv(stream, index=False)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as temporary, temporary.open("x", newline="") as stream:
+        out.to_csv(stream, index=False)
     return path
 
 

@@ -43,7 +43,9 @@ def _handler(module_name: str) -> Any:
 
 def print_figures(figures: dict[str, Any], as_json: bool) -> None:
     if as_json:
-        print(json.dumps(figures, indent=2, sort_keys=False))
+        from predictors.outputs import strict_json_dumps
+
+        print(strict_json_dumps(figures))
         return
     width = max((len(k) for k in figures), default=0)
     for key, value in figures.items():

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from typing import Any
 
@@ -33,11 +32,20 @@ def register(subparsers: Any) -> None:
 
 
 def simulate_command(args: argparse.Namespace) -> int:
+    import math
+
     from predictors.data.highway_recorder import record_highway_traffic
     from predictors.data.ngsim import write_ngsim
+    from predictors.outputs import check_output_file
+    from sims.cli import CommandError, begin_work
     from sims.scenarios import load_scenario
 
+    if not (args.minutes > 0 and math.isfinite(args.minutes)):
+        raise CommandError(f"--minutes: expected a positive, finite number of minutes, got "
+                           f"{args.minutes}")
+    check_output_file(args.out, "--out")
     scenario = load_scenario(args.scenario)
+    begin_work()
     trajectories = record_highway_traffic(
         scenario.recorder_settings(), args.minutes, args.seed, progress=sys.stderr.isatty())
     path = write_ngsim(trajectories, args.out, location=f"highway-env:{scenario.name}")
@@ -62,9 +70,15 @@ def data_stats(path: str, history: int, location: str | None = None) -> dict[str
 
 
 def stats_command(args: argparse.Namespace) -> int:
+    from predictors.outputs import strict_json_dumps
+    from sims.cli import CommandError
+
+    if args.history < 1:
+        raise CommandError(f"--history: expected a positive number of frames, got "
+                           f"{args.history}")
     stats = data_stats(args.data, args.history, args.location)
     if args.json:
-        print(json.dumps(stats))
+        print(strict_json_dumps(stats, indent=None))
         return 0
     print(f"vehicles      {stats['vehicles']}")
     print(f"frames        {stats['frames']}")

@@ -119,13 +119,35 @@ def _with_provenance(summary: dict[str, Any], job: Any, args: argparse.Namespace
             "sensing_source": job.sensing_source, "duration_s": job.duration_s}
 
 
-def _evaluate(args: argparse.Namespace) -> int:
+def _check_run_flags(args: argparse.Namespace) -> None:
+    """The numeric flags every run shares, before anything is built."""
     from sims.cli import CommandError
+
+    if args.workers < 1:
+        raise CommandError(f"--workers: expected a positive number of workers, got "
+                           f"{args.workers}")
+    if args.episodes < 1:
+        raise CommandError(f"--episodes: expected at least 1 episode, got {args.episodes}")
+    duration = getattr(args, "duration", None)
+    if duration is not None and not (duration > 0 and duration < float("inf")):
+        raise CommandError(f"--duration: expected a positive, finite number of seconds, "
+                           f"got {duration}")
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from predictors.outputs import check_output_file
+    from sims.cli import CommandError, begin_work
     from sims.commands.bench import print_figures
     from sims.evaluate import evaluate
     from sims.report import summarize, write_csv, write_json
 
+    _check_run_flags(args)
+    if args.json:
+        check_output_file(args.json, "--json")
+    if args.csv:
+        check_output_file(args.csv, "--csv")
     job = _job(args, args.planner, args.scenario)
+    begin_work()
     try:
         results = evaluate(job, workers=args.workers, backend=args.backend,
                            progress=args.progress)
@@ -142,16 +164,25 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def run_comparison(args: argparse.Namespace, planners: list[str], scenarios: list[str],
                    out: Path) -> list[dict[str, Any]]:
-    """Every planner on every scenario with the same seeds; writes per-run CSVs."""
+    """Every planner on every scenario with the same seeds; writes per-run CSVs.
+
+    Every planner name, scenario and output path is checked before the first run."""
+    from predictors.outputs import check_output_dir
+    from sims.cli import begin_work
     from sims.evaluate import evaluate
     from sims.report import paired_speed_gain, summarize, write_csv, write_json
 
+    _check_run_flags(args)
+    check_output_dir(out, "--out")
     reference = reference_planner(planners)
+    jobs = {(scenario, planner): _job(args, planner, scenario)
+            for scenario in scenarios for planner in planners}
+    begin_work()
     summaries = []
     for scenario in scenarios:
         runs, mine = {}, {}
         for planner in planners:
-            job = _job(args, planner, scenario)
+            job = jobs[scenario, planner]
             runs[planner] = evaluate(job, workers=args.workers, backend=args.backend,
                                      progress=getattr(args, "progress", False))
             write_csv(runs[planner], out / f"{planner}__{job.scenario.name}.csv")
@@ -194,6 +225,7 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
+    from predictors.outputs import atomic_write_text
     from sims.baselines import make_planner
     from sims.env import HighwayWorld, SimSettings
     from sims.episode import run_episode
@@ -228,7 +260,7 @@ def _demo(args: argparse.Namespace) -> int:
                     args.episodes)[0], duration_s=args.duration, world=world, on_step=recorder)
         world.close()
         paths["video"] = recorder.save(out / f"hybrid_episode.{args.video}", fps=5.0)
-    (out / "table.txt").write_text(report + "\n")
+    atomic_write_text(out / "table.txt", report + "\n")
     paths["table"] = out / "table.txt"
     for name, path in paths.items():
         print(f"{name + ':':<22} {path}")

@@ -10,7 +10,6 @@ Heavy imports (torch) happen inside the handlers.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -129,7 +128,9 @@ def train_one(model: str, data: list[str], history: int, out: str | Path, epochs
               noise_m: float = 0.5, keep_multiplier: float = 1.0,
               regularisation: dict[str, Any] | None = None) -> dict[str, Any]:
     from predictors.checkpoints import save_checkpoint
+    from predictors.outputs import write_json_atomic
     from predictors.training import TrainSettings, train_model
+    from sims.cli import begin_work
 
     # regularisation: TrainSettings fields (dropout, ...); TrainSettings rejects typos.
     settings = TrainSettings.from_dict({
@@ -144,17 +145,24 @@ def train_one(model: str, data: list[str], history: int, out: str | Path, epochs
 
         recordings = prepare_training_recordings([read_ngsim(p) for p in data], settings)
     provenance = {"data": [str(p) for p in data], "command": command}
+    begin_work()
     checkpoint, log = train_model(recordings, settings, progress=_progress(),
                                   provenance=provenance)
     log["data"] = [str(p) for p in data]
     log["command"] = command
     log["wall_seconds_incl_features"] = round(time.perf_counter() - started, 1)
     path = save_checkpoint(checkpoint, out)
-    (path.parent / "train_log.json").write_text(json.dumps(log, indent=2))
+    write_json_atomic(log, path.parent / "train_log.json")
     return log
 
 
 def train_command(args: argparse.Namespace) -> int:
+    from predictors.outputs import check_output_dir, check_output_file
+
+    if str(args.out).endswith(".pt"):
+        check_output_file(args.out, "--out")
+    else:
+        check_output_dir(args.out, "--out")
     command = "lanechange " + " ".join(sys.argv[1:])
     log = train_one(args.model, args.data, args.history, args.out, args.epochs, args.seed,
                     args.layout, args.max_per_class, args.lr, command=command,
@@ -173,9 +181,11 @@ def evaluate_paths(model_path: str | Path, data: list[str]) -> dict[str, Any]:
     from predictors.checkpoints import load_checkpoint
     from predictors.evaluation import evaluate_predictions, predict_rows, style_summary
     from predictors.labelling import Labels, Runs
+    from sims.cli import begin_work
 
     checkpoint = load_checkpoint(model_path)
     recordings = _load_recordings(data, checkpoint.layout.name, checkpoint.time_headway_s)
+    begin_work()
     predicted, label_parts, changes, starts, ends, offset = [], [], [], [], [], 0
     styles, driver_styles = [], []
     for rec in recordings:
@@ -210,7 +220,10 @@ def evaluate_paths(model_path: str | Path, data: list[str]) -> dict[str, Any]:
 
 def eval_command(args: argparse.Namespace) -> int:
     from predictors.evaluation import format_table_i
+    from predictors.outputs import check_output_file, write_json_atomic
 
+    if args.json:
+        check_output_file(args.json, "--json")
     metrics = evaluate_paths(args.model, args.data)
     print(format_table_i({MODEL_TITLES.get(metrics["model"], metrics["model"]): metrics}))
     lead = metrics["lead_time_s"]
@@ -225,13 +238,14 @@ def eval_command(args: argparse.Namespace) -> int:
               f"{metrics['style']['mean_by_style']}, AUC aggressive vs defensive "
               f"{metrics['style']['auc_aggressive_vs_defensive']}")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(metrics, indent=2))
+        write_json_atomic(metrics, args.json)
     return 0
 
 
 def _plot_confusions(results: dict[str, dict[str, Any]], path: Path) -> None:
     import matplotlib
+
+    from predictors.outputs import atomic_path
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -252,12 +266,15 @@ def _plot_confusions(results: dict[str, dict[str, Any]], path: Path) -> None:
         ax.set_ylabel("true")
         ax.set_title(name, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as temporary:
+        fig.savefig(temporary, dpi=110)
     plt.close(fig)
 
 
 def _plot_history(rows: dict[str, dict[int, dict[str, Any]]], path: Path) -> None:
     import matplotlib
+
+    from predictors.outputs import atomic_path
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -274,14 +291,19 @@ def _plot_history(rows: dict[str, dict[int, dict[str, Any]]], path: Path) -> Non
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as temporary:
+        fig.savefig(temporary, dpi=110)
     plt.close(fig)
 
 
 def reproduce_command(args: argparse.Namespace) -> int:
+    from predictors.data.ngsim import read_ngsim
     from predictors.evaluation import format_table_i
+    from predictors.outputs import atomic_write_text, check_output_dir, write_json_atomic
 
-    out = Path(args.out)
+    out = check_output_dir(args.out, "--out")
+    for path in args.train + args.test:  # every input checked before the first model trains
+        read_ngsim(path)
     out.mkdir(parents=True, exist_ok=True)
     history_models = [m.strip() for m in args.history_models.split(",") if m.strip()]
     table_i: dict[str, dict[str, Any]] = {}
@@ -297,7 +319,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
                       noise_m=args.noise, keep_multiplier=args.keep_multiplier,
                       regularisation=_regularisation(args, model))
         metrics = evaluate_paths(folder, args.test)
-        (folder / "eval.json").write_text(json.dumps(metrics, indent=2))
+        write_json_atomic(metrics, folder / "eval.json")
         if n == args.history or model == "dsa-dlc":
             table_i[MODEL_TITLES[model] + (f" (n={n})" if n != args.history else "")] = metrics
         if model in history_rows:
@@ -313,7 +335,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
             text.append(f"| {MODEL_TITLES[model]} | {n} | {100 * pc['left']['recall']:.2f}% | "
                         f"{100 * pc['keep']['recall']:.2f}% | {100 * pc['right']['recall']:.2f}% "
                         f"| {per_n[n]['macro_f1']:.4f} |")
-    (out / "tables.md").write_text("\n".join(text) + "\n")
+    atomic_write_text(out / "tables.md", "\n".join(text) + "\n")
     _plot_confusions(table_i, out / "table_i_confusion.png")
     _plot_history(history_rows, out / "history_length.png")
     print("\n".join(text))

@@ -1,0 +1,225 @@
+"""Bad-input corpus of the CLI: every case exits with its code (2 bad input, 1 failure
+during the work, 130 Ctrl-C) and one line on stderr naming the culprit."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import stat
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import sims.evaluate
+from tests.cli_helpers import assert_fails, run_cli
+
+EVALUATE = ["evaluate", "--planner", "idm-keep", "--scenario", "nominal", "--episodes", "1",
+            "--duration", "0.5"]
+
+
+# -- 1. the CLI contract ---------------------------------------------------------------
+@pytest.mark.parametrize(("argv", "patterns"), [
+    (["fly"], (r"invalid choice: 'fly'",)),
+    (["evaluate"], (r"the following arguments are required: --planner",)),
+    (["evaluate", "--planner", "hybrid", "--episodes", "ten"],
+     (r"--episodes: invalid int value: 'ten'",)),
+    ([*EVALUATE, "--workers", "0"], (r"--workers", r"got 0")),
+    (["evaluate", "--planner", "hybrid", "--episodes", "0"], (r"--episodes", r"got 0")),
+    ([*EVALUATE, "--duration", "-5"], (r"--duration", r"-5")),
+    ([*EVALUATE, "--duration", "nan"], (r"--duration", r"nan")),
+    (["evaluate", "--planner", "hybird"], (r"unknown planner 'hybird'", r"idm-mobil")),
+    (["data", "simulate", "--out", "x.csv", "--minutes", "0"], (r"--minutes", r"got 0")),
+    (["data", "stats", "--data", "x.csv", "--history", "0"], (r"--history", r"got 0")),
+])
+def test_bad_flags_are_one_line_and_exit_2(argv: list[str], patterns: tuple[str, ...],
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    assert_fails(argv, capsys, 2, *patterns)
+
+
+def test_help_still_exits_0(capsys: pytest.CaptureFixture[str]) -> None:
+    from sims.cli import main
+
+    assert main(["--help"]) == 0
+    assert "COMMAND" in capsys.readouterr().out
+
+
+def _failing_evaluate(error: BaseException) -> Any:
+    def evaluate(*args: Any, **kwargs: Any) -> Any:
+        raise error
+
+    return evaluate
+
+
+def test_a_failure_during_the_run_exits_1_without_a_traceback(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        tmp_path: Path) -> None:
+    monkeypatch.delenv("LANECHANGE_DEBUG", raising=False)
+    monkeypatch.setattr(sims.evaluate, "evaluate", _failing_evaluate(RuntimeError("boom")))
+    assert_fails([*EVALUATE, "--json", str(tmp_path / "s.json")], capsys, 1,
+                 r"error during the run: RuntimeError: boom", r"LANECHANGE_DEBUG=1")
+    assert not (tmp_path / "s.json").exists()
+    # a ValueError raised once the work has begun is the work's failure, not the input's
+    monkeypatch.setattr(sims.evaluate, "evaluate", _failing_evaluate(ValueError("bad step")))
+    assert_fails(EVALUATE, capsys, 1, r"error during the run: bad step")
+
+
+def test_debug_env_prints_the_traceback(monkeypatch: pytest.MonkeyPatch,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    from sims.cli import main
+
+    monkeypatch.setenv("LANECHANGE_DEBUG", "1")
+    monkeypatch.setattr(sims.evaluate, "evaluate", _failing_evaluate(RuntimeError("boom")))
+    assert main(EVALUATE) == 1
+    err = capsys.readouterr().err
+    assert "Traceback (most recent call last)" in err and "RuntimeError: boom" in err
+
+
+def test_ctrl_c_exits_130_with_one_line_and_no_output(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        tmp_path: Path) -> None:
+    monkeypatch.setattr(sims.evaluate, "evaluate", _failing_evaluate(KeyboardInterrupt()))
+    out = tmp_path / "out"
+    assert_fails(["compare", "--planners", "idm-keep,idm-mobil", "--episodes", "1",
+                  "--out", str(out)], capsys, 130, r"interrupted \(Ctrl-C\)")
+    assert not any(out.glob("*")) if out.exists() else True
+
+
+def test_ctrl_c_inside_a_real_run_exits_130(monkeypatch: pytest.MonkeyPatch,
+                                            capsys: pytest.CaptureFixture[str],
+                                            tmp_path: Path) -> None:
+    """A Ctrl-C at the third planner call of a real episode: no CSV or JSON appears."""
+    from planner.base import Planner
+
+    calls = {"n": 0}
+    plan = Planner.plan
+
+    def interrupted_plan(self: Planner, observation: Any) -> Any:
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return plan(self, observation)
+
+    monkeypatch.setattr(Planner, "plan", interrupted_plan)
+    code, line = run_cli([*EVALUATE, "--json", str(tmp_path / "s.json"),
+                          "--csv", str(tmp_path / "e.csv")], capsys)
+    assert code == 130 and "interrupted" in line
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- 2. outputs ------------------------------------------------------------------------
+def _count_runs(monkeypatch: pytest.MonkeyPatch) -> list[Any]:
+    runs: list[Any] = []
+
+    def evaluate(job: Any, *args: Any, **kwargs: Any) -> Any:
+        runs.append(job)
+        raise AssertionError("no episode may run when an input is bad")
+
+    monkeypatch.setattr(sims.evaluate, "evaluate", evaluate)
+    return runs
+
+
+@pytest.mark.parametrize(("flag", "make", "patterns"), [
+    ("--json", lambda d: d / "afile" / "s.json", (r"--json", r"afile is a file")),
+    ("--csv", lambda d: d / "afile" / "deeper" / "e.csv", (r"--csv", r"afile is a file")),
+    ("--json", lambda d: d, (r"--json", r"is a directory; expected a file")),
+])
+def test_unwritable_evaluate_outputs_are_refused_before_the_run(
+        flag: str, make: Any, patterns: tuple[str, ...], tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "afile").write_text("x")
+    runs = _count_runs(monkeypatch)
+    assert_fails([*EVALUATE, flag, str(make(tmp_path))], capsys, 2, *patterns)
+    assert runs == []
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into any folder")
+def test_a_read_only_folder_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o500)
+    runs = _count_runs(monkeypatch)
+    assert_fails([*EVALUATE, "--json", str(folder / "s.json")], capsys, 2, r"not writable")
+    assert runs == []
+
+
+def test_compare_checks_every_name_and_the_out_folder_before_the_first_run(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    runs = _count_runs(monkeypatch)
+    out = tmp_path / "cmp"
+    assert_fails(["compare", "--planners", "idm-keep,hybird", "--episodes", "1",
+                  "--out", str(out)], capsys, 2, r"unknown planner 'hybird'")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("env_config: {lanes_count: 3}\nsensing: {sauce: truth}\n")
+    assert_fails(["compare", "--planners", "idm-keep", "--episodes", "1", "--scenario",
+                  "nominal", str(bad), "--out", str(out)], capsys, 2, r"sauce")
+    assert_fails(["compare", "--planners", "idm-keep", "--episodes", "1", "--scenario",
+                  "nominal", "moon", "--out", str(out)], capsys, 2, r"unknown scenario 'moon'")
+    (tmp_path / "afile").write_text("x")
+    assert_fails(["compare", "--planners", "idm-keep", "--episodes", "1",
+                  "--out", str(tmp_path / "afile")], capsys, 2, r"--out", r"is a file")
+    assert runs == [] and not out.exists()
+
+
+@pytest.mark.parametrize(("argv", "patterns"), [
+    (["data", "simulate", "--out", "{d}/afile/x.csv", "--minutes", "1"], (r"--out", "afile")),
+    (["data", "simulate", "--out", "{d}", "--minutes", "1"], (r"--out", r"is a directory")),
+    (["eval-predictor", "--model", "m", "--data", "x.csv", "--json", "{d}/afile/m.json"],
+     (r"--json", r"afile is a file")),
+    (["train", "--model", "ffnn", "--data", "x.csv", "--history", "6", "--out",
+      "{d}/afile"], (r"--out", r"is a file; expected a folder")),
+    (["reproduce", "--train", "x.csv", "--test", "y.csv", "--out", "{d}/afile/r"],
+     (r"--out", r"afile is a file")),
+    (["demo", "--out", "{d}/afile"], (r"--out", r"is a file; expected a folder")),
+])
+def test_every_output_path_is_checked_first(argv: list[str], patterns: tuple[str, ...],
+                                            tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "afile").write_text("x")
+    assert_fails([a.replace("{d}", str(tmp_path)) for a in argv], capsys, 2, *patterns)
+    assert (tmp_path / "afile").read_text() == "x"
+
+
+def test_json_outputs_are_strict_and_atomic(tmp_path: Path) -> None:
+    from sims.report import write_json
+
+    previous = os.umask(0o022)
+    try:
+        path = write_json({"rate": math.nan, "cost": [1.0, math.inf], "n": np.int64(3),
+                           "ok": np.bool_(True)}, tmp_path / "s.json")
+    finally:
+        os.umask(previous)
+
+    def refuse(token: str) -> None:
+        raise AssertionError(f"non-standard JSON constant {token}")
+
+    assert json.loads(path.read_text(), parse_constant=refuse) == {
+        "rate": None, "cost": [1.0, None], "n": 3, "ok": True}
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    assert [p.name for p in tmp_path.iterdir()] == ["s.json"]
+
+
+def test_a_failed_write_leaves_neither_a_file_nor_a_temporary(tmp_path: Path) -> None:
+    from predictors.outputs import atomic_path
+
+    target = tmp_path / "table.txt"
+    with pytest.raises(KeyboardInterrupt), atomic_path(target) as temporary:
+        temporary.write_text("half")
+        raise KeyboardInterrupt
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_recorded_data_files_are_mode_0644(tmp_path: Path) -> None:
+    from predictors.data.ngsim import write_ngsim
+    from predictors.data.synthetic import synthetic_traffic
+
+    previous = os.umask(0o022)
+    try:
+        path = write_ngsim(synthetic_traffic(3, 20)[0], tmp_path / "rec.csv")
+    finally:
+        os.umask(previous)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
