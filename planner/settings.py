@@ -20,6 +20,31 @@ from predictors.settings import reject_unknown_keys
 T = TypeVar("T")
 
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[1] / "configs" / "planner" / "default.yaml"
+MAX_HORIZON_S = 30.0  # [s] longest MPC horizon: far beyond any lane change (4-6 s), and the
+# QP is built dense, (5N)^2 entries, so an absurd horizon would exhaust memory
+MAX_HORIZON_STEPS = 150  # [-] 30 s at the default 0.2 s step
+MAX_OSQP_ITER = 10_000_000  # [-] an iteration cap beyond this is a typo, not a setting
+SECTIONS: dict[str, str] = {
+    "MPCSettings": "mpc", "MotionSettings": "motion", "ChanceSettings": "chance",
+    "InteractionSettings": "interaction", "DecisionSettings": "decision",
+    "IntentSettings": "intent"}
+"""YAML section of each settings class, for error messages."""
+
+
+def check_numbers(settings: object, positive: tuple[str, ...] = ()) -> None:
+    """Every number of a settings dataclass is finite and non-negative (they are all
+    magnitudes: speeds, gaps, times, weights, probabilities), the ``positive`` ones
+    above 0; ValueError naming the key, e.g. ``mpc.min_gap_m``, and the value."""
+    where = SECTIONS.get(type(settings).__name__, type(settings).__name__)
+    for f in dataclasses.fields(settings):  # type: ignore[arg-type]
+        value = getattr(settings, f.name)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            continue
+        if not math.isfinite(value):
+            raise ValueError(f"{where}.{f.name}: expected a finite number, got {value}")
+        if value < 0 or (f.name in positive and value == 0):
+            kind = "positive" if f.name in positive else "non-negative"
+            raise ValueError(f"{where}.{f.name}: expected a {kind} number, got {value}")
 
 
 def _from_dict(cls: type[T], data: object, where: str) -> T:
@@ -74,8 +99,21 @@ class MPCSettings:
     osqp_eps: float = 1e-4
 
     def __post_init__(self) -> None:
-        if self.dt_s <= 0 or self.horizon_steps < 1:
-            raise ValueError("MPCSettings: dt_s must be positive and horizon_steps >= 1")
+        check_numbers(self, positive=("dt_s", "horizon_steps", "desired_speed_mps",
+                                      "max_speed_mps", "osqp_max_iter", "osqp_eps"))
+        if self.horizon_steps > MAX_HORIZON_STEPS or (
+                self.dt_s * self.horizon_steps > MAX_HORIZON_S + 1e-9):
+            raise ValueError(
+                f"mpc.horizon_steps: {self.horizon_steps} steps of {self.dt_s} s "
+                f"({self.dt_s * self.horizon_steps:g} s) is beyond the longest horizon, "
+                f"{MAX_HORIZON_STEPS} steps and {MAX_HORIZON_S:g} s")
+        if self.desired_speed_mps > self.max_speed_mps:
+            raise ValueError(f"mpc.desired_speed_mps ({self.desired_speed_mps}) must not "
+                             f"exceed mpc.max_speed_mps ({self.max_speed_mps})")
+        if self.osqp_max_iter > MAX_OSQP_ITER or not self.osqp_eps < 1.0:
+            raise ValueError(f"mpc.osqp_max_iter must lie in [1, {MAX_OSQP_ITER}] and "
+                             f"mpc.osqp_eps in (0, 1), got {self.osqp_max_iter} and "
+                             f"{self.osqp_eps}")
         if self.dt_s * self.horizon_steps < 4.0 - 1e-9:
             raise ValueError(
                 f"MPCSettings: horizon {self.dt_s * self.horizon_steps:.2f} s is shorter "
@@ -110,6 +148,8 @@ class MotionSettings:
     free_gap_m: float = 150.0  # [m] gap assumed when a lane has no vehicle ahead
 
     def __post_init__(self) -> None:
+        check_numbers(self, positive=("lane_change_duration_s", "sensing_range_m",
+                                      "free_gap_m"))
         if not 0.0 < self.max_lane_change_heading_rad < math.pi / 2:
             raise ValueError("MotionSettings.max_lane_change_heading_rad must lie in "
                              f"(0, pi/2), got {self.max_lane_change_heading_rad}")
@@ -128,6 +168,7 @@ class ChanceSettings:
     lateral_margin_m: float = 0.3  # [m] extra lateral clearance before two cars "overlap"
 
     def __post_init__(self) -> None:
+        check_numbers(self)
         if not 0.0 < self.risk_budget < 0.5:
             raise ValueError(f"ChanceSettings.risk_budget must lie in (0, 0.5), got "
                              f"{self.risk_budget}")
@@ -160,6 +201,9 @@ class InteractionSettings:
     cut_in_braking_aggressive_mps2: float = 4.0  # [m/s^2] ... an aggressive one (unknown: 2)
     cut_in_started_mps: float = 0.3  # [m/s] lateral speed towards the ego: the move has begun
 
+    def __post_init__(self) -> None:
+        check_numbers(self, positive=("acceleration_scale_mps2", "gap_scale_m"))
+
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> InteractionSettings:
         return _from_dict(cls, data, "interaction")
@@ -180,6 +224,9 @@ class DecisionSettings:
     hysteresis: float = 0.2  # [-] a new target must beat the committed one by this much
     min_dwell_s: float = 2.0  # [s] no new lane change within this time after one ends
     lane_tolerance_m: float = 0.3  # [m] |d - lane centre| below which the ego is "in" a lane
+
+    def __post_init__(self) -> None:
+        check_numbers(self, positive=("cost_scale", "speed_scale_mps", "gap_scale_m"))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> DecisionSettings:
@@ -204,6 +251,7 @@ class IntentSettings:
     # (the prior re-weighting and the ramp prior would otherwise all but drop it)
 
     def __post_init__(self) -> None:
+        check_numbers(self)
         if not 0.0 < self.keep_prior < 1.0:
             raise ValueError(f"IntentSettings.keep_prior must lie in (0, 1), got "
                              f"{self.keep_prior}")
@@ -246,7 +294,11 @@ class PlannerSettings:
         if not path.is_file():
             raise FileNotFoundError(f"planner config {path} does not exist")
         with path.open() as handle:
-            data = yaml.safe_load(handle)
+            try:
+                data = yaml.safe_load(handle)
+            except yaml.YAMLError as error:
+                raise ValueError(f"{path} is not valid YAML: {' '.join(str(error).split())}"
+                                 ) from None
         try:
             return cls.from_dict(data)
         except ValueError as error:

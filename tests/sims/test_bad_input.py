@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import stat
 from pathlib import Path
 from typing import Any
@@ -223,3 +224,36 @@ def test_recorded_data_files_are_mode_0644(tmp_path: Path) -> None:
     finally:
         os.umask(previous)
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
+
+
+# -- 3. planner settings ---------------------------------------------------------------
+@pytest.mark.parametrize(("yaml_text", "patterns"), [
+    ("mpc: {desired_speed_mps: .nan}\n",
+     (r"mpc\.desired_speed_mps: expected a finite number, got nan",)),
+    ("mpc: {desired_speed_mps: .inf}\n", (r"mpc\.desired_speed_mps", r"got inf")),
+    ("mpc: {min_gap_m: -50}\n", (r"mpc\.min_gap_m: expected a non-negative number, got -50",)),
+    ("mpc: {horizon_steps: 100000}\n", (r"mpc\.horizon_steps: 100000 steps", r"30 s")),
+    ("mpc: {dt_s: 1.0, horizon_steps: 40}\n", (r"mpc\.horizon_steps", r"\(40 s\)")),
+    ("mpc: {osqp_eps: 0}\n", (r"mpc\.osqp_eps: expected a positive number",)),
+    ("mpc: {desired_speed_mps: 50}\n", (r"mpc\.desired_speed_mps \(50\.0\) must not exceed",)),
+    ("decision: {gap_scale_m: 0}\n", (r"decision\.gap_scale_m: expected a positive number",)),
+    ("chance: {risk_budget: fast}\n", (r"chance\.risk_budget: expected float, got 'fast'",)),
+    ("mpc: {horizon_stepz: 25}\n", (r"unknown key\(s\) \['horizon_stepz'\]",)),
+    ("mpc: [1, 2\n", (r"is not valid YAML",)),
+])
+def test_bad_planner_settings_name_the_file_and_key(
+        yaml_text: str, patterns: tuple[str, ...], tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "planner.yaml"
+    config.write_text(yaml_text)
+    runs = _count_runs(monkeypatch)
+    assert_fails(["evaluate", "--planner", "hybrid", "--episodes", "1", "--planner-config",
+                  str(config)], capsys, 2, r"--planner-config", re.escape(str(config)),
+                 *patterns)
+    assert runs == []
+
+
+def test_a_missing_planner_config_is_named(tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    assert_fails(["evaluate", "--planner", "mpc-cv", "--planner-config",
+                  str(tmp_path / "none.yaml")], capsys, 2, r"none\.yaml does not exist")
