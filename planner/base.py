@@ -4,17 +4,30 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import math
 import time
+from collections import Counter
 
-from planner.messages import Decision, Observation
+import numpy as np
+
+from planner.messages import Decision, Observation, PlannedTrajectory
 from predictors.road import LaneLayout
+
+ERROR_BRAKING_MPS2 = 6.0  # [m/s^2] the braking of a fallback after a planner error (the
+# MPC's default max_braking_mps2: firm, well inside what the tyres give on a dry road)
+ERROR_HORIZON_S = 5.0  # [s] length of that fallback's trajectory
+ERROR_DT_S = 0.2  # [s]
 
 
 class Planner(abc.ABC):
     """``reset(lanes)`` once per episode, then ``plan(observation)`` every step.
 
-    The public ``plan`` times the subclass's ``_plan`` and records the wall time
-    in the returned Decision, so every planner reports latency the same way.
+    The public ``plan`` checks the observation (:meth:`check_observation`), times the
+    subclass's ``_plan`` and records the wall time in the returned Decision, so every
+    planner reports latency the same way. It never raises into the loop (Ctrl-C
+    aside): an observation it cannot act on, an exception inside ``_plan`` or a
+    decision with non-finite controls become a fallback Decision (keep the lane, brake)
+    whose ``error`` says why.
     """
 
     name: str = "planner"
@@ -29,13 +42,33 @@ class Planner(abc.ABC):
         self._reset(lanes)
 
     def plan(self, observation: Observation) -> Decision:
-        if self._lanes is None:
+        if self._lanes is None:  # a programming error, not a bad scene
             raise RuntimeError(f"{type(self).__name__}.plan() called before reset(lanes)")
         start = time.perf_counter()
-        decision = self._plan(observation)
+        reason = self.check_observation(observation)
+        if reason:
+            decision = self._error_decision(observation, f"invalid observation: {reason}")
+        else:
+            try:
+                decision = self._plan(observation)
+                reason = non_finite_controls(decision)
+            except Exception as error:  # the loop must go on; the reason is kept
+                reason = f"{type(error).__name__}: {' '.join(str(error).split())}"
+            if reason:
+                decision = self._error_decision(observation, reason)
         elapsed = time.perf_counter() - start
         self.decision_times_s.append(elapsed)
         return dataclasses.replace(decision, solve_time_s=elapsed)
+
+    def check_observation(self, observation: Observation) -> str:
+        """Why ``observation`` cannot be planned on ("" when it can): NaN or infinite
+        states or covariances, negative variances, duplicate track ids."""
+        return observation_problem(observation)
+
+    def _error_decision(self, observation: Observation, reason: str) -> Decision:
+        """The fallback after an error; subclasses may brake more cleverly, but must
+        not raise."""
+        return error_fallback(observation, reason)
 
     def _reset(self, lanes: LaneLayout) -> None:  # noqa: B027 - optional hook
         """Per-episode set-up; the default keeps no state."""
@@ -43,3 +76,73 @@ class Planner(abc.ABC):
     @abc.abstractmethod
     def _plan(self, observation: Observation) -> Decision:
         """Decide for one step."""
+
+
+def observation_problem(observation: Observation) -> str:
+    """The first problem of ``observation`` a planner cannot act on, "" if none."""
+    ego = observation.ego
+    ego_values = (ego.s_m, ego.d_m, ego.speed_mps, ego.acceleration_mps2,
+                  ego.lateral_speed_mps, ego.length_m, ego.width_m)
+    if not all(math.isfinite(v) for v in ego_values):
+        return f"ego state has NaN or infinite values: {ego}"
+    tracks = observation.tracks
+    if not tracks:
+        return ""
+    try:
+        means = np.array([t.mean for t in tracks], dtype=float)
+        covariances = np.array([t.covariance for t in tracks], dtype=float)
+    except (ValueError, TypeError) as error:
+        return f"track states of different shapes: {error}"
+    if means.shape != (len(tracks), 4) or covariances.shape != (len(tracks), 4, 4):
+        return f"track means {means.shape[1:]} / covariances {covariances.shape[1:]}, " \
+               "expected (4,) / (4, 4)"
+    ok = np.isfinite(means).all(axis=1) & np.isfinite(covariances).all(axis=(1, 2))
+    if not ok.all():
+        track = tracks[int(np.flatnonzero(~ok)[0])]
+        return f"track {track.track_id} has NaN or infinite state or covariance"
+    variances = np.diagonal(covariances, axis1=1, axis2=2)
+    if (variances < 0).any():
+        track = tracks[int(np.flatnonzero((variances < 0).any(axis=1))[0])]
+        return f"track {track.track_id} has a negative variance {np.diag(track.covariance)}"
+    sizes = np.array([(t.length_m, t.width_m) for t in tracks], dtype=float)
+    if not (np.isfinite(sizes).all() and (sizes > 0).all()):
+        track = tracks[int(np.flatnonzero(~(np.isfinite(sizes) & (sizes > 0)).all(axis=1))[0])]
+        return f"track {track.track_id} has length {track.length_m} / width {track.width_m}"
+    counts = Counter(t.track_id for t in tracks)
+    if len(counts) != len(tracks):
+        return f"duplicate track id(s) {sorted(i for i, n in counts.items() if n > 1)}"
+    return ""
+
+
+def non_finite_controls(decision: Decision) -> str:
+    """Why ``decision`` cannot be applied ("" when it can): NaN or infinite controls."""
+    if not (math.isfinite(decision.acceleration_mps2) and math.isfinite(decision.target_d_m)):
+        return (f"non-finite controls: acceleration {decision.acceleration_mps2}, target d "
+                f"{decision.target_d_m}")
+    traj = decision.trajectory
+    for name in ("t_s", "s_m", "d_m", "speed_mps", "acceleration_mps2"):
+        if not np.all(np.isfinite(getattr(traj, name))):
+            return f"non-finite planned trajectory ({name})"
+    return ""
+
+
+def error_fallback(observation: Observation, reason: str,
+                   braking_mps2: float = ERROR_BRAKING_MPS2) -> Decision:
+    """Keep the lane the ego is in and brake at ``braking_mps2`` to a stop; ``error``
+    holds ``reason``. Needs nothing but the ego's state (checked finite at its door)."""
+    ego, lanes = observation.ego, observation.lanes
+    lane = ego.lane_id
+    centre = float(lanes.lane_center_m(lane))
+    t = ERROR_DT_S * np.arange(int(round(ERROR_HORIZON_S / ERROR_DT_S)) + 1)
+    speed = max(ego.speed_mps, 0.0) if math.isfinite(ego.speed_mps) else 0.0
+    s0 = ego.s_m if math.isfinite(ego.s_m) else 0.0
+    t_stop = speed / braking_mps2
+    tc = np.minimum(t, t_stop)
+    trajectory = PlannedTrajectory(
+        t_s=t, s_m=s0 + speed * tc - 0.5 * braking_mps2 * tc**2, d_m=np.full(t.size, centre),
+        speed_mps=np.maximum(speed - braking_mps2 * t, 0.0),
+        acceleration_mps2=np.where(t < t_stop, -braking_mps2, 0.0))
+    return Decision(action="keep", target_lane_id=lane, trajectory=trajectory,
+                    acceleration_mps2=-braking_mps2 if speed > 0 else 0.0, target_d_m=centre,
+                    costs={"left": math.inf, "keep": math.inf, "right": math.inf},
+                    solver_status={"keep": "planner error"}, fallback=True, error=reason)

@@ -5,6 +5,7 @@ paper's factors and commitment -> Decision.
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import math
 from collections import deque
@@ -14,7 +15,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from planner.base import Planner
+from planner.base import Planner, error_fallback, non_finite_controls
 from planner.constraints import allocate_risk, can_reach_ego, gaussian_quantile, reach_quantile
 from planner.factors import factor_table, find_neighbours
 from planner.interaction import (
@@ -129,6 +130,40 @@ class HybridPlanner(Planner):
                      covariance=np.diag(np.square(std)), history=np.array(self._ego_history),
                      length_m=ego.length_m, width_m=ego.width_m,
                      acceleration_mps2=ego.acceleration_mps2)
+
+    # -- the planner's door ---------------------------------------------------
+    def check_observation(self, observation: Observation) -> str:
+        """The base checks, and the oracle's: a true intent for every track."""
+        reason = super().check_observation(observation)
+        if reason or not self.require_observation_intents:
+            return reason
+        given = observation.intents
+        if given is None:
+            return f"{self.name} needs observation.intents (the true intents); it has none"
+        missing = [t.track_id for t in observation.tracks if t.track_id not in given]
+        if missing:
+            return f"{self.name} needs the true intent of every track; none for {missing[:10]}"
+        return ""
+
+    def _error_decision(self, observation: Observation, reason: str) -> Decision:
+        """Keep the lane and brake, as when nothing is feasible (with the emergency braking
+        behind a braking car), judged on the tracks with finite states; the commitment
+        is dropped."""
+        self._committed_lane = None
+        self._changing = False
+        self._lateral_end_s = None
+        tracks = tuple(t for t in observation.tracks
+                       if np.isfinite(t.mean).all() and np.isfinite(t.history).all()
+                       and t.history.ndim == 2 and t.history.shape[0] >= 1)
+        try:
+            costs = {m: math.inf for m in MANEUVERS}
+            decision = self._fallback(observation.ego, tracks, observation.lanes, costs,
+                                      {}, {}, {}, {"keep": "planner error"}, aborted=False)
+            if not non_finite_controls(decision):
+                return dataclasses.replace(decision, error=reason)
+        except Exception:  # the plain fallback below needs nothing but the ego
+            pass
+        return error_fallback(observation, reason)
 
     # -- one step ------------------------------------------------------------
     def _plan(self, observation: Observation) -> Decision:

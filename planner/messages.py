@@ -88,6 +88,9 @@ class Decision:
         hard as allowed.
     aborted: a lane change in progress was given up this step because it
         became unsafe.
+    error: why the planner could not plan ("" when it did): an observation it
+        cannot act on or a failure inside it. The decision is then a fallback
+        (``fallback`` True): keep the lane and brake.
     """
 
     action: str
@@ -103,6 +106,7 @@ class Decision:
     solve_time_s: float = 0.0
     fallback: bool = False
     aborted: bool = False
+    error: str = ""
 
     def __post_init__(self) -> None:
         if self.action not in MANEUVERS:

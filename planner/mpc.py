@@ -205,6 +205,12 @@ class LongitudinalMPC:
         upper[base:base + N] = np.minimum(leader_hard, INF)
         upper[base + N:base + 2 * N] = np.minimum(leader_comfort, INF)
         lower[base + 2 * N:] = np.maximum(follower, -INF)
+        if not (np.all(np.maximum(lower, -INF) <= np.minimum(upper, INF))
+                and math.isfinite(v_ref) and abs(v_ref) < INF):
+            # OSQP would refuse the update (printing "data validation") and solve the
+            # previous problem again: e.g. a state beyond its infinity of 1e30
+            self._last_z = None
+            return self._infeasible(x0, "invalid QP data (NaN, or a bound beyond 1e30)", 0)
         self._solver.update(q=qp.q_of_vref * v_ref, l=lower, u=upper)
         if self._last_z is not None:
             self._solver.warm_start(x=self._shifted(self._last_z))

@@ -22,6 +22,9 @@ Metrics (SI units):
 - rms_jerk_mps3: RMS of the derivative of the ego's measured longitudinal
   acceleration.
 - decision times: the wall time of every planner call.
+- fallbacks: decisions that kept the lane and braked (nothing feasible, or an error);
+  planner_errors: those of them the planner made because it could not plan (an
+  observation it could not act on, a failure inside it: ``Decision.error``).
 """
 
 from __future__ import annotations
@@ -46,7 +49,8 @@ LATERAL_FAULT_MARGIN_MPS = 0.2  # [m/s] the ego's extra lateral speed that makes
 CSV_COLUMNS: tuple[str, ...] = (
     "planner", "scenario", "episode", "seed", "collided", "ego_at_fault", "crash_time_s",
     "steps", "duration_s", "mean_speed_mps", "distance_m", "lane_changes", "min_ttc_s",
-    "rms_jerk_mps3", "decision_ms_p50", "decision_ms_p99", "fallbacks", "wall_s",
+    "rms_jerk_mps3", "decision_ms_p50", "decision_ms_p99", "fallbacks", "planner_errors",
+    "wall_s",
 )
 
 
@@ -73,6 +77,8 @@ class EpisodeResult:
     fallbacks: int
     wall_s: float
     decision_ms: tuple[float, ...] = field(default=(), repr=False)
+    planner_errors: int = 0
+    """Decisions that were a fallback after a planner error (Decision.error)."""
 
     def row(self) -> dict[str, Any]:
         """The CSV row (every column but the raw decision times)."""
@@ -164,7 +170,7 @@ def run_episode(
     speeds, lanes_seen, ttcs = [ego.speed_mps], [ego.lane_id], []
     collided = at_fault = False
     crash_time = float("nan")
-    fallbacks = 0
+    fallbacks = planner_errors = 0
     steps = 0
     crashed_before = {i for i, v in enumerate(world.road.vehicles) if v.crashed}
     while steps * dt < horizon - 1e-9:
@@ -178,6 +184,7 @@ def run_episode(
                                   intents=intents)
         decision = planner.plan(observation)
         fallbacks += int(decision.fallback)
+        planner_errors += int(bool(decision.error))
         if on_step is not None:
             on_step(world, observation, decision)
         if settings.action == "continuous":
@@ -218,7 +225,7 @@ def run_episode(
         rms_jerk_mps3=float(np.sqrt(np.mean(jerk**2))) if jerk.size else 0.0,
         decision_ms_p50=float(np.percentile(times_ms, 50)) if times_ms else 0.0,
         decision_ms_p99=float(np.percentile(times_ms, 99)) if times_ms else 0.0,
-        fallbacks=fallbacks, wall_s=wall, decision_ms=times_ms,
+        fallbacks=fallbacks, wall_s=wall, decision_ms=times_ms, planner_errors=planner_errors,
     )
 
 

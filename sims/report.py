@@ -114,6 +114,8 @@ def summarize(results: Sequence[EpisodeResult]) -> dict[str, Any]:
         "decision_ms": {"p50": float(np.percentile(times, 50)),
                         "p99": float(np.percentile(times, 99))},
         "wall_s_per_episode": float(np.mean([r.wall_s for r in results])),
+        # fallbacks after planner errors (an observation it could not act on, a failure)
+        "planner_errors": int(sum(r.planner_errors for r in results)),
     }
 
 

@@ -91,8 +91,12 @@ def test_nan_state_gives_a_clear_error(planner):
     track = track_from_state(7, 20.0, 6.0, 20.0)
     track.mean[2] = np.nan  # corrupted after construction
     planner.reset(THREE_LANES)
-    with pytest.raises(ValueError, match="track 7"):
-        planner.plan(Observation(ego_in_lane(THREE_LANES, 2), (track,), THREE_LANES, 0.0))
+    # the planner does not raise into the loop: it keeps its lane, brakes, and says why
+    decision = planner.plan(Observation(ego_in_lane(THREE_LANES, 2), (track,), THREE_LANES,
+                                        0.0))
+    assert decision.fallback and decision.action == "keep"
+    assert "track 7 has NaN" in decision.error
+    assert decision.acceleration_mps2 < 0.0
 
 
 def test_unknown_lane_gives_a_clear_error():
@@ -102,8 +106,8 @@ def test_unknown_lane_gives_a_clear_error():
 
 def test_lane_id_far_from_position_gives_a_clear_error(planner):
     planner.reset(THREE_LANES)
-    with pytest.raises(ValueError, match="does not match its lateral position"):
-        planner.plan(Observation(EgoState(0.0, 10.0, 25.0, 1), (), THREE_LANES, 0.0))
+    decision = planner.plan(Observation(EgoState(0.0, 10.0, 25.0, 1), (), THREE_LANES, 0.0))
+    assert decision.fallback and "does not match its lateral position" in decision.error
 
 
 def test_plan_before_reset_is_an_error():

@@ -257,3 +257,38 @@ def test_a_missing_planner_config_is_named(tmp_path: Path,
                                            capsys: pytest.CaptureFixture[str]) -> None:
     assert_fails(["evaluate", "--planner", "mpc-cv", "--planner-config",
                   str(tmp_path / "none.yaml")], capsys, 2, r"none\.yaml does not exist")
+
+
+# -- 4. the planner in the loop ------------------------------------------------------
+def test_planner_errors_are_counted_in_the_episode_csv_and_summary(tmp_path: Path) -> None:
+    import csv
+
+    from planner.base import Planner
+    from planner.baselines import IDMPlanner
+    from sims.episode import run_episode
+    from sims.report import summarize, write_csv
+    from sims.scenarios import load_scenario
+
+    class EveryOtherStepFails(Planner):
+        name = "flaky"
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.idm = IDMPlanner()
+            self.calls = 0
+
+        def _reset(self, lanes: Any) -> None:
+            self.idm.reset(lanes)
+
+        def _plan(self, observation: Any) -> Any:
+            self.calls += 1
+            if self.calls % 2 == 0:
+                raise ZeroDivisionError("division by zero in a gap")
+            return self.idm.plan(observation)
+
+    result = run_episode(EveryOtherStepFails(), load_scenario("nominal"), seed=3,
+                         duration_s=1.0)
+    assert result.steps == 10 and result.planner_errors == 5 and result.fallbacks >= 5
+    assert summarize([result])["planner_errors"] == 5
+    with write_csv([result], tmp_path / "e.csv").open() as handle:
+        assert next(csv.DictReader(handle))["planner_errors"] == "5"
