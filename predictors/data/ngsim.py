@@ -39,6 +39,13 @@ DRIVER_STYLE_COLUMN = "Driver_Style"
 """Extra column the highway-env recorder appends: the simulated driver's style."""
 
 _MAX_SNIFF_BYTES = 4096
+_TAIL_BYTES = 65536
+
+# Plausibility of the data once in SI units: outside these, the file is not NGSIM feet
+# (a metric file read as feet gives 1.1 m lanes and 1.5 m cars) or is corrupt.
+PLAUSIBLE_LANE_WIDTH_M = (2.5, 5.5)  # [m] median lane width (US freeways: 3.6 m)
+PLAUSIBLE_VEHICLE_LENGTH_M = (3.0, 20.0)  # [m] median vehicle length (cars ~4.5 m)
+MAX_PLAUSIBLE_SPEED_MPS = 70.0  # [m/s] 250 km/h: beyond any recorded highway traffic
 
 
 def read_ngsim(
@@ -56,6 +63,7 @@ def read_ngsim(
     """
     path = Path(path)
     raw = _read_csv(path)
+    _check_last_line(path, len(raw.columns), len(raw))
     columns = _resolve_columns(raw, path)
     raw = raw.rename(columns=columns)
     raw = _filter_location(raw, location, path)
@@ -88,10 +96,16 @@ def read_ngsim(
     if duplicated:
         warnings.warn(f"{path}: dropped {duplicated} duplicated (Vehicle_ID, Frame_ID) rows",
                       stacklevel=2)
+    _check_ids(table, path)
     lane_id = table["lane_id"].to_numpy(dtype=np.int64)
     d_m = table["d_m"].to_numpy(dtype=float)
     if lanes is None:
-        lanes = estimate_lane_layout(lane_id, d_m)
+        try:
+            lanes = estimate_lane_layout(lane_id, d_m)
+        except ValueError as error:
+            raise ValueError(f"{path}: {error}") from None
+        _check_lane_width(lanes, path)
+    _check_plausible(table, path)
     outside = (lane_id < 1) | (lane_id > lanes.lane_count)
     if outside.any():
         lane_id = lane_id.copy()
@@ -149,7 +163,7 @@ def _filter_location(raw: pd.DataFrame, location: str | None, path: Path) -> pd.
             raise ValueError(f"{path} has no Location column, so it cannot be filtered to "
                              f"location {location!r}")
         return raw
-    names = raw["Location"].astype(str).str.strip().str.lower()
+    names = raw["Location"].fillna("").astype(str).str.strip().str.lower()
     available = sorted(names.unique().tolist())
     if location is None:
         if len(available) > 1:
@@ -160,6 +174,83 @@ def _filter_location(raw: pd.DataFrame, location: str | None, path: Path) -> pd.
     if not keep.any():
         raise ValueError(f"unknown location {location!r}: {path} holds {available}")
     return raw[keep.to_numpy()]
+
+
+def _check_last_line(path: Path, columns: int, rows: int) -> None:
+    """A file cut off mid-line (an interrupted download or copy) ends without a newline
+    in a row with fewer fields than the header: refused, rather than read with a row of
+    missing values."""
+    import csv
+    import io
+
+    with path.open("rb") as handle:
+        handle.seek(max(0, path.stat().st_size - _TAIL_BYTES))
+        tail = handle.read()
+    if not tail or tail.endswith((b"\n", b"\r")):
+        return
+    last = tail.splitlines()[-1].decode("utf-8", errors="replace")
+    fields = next(csv.reader(io.StringIO(last)), [])
+    if len(fields) < columns:
+        raise ValueError(
+            f"{path}: the last line (data row {rows}) is cut off after {len(fields)} of "
+            f"{columns} fields, with no line end: the file looks truncated (an interrupted "
+            "download or copy?); fetch it again")
+
+
+def _first_bad(values: np.ndarray, bad: np.ndarray) -> str:
+    first = int(np.flatnonzero(bad)[0])
+    return f"{int(bad.sum())} value(s), first at data row {first + 1} ({values[first]:g})"
+
+
+def _check_ids(table: pd.DataFrame, path: Path) -> None:
+    """Vehicle, frame and lane ids are whole numbers; vehicle and frame ids are not
+    negative (negated frame ids would run time backwards, swapping left and right)."""
+    for column, source in (("vehicle_id", "Vehicle_ID"), ("frame", "Frame_ID"),
+                           ("lane_id", "Lane_ID")):
+        values = table[column].to_numpy(dtype=float)
+        fractional = values != np.round(values)
+        if fractional.any():
+            found = _first_bad(values, fractional)
+            raise ValueError(f"{path}: column {source!r} has fractional {found}; expected "
+                             "whole-number ids")
+        if column != "lane_id" and (values < 0).any():
+            found = _first_bad(values, values < 0)
+            raise ValueError(f"{path}: column {source!r} has negative {found}; expected ids "
+                             "counting up from 0 (negated?)")
+
+
+def _check_lane_width(lanes: LaneLayout, path: Path) -> None:
+    if lanes.lane_count < 2:  # one lane: its width is not measured, only assumed
+        return
+    width = float(np.median(lanes.lane_widths_m))
+    low, high = PLAUSIBLE_LANE_WIDTH_M
+    if not low <= width <= high:
+        hint = (" - the file looks metric (NGSIM columns are in feet)"
+                if low <= width / FOOT_M <= high else "")
+        raise ValueError(f"{path}: lanes are {width:.2f} m wide (median, from Local_X read "
+                         f"as feet); expected {low}-{high} m{hint}")
+
+
+def _check_plausible(table: pd.DataFrame, path: Path) -> None:
+    """Speeds and vehicle sizes a highway can hold, in SI after the feet conversion."""
+    speed = table["speed_mps"].to_numpy()
+    if (speed < 0).any():
+        raise ValueError(f"{path}: column 'v_Vel' has negative "
+                         f"{_first_bad(speed / FOOT_M, speed < 0)}; expected speeds >= 0")
+    if (speed > MAX_PLAUSIBLE_SPEED_MPS).any():
+        found = _first_bad(speed / FOOT_M, speed > MAX_PLAUSIBLE_SPEED_MPS)
+        limit_fps = MAX_PLAUSIBLE_SPEED_MPS / FOOT_M
+        raise ValueError(
+            f"{path}: column 'v_Vel' has {found} above {limit_fps:.0f} ft/s "
+            f"({MAX_PLAUSIBLE_SPEED_MPS:g} m/s); expected speeds in feet per second")
+    lengths = table.groupby("vehicle_id")["length_m"].median().to_numpy()
+    length = float(np.median(lengths))
+    low, high = PLAUSIBLE_VEHICLE_LENGTH_M
+    if not low <= length <= high:
+        hint = (" - the file looks metric (NGSIM columns are in feet)"
+                if low <= length / FOOT_M <= high else "")
+        raise ValueError(f"{path}: vehicles are {length:.2f} m long (median of v_Length read "
+                         f"as feet); expected {low:g}-{high:g} m{hint}")
 
 
 def _numeric_column(raw: pd.DataFrame, name: str, path: Path) -> np.ndarray:

@@ -185,6 +185,7 @@ def evaluate_paths(model_path: str | Path, data: list[str]) -> dict[str, Any]:
 
     checkpoint = load_checkpoint(model_path)
     recordings = _load_recordings(data, checkpoint.layout.name, checkpoint.time_headway_s)
+    check_scorable(recordings, checkpoint.history, data)
     begin_work()
     predicted, label_parts, changes, starts, ends, offset = [], [], [], [], [], 0
     styles, driver_styles = [], []
@@ -216,6 +217,30 @@ def evaluate_paths(model_path: str | Path, data: list[str]) -> dict[str, Any]:
     metrics["layout"] = checkpoint.layout.name
     metrics["data"] = [str(p) for p in data]
     return metrics
+
+
+MIN_SCORED_VEHICLES = 2
+"""eval-predictor refuses data with fewer vehicles, or without a lane change: accuracy
+and macro F1 over one vehicle or over "keep" alone (1.0 for a model that never predicts
+a change) say nothing about a lane-change predictor."""
+
+
+def check_scorable(recordings: list[Any], history: int, data: list[str]) -> None:
+    """CommandError (exit 2) when the test data is too small to score."""
+    from sims.cli import CommandError
+
+    vehicles = changes = full = 0
+    for rec in recordings:
+        frames = rec.trajectories.table.groupby("vehicle_id")["frame"].size().to_numpy()
+        vehicles += int(frames.size)
+        full += int((frames >= history).sum())
+        changes += len(rec.labels.lane_changes)
+    if vehicles < MIN_SCORED_VEHICLES or changes == 0 or full == 0:
+        raise CommandError(
+            f"--data {' '.join(map(str, data))}: too little to score: {vehicles} vehicle(s), "
+            f"{changes} lane change(s), {full} vehicle(s) with the model's {history}-frame "
+            f"history; expected at least {MIN_SCORED_VEHICLES} vehicles, one lane change and "
+            "one full history (a macro F1 over 'keep' alone would read 1.0)")
 
 
 def eval_command(args: argparse.Namespace) -> int:
