@@ -15,6 +15,8 @@ lists, dicts, numbers, strings) so that it loads with ``weights_only=True``:
 
 from __future__ import annotations
 
+import pickle
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +27,7 @@ from torch import nn
 
 from predictors.dataset import FeatureLayout, Normalisation
 from predictors.models import build_model
+from predictors.outputs import atomic_path
 
 CHECKPOINT_FORMAT = "lanechange-intent-checkpoint-v1"
 CHECKPOINT_FILE = "model.pt"
@@ -51,6 +54,74 @@ class Checkpoint:
         return float(self.settings.get("time_headway_s", 1.5))
 
 
+PAYLOAD_FIELDS: tuple[str, ...] = ("format", "model", "history", "layout", "normalisation",
+                                   "settings", "state_dict")
+"""What every checkpoint holds (provenance is optional)."""
+
+
+def _read_payload(path: Path) -> Any:
+    """``torch.load(weights_only=True)`` with one-line errors naming the file and the
+    problem (an empty, truncated or foreign file; never torch's advice to drop
+    weights_only, which would run whatever code the file holds)."""
+    if path.is_dir():
+        raise ValueError(f"checkpoint {path} is a directory, not a checkpoint file")
+    size = path.stat().st_size
+    if size == 0:
+        raise ValueError(f"checkpoint {path} is empty (0 bytes)")
+    with path.open("rb") as handle:
+        magic = handle.read(4)
+    if not zipfile.is_zipfile(path):
+        if magic.startswith(b"PK"):
+            raise ValueError(f"checkpoint {path} is truncated ({size} bytes; the archive "
+                             "ends early: an interrupted write or copy)")
+        raise ValueError(f"checkpoint {path} is not a torch checkpoint ({size} bytes that "
+                         "are not torch's zip format)")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise ValueError(f"checkpoint {path} holds Python objects besides tensors and plain "
+                         "data, which a weights-only load refuses: not a lanechange "
+                         "checkpoint") from None
+    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError, KeyError,
+            AttributeError, TypeError) as error:
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise ValueError(f"checkpoint {path} is corrupt: {reason[:200]}") from None
+
+
+def _normalisation(values: Any, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        mean = values["mean"].numpy().astype(np.float32)
+        std = values["std"].numpy().astype(np.float32)
+    except (KeyError, TypeError, AttributeError):
+        raise ValueError(f"checkpoint {path}: normalisation must hold 'mean' and 'std' "
+                         "tensors") from None
+    if not (np.isfinite(mean).all() and np.isfinite(std).all() and (std > 0).all()):
+        raise ValueError(f"checkpoint {path}: normalisation holds NaN, infinite or "
+                         "non-positive std values")
+    return mean, std
+
+
+def _check_state_dict(model: nn.Module, state: Any, path: Path) -> None:
+    """The stored tensors are exactly the model's, of its shapes, and finite."""
+    if not isinstance(state, dict):
+        raise ValueError(f"checkpoint {path}: state_dict is not a mapping of tensors")
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    if missing or unexpected:
+        raise ValueError(f"checkpoint {path} does not fit its {type(model).__name__}: missing "
+                         f"tensor(s) {missing[:5]}, unexpected {unexpected[:5]}")
+    for name, tensor in state.items():
+        if not isinstance(tensor, torch.Tensor) or tensor.shape != expected[name].shape:
+            shape = tuple(tensor.shape) if isinstance(tensor, torch.Tensor) else type(tensor)
+            raise ValueError(f"checkpoint {path}: tensor {name!r} has shape {shape}, the "
+                             f"model needs {tuple(expected[name].shape)}")
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            bad = int((~torch.isfinite(tensor)).sum())
+            raise ValueError(f"checkpoint {path}: tensor {name!r} holds {bad} NaN or infinite "
+                             "value(s): the training diverged or the file is corrupt")
+
+
 def group_sizes(layout: FeatureLayout) -> dict[str, int]:
     return {name: len(features) for name, features in layout.groups}
 
@@ -74,7 +145,8 @@ def save_checkpoint(checkpoint: Checkpoint, path: str | Path) -> Path:
         "state_dict": {k: v.detach().clone() for k, v in checkpoint.model.state_dict().items()},
         "provenance": checkpoint.provenance,
     }
-    torch.save(payload, path)
+    with atomic_path(path) as temporary:  # never a half-written model.pt
+        torch.save(payload, temporary)
     return path
 
 
@@ -89,12 +161,19 @@ def load_checkpoint(
         path = path / CHECKPOINT_FILE
     if not path.exists():
         raise FileNotFoundError(f"no intent-model checkpoint at {path}")
-    payload = torch.load(path, map_location="cpu", weights_only=True)
+    payload = _read_payload(path)
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a lanechange intent checkpoint "
                          f"(expected format {CHECKPOINT_FORMAT!r})")
-    stored_layout = FeatureLayout.from_dict(payload["layout"])
-    stored_history = int(payload["history"])
+    missing = [k for k in PAYLOAD_FIELDS if k not in payload]
+    if missing:
+        raise ValueError(f"checkpoint {path} lacks the field(s) {missing}: an incomplete "
+                         "or foreign checkpoint")
+    try:
+        stored_layout = FeatureLayout.from_dict(payload["layout"])
+        stored_history = int(payload["history"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise ValueError(f"checkpoint {path}: malformed layout or history ({error})") from None
     if history is not None and history != stored_history:
         raise ValueError(f"checkpoint {path} was trained with history length {stored_history} "
                          f"frames, but history length {history} was asked for")
@@ -110,12 +189,12 @@ def load_checkpoint(
     if kind is not None and kind != payload["model"]:
         raise ValueError(f"checkpoint {path} holds a {payload['model']!r} model, "
                          f"not {kind!r}")
-    mean = payload["normalisation"]["mean"].numpy().astype(np.float32)
-    std = payload["normalisation"]["std"].numpy().astype(np.float32)
-    if mean.shape != (len(stored_layout.features),):
+    mean, std = _normalisation(payload["normalisation"], path)
+    if mean.shape != (len(stored_layout.features),) or std.shape != mean.shape:
         raise ValueError(f"checkpoint {path}: normalisation has {mean.shape[0]} features, its "
                          f"layout {len(stored_layout.features)}")
     model = build_model(str(payload["model"]), stored_history, group_sizes(stored_layout))
+    _check_state_dict(model, payload["state_dict"], path)
     model.load_state_dict(payload["state_dict"])
     model.eval()
     return Checkpoint(str(payload["model"]), stored_history, stored_layout,
