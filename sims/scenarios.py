@@ -17,6 +17,7 @@ section: ``env_config`` keys are checked against the ``default_config()`` of
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -75,6 +76,7 @@ class Scenario:
         if unknown:
             raise ValueError(f"scenario {self.name!r}: unknown env_config key(s) {unknown} for "
                              f"{self.env_id}; known: {sorted(defaults)}")
+        check_values(self, defaults)
         self.recorder_settings()
         self.perception_settings()
 
@@ -101,8 +103,100 @@ def env_class(env_id: str) -> Any:
 
 def env_default_config(env_id: str) -> dict[str, Any]:
     """The ``default_config()`` of a registered highway-env environment."""
-    config: dict[str, Any] = env_class(env_id).default_config()
+    cls = env_class(env_id)
+    if not callable(getattr(cls, "default_config", None)):
+        raise ValueError(f"env_id {env_id!r} is not a highway-env environment (its class "
+                         f"{cls.__name__} has no default_config())")
+    config: dict[str, Any] = cls.default_config()
     return config
+
+
+# Caps of absurd values, so that a typo fails here rather than hanging highway-env.
+MAX_LANES = 10  # [-] highway-env draws and simulates any count; 10 is beyond any highway
+MAX_VEHICLES_COUNT = 500  # [-] other vehicles: 60 (very_dense) already take 5 s per minute
+MAX_VEHICLES_DENSITY = 10.0  # [-] highway-env's density factor: at 3 cars start 1-2 m apart
+MAX_FREQUENCY_HZ = 1000  # [1/s] policy or simulation steps per second
+DEFAULT_POLICY_FREQUENCY_HZ = 10  # what sims.env.SimSettings gives highway-env by default
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _yaml_float(text: str) -> str:
+    """``text`` as PyYAML reads a float: a decimal point and a signed exponent
+    (``1e9`` -> ``1.0e+9``)."""
+    mantissa, _, exponent = text.strip().lower().partition("e")
+    if "." not in mantissa:
+        mantissa += ".0"
+    if exponent and exponent[0] not in "+-":
+        exponent = "+" + exponent
+    return f"{mantissa}e{exponent}" if exponent else mantissa
+
+
+def _number_error(key: str, value: Any, expected: str) -> ValueError:
+    hint = ""
+    if isinstance(value, str):
+        try:
+            float(value)
+            hint = f" (YAML 1.1 reads {value} as text: write {_yaml_float(value)})"
+        except ValueError:
+            pass
+        return ValueError(f"{key}: expected {expected}, got the string {value!r}{hint}")
+    return ValueError(f"{key}: expected {expected}, got {value!r}")
+
+
+def check_values(scenario: Scenario, defaults: dict[str, Any]) -> None:
+    """Values highway-env cannot run, before it is built: a number given as text (the
+    key named, e.g. ``vehicles_density: "dense"``), and ``duration``, ``lanes_count``,
+    the frequencies, ``vehicles_count`` and ``vehicles_density`` out of range. The
+    ``traffic`` and ``sensing`` numbers are type-checked against their settings'
+    defaults. ValueError naming the section and key."""
+    from predictors.tracking.sensing import SensingSettings
+    from predictors.tracking.tracker import TrackerSettings
+
+    config = scenario.env_config
+    for key, value in config.items():
+        default = defaults.get(key)
+        if _is_number(default) and not (_is_number(value) and math.isfinite(value)):
+            raise _number_error(f"env_config.{key}", value, f"a finite number like the "
+                                f"default {default!r}")
+
+    def whole(key: str, low: int, high: int) -> None:
+        if key in config:
+            value = config[key]
+            if not (isinstance(value, int) and not isinstance(value, bool)
+                    and low <= value <= high):
+                raise _number_error(f"env_config.{key}", value,
+                                    f"a whole number from {low} to {high}")
+
+    whole("lanes_count", 1, MAX_LANES)
+    whole("vehicles_count", 0, MAX_VEHICLES_COUNT)
+    whole("policy_frequency", 1, MAX_FREQUENCY_HZ)
+    whole("simulation_frequency", 1, MAX_FREQUENCY_HZ)
+    if "duration" in config and not config["duration"] > 0:
+        raise _number_error("env_config.duration", config["duration"],
+                            "a positive number of seconds")
+    if "vehicles_density" in config and not 0 < config["vehicles_density"] <= \
+            MAX_VEHICLES_DENSITY:
+        raise _number_error("env_config.vehicles_density", config["vehicles_density"],
+                            f"a number in (0, {MAX_VEHICLES_DENSITY:g}]")
+    policy = config.get("policy_frequency", DEFAULT_POLICY_FREQUENCY_HZ)
+    simulation = config.get("simulation_frequency", DEFAULT_POLICY_FREQUENCY_HZ)
+    if simulation % policy:
+        raise ValueError(f"env_config.simulation_frequency: {simulation} is not a multiple of "
+                         f"policy_frequency {policy}")
+    sections = (("traffic", scenario.traffic, RecorderSettings()),
+                ("sensing", scenario.sensing, SensingSettings()),
+                ("sensing.tracker", scenario.sensing.get("tracker") or {}, TrackerSettings()))
+    for section, values, typed in sections:
+        if not isinstance(values, dict):
+            continue
+        for key, value in values.items():
+            default = getattr(typed, key, None)
+            if _is_number(default) and not (_is_number(value) and math.isfinite(value)):
+                raise _number_error(f"{section}.{key}", value,
+                                    f"a finite number like the default {default!r}")
 
 
 def available_scenarios() -> list[str]:
@@ -135,5 +229,8 @@ def load_scenario(name_or_path: str) -> Scenario:
             raise ValueError(f"{path}: {key} must be a mapping")
     values.setdefault("name", path.stem)
     scenario = Scenario(**values)
-    scenario.validate()  # every section now, not mid-run
+    try:
+        scenario.validate()  # every section now, not mid-run
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from None
     return scenario

@@ -292,3 +292,46 @@ def test_planner_errors_are_counted_in_the_episode_csv_and_summary(tmp_path: Pat
     assert summarize([result])["planner_errors"] == 5
     with write_csv([result], tmp_path / "e.csv").open() as handle:
         assert next(csv.DictReader(handle))["planner_errors"] == "5"
+
+
+# -- 7. scenarios -----------------------------------------------------------------------
+@pytest.mark.parametrize(("yaml_text", "patterns"), [
+    ("env_config: {duration: 0}\n",
+     (r"env_config\.duration: expected a positive number of seconds, got 0",)),
+    ("env_config: {duration: -40}\n", (r"env_config\.duration", r"got -40")),
+    ("env_config: {lanes_count: 2.5}\n",
+     (r"env_config\.lanes_count: expected a whole number from 1 to 10, got 2\.5",)),
+    ("env_config: {lanes_count: 0}\n", (r"env_config\.lanes_count", r"got 0")),
+    ("env_config: {policy_frequency: 0}\n", (r"env_config\.policy_frequency", r"got 0")),
+    ("env_config: {policy_frequency: 15}\n",
+     (r"simulation_frequency: 10 is not a multiple of policy_frequency 15",)),
+    ("env_config: {policy_frequency: 5, simulation_frequency: 12}\n",
+     (r"simulation_frequency: 12 is not a multiple of policy_frequency 5",)),
+    ("env_id: CartPole-v1\n", (r"env_id 'CartPole-v1' is not a highway-env environment",
+                               r"no default_config")),
+    ("env_id: moon-v0\n", (r"unknown env_id 'moon-v0'; highway-env offers",)),
+    ("env_config: {vehicles_density: 1e9}\n",
+     (r"env_config\.vehicles_density: expected a finite number", r"the string '1e9'",
+      r"YAML 1\.1 reads 1e9 as text: write 1\.0e\+9")),
+    ("env_config: {vehicles_density: 1.0e+9}\n",
+     (r"env_config\.vehicles_density: expected a number in \(0, 10\]",)),
+    ("env_config: {vehicles_density: dense}\n",
+     (r"env_config\.vehicles_density", r"got the string 'dense'$")),
+    ("env_config: {vehicles_count: 100000}\n",
+     (r"env_config\.vehicles_count: expected a whole number from 0 to 500, got 100000",)),
+    ("env_config: {duration: .nan}\n", (r"env_config\.duration: expected a finite number",)),
+    ("traffic: {density_veh_per_km_per_lane: dense}\n",
+     (r"traffic\.density_veh_per_km_per_lane: expected a finite number",)),
+    ("sensing: {s_std_m: high}\n", (r"sensing\.s_std_m", r"'high'")),
+])
+def test_bad_scenario_values_name_the_file_and_key_before_highway_env_runs(
+        yaml_text: str, patterns: tuple[str, ...], tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    scenario = tmp_path / "bad.yaml"
+    scenario.write_text(yaml_text)
+    runs = _count_runs(monkeypatch)
+    assert_fails(["evaluate", "--planner", "idm-keep", "--episodes", "1", "--scenario",
+                  str(scenario)], capsys, 2, re.escape(str(scenario)), *patterns)
+    assert_fails(["data", "simulate", "--out", str(tmp_path / "x.csv"), "--minutes", "1",
+                  "--scenario", str(scenario)], capsys, 2, *patterns)
+    assert runs == [] and not (tmp_path / "x.csv").exists()
