@@ -144,6 +144,7 @@ def train_one(model: str, data: list[str], history: int, out: str | Path, epochs
         from predictors.training import prepare_training_recordings
 
         recordings = prepare_training_recordings([read_ngsim(p) for p in data], settings)
+    check_trainable(recordings, settings.history, data)
     provenance = {"data": [str(p) for p in data], "command": command}
     begin_work()
     checkpoint, log = train_model(recordings, settings, progress=_progress(),
@@ -156,9 +157,44 @@ def train_one(model: str, data: list[str], history: int, out: str | Path, epochs
     return log
 
 
+def check_trainable(recordings: list[Any], history: int, data: list[str]) -> None:
+    """CommandError (exit 2) when a class has no segment to train on: the paper's class
+    balancing draws the same number from each."""
+    from predictors.labelling import make_segments
+    from sims.cli import CommandError
+
+    counts = {"left": 0, "keep": 0, "right": 0}
+    for rec in recordings:
+        for name, n in make_segments(rec.labels, history).counts().items():
+            counts[name] += n
+    empty = [name for name, n in counts.items() if n == 0]
+    if empty:
+        raise CommandError(f"--data {' '.join(map(str, data))}: no {' or '.join(empty)} "
+                           f"segment of {history} frames to train on (segments {counts}); "
+                           "the classes are balanced, so each needs some")
+
+
+def check_train_flags(args: argparse.Namespace) -> None:
+    """The numeric training flags TrainSettings does not range-check."""
+    import math
+
+    from sims.cli import CommandError
+
+    for flag, value in (("--noise", args.noise), ("--weight-decay", args.weight_decay),
+                        ("--grad-clip", args.grad_clip)):
+        if not (math.isfinite(value) and value >= 0):
+            raise CommandError(f"{flag}: expected a finite number >= 0, got {value}")
+    if not (math.isfinite(args.keep_multiplier) and args.keep_multiplier > 0):
+        raise CommandError(f"--keep-multiplier: expected a finite number > 0, got "
+                           f"{args.keep_multiplier}")
+    if args.forget_bias is not None and not math.isfinite(args.forget_bias):
+        raise CommandError(f"--forget-bias: expected a finite number, got {args.forget_bias}")
+
+
 def train_command(args: argparse.Namespace) -> int:
     from predictors.outputs import check_output_dir, check_output_file
 
+    check_train_flags(args)
     if str(args.out).endswith(".pt"):
         check_output_file(args.out, "--out")
     else:
@@ -322,15 +358,27 @@ def _plot_history(rows: dict[str, dict[int, dict[str, Any]]], path: Path) -> Non
 
 
 def reproduce_command(args: argparse.Namespace) -> int:
+    from types import SimpleNamespace
+
     from predictors.data.ngsim import read_ngsim
     from predictors.evaluation import format_table_i
+    from predictors.labelling import label_lane_changes
     from predictors.outputs import atomic_write_text, check_output_dir, write_json_atomic
+    from sims.cli import CommandError
 
-    out = check_output_dir(args.out, "--out")
-    for path in args.train + args.test:  # every input checked before the first model trains
-        read_ngsim(path)
-    out.mkdir(parents=True, exist_ok=True)
+    check_train_flags(args)
     history_models = [m.strip() for m in args.history_models.split(",") if m.strip()]
+    unknown = sorted(set(history_models) - set(MODEL_CHOICES))
+    if unknown:
+        raise CommandError(f"--history-models: unknown model(s) {unknown}; choose from "
+                           f"{list(MODEL_CHOICES)}")
+    out = check_output_dir(args.out, "--out")
+    for path in args.train:  # every input checked before the first model trains
+        read_ngsim(path)
+    tests = [read_ngsim(path) for path in args.test]
+    check_scorable([SimpleNamespace(trajectories=t, labels=label_lane_changes(t))
+                    for t in tests], max(args.history, 12, DSA_DLC_HISTORY), args.test)
+    out.mkdir(parents=True, exist_ok=True)
     table_i: dict[str, dict[str, Any]] = {}
     history_rows: dict[str, dict[int, dict[str, Any]]] = {m: {} for m in history_models}
     jobs = [(m, args.history if m != "dsa-dlc" else DSA_DLC_HISTORY) for m in MODEL_CHOICES]

@@ -335,3 +335,39 @@ def test_bad_scenario_values_name_the_file_and_key_before_highway_env_runs(
     assert_fails(["data", "simulate", "--out", str(tmp_path / "x.csv"), "--minutes", "1",
                   "--scenario", str(scenario)], capsys, 2, *patterns)
     assert runs == [] and not (tmp_path / "x.csv").exists()
+
+
+# -- 1. the CLI contract: training flags -------------------------------------------------
+@pytest.fixture
+def recorded_csv(tmp_path: Path) -> Path:
+    from predictors.data.ngsim import write_ngsim
+    from predictors.data.synthetic import synthetic_traffic
+
+    return write_ngsim(synthetic_traffic(6, 60, lane_change_share=0.0, seed=2)[0],
+                       tmp_path / "rec.csv")
+
+
+@pytest.mark.parametrize(("extra", "patterns"), [
+    (["--noise", "-1"], (r"--noise: expected a finite number >= 0, got -1\.0",)),
+    (["--keep-multiplier", "nan"], (r"--keep-multiplier: expected a finite number > 0",)),
+    (["--weight-decay", "inf"], (r"--weight-decay", r"inf")),
+    (["--epochs", "0"], (r"epochs must be at least 1, got 0",)),
+    ([], (r"rec\.csv: no left or right segment of 6 frames to train on",)),
+])
+def test_bad_training_inputs_exit_2_before_training(
+        extra: list[str], patterns: tuple[str, ...], recorded_csv: Path, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert_fails(["train", "--model", "ffnn", "--data", str(recorded_csv), "--history", "6",
+                  "--out", str(tmp_path / "model"), *extra], capsys, 2, *patterns)
+    assert not (tmp_path / "model").exists()
+
+
+def test_reproduce_checks_its_model_names_and_test_data_first(
+        recorded_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert_fails(["reproduce", "--train", str(recorded_csv), "--test", str(recorded_csv),
+                  "--out", str(tmp_path / "r"), "--history-models", "sa-lstm,moon"], capsys, 2,
+                 r"--history-models: unknown model\(s\) \['moon'\]")
+    assert_fails(["reproduce", "--train", str(recorded_csv), "--test", str(recorded_csv),
+                  "--out", str(tmp_path / "r")], capsys, 2,
+                 r"rec\.csv: too little to score", r"0 lane change\(s\)")
+    assert not (tmp_path / "r").exists()
