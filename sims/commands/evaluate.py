@@ -128,6 +128,12 @@ def _check_run_flags(args: argparse.Namespace) -> None:
                            f"{args.workers}")
     if args.episodes < 1:
         raise CommandError(f"--episodes: expected at least 1 episode, got {args.episodes}")
+    if getattr(args, "backend", "local") == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise CommandError("--backend ray needs Ray: pip install 'lanechange[ray]' (or pip "
+                               "install ray), or use --backend local")
     duration = getattr(args, "duration", None)
     if duration is not None and not (duration > 0 and duration < float("inf")):
         raise CommandError(f"--duration: expected a positive, finite number of seconds, "

@@ -371,3 +371,12 @@ def test_reproduce_checks_its_model_names_and_test_data_first(
                   "--out", str(tmp_path / "r")], capsys, 2,
                  r"rec\.csv: too little to score", r"0 lane change\(s\)")
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.skipif(__import__("importlib.util").util.find_spec("ray") is not None,
+                    reason="Ray is installed")
+def test_the_ray_backend_without_ray_exits_2(monkeypatch: pytest.MonkeyPatch,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    runs = _count_runs(monkeypatch)
+    assert_fails([*EVALUATE, "--backend", "ray"], capsys, 2, r"--backend ray needs Ray")
+    assert runs == []
