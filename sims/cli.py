@@ -53,6 +53,18 @@ def begin_work() -> None:
     _work_begun = True
 
 
+def seed(text: str) -> int:
+    """argparse type of ``--seed``: numpy seeds are whole numbers >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}"
+                                         ) from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {value}")
+    return value
+
+
 class _OneLineParser(argparse.ArgumentParser):
     """argparse, but a usage error is the one line ``lanechange: error: ...`` (exit 2)."""
 

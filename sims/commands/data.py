@@ -6,6 +6,8 @@ import argparse
 import sys
 from typing import Any
 
+from sims.cli import seed as cli_seed
+
 DEFAULT_HISTORY = 9  # [frames] the middle of the paper's 6 / 9 / 12
 
 
@@ -17,7 +19,7 @@ def register(subparsers: Any) -> None:
         "simulate", help="record highway-env traffic at 10 Hz into the NGSIM CSV layout")
     simulate.add_argument("--out", required=True, help="CSV file to write")
     simulate.add_argument("--minutes", type=float, required=True, help="simulated minutes")
-    simulate.add_argument("--seed", type=int, default=0)
+    simulate.add_argument("--seed", type=cli_seed, default=0)
     simulate.add_argument("--scenario", default="nominal",
                           help="scenario name (configs/scenarios) or path to a YAML file")
     simulate.set_defaults(handler=simulate_command)

@@ -7,6 +7,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sims.cli import seed as cli_seed
+
 DEMO_PLANNERS: tuple[str, ...] = ("hybrid", "idm-mobil")
 DEMO_EPISODES = 3
 DEMO_DURATION_S = 20.0  # [s] per episode: the demo must stay well under 3 minutes on 2 cores
@@ -43,7 +45,7 @@ def register(subparsers: Any) -> None:
     demo.add_argument("--duration", type=float, default=DEMO_DURATION_S,
                       help="seconds per episode (default: %(default)s)")
     demo.add_argument("--workers", type=int, default=2)
-    demo.add_argument("--seed", type=int, default=DEMO_SEED)
+    demo.add_argument("--seed", type=cli_seed, default=DEMO_SEED)
     demo.add_argument("--video", default="gif", choices=("gif", "mp4", "none"))
     demo.set_defaults(handler=_demo)
 
@@ -56,7 +58,7 @@ def _planner_help() -> str:
 
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=0, help="base seed; episode seeds derive "
+    parser.add_argument("--seed", type=cli_seed, default=0, help="base seed; episode seeds derive "
                         "from it, whatever the backend and worker count")
     parser.add_argument("--workers", type=int, default=1, help="parallel episodes")
     parser.add_argument("--backend", choices=("local", "ray"), default="local")

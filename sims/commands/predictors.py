@@ -15,6 +15,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sims.cli import seed as cli_seed
+
 DSA_DLC_HISTORY = 20  # [frames] DSA-DLC's DOP window in reproduce: 2 s of operations
 MODEL_CHOICES = ("sa-lstm", "lstm", "ffnn", "logreg", "dsa-dlc")
 MODEL_TITLES = {"sa-lstm": "SA-LSTM", "lstm": "LSTM (no neighbours)",
@@ -31,7 +33,7 @@ def register(subparsers: Any) -> None:
                        help="segment length n [frames] (paper: 6, 9, 12; DSA-DLC: DOP window)")
     train.add_argument("--out", required=True, help="folder for model.pt and train_log.json")
     train.add_argument("--epochs", type=int, default=30)
-    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--seed", type=cli_seed, default=0)
     train.add_argument("--layout", default="",
                        help="feature layout: lane_relative (default), paper, dsa_dlc")
     train.add_argument("--max-per-class", type=int, default=30_000,
@@ -60,7 +62,7 @@ def register(subparsers: Any) -> None:
     rep.add_argument("--out", required=True, help="folder for models, tables and plots")
     rep.add_argument("--history", type=int, default=12, help="history of Table I [frames]")
     rep.add_argument("--epochs", type=int, default=30)
-    rep.add_argument("--seed", type=int, default=0)
+    rep.add_argument("--seed", type=cli_seed, default=0)
     rep.add_argument("--max-per-class", type=int, default=30_000)
     rep.add_argument("--noise", type=float, default=0.5,
                      help="position-noise augmentation of the training copies [m]")

@@ -34,6 +34,11 @@ EVALUATE = ["evaluate", "--planner", "idm-keep", "--scenario", "nominal", "--epi
     (["evaluate", "--planner", "hybird"], (r"unknown planner 'hybird'", r"idm-mobil")),
     (["data", "simulate", "--out", "x.csv", "--minutes", "0"], (r"--minutes", r"got 0")),
     (["data", "stats", "--data", "x.csv", "--history", "0"], (r"--history", r"got 0")),
+    ([*EVALUATE, "--seed", "-1"], (r"argument --seed: expected a whole number >= 0, got -1",)),
+    (["data", "simulate", "--out", "x.csv", "--minutes", "1", "--seed", "1.5"],
+     (r"argument --seed: expected a whole number >= 0, got '1\.5'",)),
+    (["train", "--model", "ffnn", "--data", "x.csv", "--history", "6", "--out", "m",
+      "--seed", "-3"], (r"argument --seed", r"got -3")),
 ])
 def test_bad_flags_are_one_line_and_exit_2(argv: list[str], patterns: tuple[str, ...],
                                            capsys: pytest.CaptureFixture[str]) -> None:
