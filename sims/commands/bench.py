@@ -34,11 +34,29 @@ def register(subparsers: Any) -> None:
 
 def _handler(module_name: str) -> Any:
     def handle(args: argparse.Namespace) -> int:
+        from sims.cli import begin_work
+
+        check_numbers(args)
+        begin_work()
         figures = importlib.import_module(module_name).run(args)
         print_figures(figures, as_json=args.json)
         return 0
 
     return handle
+
+
+def check_numbers(args: argparse.Namespace) -> None:
+    """Every numeric benchmark flag (counts, seconds, seeds, densities) is a finite
+    number >= 0, before the benchmark runs."""
+    import math
+
+    from sims.cli import CommandError
+
+    for name, value in vars(args).items():
+        if isinstance(value, int | float) and not isinstance(value, bool) and not (
+                math.isfinite(value) and value >= 0):
+            raise CommandError(f"--{name.replace('_', '-')}: expected a finite number >= 0, "
+                               f"got {value}")
 
 
 def print_figures(figures: dict[str, Any], as_json: bool) -> None:

@@ -34,6 +34,8 @@ EVALUATE = ["evaluate", "--planner", "idm-keep", "--scenario", "nominal", "--epi
     (["evaluate", "--planner", "hybird"], (r"unknown planner 'hybird'", r"idm-mobil")),
     (["data", "simulate", "--out", "x.csv", "--minutes", "0"], (r"--minutes", r"got 0")),
     (["data", "stats", "--data", "x.csv", "--history", "0"], (r"--history", r"got 0")),
+    (["bench", "planner", "--episodes", "-2"], (r"--episodes: expected a finite number >= 0",)),
+    (["bench", "data", "--rows", "-5"], (r"--rows", r"got -5")),
     ([*EVALUATE, "--seed", "-1"], (r"argument --seed: expected a whole number >= 0, got -1",)),
     (["data", "simulate", "--out", "x.csv", "--minutes", "1", "--seed", "1.5"],
      (r"argument --seed: expected a whole number >= 0, got '1\.5'",)),
