@@ -182,6 +182,13 @@ def check_values(scenario: Scenario, defaults: dict[str, Any]) -> None:
         raise _number_error("env_config.vehicles_density", config["vehicles_density"],
                             f"a number in (0, {MAX_VEHICLES_DENSITY:g}]")
     policy = config.get("policy_frequency", DEFAULT_POLICY_FREQUENCY_HZ)
+    if policy != DEFAULT_POLICY_FREQUENCY_HZ:
+        # the loop counts time, speeds and jerk in 1 / SimSettings.decision_hz steps; any
+        # other policy_frequency ran the simulator at another rate without a word (at 5 Hz
+        # a 4 s episode was reported as 2 s)
+        raise ValueError(f"env_config.policy_frequency: the closed loop decides at "
+                         f"{DEFAULT_POLICY_FREQUENCY_HZ} Hz, got {policy}; leave it out (a "
+                         "finer simulation: simulation_frequency, a multiple of 10)")
     simulation = config.get("simulation_frequency", DEFAULT_POLICY_FREQUENCY_HZ)
     if simulation % policy:
         raise ValueError(f"env_config.simulation_frequency: {simulation} is not a multiple of "
