@@ -92,7 +92,7 @@ def test_ctrl_c_exits_130_with_one_line_and_no_output(
     out = tmp_path / "out"
     assert_fails(["compare", "--planners", "idm-keep,idm-mobil", "--episodes", "1",
                   "--out", str(out)], capsys, 130, r"interrupted \(Ctrl-C\)")
-    assert not any(out.glob("*")) if out.exists() else True
+    assert not out.exists() or not any(out.iterdir())
 
 
 def test_ctrl_c_inside_a_real_run_exits_130(monkeypatch: pytest.MonkeyPatch,
