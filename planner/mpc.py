@@ -44,6 +44,7 @@ INF = float(osqp.constant("OSQP_INFTY"))
 STATE_LAYOUT: tuple[str, str, str] = ("s", "v", "a")
 """Layout of the ego's longitudinal state [m, m/s, m/s^2]."""
 
+_INTERRUPTED = osqp.SolverStatus.OSQP_SIGINT
 _INFEASIBLE = {
     osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
     osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
@@ -204,12 +205,23 @@ class LongitudinalMPC:
         upper[base:base + N] = np.minimum(leader_hard, INF)
         upper[base + N:base + 2 * N] = np.minimum(leader_comfort, INF)
         lower[base + 2 * N:] = np.maximum(follower, -INF)
+        if not (np.all(np.maximum(lower, -INF) <= np.minimum(upper, INF))
+                and math.isfinite(v_ref) and abs(v_ref) < INF):
+            # OSQP would refuse the update (printing "data validation") and solve the
+            # previous problem again: e.g. a state beyond its infinity of 1e30
+            self._last_z = None
+            return self._infeasible(x0, "invalid QP data (NaN, or a bound beyond 1e30)", 0)
         self._solver.update(q=qp.q_of_vref * v_ref, l=lower, u=upper)
         if self._last_z is not None:
             self._solver.warm_start(x=self._shifted(self._last_z))
         else:
             self._solver.warm_start(x=self._rollout_guess(x0))
         res = self._solver.solve(raise_error=False)
+        if res.info.status_val == _INTERRUPTED:
+            # OSQP installs its own SIGINT handler during a solve: a Ctrl-C then only
+            # ends the solve ("interrupted") and never reaches Python. Hand it on.
+            self._last_z = None
+            raise KeyboardInterrupt("OSQP solve interrupted (Ctrl-C)")
         status = res.info.status
         if res.info.status_val in _INFEASIBLE or res.x is None or not np.all(np.isfinite(res.x)):
             self._last_z = None

@@ -17,8 +17,8 @@ lists, dicts, numbers, strings) so that it loads with ``weights_only=True``:
 
 from __future__ import annotations
 
-import os
-import tempfile
+import pickle
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +30,7 @@ from torch import nn
 from predictors.calibration import Calibration
 from predictors.dataset import FeatureLayout, Normalisation
 from predictors.models import build_model
+from predictors.outputs import atomic_path
 
 CHECKPOINT_FORMAT = "lanechange-intent-checkpoint-v1"
 CHECKPOINT_FILE = "model.pt"
@@ -57,6 +58,78 @@ class Checkpoint:
     @property
     def time_headway_s(self) -> float:
         return float(self.settings.get("time_headway_s", 1.5))
+
+
+PAYLOAD_FIELDS: tuple[str, ...] = ("format", "model", "history", "layout", "normalisation",
+                                   "settings", "state_dict")
+"""What every checkpoint holds (provenance is optional)."""
+
+
+def _read_payload(path: Path) -> dict[str, Any]:
+    """``torch.load(weights_only=True)`` with one-line errors naming the file and the
+    problem (an empty, truncated or foreign file; never torch's advice to drop
+    weights_only, which would run whatever code the file holds)."""
+    if path.is_dir():
+        raise ValueError(f"checkpoint {path} is a directory, not a checkpoint file")
+    size = path.stat().st_size
+    if size == 0:
+        raise ValueError(f"checkpoint {path} is empty (0 bytes)")
+    with path.open("rb") as handle:
+        magic = handle.read(4)
+    if not zipfile.is_zipfile(path):
+        if magic.startswith(b"PK"):
+            raise ValueError(f"checkpoint {path} is truncated ({size} bytes; the archive "
+                             "ends early: an interrupted write or copy)")
+        raise ValueError(f"checkpoint {path} is not a torch checkpoint ({size} bytes that "
+                         "are not torch's zip format)")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise ValueError(f"checkpoint {path} holds Python objects besides tensors and plain "
+                         "data, which a weights-only load refuses: not a lanechange "
+                         "checkpoint") from None
+    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError, KeyError,
+            AttributeError, TypeError) as error:
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise ValueError(f"checkpoint {path} is corrupt: {reason[:200]}") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a lanechange intent checkpoint "
+                         f"(expected format {CHECKPOINT_FORMAT!r})")
+    return payload
+
+
+def _normalisation(values: Any, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        mean = values["mean"].numpy().astype(np.float32)
+        std = values["std"].numpy().astype(np.float32)
+    except (KeyError, TypeError, AttributeError):
+        raise ValueError(f"checkpoint {path}: normalisation must hold 'mean' and 'std' "
+                         "tensors") from None
+    if not (np.isfinite(mean).all() and np.isfinite(std).all() and (std > 0).all()):
+        raise ValueError(f"checkpoint {path}: normalisation holds NaN, infinite or "
+                         "non-positive std values")
+    return mean, std
+
+
+def _check_state_dict(model: nn.Module, state: Any, path: Path) -> None:
+    """The stored tensors are exactly the model's, of its shapes, and finite."""
+    if not isinstance(state, dict):
+        raise ValueError(f"checkpoint {path}: state_dict is not a mapping of tensors")
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    if missing or unexpected:
+        raise ValueError(f"checkpoint {path} does not fit its {type(model).__name__}: missing "
+                         f"tensor(s) {missing[:5]}, unexpected {unexpected[:5]}")
+    for name, tensor in state.items():
+        if not isinstance(tensor, torch.Tensor) or tensor.shape != expected[name].shape:
+            shape = tuple(tensor.shape) if isinstance(tensor, torch.Tensor) else type(tensor)
+            raise ValueError(f"checkpoint {path}: tensor {name!r} has shape {shape}, the "
+                             f"model needs {tuple(expected[name].shape)}")
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            bad = int((~torch.isfinite(tensor)).sum())
+            raise ValueError(f"checkpoint {path}: tensor {name!r} holds {bad} NaN or infinite "
+                             "value(s): the training diverged or the file is corrupt")
 
 
 def group_sizes(layout: FeatureLayout) -> dict[str, int]:
@@ -89,19 +162,10 @@ def save_checkpoint(checkpoint: Checkpoint, path: str | Path) -> Path:
 
 
 def _save_atomically(payload: dict[str, Any], path: Path) -> None:
-    """torch.save to a temporary file beside ``path``, then rename it over ``path``:
-    an interrupted write never leaves a half-written checkpoint."""
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    try:
+    """torch.save through a temporary file beside ``path``: never a half-written
+    checkpoint."""
+    with atomic_path(path) as temporary:
         torch.save(payload, temporary)
-        # mkstemp makes the file private; keep the mode of the file it replaces
-        mode = path.stat().st_mode & 0o777 if path.exists() else 0o644
-        os.chmod(temporary, mode)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
 
 
 def _resolve(path: str | Path) -> Path:
@@ -111,14 +175,6 @@ def _resolve(path: str | Path) -> Path:
     if not path.exists():
         raise FileNotFoundError(f"no intent-model checkpoint at {path}")
     return path
-
-
-def _read_payload(path: Path) -> dict[str, Any]:
-    payload = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a lanechange intent checkpoint "
-                         f"(expected format {CHECKPOINT_FORMAT!r})")
-    return payload
 
 
 def _calibration_of(payload: dict[str, Any], path: Path) -> Calibration | None:
@@ -161,9 +217,16 @@ def load_checkpoint(
     / ``kind`` given, refuse a checkpoint trained for anything else."""
     path = _resolve(path)
     payload = _read_payload(path)
+    missing = [k for k in PAYLOAD_FIELDS if k not in payload]
+    if missing:
+        raise ValueError(f"checkpoint {path} lacks the field(s) {missing}: an incomplete "
+                         "or foreign checkpoint")
     calibration = _calibration_of(payload, path)
-    stored_layout = FeatureLayout.from_dict(payload["layout"])
-    stored_history = int(payload["history"])
+    try:
+        stored_layout = FeatureLayout.from_dict(payload["layout"])
+        stored_history = int(payload["history"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise ValueError(f"checkpoint {path}: malformed layout or history ({error})") from None
     if history is not None and history != stored_history:
         raise ValueError(f"checkpoint {path} was trained with history length {stored_history} "
                          f"frames, but history length {history} was asked for")
@@ -179,12 +242,12 @@ def load_checkpoint(
     if kind is not None and kind != payload["model"]:
         raise ValueError(f"checkpoint {path} holds a {payload['model']!r} model, "
                          f"not {kind!r}")
-    mean = payload["normalisation"]["mean"].numpy().astype(np.float32)
-    std = payload["normalisation"]["std"].numpy().astype(np.float32)
-    if mean.shape != (len(stored_layout.features),):
+    mean, std = _normalisation(payload["normalisation"], path)
+    if mean.shape != (len(stored_layout.features),) or std.shape != mean.shape:
         raise ValueError(f"checkpoint {path}: normalisation has {mean.shape[0]} features, its "
                          f"layout {len(stored_layout.features)}")
     model = build_model(str(payload["model"]), stored_history, group_sizes(stored_layout))
+    _check_state_dict(model, payload["state_dict"], path)
     model.load_state_dict(payload["state_dict"])
     model.eval()
     return Checkpoint(str(payload["model"]), stored_history, stored_layout,

@@ -11,11 +11,12 @@ Heavy imports (torch) happen inside the handlers.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from sims.cli import seed as cli_seed
 
 DSA_DLC_HISTORY = 20  # [frames] DSA-DLC's DOP window in reproduce: 2 s of operations
 MODEL_CHOICES = ("sa-lstm", "lstm", "ffnn", "logreg", "dsa-dlc")
@@ -33,7 +34,7 @@ def register(subparsers: Any) -> None:
                        help="segment length n [frames] (paper: 6, 9, 12; DSA-DLC: DOP window)")
     train.add_argument("--out", required=True, help="folder for model.pt and train_log.json")
     train.add_argument("--epochs", type=int, default=30)
-    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--seed", type=cli_seed, default=0)
     train.add_argument("--layout", default="",
                        help="feature layout: lane_relative (default), paper, dsa_dlc")
     train.add_argument("--max-per-class", type=int, default=30_000,
@@ -76,7 +77,7 @@ def register(subparsers: Any) -> None:
     rep.add_argument("--out", required=True, help="folder for models, tables and plots")
     rep.add_argument("--history", type=int, default=12, help="history of Table I [frames]")
     rep.add_argument("--epochs", type=int, default=30)
-    rep.add_argument("--seed", type=int, default=0)
+    rep.add_argument("--seed", type=cli_seed, default=0)
     rep.add_argument("--max-per-class", type=int, default=30_000)
     rep.add_argument("--noise", type=float, default=0.5,
                      help="position-noise augmentation of the training copies [m]")
@@ -144,7 +145,9 @@ def train_one(model: str, data: list[str], history: int, out: str | Path, epochs
               noise_m: float = 0.5, keep_multiplier: float = 1.0,
               regularisation: dict[str, Any] | None = None) -> dict[str, Any]:
     from predictors.checkpoints import save_checkpoint
+    from predictors.outputs import write_json_atomic
     from predictors.training import TrainSettings, train_model
+    from sims.cli import begin_work
 
     # regularisation: TrainSettings fields (dropout, ...); TrainSettings rejects typos.
     settings = TrainSettings.from_dict({
@@ -158,18 +161,61 @@ def train_one(model: str, data: list[str], history: int, out: str | Path, epochs
         from predictors.training import prepare_training_recordings
 
         recordings = prepare_training_recordings([read_ngsim(p) for p in data], settings)
+    check_trainable(recordings, settings.history, data)
     provenance = {"data": [str(p) for p in data], "command": command}
+    begin_work()
     checkpoint, log = train_model(recordings, settings, progress=_progress(),
                                   provenance=provenance)
     log["data"] = [str(p) for p in data]
     log["command"] = command
     log["wall_seconds_incl_features"] = round(time.perf_counter() - started, 1)
     path = save_checkpoint(checkpoint, out)
-    (path.parent / "train_log.json").write_text(json.dumps(log, indent=2))
+    write_json_atomic(log, path.parent / "train_log.json")
     return log
 
 
+def check_trainable(recordings: list[Any], history: int, data: list[str]) -> None:
+    """CommandError (exit 2) when a class has no segment to train on: the paper's class
+    balancing draws the same number from each."""
+    from predictors.labelling import make_segments
+    from sims.cli import CommandError
+
+    counts = {"left": 0, "keep": 0, "right": 0}
+    for rec in recordings:
+        for name, n in make_segments(rec.labels, history).counts().items():
+            counts[name] += n
+    empty = [name for name, n in counts.items() if n == 0]
+    if empty:
+        raise CommandError(f"--data {' '.join(map(str, data))}: no {' or '.join(empty)} "
+                           f"segment of {history} frames to train on (segments {counts}); "
+                           "the classes are balanced, so each needs some")
+
+
+def check_train_flags(args: argparse.Namespace) -> None:
+    """The numeric training flags TrainSettings does not range-check."""
+    import math
+
+    from sims.cli import CommandError
+
+    for flag, value in (("--noise", args.noise), ("--weight-decay", args.weight_decay),
+                        ("--grad-clip", args.grad_clip)):
+        if not (math.isfinite(value) and value >= 0):
+            raise CommandError(f"{flag}: expected a finite number >= 0, got {value}")
+    if not (math.isfinite(args.keep_multiplier) and args.keep_multiplier > 0):
+        raise CommandError(f"--keep-multiplier: expected a finite number > 0, got "
+                           f"{args.keep_multiplier}")
+    if args.forget_bias is not None and not math.isfinite(args.forget_bias):
+        raise CommandError(f"--forget-bias: expected a finite number, got {args.forget_bias}")
+
+
 def train_command(args: argparse.Namespace) -> int:
+    from predictors.outputs import check_output_dir, check_output_file
+
+    check_train_flags(args)
+    if str(args.out).endswith(".pt"):
+        check_output_file(args.out, "--out")
+    else:
+        check_output_dir(args.out, "--out")
     command = "lanechange " + " ".join(sys.argv[1:])
     log = train_one(args.model, args.data, args.history, args.out, args.epochs, args.seed,
                     args.layout, args.max_per_class, args.lr, command=command,
@@ -199,8 +245,11 @@ def _scored_rows(checkpoint: Any, data: list[str]) -> tuple[Any, Any, Any, Any]:
 
     from predictors.evaluation import logits_rows
     from predictors.labelling import Labels, Runs
+    from sims.cli import begin_work
 
     recordings = _load_recordings(data, checkpoint.layout.name, checkpoint.time_headway_s)
+    check_scorable(recordings, checkpoint.history, data)
+    begin_work()
     logits, label_parts, changes, starts, ends, offset = [], [], [], [], [], 0
     styles, driver_styles = [], []
     for rec in recordings:
@@ -250,9 +299,38 @@ def evaluate_paths(model_path: str | Path, data: list[str]) -> dict[str, Any]:
     return metrics
 
 
+MIN_SCORED_VEHICLES = 2
+"""eval-predictor refuses data with fewer vehicles, or without a lane change: accuracy
+and macro F1 over one vehicle or over "keep" alone (1.0 for a model that never predicts
+a change) say nothing about a lane-change predictor."""
+
+
+def check_scorable(recordings: list[Any], history: int, data: list[str]) -> None:
+    """CommandError (exit 2) when the test data is too small to score."""
+    from sims.cli import CommandError
+
+    vehicles = changes = full = 0
+    for rec in recordings:
+        frames = rec.trajectories.table.groupby("vehicle_id")["frame"].size().to_numpy()
+        vehicles += int(frames.size)
+        full += int((frames >= history).sum())
+        changes += len(rec.labels.lane_changes)
+    if vehicles < MIN_SCORED_VEHICLES or changes == 0 or full == 0:
+        raise CommandError(
+            f"--data {' '.join(map(str, data))}: too little to score: {vehicles} vehicle(s), "
+            f"{changes} lane change(s), {full} vehicle(s) with the model's {history}-frame "
+            f"history; expected at least {MIN_SCORED_VEHICLES} vehicles, one lane change and "
+            "one full history (a macro F1 over 'keep' alone would read 1.0)")
+
+
 def eval_command(args: argparse.Namespace) -> int:
     from predictors.evaluation import format_table_i
+    from predictors.outputs import check_output_file, write_json_atomic
 
+    if args.json:
+        check_output_file(args.json, "--json")
+    if args.plot:
+        check_output_file(args.plot, "--plot")
     metrics = evaluate_paths(args.model, args.data)
     print(format_table_i({MODEL_TITLES.get(metrics["model"], metrics["model"]): metrics}))
     lead = metrics["lead_time_s"]
@@ -276,8 +354,7 @@ def eval_command(args: argparse.Namespace) -> int:
         print(f"  before calibration: ECE {raw['ece']:.4f}, NLL {raw['nll']:.4f}, Brier "
               f"{raw['brier']['overall']:.4f}; calibration {metrics['calibration']}")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(metrics, indent=2))
+        write_json_atomic(metrics, args.json)
     if args.plot:
         title = f"{MODEL_TITLES.get(metrics['model'], metrics['model'])}: " + ", ".join(
             Path(p).stem for p in metrics["data"])
@@ -294,6 +371,8 @@ def plot_reliability(metrics: dict[str, Any], path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
+
+    from predictors.outputs import atomic_path
 
     curves = [("calibrated" if metrics["calibration"] is not None else "softmax", metrics,
                "tab:blue")]
@@ -327,8 +406,8 @@ def plot_reliability(metrics: dict[str, Any], path: Path, title: str) -> None:
     counts_ax.set_ylabel("steps per bin")
     counts_ax.grid(alpha=0.3)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as temporary:
+        fig.savefig(temporary, dpi=110)
     plt.close(fig)
 
 
@@ -378,6 +457,10 @@ def calibrate_paths(model_path: str | Path, data: list[str], out: str | Path | N
 
 
 def calibrate_command(args: argparse.Namespace) -> int:
+    from predictors.outputs import check_output_file, write_json_atomic
+
+    if args.json:
+        check_output_file(args.json, "--json")
     command = "lanechange " + " ".join(sys.argv[1:])
     report = calibrate_paths(args.model, args.data, args.out, command)
     cal, before, after = report["calibration"], report["before"], report["after"]
@@ -393,13 +476,14 @@ def calibrate_command(args: argparse.Namespace) -> int:
               f"{report['replaced']['ece']:.4f}, NLL {report['replaced']['nll']:.4f} here)")
     print(f"wrote {report['path']}")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(report, indent=2))
+        write_json_atomic(report, args.json)
     return 0
 
 
 def _plot_confusions(results: dict[str, dict[str, Any]], path: Path) -> None:
     import matplotlib
+
+    from predictors.outputs import atomic_path
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -420,12 +504,15 @@ def _plot_confusions(results: dict[str, dict[str, Any]], path: Path) -> None:
         ax.set_ylabel("true")
         ax.set_title(name, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as temporary:
+        fig.savefig(temporary, dpi=110)
     plt.close(fig)
 
 
 def _plot_history(rows: dict[str, dict[int, dict[str, Any]]], path: Path) -> None:
     import matplotlib
+
+    from predictors.outputs import atomic_path
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -442,16 +529,33 @@ def _plot_history(rows: dict[str, dict[int, dict[str, Any]]], path: Path) -> Non
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as temporary:
+        fig.savefig(temporary, dpi=110)
     plt.close(fig)
 
 
 def reproduce_command(args: argparse.Namespace) -> int:
-    from predictors.evaluation import format_table_i
+    from types import SimpleNamespace
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    from predictors.data.ngsim import read_ngsim
+    from predictors.evaluation import format_table_i
+    from predictors.labelling import label_lane_changes
+    from predictors.outputs import atomic_write_text, check_output_dir, write_json_atomic
+    from sims.cli import CommandError
+
+    check_train_flags(args)
     history_models = [m.strip() for m in args.history_models.split(",") if m.strip()]
+    unknown = sorted(set(history_models) - set(MODEL_CHOICES))
+    if unknown:
+        raise CommandError(f"--history-models: unknown model(s) {unknown}; choose from "
+                           f"{list(MODEL_CHOICES)}")
+    out = check_output_dir(args.out, "--out")
+    for path in args.train:  # every input checked before the first model trains
+        read_ngsim(path)
+    tests = [read_ngsim(path) for path in args.test]
+    check_scorable([SimpleNamespace(trajectories=t, labels=label_lane_changes(t))
+                    for t in tests], max(args.history, 12, DSA_DLC_HISTORY), args.test)
+    out.mkdir(parents=True, exist_ok=True)
     table_i: dict[str, dict[str, Any]] = {}
     history_rows: dict[str, dict[int, dict[str, Any]]] = {m: {} for m in history_models}
     jobs = [(m, args.history if m != "dsa-dlc" else DSA_DLC_HISTORY) for m in MODEL_CHOICES]
@@ -465,7 +569,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
                       noise_m=args.noise, keep_multiplier=args.keep_multiplier,
                       regularisation=_regularisation(args, model))
         metrics = evaluate_paths(folder, args.test)
-        (folder / "eval.json").write_text(json.dumps(metrics, indent=2))
+        write_json_atomic(metrics, folder / "eval.json")
         if n == args.history or model == "dsa-dlc":
             table_i[MODEL_TITLES[model] + (f" (n={n})" if n != args.history else "")] = metrics
         if model in history_rows:
@@ -481,7 +585,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
             text.append(f"| {MODEL_TITLES[model]} | {n} | {100 * pc['left']['recall']:.2f}% | "
                         f"{100 * pc['keep']['recall']:.2f}% | {100 * pc['right']['recall']:.2f}% "
                         f"| {per_n[n]['macro_f1']:.4f} |")
-    (out / "tables.md").write_text("\n".join(text) + "\n")
+    atomic_write_text(out / "tables.md", "\n".join(text) + "\n")
     _plot_confusions(table_i, out / "table_i_confusion.png")
     _plot_history(history_rows, out / "history_length.png")
     print("\n".join(text))

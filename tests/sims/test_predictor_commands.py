@@ -99,4 +99,6 @@ def test_calibrate_without_a_class_is_a_one_line_error(
     trajectories, _ = synthetic_traffic(10, 80, lane_change_share=0.0, seed=5)
     keep_only = write_ngsim(trajectories, tmp_path / "keep.csv", location="synthetic")
     assert main(["calibrate", "--model", str(model), "--data", str(keep_only)]) == 2
-    assert "cannot fit a calibration: no ['left', 'right'] rows" in capsys.readouterr().err
+    # refused before any work by the up-front check that the data can be scored
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "keep.csv" in err and "one lane change" in err
