@@ -139,3 +139,24 @@ def test_summary_has_the_success_rate_with_its_interval() -> None:
     c_lo, c_hi = summary["collision_rate_ci95"]
     assert (lo, hi) == pytest.approx((1 - c_hi, 1 - c_lo))
     assert lo < 0.7 < hi
+
+
+def test_a_start_behind_a_slower_car_0_7_m_ahead_is_lost_even_at_full_braking() -> None:
+    """DiLu's density-3 spawn: seed 673228719 puts a car 0.7 m ahead of the ego, 3.8 m/s
+    slower; braking at 8 m/s^2 from the first step cannot stop the gap from closing,
+    while a seed with a clear start survives the same braking."""
+    from benchmarks.native_reference import full_braking_episode
+
+    config = load_scenario("peers/dilu_5lanes_density3").env_config
+    crashed, _ = full_braking_episode("highway-v0", config, 673228719, horizon_s=2.0)
+    assert crashed
+    clear, _ = full_braking_episode("highway-v0", config, 33950613, horizon_s=2.0)
+    assert not clear
+
+
+def test_highway_envs_own_idm_ego_runs_a_short_native_episode() -> None:
+    from benchmarks.native_reference import native_idm_episode
+
+    crashed, speed = native_idm_episode("highway-v0", {"lanes_count": 3, "vehicles_count": 10,
+                                                       "duration": 3}, seed=1)
+    assert not crashed and 15.0 < speed < 35.0
