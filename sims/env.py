@@ -42,6 +42,7 @@ from predictors.data.highway_recorder import (
     stop_reversing,
 )
 from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M, LaneLayout
+from sims.cut_in import CutInSettings, make_cut_in_driver
 from sims.scenarios import Scenario, env_class
 
 ACTION_TYPES: tuple[str, ...] = ("continuous", "meta")
@@ -130,6 +131,9 @@ class HighwayWorld:
         self.native_traffic = scenario.native_traffic
         self.traffic: RecorderSettings | None = (
             None if self.native_traffic else scenario.recorder_settings())
+        self.cut_in: CutInSettings | None = scenario.cut_in_settings()
+        self.cut_in_drivers = 0
+        """Other vehicles the last reset made cut-in drivers (:mod:`sims.cut_in`)."""
         self.config = env_config(scenario, self.settings)
         if render:
             for key, value in RENDER_CONFIG.items():
@@ -171,6 +175,8 @@ class HighwayWorld:
         if not self.native_traffic:
             self._clear_start()
             self._apply_driver_mix(np.random.default_rng([int(seed), 1]))
+        if self.cut_in is not None:
+            self._add_cut_in_drivers(np.random.default_rng([int(seed), 3]), self.cut_in)
         ego = self.ego_vehicle
         if getattr(ego, "target_speed", None) is None:
             # ContinuousAction's ego is a bare Vehicle without a target speed: MOBIL then
@@ -220,6 +226,17 @@ class HighwayWorld:
             desired = rng.uniform(*traffic.desired_speed_range_mps) * STYLE_SPEED_FACTOR[style]
             if getattr(vehicle, "target_speed", None) is not None:
                 vehicle.target_speed = float(desired)
+
+    def _add_cut_in_drivers(self, rng: np.random.Generator, settings: CutInSettings) -> None:
+        from highway_env.vehicle.behavior import IDMVehicle
+
+        ego = self.ego_vehicle
+        self.cut_in_drivers = 0
+        for vehicle in self.base.road.vehicles:
+            if vehicle is not ego and isinstance(vehicle, IDMVehicle) \
+                    and rng.random() < settings.share:
+                make_cut_in_driver(vehicle, ego, settings)
+                self.cut_in_drivers += 1
 
     def step(self, action: Any) -> tuple[bool, bool]:
         """Advance one decision period with ``action``; returns (crashed, done).

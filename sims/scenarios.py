@@ -26,9 +26,13 @@ from typing import Any
 import yaml
 
 from predictors.data.highway_recorder import RecorderSettings
+from sims.cut_in import CutInSettings
 from sims.perception import PerceptionSettings
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
+CUT_IN_KEY = "cut_in"
+"""``traffic.cut_in``: drivers who cut in front of the ego (:mod:`sims.cut_in`); closed
+loop only, the recorder has no ego."""
 NATIVE_TRAFFIC_KEY = "native"
 """``traffic: {native: true}``: the environment's vehicles exactly as highway-env makes them."""
 SCENARIO_KEYS: tuple[str, ...] = ("name", "description", "env_id", "env_config", "traffic",
@@ -60,7 +64,8 @@ class Scenario:
             raise ValueError(f"scenario {self.name!r} has native highway-env traffic "
                              "(traffic: {native: true}), which the 600 m recorder cannot "
                              "reproduce; record a scenario with a traffic section instead")
-        values = {k: v for k, v in self.traffic.items() if k != NATIVE_TRAFFIC_KEY}
+        values = {k: v for k, v in self.traffic.items()
+                  if k not in (NATIVE_TRAFFIC_KEY, CUT_IN_KEY)}
         if "lanes_count" in self.env_config:
             values.setdefault("lanes_count", int(self.env_config["lanes_count"]))
         if "vehicles_density" in self.env_config:
@@ -69,6 +74,15 @@ class Scenario:
                               * float(self.env_config["vehicles_density"]))
         try:
             return RecorderSettings.from_dict(values)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"scenario {self.name!r}: {error}") from error
+
+    def cut_in_settings(self) -> CutInSettings | None:
+        """The ``traffic.cut_in`` drivers, or None when the scenario has none."""
+        if CUT_IN_KEY not in self.traffic:
+            return None
+        try:
+            return CutInSettings.from_dict(self.traffic[CUT_IN_KEY])
         except (TypeError, ValueError) as error:
             raise ValueError(f"scenario {self.name!r}: {error}") from error
 
@@ -97,6 +111,7 @@ class Scenario:
     def _validate_traffic(self) -> None:
         if NATIVE_TRAFFIC_KEY not in self.traffic:
             self.recorder_settings()
+            self.cut_in_settings()
             return
         native = self.traffic[NATIVE_TRAFFIC_KEY]
         if not isinstance(native, bool):
@@ -104,6 +119,7 @@ class Scenario:
                              f"got {native!r}")
         if not native:
             self.recorder_settings()
+            self.cut_in_settings()
             return
         others = sorted(set(self.traffic) - {NATIVE_TRAFFIC_KEY})
         if others:

@@ -47,6 +47,10 @@ def simulate_command(args: argparse.Namespace) -> int:
                            f"{args.minutes}")
     check_output_file(args.out, "--out")
     scenario = load_scenario(args.scenario)
+    if scenario.cut_in_settings() is not None:
+        raise CommandError(f"--scenario {args.scenario}: traffic.cut_in drivers cut in front of "
+                           "the closed loop's ego, and the recorder has none; record a scenario "
+                           "without cut_in")
     begin_work()
     trajectories = record_highway_traffic(
         scenario.recorder_settings(), args.minutes, args.seed, progress=sys.stderr.isatty())
