@@ -190,8 +190,7 @@ class HybridPlanner(Planner):
         preds = predict_modes(tracks, lanes, self._t, cfg.motion.lane_change_duration_s,
                               cfg.motion.acceleration_noise_mps2, cfg.motion.lateral_noise_mps,
                               cfg.motion.max_lateral_std_m,
-                              cfg.motion.max_lane_change_heading_rad,
-                              from_lateral_speed=cfg.motion.lane_change_from_lateral_speed)
+                              cfg.motion.max_lane_change_heading_rad)
         reachable = (self._reachable(ego, preds) if cfg.intent.reachable_only
                      else np.ones(len(preds), dtype=bool))
         # The model was trained on vehicles in the lanes: one off the modelled road (an

@@ -149,7 +149,6 @@ def predict_modes(
     lateral_noise_mps: float,
     max_lateral_std_m: float = np.inf,
     max_heading_rad: float | None = None,
-    from_lateral_speed: bool = False,
 ) -> ModePredictions:
     """Per-mode motion of every track over ``t_s`` (see :class:`ModePredictions`).
 
@@ -187,9 +186,7 @@ def predict_modes(
     if max_heading_rad is not None:
         duration = np.maximum(duration, kinematic_lane_change_duration(
             centres - d0, mean[:, 2, None], max_heading_rad))
-    # from rest, or (from_lateral_speed) at the pace of a move already under way
-    lateral_speed0 = mean[:, 3, None] if from_lateral_speed else 0.0
-    d = quintic_profile(d0, lateral_speed0, centres, duration, t)  # (n, 3, N)
+    d = quintic_profile(d0, 0.0, centres, duration, t)  # (n, 3, N)
     d[:, 1, :] = d0  # keep: stay where it is
     return ModePredictions(
         track_ids=tuple(tr.track_id for tr in tracks),

@@ -144,9 +144,6 @@ class MotionSettings:
     lateral_noise_mps: float = 0.15  # [m/s] lateral speed std growing the lateral spread
     max_lateral_std_m: float = 0.5  # [m] within one mode a car stays in its lane; leaving
     # it is another mode, so the lateral spread of a mode saturates
-    lane_change_from_lateral_speed: bool = False
-    """A lane-change mode starts from the track's own lateral speed (a move under way
-    keeps its pace) instead of from rest."""
     sensing_range_m: float = 150.0  # [m] vehicles farther than this are ignored
     free_gap_m: float = 150.0  # [m] gap assumed when a lane has no vehicle ahead
 
