@@ -55,6 +55,19 @@ GAP_FEATURES: tuple[str, ...] = tuple(f"gap_{slot}_m" for slot in (
 RELATIVE_SPEED_FEATURES: tuple[str, ...] = tuple(f"rel_speed_{slot}_mps" for slot in (
     "left_front", "front", "right_front", "left_rear", "rear", "right_rear"))
 """Neighbour speed minus own speed [m/s], 0 with no neighbour in the slot."""
+PRESENCE_FEATURES: tuple[str, ...] = tuple(f"present_{slot}" for slot in (
+    "left_front", "front", "right_front", "left_rear", "rear", "right_rear"))
+"""1 if a vehicle is within NO_VEHICLE_GAP_M in that slot (and its lane exists), else 0."""
+NEUTRAL_GAP_FEATURES: tuple[str, ...] = tuple(f"gap_or_neutral_{slot}_m" for slot in (
+    "left_front", "front", "right_front", "left_rear", "rear", "right_rear"))
+"""The gap where a vehicle is present, NEUTRAL_GAP_M where none is (its presence flag
+says which), NO_LANE_GAP_M towards a missing lane."""
+NEUTRAL_GAP_M = 50.0  # [m]
+"""Gap fed for an absent neighbour in the presence layouts: the middle of the
+0..NO_VEHICLE_GAP_M range, neither tight nor open, so that "no vehicle seen" reads
+as "unknown" (its flag) rather than as the widest gap there is. On a road where
+the sensor or the recording misses vehicles, an empty slot says nothing about
+the room there; in highway-env it meant room, and MOBIL took it."""
 
 FACTOR_FEATURES: tuple[str, ...] = (
     "factor_vE_minus_vP",     # v_E - v_P
@@ -133,6 +146,13 @@ LANE_RELATIVE_NEIGHBOUR: tuple[str, ...] = (
     ("left_lane_exists", "right_lane_exists") + GAP_FEATURES + RELATIVE_SPEED_FEATURES
 )
 
+PRESENCE_NEIGHBOUR: tuple[str, ...] = (
+    ("left_lane_exists", "right_lane_exists") + PRESENCE_FEATURES + NEUTRAL_GAP_FEATURES
+    + RELATIVE_SPEED_FEATURES
+)
+EGO_FRONT_NEIGHBOUR: tuple[str, ...] = (
+    "present_front", "gap_or_neutral_front_m", "rel_speed_front_mps")
+
 LAYOUTS: dict[str, FeatureLayout] = {
     # The paper's a-l exactly (d = longitudinal position along the section).
     "paper": FeatureLayout("paper", (("ego", EGO_FEATURES), ("neighbour", NEIGHBOUR_FEATURES))),
@@ -140,6 +160,13 @@ LAYOUTS: dict[str, FeatureLayout] = {
     # relative speeds of the neighbours (what MOBIL-like decisions depend on).
     "lane_relative": FeatureLayout("lane_relative", (
         ("ego", LANE_RELATIVE_EGO), ("neighbour", LANE_RELATIVE_NEIGHBOUR))),
+    # lane_relative with an explicit absent-neighbour encoding: a presence flag
+    # per slot and a neutral gap where the slot is empty.
+    "presence": FeatureLayout("presence", (
+        ("ego", LANE_RELATIVE_EGO), ("neighbour", PRESENCE_NEIGHBOUR))),
+    # The ego's own kinematics plus only the leader (as a plain kinematic classifier).
+    "ego_front": FeatureLayout("ego_front", (
+        ("ego", LANE_RELATIVE_EGO), ("neighbour", EGO_FRONT_NEIGHBOUR))),
     # DSA-DLC: eq. 6 factors plus the two DOPs.
     "dsa_dlc": FeatureLayout("dsa_dlc", (
         ("factors", FACTOR_FEATURES), ("own_dop", OWN_DOP_FEATURES),
@@ -261,6 +288,7 @@ def neighbour_rows(rows: RowArrays, lane_count: int) -> dict[str, np.ndarray]:
 def row_features(
     rows: RowArrays, lanes: LaneLayout, time_headway_s: float = DEFAULT_TIME_HEADWAY_S,
     layouts: Sequence[FeatureLayout] | None = None, at: np.ndarray | None = None,
+    visible: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Every named per-row quantity of every layout, (n_rows,) arrays; with
     ``layouts``, the DSA-DLC channels (neighbour DOPs, headway, eq. 6 factors)
@@ -271,7 +299,8 @@ def row_features(
 
     Gaps are centre-to-centre distances capped at NO_VEHICLE_GAP_M, and
     NO_LANE_GAP_M towards a lane that does not exist (as in compute_features);
-    a missing neighbour drives at our speed (relative speed 0).
+    a missing neighbour drives at our speed (relative speed 0). With ``visible``
+    ((n_rows,) bool), only those rows count as neighbours (neighbour dropout).
     """
     wanted = None if layouts is None else {f for layout in layouts for f in layout.features}
     extended = wanted is None or not _EXTENDED_FEATURES.isdisjoint(wanted)
@@ -308,19 +337,25 @@ def row_features(
         "lateral_offset_lanes": offset / width,
     }
     # (slot, row) matrices, slots in NEIGHBOUR_SLOTS order.
-    neighbours = neighbour_row_matrix(rows.frame, rows.lane_id, rows.s_m, lanes.lane_count, at)
+    neighbours = neighbour_row_matrix(rows.frame, rows.lane_id, rows.s_m, lanes.lane_count, at,
+                                      visible)
     present = neighbours >= 0
     safe = np.maximum(neighbours, 0)
-    gap = np.minimum(np.where(present, np.abs(rows.s_m[safe] - s), NO_VEHICLE_GAP_M),
-                     NO_VEHICLE_GAP_M)
+    raw_gap = np.abs(rows.s_m[safe] - s)
+    within = present & (raw_gap < NO_VEHICLE_GAP_M)
+    gap = np.minimum(np.where(present, raw_gap, NO_VEHICLE_GAP_M), NO_VEHICLE_GAP_M)
+    neutral_gap = np.where(within, raw_gap, NEUTRAL_GAP_M)
     for side, exists in (("left", has_left), ("right", has_right)):
         slots = _SIDE_SLOTS[side]
         gap[slots] = np.where(exists, gap[slots], NO_LANE_GAP_M)
+        neutral_gap[slots] = np.where(exists, neutral_gap[slots], NO_LANE_GAP_M)
     neighbour_speed = every_speed[safe]
     rel_speed = np.where(present, neighbour_speed - speed, 0.0)
     for k, slot in enumerate(NEIGHBOUR_SLOTS):
         out[f"gap_{slot}_m"] = gap[k]
         out[f"rel_speed_{slot}_mps"] = rel_speed[k]
+        out[f"present_{slot}"] = within[k].astype(float)
+        out[f"gap_or_neutral_{slot}_m"] = neutral_gap[k]
     if not extended:
         return out
     slot_speed = np.where(present, neighbour_speed, speed)
@@ -372,10 +407,11 @@ _NEIGHBOUR_SLOPE_FEATURES: frozenset[str] = frozenset(
 
 def feature_matrix(
     rows: RowArrays, lanes: LaneLayout, layout: FeatureLayout,
-    time_headway_s: float = DEFAULT_TIME_HEADWAY_S,
+    time_headway_s: float = DEFAULT_TIME_HEADWAY_S, visible: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(n_rows, n_features) float32 matrix of ``layout``'s columns."""
-    return select_features(row_features(rows, lanes, time_headway_s), layout)
+    """(n_rows, n_features) float32 matrix of ``layout``'s columns (``visible``: see
+    :func:`row_features`)."""
+    return select_features(row_features(rows, lanes, time_headway_s, visible=visible), layout)
 
 
 def select_features(values: dict[str, np.ndarray], layout: FeatureLayout) -> np.ndarray:

@@ -97,17 +97,23 @@ def neighbour_rows_of(
 
 def neighbour_row_matrix(
     frame: np.ndarray, lane: np.ndarray, s: np.ndarray, lane_count: int,
-    at: np.ndarray | None = None,
+    at: np.ndarray | None = None, visible: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`neighbour_rows_of` as one (len(NEIGHBOUR_SLOTS), m) int64 matrix, rows
-    in NEIGHBOUR_SLOTS order (m = n without ``at``): all slots in one search."""
+    in NEIGHBOUR_SLOTS order (m = n without ``at``): all slots in one search.
+    With ``visible`` ((n,) bool), only those rows can be neighbours (the others are
+    still asked about): neighbours missed by a sensor, or left out of a recording."""
     lane_slots = lane_count + 2  # room for lane 0 and lane_count + 1
     group = (frame - frame.min()) * lane_slots + lane
     offset = s - s.min()
     span = float(s.max() - s.min()) + 1.0
     # One sortable float key per row: group first, then position inside the group.
     key = group.astype(float) * span + offset
-    order = np.argsort(key, kind="stable")
+    if visible is None:
+        order = np.argsort(key, kind="stable")
+    else:
+        candidates = np.flatnonzero(visible)
+        order = candidates[np.argsort(key[candidates], kind="stable")]
     sorted_key, sorted_group = key[order], group[order]
     if at is not None:
         group, offset = group[at], offset[at]
@@ -127,6 +133,8 @@ _LANE_STEPS = np.array([0, -1, 1])
 def _row_in_group(
     position: np.ndarray, order: np.ndarray, sorted_group: np.ndarray, wanted: np.ndarray
 ) -> np.ndarray:
+    if order.size == 0:  # nothing visible: no neighbours at all
+        return np.full(position.shape, -1, dtype=np.int64)
     valid = (position >= 0) & (position < order.size)
     clipped = np.clip(position, 0, order.size - 1)
     valid &= sorted_group[clipped] == wanted

@@ -77,6 +77,12 @@ class TrainSettings:
     augment_position_noise_m: float = 0.5
     """Augmentation: one extra copy of each recording whose features are computed
     from positions with per-vehicle noise of std up to this [m]; 0 = none."""
+    neighbour_dropout: float = 0.0
+    """Augmentation: one extra copy of each recording (positions noisy as in the
+    noisy copy, when there is one) in which every vehicle is, with this
+    probability, invisible as a neighbour for its whole time on the road (it is
+    still an ego with its own labels): empty slots then hold keeping and changing
+    drivers alike, as on a road whose sensor or recording misses vehicles; 0 = none."""
     time_headway_s: float = DEFAULT_TIME_HEADWAY_S
     """t_h of the DSA-DLC tolerance factor d_P - v_E t_h (eq. 5) [s]."""
     dropout: float = 0.0
@@ -102,6 +108,9 @@ class TrainSettings:
         if not 0.0 < self.validation_fraction < 1.0:
             raise ValueError(f"validation_fraction must lie in (0, 1), got "
                              f"{self.validation_fraction}")
+        if not 0.0 <= self.neighbour_dropout < 1.0:
+            raise ValueError(f"neighbour_dropout must lie in [0, 1), got "
+                             f"{self.neighbour_dropout}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
         # an option the model has no place for is an error, not silently a no-op
@@ -153,22 +162,29 @@ def prepare_recording(
     time_headway_s: float = DEFAULT_TIME_HEADWAY_S,
     labelling: LabellingSettings | None = None,
     max_position_noise_m: float = 0.0, seed: int = 0, source: int = 0,
+    neighbour_dropout: float = 0.0,
 ) -> Recording:
     """Labels from the recorded positions; features from them too, or, with
     ``max_position_noise_m`` > 0, from positions with Gaussian noise of a
     per-vehicle std drawn from U(0, max) (the labels stay those of the clean
-    positions: the model learns to see through sensing noise)."""
+    positions: the model learns to see through sensing noise). With
+    ``neighbour_dropout`` > 0, each vehicle is with that probability invisible
+    to the others as a neighbour (drawn per vehicle, after the noise)."""
     labels = label_lane_changes(trajectories, labelling)
     rows = rows_from_trajectories(trajectories)
+    rng = np.random.default_rng(seed)
     if max_position_noise_m > 0:
-        rng = np.random.default_rng(seed)
         vehicles, inverse = np.unique(rows.vehicle_id, return_inverse=True)
         sigma = rng.uniform(0.0, max_position_noise_m, vehicles.size)[inverse]
         rows = RowArrays(rows.vehicle_id, rows.frame,
                          rows.s_m + sigma * rng.standard_normal(len(rows)),
                          rows.d_m + sigma * rng.standard_normal(len(rows)),
                          rows.speed_mps, rows.lane_id)
-    matrix = feature_matrix(rows, trajectories.lanes, layout, time_headway_s)
+    visible = None
+    if neighbour_dropout > 0:
+        vehicles, inverse = np.unique(rows.vehicle_id, return_inverse=True)
+        visible = (rng.random(vehicles.size) >= neighbour_dropout)[inverse]
+    matrix = feature_matrix(rows, trajectories.lanes, layout, time_headway_s, visible)
     return Recording(trajectories, labels, matrix, style_targets(trajectories), source)
 
 
@@ -186,6 +202,12 @@ def prepare_training_recordings(
                 trajectories, layout, settings.time_headway_s,
                 max_position_noise_m=settings.augment_position_noise_m,
                 seed=settings.seed * 1000 + k, source=k))
+        if settings.neighbour_dropout > 0:
+            out.append(prepare_recording(
+                trajectories, layout, settings.time_headway_s,
+                max_position_noise_m=settings.augment_position_noise_m,
+                seed=settings.seed * 1000 + 500 + k, source=k,
+                neighbour_dropout=settings.neighbour_dropout))
     return out
 
 

@@ -1,4 +1,4 @@
-"""``lanechange data simulate|stats``: record highway-env traffic, summarise a data file."""
+"""``lanechange data simulate|stats``: record highway-env or SUMO traffic, summarise a data file."""
 
 from __future__ import annotations
 
@@ -15,12 +15,16 @@ def register(subparsers: Any) -> None:
     verbs = parser.add_subparsers(dest="data_command", required=True, metavar="VERB")
 
     simulate = verbs.add_parser(
-        "simulate", help="record highway-env traffic at 10 Hz into the NGSIM CSV layout")
+        "simulate", help="record highway-env or SUMO traffic at 10 Hz into the NGSIM CSV layout")
     simulate.add_argument("--out", required=True, help="CSV file to write")
     simulate.add_argument("--minutes", type=float, required=True, help="simulated minutes")
     simulate.add_argument("--seed", type=int, default=0)
-    simulate.add_argument("--scenario", default="nominal",
-                          help="scenario name (configs/scenarios) or path to a YAML file")
+    simulate.add_argument("--simulator", choices=("highway-env", "sumo"), default="highway-env",
+                          help="traffic simulator (sumo: pip install 'lanechange[sumo]')")
+    simulate.add_argument("--scenario", default=None,
+                          help="highway-env: scenario name (configs/scenarios, default nominal) "
+                          "or YAML path; sumo: YAML path with a 'sumo' section (default: "
+                          "predictors.data.sumo_recorder.SumoSettings())")
     simulate.set_defaults(handler=simulate_command)
 
     stats = verbs.add_parser("stats", help="vehicles, frames, lane changes and segments of a file")
@@ -37,10 +41,35 @@ def simulate_command(args: argparse.Namespace) -> int:
     from predictors.data.ngsim import write_ngsim
     from sims.scenarios import load_scenario
 
-    scenario = load_scenario(args.scenario)
+    if args.simulator == "sumo":
+        return _simulate_sumo(args)
+    scenario = load_scenario(args.scenario or "nominal")
     trajectories = record_highway_traffic(
         scenario.recorder_settings(), args.minutes, args.seed, progress=sys.stderr.isatty())
     path = write_ngsim(trajectories, args.out, location=f"highway-env:{scenario.name}")
+    print(f"wrote {len(trajectories)} rows, {trajectories.vehicle_count} vehicles to {path}",
+          file=sys.stderr)
+    return 0
+
+
+def _simulate_sumo(args: argparse.Namespace) -> int:
+    from predictors.data.ngsim import write_ngsim
+    from predictors.data.sumo_recorder import (
+        SUMO_MISSING,
+        SumoSettings,
+        load_sumo_scenario,
+        record_sumo_traffic,
+        sumo_available,
+    )
+    from sims.cli import CommandError
+
+    if not sumo_available():
+        raise CommandError(SUMO_MISSING)
+    name, settings = (load_sumo_scenario(args.scenario) if args.scenario
+                      else ("default", SumoSettings()))
+    trajectories = record_sumo_traffic(settings, args.minutes, args.seed,
+                                       progress=sys.stderr.isatty())
+    path = write_ngsim(trajectories, args.out, location=f"sumo:{name}")
     print(f"wrote {len(trajectories)} rows, {trajectories.vehicle_count} vehicles to {path}",
           file=sys.stderr)
     return 0

@@ -44,6 +44,7 @@ def register(subparsers: Any) -> None:
                        "copy of each recording [m]; 0 = no copy")
     train.add_argument("--keep-multiplier", type=float, default=1.0,
                        help="draw this many times N keep segments, down-weighted in the loss")
+    _add_neighbour_dropout_argument(train)
     _add_regularisation_arguments(train)
     train.set_defaults(handler=train_command)
 
@@ -66,10 +67,22 @@ def register(subparsers: Any) -> None:
     rep.add_argument("--noise", type=float, default=0.5,
                      help="position-noise augmentation of the training copies [m]")
     rep.add_argument("--keep-multiplier", type=float, default=1.0)
+    rep.add_argument("--layout", default="",
+                     help="feature layout of every model but DSA-DLC (default lane_relative)")
+    rep.add_argument("--real", action="append", default=[],
+                     help="real-driver CSV(s) every model is also scored on, never trained on "
+                     "(a 'real' table beside Table I)")
+    _add_neighbour_dropout_argument(rep)
     _add_regularisation_arguments(rep)
     rep.add_argument("--history-models", default="sa-lstm",
                      help="comma-separated models compared at n = 6, 9, 12")
     rep.set_defaults(handler=reproduce_command)
+
+
+def _add_neighbour_dropout_argument(parser: Any) -> None:
+    parser.add_argument("--neighbour-dropout", type=float, default=0.0,
+                        help="augmentation: one more copy of each recording in which each "
+                        "vehicle is, with this probability, invisible as a neighbour; 0 = none")
 
 
 def _add_regularisation_arguments(parser: Any) -> None:
@@ -159,7 +172,8 @@ def train_command(args: argparse.Namespace) -> int:
     log = train_one(args.model, args.data, args.history, args.out, args.epochs, args.seed,
                     args.layout, args.max_per_class, args.lr, command=command,
                     noise_m=args.noise, keep_multiplier=args.keep_multiplier,
-                    regularisation=_regularisation(args))
+                    regularisation={**_regularisation(args),
+                                    "neighbour_dropout": args.neighbour_dropout})
     last = log["epochs"][-1] if log["epochs"] else {}
     print(f"trained {args.model} (n={args.history}) on {log['train_segments']} segments in "
           f"{log['train_seconds']} s; best epoch {log['best_epoch']}, last val macro F1 "
@@ -278,6 +292,36 @@ def _plot_history(rows: dict[str, dict[int, dict[str, Any]]], path: Path) -> Non
     plt.close(fig)
 
 
+def _names(paths: list[str]) -> str:
+    return ", ".join(Path(p).name for p in paths)
+
+
+def _real_tables(table_i: dict[str, dict[str, Any]],
+                 history_rows: dict[str, dict[int, dict[str, Any]]], real: list[str]) -> list[str]:
+    """Table I and Table II of the same models scored on real drivers (never trained on)."""
+    from predictors.evaluation import format_table_i
+
+    text = ["", f"# Table I on real drivers (trained on simulation only; scored on "
+            f"{_names(real)})",
+            "", format_table_i(table_i), "",
+            "| Model | Macro recall | Keep recall | False-alarm rate | Median lead [s] |",
+            "|---|---|---|---|---|"]
+    for name, m in table_i.items():
+        text.append(f"| {name} | {m['macro_recall']:.4f} | "
+                    f"{m['per_class']['keep']['recall']:.4f} | {m['false_alarm_rate']:.4f} | "
+                    f"{m['lead_time_s']['median']} |")
+    text += ["", "# Table II on real drivers: accuracy (recall) per class against history "
+             "length", "", "| Model | n | Left | Keep | Right | Macro F1 |",
+             "|---|---|---|---|---|---|"]
+    for model, per_n in history_rows.items():
+        for n in sorted(per_n):
+            pc = per_n[n]["per_class"]
+            text.append(f"| {MODEL_TITLES[model]} | {n} | {100 * pc['left']['recall']:.2f}% | "
+                        f"{100 * pc['keep']['recall']:.2f}% | {100 * pc['right']['recall']:.2f}% "
+                        f"| {per_n[n]['macro_f1']:.4f} |")
+    return text
+
+
 def reproduce_command(args: argparse.Namespace) -> int:
     from predictors.evaluation import format_table_i
 
@@ -286,6 +330,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
     history_models = [m.strip() for m in args.history_models.split(",") if m.strip()]
     table_i: dict[str, dict[str, Any]] = {}
     history_rows: dict[str, dict[int, dict[str, Any]]] = {m: {} for m in history_models}
+    real_i: dict[str, dict[str, Any]] = {}
+    real_rows: dict[str, dict[int, dict[str, Any]]] = {m: {} for m in history_models}
     jobs = [(m, args.history if m != "dsa-dlc" else DSA_DLC_HISTORY) for m in MODEL_CHOICES]
     jobs += [(m, n) for m in history_models for n in (6, 9, 12) if (m, n) not in jobs]
     for model, n in jobs:
@@ -293,17 +339,30 @@ def reproduce_command(args: argparse.Namespace) -> int:
         print(f"[reproduce] training {model} n={n} -> {folder}", file=sys.stderr)
         if not (folder / "model.pt").exists():  # resume an interrupted reproduce
             train_one(model, args.train, n, folder, args.epochs, args.seed,
+                      layout=args.layout if model != "dsa-dlc" else "",
                       max_per_class=args.max_per_class, command=f"reproduce {model} n={n}",
                       noise_m=args.noise, keep_multiplier=args.keep_multiplier,
-                      regularisation=_regularisation(args, model))
+                      regularisation={**_regularisation(args, model),
+                                      "neighbour_dropout": args.neighbour_dropout})
         metrics = evaluate_paths(folder, args.test)
         (folder / "eval.json").write_text(json.dumps(metrics, indent=2))
+        if args.real:
+            real = evaluate_paths(folder, args.real)
+            (folder / "eval_real.json").write_text(json.dumps(real, indent=2))
+            key = MODEL_TITLES[model] + (f" (n={n})" if n != args.history else "")
+            if n == args.history or model == "dsa-dlc":
+                real_i[key] = real
+            if model in history_rows:
+                real_rows[model][n] = real
         if n == args.history or model == "dsa-dlc":
             table_i[MODEL_TITLES[model] + (f" (n={n})" if n != args.history else "")] = metrics
         if model in history_rows:
             history_rows[model][n] = metrics
-    text = [f"# Table I on highway-env data (n = {args.history})", "",
-            f"train: {args.train}; test: {args.test}; seed {args.seed}", "",
+    # File names only: the tables are committed under docs/, machine paths mean nothing there.
+    text = [f"# Table I on the simulated test data (n = {args.history})", "",
+            f"train: {_names(args.train)}; test: {_names(args.test)}; seed {args.seed}; "
+            f"layout {args.layout or 'lane_relative'} (DSA-DLC: dsa_dlc); neighbour dropout "
+            f"{args.neighbour_dropout}", "",
             format_table_i(table_i), "", "# Table II: accuracy (recall) per class against "
             "history length", "", "| Model | n | Left | Keep | Right | Macro F1 |",
             "|---|---|---|---|---|---|"]
@@ -313,6 +372,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
             text.append(f"| {MODEL_TITLES[model]} | {n} | {100 * pc['left']['recall']:.2f}% | "
                         f"{100 * pc['keep']['recall']:.2f}% | {100 * pc['right']['recall']:.2f}% "
                         f"| {per_n[n]['macro_f1']:.4f} |")
+    if args.real:
+        text += _real_tables(real_i, real_rows, args.real)
     (out / "tables.md").write_text("\n".join(text) + "\n")
     _plot_confusions(table_i, out / "table_i_confusion.png")
     _plot_history(history_rows, out / "history_length.png")

@@ -187,3 +187,68 @@ def test_trailing_slope_at_some_rows_equals_the_full_slopes_at_those_rows() -> N
     at = np.arange(0, len(rows), 7)
     np.testing.assert_array_equal(trailing_slope(rows.d_m, runs, 10, 0.1, at),
                                   trailing_slope(rows.d_m, runs, 10, 0.1)[at])
+
+
+def _three_car_rows() -> tuple[RowArrays, LaneLayout]:
+    """Vehicle 1 in lane 2, vehicle 2 30 m ahead of it, vehicle 3 far (150 m) ahead in lane 1."""
+    lanes = LaneLayout.uniform(3, 3.6)
+    frames = np.arange(5)
+    ids = np.repeat([1, 2, 3], 5)
+    s = np.concatenate([20 * 0.1 * frames, 30 + 20 * 0.1 * frames, 150 + 20 * 0.1 * frames])
+    lane = np.repeat([2, 2, 1], 5)
+    d = lanes.lane_center_m(lane)
+    return RowArrays(ids, np.tile(frames, 3), s, d, np.full(15, 20.0), lane), lanes
+
+
+def test_presence_flags_and_neutral_gaps_tell_absent_from_far() -> None:
+    rows, lanes = _three_car_rows()
+    values = row_features(rows, lanes)
+    ego = 4  # vehicle 1, last frame
+    assert values["present_front"][ego] == 1.0
+    assert values["gap_or_neutral_front_m"][ego] == pytest.approx(30.0)
+    # 150 m ahead is beyond the 100 m range: absent, with the neutral gap (not 100 m).
+    assert values["present_left_front"][ego] == 0.0
+    assert values["gap_left_front_m"][ego] == pytest.approx(100.0)
+    assert values["gap_or_neutral_left_front_m"][ego] == pytest.approx(50.0)
+    # No lane to the right of lane 3 would read 0 m; lane 2 has a right lane, empty.
+    assert values["present_right_rear"][ego] == 0.0
+    assert values["gap_or_neutral_right_rear_m"][ego] == pytest.approx(50.0)
+    for name in ("presence", "ego_front"):
+        layout = get_layout(name)
+        assert feature_matrix(rows, lanes, layout).shape == (15, len(layout.features))
+
+
+def test_invisible_vehicles_are_no_ones_neighbour_but_keep_their_own_features() -> None:
+    rows, lanes = _three_car_rows()
+    visible = rows.vehicle_id != 2
+    hidden = row_features(rows, lanes, visible=visible)
+    full = row_features(rows, lanes)
+    ego = 4
+    assert full["present_front"][ego] == 1.0 and hidden["present_front"][ego] == 0.0
+    assert hidden["gap_front_m"][ego] == pytest.approx(100.0)
+    assert hidden["rel_speed_front_mps"][ego] == 0.0
+    # Vehicle 2 itself still sees vehicle 1 behind it.
+    assert hidden["present_rear"][9] == 1.0
+    assert hidden["gap_rear_m"][9] == pytest.approx(30.0)
+    nobody = row_features(rows, lanes, visible=np.zeros(15, dtype=bool))
+    assert all(nobody[f"present_{slot}"].max() == 0.0 for slot in
+               ("front", "rear", "left_front", "left_rear", "right_front", "right_rear"))
+
+
+def test_neighbour_search_with_a_visibility_mask_finds_the_nearest_visible_vehicle() -> None:
+    from predictors.features import neighbour_row_matrix
+
+    rng = np.random.default_rng(2)
+    n = 400
+    frame, lane = rng.integers(0, 5, n), rng.integers(1, 4, n)
+    s = rng.uniform(0.0, 500.0, n)
+    visible = rng.random(n) < 0.5
+    found = neighbour_row_matrix(frame, lane, s, 3, visible=visible)
+    assert visible[found[found >= 0]].all()
+    # Brute force for the own-lane front and rear slots.
+    for i in range(n):
+        same = visible & (frame == frame[i]) & (lane == lane[i]) & (np.arange(n) != i)
+        ahead = np.flatnonzero(same & (s > s[i]))
+        behind = np.flatnonzero(same & (s < s[i]))
+        assert found[0, i] == (ahead[np.argmin(s[ahead])] if ahead.size else -1)
+        assert found[1, i] == (behind[np.argmax(s[behind])] if behind.size else -1)
