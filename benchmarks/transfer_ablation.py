@@ -41,6 +41,8 @@ class Variant:
     neighbour_dropout: float = 0.0
     sumo: bool = False
     real_0805: bool = False
+    fine_tune_of: str = ""
+    """Fine-tune this variant's trained model on US-101 0805 alone (scored on 0820 only)."""
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -57,6 +59,8 @@ VARIANTS: tuple[Variant, ...] = (
     Variant("v8", "v4 + SUMO training traffic", layout="ego_front", sumo=True),
     Variant("v9", "v7 + real US-101 0805 in training (scored on 0820 only)",
             layout="presence", neighbour_dropout=0.5, sumo=True, real_0805=True),
+    Variant("v10", "v7 fine-tuned on real US-101 0805 alone (lr 5e-5; scored on 0820 only)",
+            layout="presence", neighbour_dropout=0.5, sumo=True, fine_tune_of="v7"),
 )
 
 
@@ -67,8 +71,10 @@ def test_paths(data_dir: Path) -> dict[str, Path]:
             "test_highway": data_dir / "test_highway.csv"}
 
 
-def training_paths(variant: Variant, data_dir: Path) -> list[Path]:
-    names = HIGHWAY_TRAIN + (SUMO_TRAIN if variant.sumo else ())
+def training_paths(variant: Variant, data_dir: Path, highway: tuple[str, ...]) -> list[Path]:
+    if variant.fine_tune_of:
+        return [REAL_DIR / "us101_lanechangers_0805.csv"]
+    names = highway + (SUMO_TRAIN if variant.sumo else ())
     paths = [data_dir / f"{n}.csv" for n in names]
     if variant.real_0805:
         paths.append(REAL_DIR / "us101_lanechangers_0805.csv")
@@ -88,22 +94,28 @@ def summary(metrics: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_variant(variant: Variant, data_dir: Path, out: Path, epochs: int, max_per_class: int,
-                seed: int) -> dict[str, Any]:
+                seed: int, highway: tuple[str, ...]) -> dict[str, Any]:
     from sims.commands.predictors import evaluate_paths, train_one
 
     folder = out / variant.name
-    data = [str(p) for p in training_paths(variant, data_dir)]
+    data = [str(p) for p in training_paths(variant, data_dir, highway)]
     started = time.perf_counter()
+    extra = dict(variant.extra)
+    if variant.fine_tune_of:
+        base = out / variant.fine_tune_of / "model.pt"
+        if not base.is_file():
+            raise FileNotFoundError(f"variant {variant.name} fine-tunes {base}: train "
+                                    f"{variant.fine_tune_of} first")
+        extra.update({"init_checkpoint": str(base), "learning_rate": 5e-5})
     if not (folder / "model.pt").exists():
         train_one(variant.model, data, 6, folder, epochs, seed, layout=variant.layout,
                   max_per_class=max_per_class, command=f"transfer_ablation {variant.name}",
                   noise_m=0.5, keep_multiplier=3.0,
-                  regularisation={"neighbour_dropout": variant.neighbour_dropout,
-                                  **variant.extra})
+                  regularisation={"neighbour_dropout": variant.neighbour_dropout, **extra})
     train_s = round(time.perf_counter() - started, 1)
     cells: dict[str, Any] = {}
     for name, path in test_paths(data_dir).items():
-        if variant.real_0805 and name == "us101_0805":
+        if (variant.real_0805 or variant.fine_tune_of) and name == "us101_0805":
             continue  # trained on: a score there measures nothing
         if not path.is_file():
             print(f"[ablation] {variant.name}: no test file {path}, skipped", file=sys.stderr)
@@ -138,7 +150,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--epochs", type=int, default=8)
     parser.add_argument("--max-per-class", type=int, default=8000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--highway", default=",".join(HIGHWAY_TRAIN),
+                        help="highway-env training recordings (names in --data-dir)")
     args = parser.parse_args(argv)
+    highway = tuple(h.strip() for h in args.highway.split(",") if h.strip())
     wanted = [v.strip() for v in args.variants.split(",") if v.strip()]
     known = {v.name: v for v in VARIANTS}
     unknown = [w for w in wanted if w not in known]
@@ -152,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in wanted:
         print(f"[ablation] {name}: {known[name].description}", file=sys.stderr)
         results[name] = run_variant(known[name], Path(args.data_dir), out, args.epochs,
-                                    args.max_per_class, args.seed)
+                                    args.max_per_class, args.seed, highway)
         ordered = [results[v.name] for v in VARIANTS if v.name in results]
         results_path.write_text(json.dumps(ordered, indent=2))
         (out / "ablation.md").write_text(format_table(ordered) + "\n")

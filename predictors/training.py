@@ -93,6 +93,9 @@ class TrainSettings:
     """Clip the gradient's global norm to this before each step; 0 = no clipping."""
     lstm_forget_bias: float | None = None
     """LSTMs: forget-gate bias at initialisation; None = PyTorch's default init."""
+    init_checkpoint: str = ""
+    """Fine-tuning: start from this checkpoint's weights and normalisation (same
+    model kind, history and layout) instead of a fresh model; empty = from scratch."""
     seed: int = 0
     threads: int = 1
     """torch intra-op threads; fixed so that the same seed gives the same weights."""
@@ -283,6 +286,15 @@ def predict_logits(model: nn.Module, x: np.ndarray, batch_size: int = 4096) -> n
     return np.concatenate(outputs) if outputs else np.zeros((0, 3), dtype=np.float32)
 
 
+def _initial_checkpoint(settings: TrainSettings, layout: FeatureLayout) -> Checkpoint | None:
+    if not settings.init_checkpoint:
+        return None
+    from predictors.checkpoints import load_checkpoint
+
+    return load_checkpoint(settings.init_checkpoint, history=settings.history, layout=layout,
+                           kind=settings.model)
+
+
 def train_model(
     recordings: Sequence[Recording], settings: TrainSettings, progress: bool = False,
     provenance: dict[str, Any] | None = None,
@@ -304,13 +316,16 @@ def train_model(
     class_weight = torch.from_numpy(counts.max() / np.maximum(counts, 1.0))
     val = balanced_arrays(recordings, val_masks, settings.history,
                           max(1, settings.max_segments_per_class // 5), settings.seed + 1)
-    norm = Normalisation.fit(train.x)
+    initial = _initial_checkpoint(settings, layout)
+    norm = initial.normalisation if initial is not None else Normalisation.fit(train.x)
     x_train = torch.from_numpy(norm.apply(train.x))
     y_train = torch.from_numpy(train.label)
     s_train = torch.from_numpy(train.style)
     x_val, y_val = norm.apply(val.x), val.label
     model = build_model(settings.model, settings.history, group_sizes(layout),
                         dropout=settings.dropout, lstm_forget_bias=settings.lstm_forget_bias)
+    if initial is not None:
+        model.load_state_dict(initial.model.state_dict())
     optimiser = torch.optim.Adam(model.parameters(), lr=settings.step_size,
                                  weight_decay=settings.weight_decay)
     generator = torch.Generator().manual_seed(settings.seed)

@@ -8,6 +8,7 @@ frame, SI units, 10 Hz, sorted by (vehicle_id, frame), plus the road's
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -149,4 +150,40 @@ def estimate_lane_layout(lane_id: np.ndarray, d_m: np.ndarray) -> LaneLayout:
     inner = 0.5 * (centres[1:] + centres[:-1])
     left = centres[0] - (inner[0] - centres[0])
     right = centres[-1] + (centres[-1] - inner[-1])
+    # Drivers do not hold the lane centre: on US-101 the midpoints of the median
+    # positions miss the lines by up to 0.4 m (a tenth of a lane of lateral offset on
+    # every row of that lane). Where a midpoint puts rows on the wrong side of the
+    # line that the lane ids draw, the line is the split that best separates them.
+    moved = np.zeros(inner.size, dtype=bool)
+    for k in range(lane_count - 1):
+        split, errors_at = _best_split(d_m[lane_id == k + 1], d_m[lane_id == k + 2])
+        if errors_at(inner[k]) > errors_at(split) and centres[k] < split < centres[k + 1]:
+            inner[k], moved[k] = split, True
+    if np.any(np.diff(inner) <= 0):
+        inner, moved = 0.5 * (centres[1:] + centres[:-1]), np.zeros(inner.size, dtype=bool)
+    if moved[0]:
+        left = inner[0] - (inner[1] - inner[0] if lane_count > 2 else 2 * (inner[0] - centres[0]))
+    if moved[-1]:
+        right = inner[-1] + (inner[-1] - inner[-2] if lane_count > 2
+                             else 2 * (centres[-1] - inner[-1]))
     return LaneLayout(tuple(float(x) for x in np.concatenate([[left], inner, [right]])))
+
+
+def _best_split(left: np.ndarray, right: np.ndarray) -> tuple[float, Any]:
+    """The threshold with the fewest rows of ``left`` above it plus rows of ``right``
+    below it (the middle of the widest such gap between sorted positions), and the
+    function counting those rows for any threshold."""
+    values = np.concatenate([left, right])
+    order = np.argsort(values, kind="stable")
+    is_right = np.concatenate([np.zeros(left.size), np.ones(right.size)])[order]
+    sorted_values = values[order]
+    # A split after sorted position i: left rows above it + right rows up to it.
+    errors = (np.cumsum(is_right) + left.size - np.cumsum(1.0 - is_right))[:-1]
+    best = np.flatnonzero(errors == errors.min())
+    gaps = sorted_values[best + 1] - sorted_values[best]
+    i = best[int(np.argmax(gaps))]
+
+    def errors_at(threshold: float) -> int:
+        return int((left > threshold).sum() + (right < threshold).sum())
+
+    return float(0.5 * (sorted_values[i] + sorted_values[i + 1])), errors_at

@@ -45,6 +45,8 @@ def register(subparsers: Any) -> None:
     train.add_argument("--keep-multiplier", type=float, default=1.0,
                        help="draw this many times N keep segments, down-weighted in the loss")
     _add_neighbour_dropout_argument(train)
+    train.add_argument("--init", default="",
+                       help="fine-tune: start from this checkpoint (same model, history, layout)")
     _add_regularisation_arguments(train)
     train.set_defaults(handler=train_command)
 
@@ -173,7 +175,8 @@ def train_command(args: argparse.Namespace) -> int:
                     args.layout, args.max_per_class, args.lr, command=command,
                     noise_m=args.noise, keep_multiplier=args.keep_multiplier,
                     regularisation={**_regularisation(args),
-                                    "neighbour_dropout": args.neighbour_dropout})
+                                    "neighbour_dropout": args.neighbour_dropout,
+                                    "init_checkpoint": args.init})
     last = log["epochs"][-1] if log["epochs"] else {}
     print(f"trained {args.model} (n={args.history}) on {log['train_segments']} segments in "
           f"{log['train_seconds']} s; best epoch {log['best_epoch']}, last val macro F1 "

@@ -137,3 +137,18 @@ def test_failed_write_leaves_the_existing_file_intact(
         write_ngsim(trajectories, path)
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["kept.csv"]
+
+
+def test_inferred_lines_follow_the_lane_ids_when_drivers_keep_off_the_centre() -> None:
+    from predictors.data.schema import estimate_lane_layout
+
+    # US-101-like: lane ids from position (12 ft lanes), drivers biased towards
+    # different sides in each lane, so the median positions are not the centres.
+    rng = np.random.default_rng(0)
+    width = 3.6576
+    lane = rng.integers(1, 5, 20_000)
+    bias = np.array([0.0, -0.6, 0.5, -0.3, 0.4])[lane]
+    d = np.clip((lane - 0.5) * width + bias + rng.normal(0, 0.9, lane.size),
+                (lane - 1) * width + 0.01, lane * width - 0.01)
+    layout = estimate_lane_layout(lane, d)
+    np.testing.assert_allclose(layout.boundaries_m[1:-1], width * np.arange(1, 4), atol=0.02)
