@@ -41,6 +41,7 @@ class Variant:
     neighbour_dropout: float = 0.0
     sumo: bool = False
     real_0805: bool = False
+    history: int = 6
     fine_tune_of: str = ""
     """Fine-tune this variant's trained model on US-101 0805 alone (scored on 0820 only)."""
     extra: dict[str, Any] = field(default_factory=dict)
@@ -61,6 +62,12 @@ VARIANTS: tuple[Variant, ...] = (
             layout="presence", neighbour_dropout=0.5, sumo=True, real_0805=True),
     Variant("v10", "v7 fine-tuned on real US-101 0805 alone (lr 5e-5; scored on 0820 only)",
             layout="presence", neighbour_dropout=0.5, sumo=True, fine_tune_of="v7"),
+    Variant("v11", "v8 + neighbour dropout 0.5", layout="ego_front", neighbour_dropout=0.5,
+            sumo=True),
+    Variant("v12", "v11 with history 12 (1.2 s)", layout="ego_front", neighbour_dropout=0.5,
+            sumo=True, history=12),
+    Variant("v13", "v11 fine-tuned on real US-101 0805 alone (lr 5e-5; scored on 0820 only)",
+            layout="ego_front", neighbour_dropout=0.5, sumo=True, fine_tune_of="v11"),
 )
 
 
@@ -85,9 +92,10 @@ def training_paths(variant: Variant, data_dir: Path, highway: tuple[str, ...]) -
 
 
 def summary(metrics: dict[str, Any]) -> dict[str, Any]:
+    lead = metrics["lead_time_s"]["median"]
     return {"macro_recall": round(float(metrics["macro_recall"]), 4),
             "keep_recall": round(float(metrics["per_class"]["keep"]["recall"]), 4),
-            "median_lead_s": metrics["lead_time_s"]["median"],
+            "median_lead_s": None if lead is None else round(float(lead), 2),
             "detected": f"{metrics['lead_time_s']['n_detected']}/"
                         f"{metrics['lead_time_s']['n_lane_changes']}",
             "false_alarm_rate": round(float(metrics["false_alarm_rate"]), 4)}
@@ -108,7 +116,7 @@ def run_variant(variant: Variant, data_dir: Path, out: Path, epochs: int, max_pe
                                     f"{variant.fine_tune_of} first")
         extra.update({"init_checkpoint": str(base), "learning_rate": 5e-5})
     if not (folder / "model.pt").exists():
-        train_one(variant.model, data, 6, folder, epochs, seed, layout=variant.layout,
+        train_one(variant.model, data, variant.history, folder, epochs, seed, layout=variant.layout,
                   max_per_class=max_per_class, command=f"transfer_ablation {variant.name}",
                   noise_m=0.5, keep_multiplier=3.0,
                   regularisation={"neighbour_dropout": variant.neighbour_dropout, **extra})

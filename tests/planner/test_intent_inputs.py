@@ -94,8 +94,10 @@ def test_shipped_model_sees_steady_lane_keeping_as_keep_once_it_sees_the_ego():
 
     model.reset()
     blind = _drive_steady_scene(HybridPlanner(intent_model=WithoutEgo()))
-    # the cars behind the ego then see a free lane ahead of them where it drives
-    assert min(i.probability("keep") for i in blind.values()) < 0.5
+    # Without the ego the cars behind it see a free lane ahead; the lane_relative
+    # weights read that as a lane change (P(keep) < 0.5), the issue-12 weights do not:
+    # a missing neighbour must not mean "change lanes".
+    assert min(i.probability("keep") for i in blind.values()) > 0.9
 
 
 class _RecordingModel:
