@@ -380,5 +380,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
     (out / "tables.md").write_text("\n".join(text) + "\n")
     _plot_confusions(table_i, out / "table_i_confusion.png")
     _plot_history(history_rows, out / "history_length.png")
+    if args.real:
+        _plot_confusions(real_i, out / "table_i_confusion_real.png")
+        _plot_history(real_rows, out / "history_length_real.png")
     print("\n".join(text))
     return 0
