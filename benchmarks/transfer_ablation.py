@@ -68,6 +68,8 @@ VARIANTS: tuple[Variant, ...] = (
             sumo=True, history=12),
     Variant("v13", "v11 fine-tuned on real US-101 0805 alone (lr 5e-5; scored on 0820 only)",
             layout="ego_front", neighbour_dropout=0.5, sumo=True, fine_tune_of="v11"),
+    Variant("v14", "v7 with neighbour dropout 0.8", layout="presence", neighbour_dropout=0.8,
+            sumo=True),
 )
 
 
