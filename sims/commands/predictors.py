@@ -46,6 +46,9 @@ def register(subparsers: Any) -> None:
                        "copy of each recording [m]; 0 = no copy")
     train.add_argument("--keep-multiplier", type=float, default=1.0,
                        help="draw this many times N keep segments, down-weighted in the loss")
+    _add_neighbour_dropout_argument(train)
+    train.add_argument("--init", default="",
+                       help="fine-tune: start from this checkpoint (same model, history, layout)")
     _add_regularisation_arguments(train)
     train.set_defaults(handler=train_command)
 
@@ -82,10 +85,22 @@ def register(subparsers: Any) -> None:
     rep.add_argument("--noise", type=float, default=0.5,
                      help="position-noise augmentation of the training copies [m]")
     rep.add_argument("--keep-multiplier", type=float, default=1.0)
+    rep.add_argument("--layout", default="",
+                     help="feature layout of every model but DSA-DLC (default lane_relative)")
+    rep.add_argument("--real", action="append", default=[],
+                     help="real-driver CSV(s) every model is also scored on, never trained on "
+                     "(a 'real' table beside Table I)")
+    _add_neighbour_dropout_argument(rep)
     _add_regularisation_arguments(rep)
     rep.add_argument("--history-models", default="sa-lstm",
                      help="comma-separated models compared at n = 6, 9, 12")
     rep.set_defaults(handler=reproduce_command)
+
+
+def _add_neighbour_dropout_argument(parser: Any) -> None:
+    parser.add_argument("--neighbour-dropout", type=float, default=0.0,
+                        help="augmentation: one more copy of each recording in which each "
+                        "vehicle is, with this probability, invisible as a neighbour; 0 = none")
 
 
 def _add_regularisation_arguments(parser: Any) -> None:
@@ -220,7 +235,9 @@ def train_command(args: argparse.Namespace) -> int:
     log = train_one(args.model, args.data, args.history, args.out, args.epochs, args.seed,
                     args.layout, args.max_per_class, args.lr, command=command,
                     noise_m=args.noise, keep_multiplier=args.keep_multiplier,
-                    regularisation=_regularisation(args))
+                    regularisation={**_regularisation(args),
+                                    "neighbour_dropout": args.neighbour_dropout,
+                                    "init_checkpoint": args.init})
     last = log["epochs"][-1] if log["epochs"] else {}
     print(f"trained {args.model} (n={args.history}) on {log['train_segments']} segments in "
           f"{log['train_seconds']} s; best epoch {log['best_epoch']}, last val macro F1 "
@@ -534,6 +551,36 @@ def _plot_history(rows: dict[str, dict[int, dict[str, Any]]], path: Path) -> Non
     plt.close(fig)
 
 
+def _names(paths: list[str]) -> str:
+    return ", ".join(Path(p).name for p in paths)
+
+
+def _real_tables(table_i: dict[str, dict[str, Any]],
+                 history_rows: dict[str, dict[int, dict[str, Any]]], real: list[str]) -> list[str]:
+    """Table I and Table II of the same models scored on real drivers (never trained on)."""
+    from predictors.evaluation import format_table_i
+
+    text = ["", f"# Table I on real drivers (trained on simulation only; scored on "
+            f"{_names(real)})",
+            "", format_table_i(table_i), "",
+            "| Model | Macro recall | Keep recall | False-alarm rate | Median lead [s] |",
+            "|---|---|---|---|---|"]
+    for name, m in table_i.items():
+        text.append(f"| {name} | {m['macro_recall']:.4f} | "
+                    f"{m['per_class']['keep']['recall']:.4f} | {m['false_alarm_rate']:.4f} | "
+                    f"{m['lead_time_s']['median']} |")
+    text += ["", "# Table II on real drivers: accuracy (recall) per class against history "
+             "length", "", "| Model | n | Left | Keep | Right | Macro F1 |",
+             "|---|---|---|---|---|---|"]
+    for model, per_n in history_rows.items():
+        for n in sorted(per_n):
+            pc = per_n[n]["per_class"]
+            text.append(f"| {MODEL_TITLES[model]} | {n} | {100 * pc['left']['recall']:.2f}% | "
+                        f"{100 * pc['keep']['recall']:.2f}% | {100 * pc['right']['recall']:.2f}% "
+                        f"| {per_n[n]['macro_f1']:.4f} |")
+    return text
+
+
 def reproduce_command(args: argparse.Namespace) -> int:
     from types import SimpleNamespace
 
@@ -550,7 +597,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
         raise CommandError(f"--history-models: unknown model(s) {unknown}; choose from "
                            f"{list(MODEL_CHOICES)}")
     out = check_output_dir(args.out, "--out")
-    for path in args.train:  # every input checked before the first model trains
+    for path in [*args.train, *(args.real or [])]:  # every input checked before training
         read_ngsim(path)
     tests = [read_ngsim(path) for path in args.test]
     check_scorable([SimpleNamespace(trajectories=t, labels=label_lane_changes(t))
@@ -558,6 +605,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     table_i: dict[str, dict[str, Any]] = {}
     history_rows: dict[str, dict[int, dict[str, Any]]] = {m: {} for m in history_models}
+    real_i: dict[str, dict[str, Any]] = {}
+    real_rows: dict[str, dict[int, dict[str, Any]]] = {m: {} for m in history_models}
     jobs = [(m, args.history if m != "dsa-dlc" else DSA_DLC_HISTORY) for m in MODEL_CHOICES]
     jobs += [(m, n) for m in history_models for n in (6, 9, 12) if (m, n) not in jobs]
     for model, n in jobs:
@@ -565,17 +614,30 @@ def reproduce_command(args: argparse.Namespace) -> int:
         print(f"[reproduce] training {model} n={n} -> {folder}", file=sys.stderr)
         if not (folder / "model.pt").exists():  # resume an interrupted reproduce
             train_one(model, args.train, n, folder, args.epochs, args.seed,
+                      layout=args.layout if model != "dsa-dlc" else "",
                       max_per_class=args.max_per_class, command=f"reproduce {model} n={n}",
                       noise_m=args.noise, keep_multiplier=args.keep_multiplier,
-                      regularisation=_regularisation(args, model))
+                      regularisation={**_regularisation(args, model),
+                                      "neighbour_dropout": args.neighbour_dropout})
         metrics = evaluate_paths(folder, args.test)
         write_json_atomic(metrics, folder / "eval.json")
+        if args.real:
+            real = evaluate_paths(folder, args.real)
+            write_json_atomic(real, folder / "eval_real.json")
+            key = MODEL_TITLES[model] + (f" (n={n})" if n != args.history else "")
+            if n == args.history or model == "dsa-dlc":
+                real_i[key] = real
+            if model in history_rows:
+                real_rows[model][n] = real
         if n == args.history or model == "dsa-dlc":
             table_i[MODEL_TITLES[model] + (f" (n={n})" if n != args.history else "")] = metrics
         if model in history_rows:
             history_rows[model][n] = metrics
-    text = [f"# Table I on highway-env data (n = {args.history})", "",
-            f"train: {args.train}; test: {args.test}; seed {args.seed}", "",
+    # File names only: the tables are committed under docs/, machine paths mean nothing there.
+    text = [f"# Table I on the simulated test data (n = {args.history})", "",
+            f"train: {_names(args.train)}; test: {_names(args.test)}; seed {args.seed}; "
+            f"layout {args.layout or 'lane_relative'} (DSA-DLC: dsa_dlc); neighbour dropout "
+            f"{args.neighbour_dropout}", "",
             format_table_i(table_i), "", "# Table II: accuracy (recall) per class against "
             "history length", "", "| Model | n | Left | Keep | Right | Macro F1 |",
             "|---|---|---|---|---|---|"]
@@ -585,8 +647,13 @@ def reproduce_command(args: argparse.Namespace) -> int:
             text.append(f"| {MODEL_TITLES[model]} | {n} | {100 * pc['left']['recall']:.2f}% | "
                         f"{100 * pc['keep']['recall']:.2f}% | {100 * pc['right']['recall']:.2f}% "
                         f"| {per_n[n]['macro_f1']:.4f} |")
+    if args.real:
+        text += _real_tables(real_i, real_rows, args.real)
     atomic_write_text(out / "tables.md", "\n".join(text) + "\n")
     _plot_confusions(table_i, out / "table_i_confusion.png")
     _plot_history(history_rows, out / "history_length.png")
+    if args.real:
+        _plot_confusions(real_i, out / "table_i_confusion_real.png")
+        _plot_history(real_rows, out / "history_length_real.png")
     print("\n".join(text))
     return 0

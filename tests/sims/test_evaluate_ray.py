@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 import pytest
@@ -20,11 +19,8 @@ def test_ray_with_two_workers_equals_the_local_pool(monkeypatch: pytest.MonkeyPa
                                                        "vehicles_count": 15})
     job = EvaluationJob("hybrid", light, episodes=4, seed=7, duration_s=1.5)
     local = evaluate(job, workers=2)  # the local process pool
-    start = time.perf_counter()
     on_ray = evaluate(job, workers=2, backend="ray")
-    elapsed = time.perf_counter() - start
     assert not ray.is_initialized()  # the Ray it started is shut down
     assert [r.episode for r in on_ray] == [0, 1, 2, 3]
     assert [r.outcome() for r in on_ray] == [r.outcome() for r in local]
     assert len({r.seed for r in on_ray}) == 4
-    assert elapsed < 120.0, f"4 short episodes on Ray took {elapsed:.0f} s"

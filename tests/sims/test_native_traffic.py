@@ -107,13 +107,19 @@ def test_merge_v0_has_its_two_lanes() -> None:
 
 
 def test_style_parameters_reach_the_drivers_and_bad_ones_are_named(tmp_path: Path) -> None:
-    scenario = load_scenario("cut_in")
-    world = HighwayWorld(scenario)
+    path = tmp_path / "reckless.yaml"
+    path.write_text("env_id: highway-v0\nenv_config: {vehicles_count: 20}\ntraffic:\n"
+                    "  driver_mix: {idm: 0.5, aggressive: 0.5}\n"
+                    "  lane_change_time_range_s: [0.25, 0.45]\n"
+                    "  style_parameters: {aggressive: {LANE_CHANGE_MAX_BRAKING_IMPOSED: 9.0}}\n")
+    world = HighwayWorld(load_scenario(str(path)))
     world.reset(3)
     aggressive = [world.road.vehicles[i] for i, s in world.styles.items() if s == "aggressive"]
     assert aggressive
     assert {v.LANE_CHANGE_MAX_BRAKING_IMPOSED for v in aggressive} == {9.0}
     assert all(0.25 <= v.TAU_LATERAL <= 0.45 for v in aggressive)
+    idm = [world.road.vehicles[i] for i, s in world.styles.items() if s == "idm"]
+    assert idm and all(v.LANE_CHANGE_MAX_BRAKING_IMPOSED != 9.0 for v in idm)
     world.close()
     for traffic, message in [
         ("{style_parameters: {reckless: {POLITENESS: 0}}}", "unknown driver style 'reckless'"),
