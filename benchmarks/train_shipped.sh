@@ -51,6 +51,23 @@ $L train --model sa-lstm "${HIGHWAY[@]}" "${SUMO[@]}" --history 6 --epochs 20 --
 $L train --model dsa-dlc "${HIGHWAY[@]}" --history 20 "${OPTS[@]}" --out "$DATA/shipped_dsa_dlc"
 cp "$DATA/shipped_sa_lstm/model.pt" "$W/sa_lstm.pt"
 cp "$DATA/shipped_sa_lstm/train_log.json" "$W/sa_lstm.train_log.json"
+# Its calibration, refitted on every step of validation recordings of both simulators
+# (seeds used nowhere else; predictors/weights/README.md):
+val() {  # name scenario seed [sumo]
+  if [ "${4:-}" = sumo ]; then
+    [ -f "$DATA/$1.csv" ] || $L data simulate --simulator sumo --out "$DATA/$1.csv" \
+      --minutes 3 --seed "$3" --scenario "$S/$2.yaml"
+  else
+    [ -f "$DATA/$1.csv" ] || $L data simulate --out "$DATA/$1.csv" --minutes 3 --seed "$3" \
+      --scenario "$S/$2.yaml"
+  fi
+}
+val val_a train_a 1101; val val_b train_b 1102; val val_c train_c 1103
+val val_d train_d 1104; val val_e train_e 1105
+val val_sumo_b sumo_b 1202 sumo; val val_sumo_d sumo_d 1204 sumo
+$L calibrate --model "$W/sa_lstm.pt" --data "$DATA/val_a.csv" --data "$DATA/val_b.csv" \
+  --data "$DATA/val_c.csv" --data "$DATA/val_d.csv" --data "$DATA/val_e.csv" \
+  --data "$DATA/val_sumo_b.csv" --data "$DATA/val_sumo_d.csv"
 cp "$DATA/shipped_dsa_dlc/model.pt" "$W/dsa_dlc.pt"
 cp "$DATA/shipped_dsa_dlc/train_log.json" "$W/dsa_dlc.train_log.json"
 REAL=${REAL:-../shared/data/ngsim}
