@@ -179,7 +179,8 @@ def run_episode(
         truth = perception.last_truth
         if truth is not None and steps:
             ttcs.append(min_ttc(ego, truth.states, truth.length_m, truth.width_m))
-        intents = perception.true_intents(world.road, tracks, world.styles) if oracle else None
+        intents = (perception.true_intents(world.road, tracks, world.styles, world.lanes)
+                   if oracle else None)
         observation = Observation(ego=ego, tracks=tracks, lanes=world.lanes, time_s=t,
                                   intents=intents)
         decision = planner.plan(observation)

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from predictors.messages import KEEP, LEFT, RIGHT, IntentDistribution, Track
-from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M
+from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M, LaneLayout
 from predictors.tracking.highway_truth import true_states_from_road
 from predictors.tracking.sensing import SensingSettings, TrueStates, sense
 from predictors.tracking.tracker import Tracker, TrackerSettings
@@ -142,10 +142,13 @@ class Perception:
         return tuple(tracks)
 
     def true_intents(self, road: Any, tracks: tuple[Track, ...],
-                     styles: Mapping[int, str]) -> dict[int, IntentDistribution]:
+                     styles: Mapping[int, str],
+                     lanes: LaneLayout | None = None) -> dict[int, IntentDistribution]:
         """The true intent of the vehicle behind each track: its IDM/MOBIL target lane
-        against its current lane, and its driving style. Tracks without a true
-        vehicle (false alarms, coasting tracks) get ``keep`` with unknown style."""
+        against its current lane, and its driving style. A vehicle outside ``lanes``
+        (an on-ramp, whose lanes highway-env numbers on their own) is merging: its move
+        is towards the road. Tracks without a true vehicle (false alarms, coasting
+        tracks) get ``keep`` with unknown style."""
         intents = {}
         for track in tracks:
             probabilities = np.zeros(3)
@@ -157,7 +160,12 @@ class Perception:
                 vehicle = road.vehicles[vid]
                 now = vehicle.lane_index[2]
                 target = getattr(vehicle, "target_lane_index", vehicle.lane_index)[2]
-                probabilities[LEFT if target < now else RIGHT if target > now else KEEP] = 1.0
+                move = LEFT if target < now else RIGHT if target > now else KEEP
+                if lanes is not None and track.d > lanes.boundaries_m[-1]:
+                    move = LEFT  # on a ramp right of the road: merging in
+                elif lanes is not None and track.d < lanes.boundaries_m[0]:
+                    move = RIGHT
+                probabilities[move] = 1.0
                 aggressiveness = STYLE_AGGRESSIVENESS.get(styles.get(vid, "idm"), 0.5)
             intents[track.track_id] = IntentDistribution(track.track_id, probabilities,
                                                          aggressiveness)

@@ -166,3 +166,24 @@ def test_highway_envs_own_idm_ego_runs_a_short_native_episode() -> None:
     crashed, speed = native_idm_episode("highway-v0", {"lanes_count": 3, "vehicles_count": 10,
                                                        "duration": 3}, seed=1)
     assert not crashed and 15.0 < speed < 35.0
+
+
+def test_the_oracle_knows_a_ramp_car_merges() -> None:
+    """merge-v0 numbers its ramp lane on its own, so the ramp car's target lane equals its
+    lane there; its true intent is still the move onto the road (without that the oracle
+    planner ignored it and ran into 22 of 100 merges)."""
+    from sims.perception import Perception, PerceptionSettings
+
+    world = HighwayWorld(load_scenario("peers/merge"))
+    world.reset(0)
+    perception = Perception(PerceptionSettings(), world.lane_width_m)
+    perception.reset(0)
+    tracks = perception.observe(world.road, world.ego_vehicle, 0.0)
+    intents = perception.true_intents(world.road, tracks, world.styles, world.lanes)
+    ramp = [t for t in tracks if t.d > world.lanes.boundaries_m[-1]]
+    assert ramp
+    for track in ramp:
+        assert tuple(intents[track.track_id].probabilities) == (1.0, 0.0, 0.0)
+    on_road = [t for t in tracks if t.d <= world.lanes.boundaries_m[-1]]
+    assert all(intents[t.track_id].probabilities[0] < 1.0 for t in on_road)
+    world.close()
