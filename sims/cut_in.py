@@ -14,7 +14,8 @@ as the traffic's ``lane_change_time_range_s``: the NHTSA pre-crash typology's
 "vehicle changing lanes" conflict, the commonest lane-change crash.
 
     traffic:
-      cut_in: {share: 0.5, gap_range_m: [6, 14], min_closing_speed_mps: 2.0}
+      cut_in: {share: 0.5, gap_range_m: [4, 10], min_closing_speed_mps: 3.0,
+               max_closing_speed_mps: 6.0}
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ class CutInSettings:
     """Bumper gap between the ego (behind) and the driver at the moment it decides [m]."""
     min_closing_speed_mps: float = 2.0
     """The ego must be at least this much faster than the driver [m/s]."""
+    max_closing_speed_mps: float = float("inf")
+    """... and at most this much: a car pulling out in front of one 10 m/s faster a few
+    metres back is a crash no planner avoids, whatever it predicts [m/s]."""
     max_lateral_gap_lanes: int = 1
     """Only from the lane next to the ego's [lanes]."""
 
@@ -51,6 +55,10 @@ class CutInSettings:
                              f"{list(self.gap_range_m)}")
         if not np.isfinite(self.min_closing_speed_mps):
             raise ValueError(f"traffic.cut_in.min_closing_speed_mps must be finite, got "
+                             f"{self.min_closing_speed_mps}")
+        if not self.max_closing_speed_mps > self.min_closing_speed_mps:
+            raise ValueError(f"traffic.cut_in.max_closing_speed_mps must exceed "
+                             f"min_closing_speed_mps, got {self.max_closing_speed_mps} <= "
                              f"{self.min_closing_speed_mps}")
         if self.max_lateral_gap_lanes != 1:
             raise ValueError("traffic.cut_in.max_lateral_gap_lanes: only 1 (the next lane) is "
@@ -72,13 +80,15 @@ def wants_to_cut_in(driver_x_m: float, driver_lane: int, driver_speed_mps: float
                     driver_length_m: float, ego_x_m: float, ego_lane: int, ego_speed_mps: float,
                     ego_length_m: float, settings: CutInSettings) -> bool:
     """Whether a cut-in driver at ``driver_x_m`` moves in front of the ego now: the ego
-    in the next lane, behind it, closing in, with the bumper gap in ``gap_range_m``."""
+    in the next lane, behind it, closing in (by ``min_closing_speed_mps`` to
+    ``max_closing_speed_mps``), with the bumper gap in ``gap_range_m``."""
     if abs(driver_lane - ego_lane) != 1:
         return False
     gap = driver_x_m - ego_x_m - 0.5 * (driver_length_m + ego_length_m)
     low, high = settings.gap_range_m
-    return bool(low <= gap <= high
-                and ego_speed_mps - driver_speed_mps >= settings.min_closing_speed_mps)
+    closing = ego_speed_mps - driver_speed_mps
+    return bool(low <= gap <= high and settings.min_closing_speed_mps <= closing
+                <= settings.max_closing_speed_mps)
 
 
 @functools.cache

@@ -29,6 +29,14 @@ def test_a_driver_cuts_in_only_ahead_of_a_closing_ego_in_the_next_lane(
                            SETTINGS) is expected
 
 
+def test_a_car_far_slower_than_the_ego_does_not_pull_out_in_front_of_it() -> None:
+    capped = CutInSettings(share=1.0, gap_range_m=(4.0, 10.0), min_closing_speed_mps=2.0,
+                           max_closing_speed_mps=6.0)
+    assert wants_to_cut_in(112.0, 2, 20.0, 5.0, 100.0, 1, 25.0, 5.0, capped)
+    assert not wants_to_cut_in(112.0, 2, 15.0, 5.0, 100.0, 1, 25.0, 5.0, capped)  # 10 m/s
+    assert wants_to_cut_in(112.0, 2, 15.0, 5.0, 100.0, 1, 25.0, 5.0, SETTINGS)  # uncapped
+
+
 def test_a_cut_in_driver_steers_into_the_ego_lane_once() -> None:
     world = HighwayWorld(load_scenario("nominal"))
     world.reset(0)
@@ -66,6 +74,7 @@ def test_the_cut_in_scenario_turns_its_share_of_drivers() -> None:
     ("{gap_range_m: [10, 4]}", "gap_range_m must be"),
     ("{gap_range_m: 5}", "gap_range_m must be"),
     ("{reckless: true}", "traffic.cut_in: unknown key"),
+    ("{min_closing_speed_mps: 5, max_closing_speed_mps: 4}", "must exceed"),
 ])
 def test_bad_cut_in_settings_are_named(tmp_path: Path, cut_in: str, message: str) -> None:
     path = tmp_path / "bad.yaml"
