@@ -555,6 +555,19 @@ def _names(paths: list[str]) -> str:
     return ", ".join(Path(p).name for p in paths)
 
 
+def _table_ii_rows(history_rows: dict[str, dict[int, dict[str, Any]]]) -> list[str]:
+    """Table II's markdown rows: per model and history length, the recall of each class
+    and the macro F1."""
+    rows = []
+    for model, per_n in history_rows.items():
+        for n in sorted(per_n):
+            pc = per_n[n]["per_class"]
+            rows.append(f"| {MODEL_TITLES[model]} | {n} | {100 * pc['left']['recall']:.2f}% | "
+                        f"{100 * pc['keep']['recall']:.2f}% | {100 * pc['right']['recall']:.2f}% "
+                        f"| {per_n[n]['macro_f1']:.4f} |")
+    return rows
+
+
 def _real_tables(table_i: dict[str, dict[str, Any]],
                  history_rows: dict[str, dict[int, dict[str, Any]]], real: list[str]) -> list[str]:
     """Table I and Table II of the same models scored on real drivers (never trained on)."""
@@ -572,12 +585,7 @@ def _real_tables(table_i: dict[str, dict[str, Any]],
     text += ["", "# Table II on real drivers: accuracy (recall) per class against history "
              "length", "", "| Model | n | Left | Keep | Right | Macro F1 |",
              "|---|---|---|---|---|---|"]
-    for model, per_n in history_rows.items():
-        for n in sorted(per_n):
-            pc = per_n[n]["per_class"]
-            text.append(f"| {MODEL_TITLES[model]} | {n} | {100 * pc['left']['recall']:.2f}% | "
-                        f"{100 * pc['keep']['recall']:.2f}% | {100 * pc['right']['recall']:.2f}% "
-                        f"| {per_n[n]['macro_f1']:.4f} |")
+    text += _table_ii_rows(history_rows)
     return text
 
 
@@ -641,12 +649,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
             format_table_i(table_i), "", "# Table II: accuracy (recall) per class against "
             "history length", "", "| Model | n | Left | Keep | Right | Macro F1 |",
             "|---|---|---|---|---|---|"]
-    for model, per_n in history_rows.items():
-        for n in sorted(per_n):
-            pc = per_n[n]["per_class"]
-            text.append(f"| {MODEL_TITLES[model]} | {n} | {100 * pc['left']['recall']:.2f}% | "
-                        f"{100 * pc['keep']['recall']:.2f}% | {100 * pc['right']['recall']:.2f}% "
-                        f"| {per_n[n]['macro_f1']:.4f} |")
+    text += _table_ii_rows(history_rows)
     if args.real:
         text += _real_tables(real_i, real_rows, args.real)
     atomic_write_text(out / "tables.md", "\n".join(text) + "\n")
