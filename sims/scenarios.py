@@ -109,11 +109,7 @@ class Scenario:
         self.perception_settings()
 
     def _validate_traffic(self) -> None:
-        if NATIVE_TRAFFIC_KEY not in self.traffic:
-            self.recorder_settings()
-            self.cut_in_settings()
-            return
-        native = self.traffic[NATIVE_TRAFFIC_KEY]
+        native = self.traffic.get(NATIVE_TRAFFIC_KEY, False)
         if not isinstance(native, bool):
             raise ValueError(f"scenario {self.name!r}: traffic.native must be true or false, "
                              f"got {native!r}")

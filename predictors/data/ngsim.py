@@ -219,14 +219,20 @@ def _check_ids(table: pd.DataFrame, path: Path) -> None:
                              "counting up from 0 (negated?)")
 
 
+def _metric_hint(value_m: float, plausible_m: tuple[float, float]) -> str:
+    """A hint when ``value_m``, implausible as read from feet, is plausible as metres."""
+    low, high = plausible_m
+    return (" - the file looks metric (NGSIM columns are in feet)"
+            if low <= value_m / FOOT_M <= high else "")
+
+
 def _check_lane_width(lanes: LaneLayout, path: Path) -> None:
     if lanes.lane_count < 2:  # one lane: its width is not measured, only assumed
         return
     width = float(np.median(lanes.lane_widths_m))
     low, high = PLAUSIBLE_LANE_WIDTH_M
     if not low <= width <= high:
-        hint = (" - the file looks metric (NGSIM columns are in feet)"
-                if low <= width / FOOT_M <= high else "")
+        hint = _metric_hint(width, PLAUSIBLE_LANE_WIDTH_M)
         raise ValueError(f"{path}: lanes are {width:.2f} m wide (median, from Local_X read "
                          f"as feet); expected {low}-{high} m{hint}")
 
@@ -247,8 +253,7 @@ def _check_plausible(table: pd.DataFrame, path: Path) -> None:
     length = float(np.median(lengths))
     low, high = PLAUSIBLE_VEHICLE_LENGTH_M
     if not low <= length <= high:
-        hint = (" - the file looks metric (NGSIM columns are in feet)"
-                if low <= length / FOOT_M <= high else "")
+        hint = _metric_hint(length, PLAUSIBLE_VEHICLE_LENGTH_M)
         raise ValueError(f"{path}: vehicles are {length:.2f} m long (median of v_Length read "
                          f"as feet); expected {low:g}-{high:g} m{hint}")
 
