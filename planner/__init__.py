@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from planner.base import Planner
 from planner.baselines import IDMPlanner, IDMSettings, constant_velocity_mpc, oracle_intent_mpc
-from planner.constraints import allocate_risk, gaussian_quantile, tightening
 from planner.hybrid import HybridPlanner
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
+from planner.risk import PlanRiskModel, allocate_risk, monte_carlo_violation
 from planner.scene import track_from_state
 from planner.settings import (
     ChanceSettings,
@@ -40,12 +40,12 @@ __all__ = [
     "MotionSettings",
     "Observation",
     "PlannedTrajectory",
+    "PlanRiskModel",
     "Planner",
     "PlannerSettings",
     "allocate_risk",
     "constant_velocity_mpc",
-    "gaussian_quantile",
+    "monte_carlo_violation",
     "oracle_intent_mpc",
-    "tightening",
     "track_from_state",
 ]

@@ -28,6 +28,8 @@ the ego never counts on a leader speeding up to open a gap.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -135,32 +137,68 @@ def apply_acceleration(
     return s_m + ds, new_speed
 
 
-IDM_COMFORT_ACCELERATION_MPS2 = 3.0  # highway-env IDMVehicle.COMFORT_ACC_MAX
-IDM_COMFORT_BRAKING_MPS2 = 5.0  # -COMFORT_ACC_MIN
-IDM_TIME_HEADWAY_S = 1.5  # TIME_WANTED
-IDM_JAM_DISTANCE_M = 10.0  # DISTANCE_WANTED (5 m + a car length; centre to centre)
-IDM_EXPONENT = 4.0  # DELTA
+@dataclass(frozen=True)
+class GameOutcome:
+    """assumed: the follower acceleration the returned plan was made for; response:
+    the follower's best response to that plan (NaN when no plan was feasible);
+    solves: plans computed; converged: |response - assumed| <= the tolerance."""
+
+    assumed: float
+    response: float
+    solves: int
+    converged: bool
 
 
-def idm_acceleration(speed_mps: np.ndarray | float, desired_speed_mps: float,
-                     gap_m: np.ndarray | float, leader_speed_mps: np.ndarray | float
-                     ) -> np.ndarray:
-    """IDM acceleration of a follower behind a leader ``gap_m`` ahead (centre to
-    centre), with highway-env's IDM parameters: what a MOBIL driver predicts for
-    the vehicle it would cut in front of."""
-    v = np.maximum(np.asarray(speed_mps, dtype=float), 0.0)
-    dv = v - np.asarray(leader_speed_mps, dtype=float)
-    wanted = (IDM_JAM_DISTANCE_M + v * IDM_TIME_HEADWAY_S
-              + v * dv / (2.0 * np.sqrt(IDM_COMFORT_ACCELERATION_MPS2 * IDM_COMFORT_BRAKING_MPS2)))
-    gap = np.maximum(np.asarray(gap_m, dtype=float), 1e-2)
-    return IDM_COMFORT_ACCELERATION_MPS2 * (
-        1.0 - (v / max(desired_speed_mps, 1e-2)) ** IDM_EXPONENT - (wanted / gap) ** 2)
+def consistent_response(
+    plan_for: Callable[[float], np.ndarray | None],
+    respond: Callable[[np.ndarray], float],
+    first_guess: float,
+    *,
+    lowest: float,
+    highest: float,
+    tolerance: float,
+    max_solves: int,
+) -> GameOutcome:
+    """A Stackelberg equilibrium of the ego (leader) and one follower: a follower
+    acceleration ``a`` such that the follower's best response to the ego's plan for
+    ``a`` is ``a`` again, within ``tolerance``.
 
-
-def cut_in_braking_mps2(aggressiveness: np.ndarray | float, defensive_mps2: float,
-                        aggressive_mps2: float) -> np.ndarray:
-    """Braking [m/s^2] a driver of this style imposes on its new follower at most
-    (MOBIL's b_safe), geometric between the defensive and the aggressive value:
-    unknown (0.5) gives their geometric mean (1 and 4 -> 2, highway-env's default)."""
-    a = np.clip(np.asarray(aggressiveness, dtype=float), 0.0, 1.0)
-    return defensive_mps2 * (aggressive_mps2 / defensive_mps2) ** a
+    plan_for(a): the ego's plan (positions on the horizon) when the follower is
+    assumed to accelerate at ``a`` after its reaction time, None when infeasible;
+    respond(plan): the follower's best response, in [lowest, highest]. The map
+    F(a) = respond(plan_for(a)) has F(lowest) >= lowest and F(highest) <= highest,
+    so a fixed point lies between: fixed-point steps first (one or two suffice when
+    the plan does not move the merge point), bisection on F(a) - a once they leave
+    the bracket. When it does not converge within ``max_solves``, the upper end of the
+    bracket is returned: a plan made for a follower no slower than its response (a
+    follower that brakes harder than assumed only opens the gap further).
+    """
+    lo, hi = lowest, highest
+    a = float(np.clip(first_guess, lo, hi))
+    best: GameOutcome | None = None
+    upper: GameOutcome | None = None  # the latest plan whose response <= its assumption
+    for solves in range(1, max_solves + 1):
+        plan = plan_for(a)
+        if plan is None:
+            # infeasible for this follower: a more yielding follower cannot be counted on
+            # (the bracket's upper end), so the candidate is infeasible
+            return GameOutcome(a, math.nan, solves, False)
+        response = float(respond(plan))
+        outcome = GameOutcome(a, response, solves, abs(response - a) <= tolerance)
+        if outcome.converged:
+            return outcome
+        if best is None or abs(response - a) < abs(best.response - best.assumed):
+            best = outcome
+        if response > a:
+            lo = a
+        else:
+            hi = a
+            upper = outcome
+        nxt = response if lo < response < hi else 0.5 * (lo + hi)
+        if solves >= 2:  # fixed-point steps can cycle: bisect from here on
+            nxt = 0.5 * (lo + hi)
+        a = nxt
+    if upper is not None:
+        return upper
+    assert best is not None
+    return best

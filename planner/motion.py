@@ -1,12 +1,13 @@
 """What the others will do: one motion per vehicle and intent mode, with a
 Gaussian spread that grows with time (pure functions).
 
-Longitudinal: constant speed, spread from the tracker covariance of
-(s, s_dot) propagated through the constant-velocity model plus white-noise
-acceleration. Lateral: a quintic lane-change primitive to the adjacent lane
-centre for the left / right modes, the current lateral position for keep. A car
-moves sideways only by driving forwards at a heading: a slow one changes lanes
-slowly, a stopped one (a crashed car) not at all.
+Longitudinal: constant speed, spread from the tracker covariance of (s, s_dot)
+propagated through the constant-velocity model plus an unknown acceleration
+held over the horizon (a finite set of random variables, so that planner.risk
+can bound the risk of the whole plan). Lateral: a quintic lane-change primitive
+to the adjacent lane centre for the left / right modes, the current lateral
+position for keep. A car moves sideways only by driving forwards at a heading: a
+slow one changes lanes slowly, a stopped one (a crashed car) not at all.
 """
 
 from __future__ import annotations
@@ -98,6 +99,8 @@ class ModePredictions:
     the vehicle is outside the modelled lanes (an on-ramp, a merge lane that
     the layout does not hold): its ``lane_id`` is the outer lane next to it, its
     mode towards the road enters that lane and the mode away from it does not exist.
+    ``state_covariance``: (n, 2, 2) of (s, s_dot) and ``acceleration_std_mps2`` the
+    unknown acceleration: with ``sigma_d_m`` they are the model of planner.risk.
     """
 
     track_ids: tuple[int, ...]
@@ -112,27 +115,39 @@ class ModePredictions:
     length_m: np.ndarray
     width_m: np.ndarray
     off_road: np.ndarray
+    state_covariance: np.ndarray
+    acceleration_std_mps2: float
 
     def __len__(self) -> int:
         return len(self.track_ids)
 
 
-def longitudinal_spread(covariance: np.ndarray, t_s: np.ndarray, noise_mps2: float) -> np.ndarray:
-    """Std of s(t) [m] under constant velocity with white-noise acceleration.
+def position_std(covariance: np.ndarray, t_s: np.ndarray, acceleration_std_mps2: float,
+                 headway_s: float = 0.0) -> np.ndarray:
+    """(n, N) std [m] of s(t) + headway_s * s_dot(t) when s(t) = s0 + v0 t + a t^2 / 2
+    with (s0, v0) ~ N(mean, covariance[:, :2, :2] of (s, s_dot)) and an unknown
+    acceleration a ~ N(0, acceleration_std_mps2^2) held over the horizon
+    (planner.risk explains why a finite set of random variables). The headway form
+    is the follower's constraint (it must stay ``headway_s`` behind at its own speed).
 
-    covariance: (n, 4, 4) in TRACK_STATE layout; t_s: (N,). Returns (n, N):
-    sqrt(P_ss + 2 t P_sv + t^2 P_vv + q t^3 / 3) with q = noise_mps2^2.
+    covariance: (n, 2, 2) of (s, s_dot), or (n, 4, 4) in TRACK_STATE layout; t_s: (N,).
     """
     P = np.asarray(covariance, dtype=float)
+    if P.shape[1:] == (4, 4):
+        P = P[:, [0, 2]][:, :, [0, 2]]
     t = np.asarray(t_s, dtype=float)[None, :]
-    var = (P[:, 0, 0, None] + 2.0 * t * P[:, 0, 2, None] + t**2 * P[:, 2, 2, None]
-           + noise_mps2**2 * t**3 / 3.0)
+    c_v = t + headway_s
+    c_a = 0.5 * t * t + headway_s * t
+    var = (P[:, 0, 0, None] + 2.0 * c_v * P[:, 0, 1, None] + c_v**2 * P[:, 1, 1, None]
+           + (acceleration_std_mps2 * c_a) ** 2)
     return np.sqrt(np.maximum(var, 0.0))
 
 
 def lateral_spread(covariance: np.ndarray, t_s: np.ndarray, noise_mps: float) -> np.ndarray:
     """Std of d(t) [m]: tracker covariance of (d, d_dot) plus a lateral random walk
-    of intensity ``noise_mps`` (covariance (n, 4, 4), t_s (N,) -> (n, N))."""
+    of intensity ``noise_mps`` (covariance (n, 4, 4), t_s (N,) -> (n, N)). The
+    planner's model takes it as the profile of one lateral factor,
+    d(t) = mean_d(t) + sigma_d(t) xi (planner.risk)."""
     P = np.asarray(covariance, dtype=float)
     t = np.asarray(t_s, dtype=float)[None, :]
     var = (P[:, 1, 1, None] + 2.0 * t * P[:, 1, 3, None] + t**2 * P[:, 3, 3, None]
@@ -145,7 +160,7 @@ def predict_modes(
     lanes: LaneLayout,
     t_s: np.ndarray,
     lane_change_duration_s: float,
-    acceleration_noise_mps2: float,
+    acceleration_std_mps2: float,
     lateral_noise_mps: float,
     max_lateral_std_m: float = np.inf,
     max_heading_rad: float | None = None,
@@ -164,12 +179,13 @@ def predict_modes(
         empty = np.zeros((0, 3, t.size))
         return ModePredictions((), t, empty, empty, empty, empty, empty,
                                np.zeros((0, 3), bool), np.zeros(0, int), np.zeros(0), np.zeros(0),
-                               np.zeros(0, bool))
+                               np.zeros(0, bool), np.zeros((0, 2, 2)), acceleration_std_mps2)
     mean = np.stack([np.asarray(tr.mean, dtype=float) for tr in tracks])
     cov = np.stack([np.asarray(tr.covariance, dtype=float) for tr in tracks])
     lane = lanes.lane_at(mean[:, 1])
     s = mean[:, 0, None] + mean[:, 2, None] * t[None, :]  # (n, N)
-    sigma_s = longitudinal_spread(cov, t, acceleration_noise_mps2)
+    state_cov = cov[:, [0, 2]][:, :, [0, 2]]  # (s, s_dot)
+    sigma_s = position_std(state_cov, t, acceleration_std_mps2)
     sigma_d = np.minimum(lateral_spread(cov, t, lateral_noise_mps), max_lateral_std_m)
 
     offsets = np.asarray(MODE_OFFSETS)
@@ -201,6 +217,8 @@ def predict_modes(
         length_m=np.array([tr.length_m for tr in tracks], dtype=float),
         width_m=np.array([tr.width_m for tr in tracks], dtype=float),
         off_road=right_of_road | left_of_road,
+        state_covariance=state_cov,
+        acceleration_std_mps2=float(acceleration_std_mps2),
     )
 
 
@@ -212,7 +230,7 @@ __all__ = [
     "kinematic_lane_change_duration",
     "lane_change_duration",
     "lateral_spread",
-    "longitudinal_spread",
+    "position_std",
     "predict_modes",
     "quintic_profile",
 ]

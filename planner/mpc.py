@@ -285,6 +285,12 @@ class LongitudinalMPC:
             X[k] = x
         return np.concatenate([X.ravel(), np.zeros(2 * N)])
 
+    def infeasible(self, x0: np.ndarray, status: str) -> MPCSolution:
+        """The answer for a problem known to be infeasible before solving (the
+        maximum-braking profile, cost inf); the warm start is dropped."""
+        self._last_z = None
+        return self._infeasible(np.asarray(x0, dtype=float), status, 0)
+
     def _infeasible(self, x0: np.ndarray, status: str, iterations: int) -> MPCSolution:
         s, v, a = braking_profile(x0, self.t_s, self.settings.max_braking_mps2)
         return MPCSolution(False, status, float("inf"), s, v, a, np.zeros(self.N), iterations,

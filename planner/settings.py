@@ -140,7 +140,11 @@ class MotionSettings:
     # times tan of this, so slow cars change lanes slowly and stopped (crashed) ones not at
     # all; pi/4 is the clip of highway-env's lane-change controller (real drivers: < 0.1)
     max_lane_change_heading_rad: float = 0.785
-    acceleration_noise_mps2: float = 0.5  # [m/s^2] white-noise acceleration std growing the spread
+    # [m/s^2] std of the others' unknown acceleration, held over the horizon (planner.risk):
+    # fitted to the 5-s constant-velocity error of highway-env's recorded traffic (4.3 m:
+    # 0.35); real US-101 drivers in congestion give 7.9 m (0.63). Their errors grow like
+    # t^1.5 (white noise); one constant acceleration fits 5 s and over-states 1-2 s less.
+    acceleration_std_mps2: float = 0.35
     lateral_noise_mps: float = 0.15  # [m/s] lateral speed std growing the lateral spread
     max_lateral_std_m: float = 0.5  # [m] within one mode a car stays in its lane; leaving
     # it is another mode, so the lateral spread of a mode saturates
@@ -163,8 +167,12 @@ class MotionSettings:
 class ChanceSettings:
     """Chance-constraint risk budget."""
 
-    risk_budget: float = 0.05  # [-] P(any gap violation at a step) <= this, per manoeuvre
-    mode_probability_floor: float = 0.02  # [-] modes below are dropped, their mass charged
+    risk_budget: float = 0.05  # [-] P(any gap violation over the whole plan) <= this, per
+    # manoeuvre, under the planner's predictive model (planner.risk)
+    mode_probability_floor: float = 0.02  # [-] modes below may go unconstrained, their mass
+    # charged in full...
+    drop_share: float = 0.5  # [-] ...while everything charged stays within this share of
+    # the budget (the rest tightens the constraints that are kept)
     lateral_margin_m: float = 0.3  # [m] extra lateral clearance before two cars "overlap"
 
     def __post_init__(self) -> None:
@@ -174,6 +182,8 @@ class ChanceSettings:
                              f"{self.risk_budget}")
         if not 0.0 <= self.mode_probability_floor < 1.0:
             raise ValueError("ChanceSettings.mode_probability_floor must lie in [0, 1)")
+        if not 0.0 <= self.drop_share <= 1.0:
+            raise ValueError(f"chance.drop_share must lie in [0, 1], got {self.drop_share}")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> ChanceSettings:
@@ -193,16 +203,13 @@ class InteractionSettings:
     desired_time_headway_s: float = 1.0  # [s] headway the follower wants behind the ego
     acceleration_scale_mps2: float = 1.0  # [m/s^2] normaliser of the follower's effort cost
     gap_scale_m: float = 5.0  # [m] normaliser of the follower's gap-shortfall cost
-    # A vehicle in the next lane ahead cuts in front of the ego only if that is safe by its
-    # own MOBIL test: the ego, its new follower, would need no harder braking than the
-    # driver imposes by style (planner.interaction.cut_in_braking_mps2).
-    cut_in_check: bool = True
-    cut_in_braking_defensive_mps2: float = 1.0  # [m/s^2] braking a defensive driver imposes
-    cut_in_braking_aggressive_mps2: float = 4.0  # [m/s^2] ... an aggressive one (unknown: 2)
-    cut_in_started_mps: float = 0.3  # [m/s] lateral speed towards the ego: the move has begun
+    consistency_mps2: float = 0.05  # [m/s^2] the follower's best response to the returned
+    # plan is within this of the response the plan assumed (a Stackelberg equilibrium)
+    max_game_solves: int = 6  # [-] MPC solves spent looking for it per candidate
 
     def __post_init__(self) -> None:
-        check_numbers(self, positive=("acceleration_scale_mps2", "gap_scale_m"))
+        check_numbers(self, positive=("acceleration_scale_mps2", "gap_scale_m",
+                                      "consistency_mps2", "max_game_solves"))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> InteractionSettings:
@@ -224,9 +231,12 @@ class DecisionSettings:
     hysteresis: float = 0.2  # [-] a new target must beat the committed one by this much
     min_dwell_s: float = 2.0  # [s] no new lane change within this time after one ends
     lane_tolerance_m: float = 0.3  # [m] |d - lane centre| below which the ego is "in" a lane
+    replan_period_s: float = 0.1  # [s] the loop's period (10 Hz): the command is the plan's
+    # acceleration this far ahead, so the applied jerk is the plan's (its grid is 0.2 s)
 
     def __post_init__(self) -> None:
-        check_numbers(self, positive=("cost_scale", "speed_scale_mps", "gap_scale_m"))
+        check_numbers(self, positive=("cost_scale", "speed_scale_mps", "gap_scale_m",
+                                      "replan_period_s"))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> DecisionSettings:
@@ -246,8 +256,8 @@ class IntentSettings:
     # probabilities are used as they are: its fitted class offsets hold the prior.
     reachable_only: bool = True
     """Ask the model only about vehicles that can reach the ego within the horizon
-    (planner.constraints.can_reach_ego); the others get the prior and take no share
-    of the risk budget. False: every vehicle in sensing range is predicted and
+    (planner.risk.can_reach_ego); the others get the prior and are charged
+    planner.risk.SCREEN_RISK per mode. False: every vehicle in sensing range is predicted and
     shares the budget."""
     begun_lateral_speed_mps: float = 0.5  # [m/s] lateral speed towards the next lane (or
     # from a ramp onto the road): the lane change has begun...

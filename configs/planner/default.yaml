@@ -21,14 +21,15 @@ mpc:
 motion:
   lane_change_duration_s: 4.0
   max_lane_change_heading_rad: 0.785  # lateral speed <= speed * tan(this): stopped cars stay
-  acceleration_noise_mps2: 0.5
+  acceleration_std_mps2: 0.35   # the others' unknown acceleration over the horizon (5-s CV error of recorded traffic)
   lateral_noise_mps: 0.15
   max_lateral_std_m: 0.5
   sensing_range_m: 150.0
   free_gap_m: 150.0
 chance:
-  risk_budget: 0.05
+  risk_budget: 0.05         # P(any gap violation over the whole plan), per manoeuvre
   mode_probability_floor: 0.02
+  drop_share: 0.5           # modes below the floor go unconstrained while all charged <= this x budget
   lateral_margin_m: 0.3
 interaction:
   enabled: true
@@ -38,14 +39,10 @@ interaction:
   style_margin: 0.5
   desired_gap_m: 2.0
   desired_time_headway_s: 1.0
-  # A car ahead in the next lane cuts in only if its own MOBIL safety test passes: the ego,
-  # its new follower, would brake (IDM) no harder than the driver's style imposes
-  # (defensive 1, unknown 2, aggressive 4 m/s^2); a move that has begun (lateral speed
-  # towards the ego's lane above cut_in_started_mps) always counts.
-  cut_in_check: true
-  cut_in_braking_defensive_mps2: 1.0
-  cut_in_braking_aggressive_mps2: 4.0
-  cut_in_started_mps: 0.3
+  # The follower's best response to the returned plan is within this of the response the
+  # plan assumed (Stackelberg equilibrium), found within max_game_solves MPC solves.
+  consistency_mps2: 0.05
+  max_game_solves: 6
 decision:
   cost_scale: 600.0
   lane_change_penalty: 0.3
@@ -70,13 +67,11 @@ intent:
   # SA-LSTM never saw a padded window) gets this prior: no evidence yet.
   keep_prior: 0.97
   # Only vehicles that can reach the ego within the horizon (their gap constraint
-  # could bind on some ego plan, 5-sigma spreads) are predicted and share the risk
-  # budget; the others get the prior above: they cannot collide with the ego in 5 s.
+  # could bind on some ego plan, at 6.1-sigma spreads) are predicted and share the risk
+  # budget; the others get the prior above and are charged 1e-6 each.
   reachable_only: true
   # A car already moving sideways faster than this, towards the next lane or from a ramp
   # onto the road (and not settling back to its lane centre), gets at least
   # begun_probability for that lane change, whatever the model and the prior say.
-  # (Stricter than interaction.cut_in_started_mps, which only keeps a cut-in from being
-  # dropped: raising a mode to 0.5 on tracker noise would cost more than keeping one.)
   begun_lateral_speed_mps: 0.5
   begun_probability: 0.5

@@ -37,8 +37,9 @@ def test_fast_vehicle_closing_in_left_lane_gives_keep(planner):
 
 
 # A tight merge: the gap behind in the left lane is only acceptable if its
-# follower opens it.
-MERGE_TRACKS = [car(1, 50.0, 2, 20.0, TWO_LANES), car(2, -20.0, 1, 27.0, TWO_LANES)]
+# follower opens it. It closes in 6 m/s faster, so the gap is tightest ~3 s from now,
+# late enough for a follower that reacts after 0.8 s to make a difference.
+MERGE_TRACKS = [car(1, 50.0, 2, 20.0, TWO_LANES), car(2, -34.0, 1, 31.0, TWO_LANES)]
 
 
 @pytest.mark.parametrize("aggressiveness", [1.0, 0.8, 0.5])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from planner import EgoState, HybridPlanner, Observation, PlannerSettings
-from planner.hybrid import reweight_prior
+from planner.intents import reweight_prior
 from predictors.intent import DEFAULT_DSA_DLC, DEFAULT_SA_LSTM
 from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
@@ -259,12 +259,16 @@ def test_a_vehicle_on_the_ramp_is_never_the_target_lane_follower():
 
 
 class _CutInModel:
-    """Says the car in the left lane is about to cut in to the right."""
+    """Says the car in the left lane cuts in to the right with ``probability``."""
 
-    calibrated = False
+    calibrated = True
+
+    def __init__(self, probability: float) -> None:
+        self.probability = probability
 
     def predict(self, tracks, lanes, ego=None, targets=None):
-        return {t.track_id: IntentDistribution(t.track_id, np.array([0.0, 0.5, 0.5]))
+        p = self.probability
+        return {t.track_id: IntentDistribution(t.track_id, np.array([0.0, 1.0 - p, p]))
                 for t in tracks if targets is None or t.track_id in targets}
 
 
@@ -279,22 +283,17 @@ def _cut_in_scene(gap_m: float, lateral_speed_mps: float) -> Observation:
                        0.9)
 
 
-@pytest.mark.parametrize("check", [True, False])
-def test_a_cut_in_its_driver_would_not_risk_does_not_hold_the_ego_back(check: bool):
-    settings = PlannerSettings.from_dict({"intent": {"keep_prior": 0.5},
-                                          "interaction": {"cut_in_check": check}})
-
-    def keep_cost(lateral_speed_mps: float) -> float:
-        planner = HybridPlanner(settings, _CutInModel())
+def test_the_models_cut_in_probability_decides_not_a_simulators_rule():
+    def keep_cost(probability: float, lateral_speed_mps: float = 0.0) -> float:
+        planner = HybridPlanner(intent_model=_CutInModel(probability))
         planner.reset(THREE_LANES)
         return planner.plan(_cut_in_scene(30.0, lateral_speed_mps)).costs["keep"]
 
-    # 30 m ahead, 7 m/s slower: cutting in would make the ego brake ~18 m/s^2 (IDM), more
-    # than the 2 m/s^2 an unknown driver imposes, so MOBIL's driver stays in its lane;
-    # staying in lane behind a possible cut-in means braking now, a costly plan
+    # 30 m ahead, 7 m/s slower, in the next lane: staying behind it should it cut in
+    # means braking now, a costly plan. No rule about what its driver would risk
+    # removes a likely cut-in; an unlikely one is charged to the budget instead.
     free = 100.0
-    assert keep_cost(0.8) > 10 * free  # the cut-in has begun: it counts whatever MOBIL says
-    if check:
-        assert keep_cost(0.0) < free
-    else:
-        assert keep_cost(0.0) > 10 * free
+    assert keep_cost(0.5) > 10 * free
+    assert keep_cost(0.95) > 10 * free
+    assert keep_cost(0.01) < free
+    assert keep_cost(0.01, lateral_speed_mps=0.8) > 10 * free  # the move has begun

@@ -3,9 +3,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.hybrid import begun_moves
+from planner.intents import begun_moves
 from planner.interaction import apply_acceleration, best_response_acceleration, follower_response
-from planner.motion import longitudinal_spread, predict_modes, quintic_profile
+from planner.motion import position_std, predict_modes, quintic_profile
 from planner.scene import track_from_state
 from predictors.road import LaneLayout
 
@@ -23,10 +23,22 @@ def test_quintic_lane_change_meets_its_end_conditions():
 
 def test_spread_grows_with_time_from_the_tracker_covariance():
     track = track_from_state(1, 0.0, 6.0, 25.0, position_std_m=0.5, speed_std_mps=0.4)
-    sigma = longitudinal_spread(track.covariance[None], T, noise_mps2=0.5)[0]
+    sigma = position_std(track.covariance[None], T, acceleration_std_mps2=0.3)[0]
     assert sigma[0] == pytest.approx(0.5)
     assert np.all(np.diff(sigma) > 0)
-    assert sigma[-1] == pytest.approx(np.sqrt(0.25 + 25 * 0.16 + 0.25 * 125 / 3))
+    # s(5) = s0 + 5 v0 + a 5^2 / 2: 0.5^2 + 25 * 0.4^2 + (0.3 * 12.5)^2
+    assert sigma[-1] == pytest.approx(np.sqrt(0.25 + 25 * 0.16 + (0.3 * 12.5) ** 2))
+
+
+def test_position_std_matches_samples_of_its_model():
+    rng = np.random.default_rng(3)
+    cov = np.array([[0.3, 0.05], [0.05, 0.2]])
+    w = rng.multivariate_normal([0.0, 0.0], cov, 200_000)
+    a = rng.normal(0.0, 0.4, 200_000)
+    t, headway = 3.0, 0.6
+    form = w[:, 0] + w[:, 1] * t + 0.5 * a * t * t + headway * (w[:, 1] + a * t)
+    sigma = position_std(cov[None], np.array([t]), 0.4, headway_s=headway)[0, 0]
+    assert sigma == pytest.approx(np.std(form), rel=0.01)
 
 
 def test_modes_move_to_the_adjacent_lanes_and_left_is_impossible_in_lane_1():

@@ -1,0 +1,279 @@
+"""One manoeuvre's candidate plan: the others' predicted modes become gap
+constraints with a risk bound over the whole plan (planner.risk), the target-lane
+follower's response is made consistent with the plan (Stackelberg, ego leads),
+and the longitudinal MPC solves it.
+
+Who constrains the ego at step k, for every (vehicle, mode):
+- a vehicle ahead of the ego now, whenever the two can overlap laterally at k
+  (the ego stays behind it at the leader headway);
+- a vehicle behind, not in the ego's origin lane (the lane it was in before its
+  lane change), whenever the ego's footprint is outside that origin lane at k and
+  the two can overlap (the ego stays ahead of it at the follower headway); a car
+  that follows the ego in its own lane keeps its distance itself.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.interaction import apply_acceleration, consistent_response, follower_response
+from planner.motion import ModePredictions, position_std
+from planner.mpc import LongitudinalMPC, MPCSolution, extreme_rollout
+from planner.risk import (
+    LATERAL_BOUND_STD,
+    SCREEN_RADIUS,
+    PlanRiskModel,
+    RiskAllocation,
+    allocate_risk,
+    joint_radius,
+)
+from planner.settings import PlannerSettings
+
+FEASIBILITY_TOLERANCE_M = 0.2  # [m] a mean constraint missed by less is left to the QP
+
+
+@dataclass(frozen=True)
+class CandidatePlan:
+    """One manoeuvre's outcome: its MPC solution, lateral profile (N+1,), the
+    target-lane follower's assumed acceleration and its best response to the
+    returned plan (NaN when there is no follower), the risk allocation and the
+    predictive model the plan was checked against."""
+
+    maneuver: str
+    target_lane_id: int
+    feasible: bool
+    status: str
+    cost: float
+    d_m: np.ndarray
+    solution: MPCSolution | None
+    follower_id: int | None = None
+    follower_acceleration_mps2: float = math.nan
+    follower_response_mps2: float = math.nan
+    constrained_pairs: int = 0
+    lateral_duration_s: float = 0.0
+    allocation: RiskAllocation | None = None
+    risk_model: PlanRiskModel | None = None
+
+    @property
+    def risk_bound(self) -> float:
+        """Bound on P(any gap violation over the plan); NaN without an allocation."""
+        return self.allocation.bound if self.allocation is not None else math.nan
+
+
+def unplannable(maneuver: str, target: int, d_now: float, t_size: int, status: str
+                ) -> CandidatePlan:
+    """A candidate that is not offered (no lane, a lane change already under way...)."""
+    return CandidatePlan(maneuver, target, False, status, math.inf, np.full(t_size, d_now),
+                         None)
+
+
+@dataclass(frozen=True)
+class EgoStart:
+    """The ego at the start of the plan: x0 = (0, v, a) relative to its position
+    ``s_m``; its size; and the range of positions its limits allow (N,) each."""
+
+    s_m: float
+    x0: np.ndarray
+    length_m: float
+    width_m: float
+    s_lo_m: np.ndarray
+    v_lo_mps: np.ndarray
+    s_hi_m: np.ndarray
+    v_hi_mps: np.ndarray
+
+
+def ego_start(s_m: float, speed_mps: float, acceleration_mps2: float, length_m: float,
+              width_m: float, settings: PlannerSettings) -> EgoStart:
+    m = settings.mpc
+    x0 = np.array([0.0, max(speed_mps, 0.0),
+                   float(np.clip(acceleration_mps2, -m.max_braking_mps2,
+                                 m.max_acceleration_mps2))])
+    s_lo, v_lo = extreme_rollout(x0, m.horizon_steps, m.dt_s, -m.max_braking_mps2,
+                                 m.max_jerk_mps3, m.max_speed_mps)
+    s_hi, v_hi = extreme_rollout(x0, m.horizon_steps, m.dt_s, m.max_acceleration_mps2,
+                                 m.max_jerk_mps3, m.max_speed_mps)
+    return EgoStart(s_m, x0, length_m, width_m, s_lo, v_lo, s_hi, v_hi)
+
+
+def plan_candidate(
+    maneuver: str,
+    target_lane: int,
+    origin_lane: int,
+    ego: EgoStart,
+    d_e: np.ndarray,
+    lateral_duration_s: float,
+    outside_origin: np.ndarray,
+    preds: ModePredictions,
+    probs: np.ndarray,
+    alpha: np.ndarray,
+    reachable: np.ndarray,
+    mpc: LongitudinalMPC,
+    settings: PlannerSettings,
+) -> CandidatePlan:
+    """The candidate for moving to ``target_lane`` along the lateral profile ``d_e``
+    (N+1,). ``outside_origin`` (N+1,): whether the ego's footprint leaves its origin
+    lane at each step; ``probs`` (n, 3) mode probabilities, ``alpha`` (n,) styles,
+    ``reachable`` (n,) the vehicles that can reach the ego at all."""
+    cfg = settings
+    m = cfg.mpc
+    t = preds.t_s
+    if len(preds) == 0:
+        inf = np.full(mpc.N, math.inf)
+        sol = mpc.solve(ego.x0, m.desired_speed_mps, inf, inf, -inf)
+        return CandidatePlan(maneuver, target_lane, sol.feasible, sol.status, sol.cost, d_e,
+                             sol, lateral_duration_s=lateral_duration_s)
+    rel_s0 = preds.s_m[:, 1, 0] - ego.s_m
+    ahead = rel_s0 > 0.0
+    follower_k: int | None = None
+    if cfg.interaction.enabled and target_lane != origin_lane:
+        behind = np.flatnonzero(~ahead & (preds.lane_id == target_lane) & ~preds.off_road)
+        if behind.size:
+            follower_k = int(behind[np.argmax(rel_s0[behind])])
+    problem = _GapProblem(ego, d_e, outside_origin, origin_lane, preds, probs, reachable,
+                          settings)
+    if follower_k is None:
+        sol, allocation, model = problem.solve(mpc, None, 0.0)
+        return _candidate(maneuver, target_lane, d_e, lateral_duration_s, sol, allocation,
+                          model, None, math.nan, math.nan)
+
+    ic = cfg.interaction
+    k_f = follower_k
+    t_merge = float(min(lateral_duration_s, t[-1]))
+    half_len = 0.5 * (ego.length_m + float(preds.length_m[k_f]))
+    follower_s, follower_v = float(rel_s0[k_f]), float(preds.speed_mps[k_f, 1, 0])
+
+    def respond(ego_rel_s: np.ndarray) -> float:
+        """The follower's best response to the ego being at ego_rel_s (N+1,) on t."""
+        return follower_response(
+            float(np.interp(t_merge, t, ego_rel_s)), t_merge, follower_s, follower_v,
+            half_len, float(alpha[k_f]), reaction_time_s=ic.reaction_time_s,
+            comfort_braking_mps2=ic.comfort_braking_mps2,
+            aggressive_acceleration_mps2=ic.aggressive_acceleration_mps2,
+            style_margin=ic.style_margin, desired_gap_m=ic.desired_gap_m,
+            desired_time_headway_s=ic.desired_time_headway_s,
+            acceleration_scale_mps2=ic.acceleration_scale_mps2, gap_scale_m=ic.gap_scale_m,
+        ).acceleration_mps2
+
+    solved: dict[float, tuple[MPCSolution, RiskAllocation, PlanRiskModel | None]] = {}
+
+    def plan_for(acceleration: float) -> np.ndarray | None:
+        solved[acceleration] = problem.solve(mpc, k_f, acceleration)
+        sol = solved[acceleration][0]
+        return sol.s_m if sol.feasible else None
+
+    cruise = ego.x0[1] * t  # the ego at constant speed: what the follower sees first
+    outcome = consistent_response(
+        plan_for, respond, respond(cruise), lowest=-ic.comfort_braking_mps2,
+        highest=max(ic.aggressive_acceleration_mps2, 0.0), tolerance=ic.consistency_mps2,
+        max_solves=ic.max_game_solves)
+    sol, allocation, model = solved[outcome.assumed]
+    return _candidate(maneuver, target_lane, d_e, lateral_duration_s, sol, allocation, model,
+                      preds.track_ids[k_f], outcome.assumed, outcome.response)
+
+
+def _candidate(maneuver: str, target: int, d_e: np.ndarray, duration: float,
+               sol: MPCSolution, allocation: RiskAllocation, model: PlanRiskModel | None,
+               follower_id: int | None, assumed: float, response: float) -> CandidatePlan:
+    feasible = sol.feasible and allocation.feasible
+    status = sol.status if allocation.feasible else "infeasible: likely modes no plan avoids"
+    return CandidatePlan(maneuver, target, feasible, status, sol.cost if feasible else math.inf,
+                         d_e, sol, follower_id, assumed, response,
+                         int(allocation.constrained.sum()), duration, allocation, model)
+
+
+class _GapProblem:
+    """The gap constraints of one candidate for any assumed follower response."""
+
+    def __init__(self, ego: EgoStart, d_e: np.ndarray, outside_origin: np.ndarray,
+                 origin_lane: int, preds: ModePredictions, probs: np.ndarray,
+                 reachable: np.ndarray, settings: PlannerSettings) -> None:
+        self.ego, self.d_e, self.preds, self.probs = ego, d_e, preds, probs
+        self.settings = settings
+        m, chance = settings.mpc, settings.chance
+        t = preds.t_s
+        rel_s0 = preds.s_m[:, 1, 0] - ego.s_m
+        self.ahead = rel_s0 > 0.0
+        self.reach = 0.5 * (ego.width_m + preds.width_m) + chance.lateral_margin_m  # (n,)
+        self.lateral_gap = np.abs(d_e[None, None, :] - preds.d_m) - self.reach[:, None, None]
+        self.follower_rows = (~self.ahead) & (preds.lane_id != origin_lane)
+        self.follower_steps = outside_origin  # (N+1,)
+        self.half_len = 0.5 * (preds.length_m + ego.length_m)  # (n,)
+        self.sigma_lead = position_std(preds.state_covariance, t, preds.acceleration_std_mps2)
+        self.sigma_follow = position_std(preds.state_covariance, t, preds.acceleration_std_mps2,
+                                         headway_s=m.follower_time_headway_s)
+        self.reachable = reachable
+        # a vehicle's distance to the ego breaks ties in the allocation, never track order
+        self.order_key = np.abs(rel_s0) + 1e-3 * np.abs(preds.d_m[:, 1, 0] - d_e[0])
+        self.t = t
+
+    def _roles(self) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 3, N) leader and follower masks on steps 1..N: where the two can overlap
+        laterally for some admissible lateral deviation of the other."""
+        overlap = ((self.lateral_gap < LATERAL_BOUND_STD * self.preds.sigma_d_m)
+                   & self.preds.possible[:, :, None])
+        leader = self.ahead[:, None, None] & overlap
+        follower = (self.follower_rows[:, None, None] & overlap
+                    & self.follower_steps[None, None, :])
+        return leader[:, :, 1:], follower[:, :, 1:]
+
+    def solve(self, mpc: LongitudinalMPC, follower_k: int | None, follower_acceleration: float
+              ) -> tuple[MPCSolution, RiskAllocation, PlanRiskModel | None]:
+        m, chance, ic = self.settings.mpc, self.settings.chance, self.settings.interaction
+        preds, ego, t = self.preds, self.ego, self.t
+        s_other = preds.s_m - ego.s_m  # (n, 3, N+1) relative to the ego now
+        v_other = preds.speed_mps
+        if follower_k is not None:
+            s_other = s_other.copy()
+            v_other = v_other.copy()
+            s_other[follower_k], v_other[follower_k] = apply_acceleration(
+                s_other[follower_k], preds.speed_mps[follower_k], t, follower_acceleration,
+                ic.reaction_time_s)
+        half = self.half_len[:, None, None]
+        room0 = (s_other - half - m.min_gap_m)[:, :, 1:]  # leader: ego front + headway below
+        need0 = (s_other + half + m.min_gap_m + m.follower_time_headway_s * v_other)[:, :, 1:]
+        sig_l = self.sigma_lead[:, None, 1:]
+        sig_f = self.sigma_follow[:, None, 1:]
+
+        lead_role, follow_role = self._roles()
+        headway = m.min_time_headway_s
+        s_lo, v_lo, s_hi = ego.s_lo_m, ego.v_lo_mps, ego.s_hi_m
+        # could bind on some plan within the screening spread: otherwise screened out
+        can_lead = lead_role & (s_hi + headway * ego.v_hi_mps >= room0 - SCREEN_RADIUS * sig_l)
+        can_follow = follow_role & (s_lo <= need0 + SCREEN_RADIUS * sig_f)
+        active = ((can_lead | can_follow).any(axis=2) & (self.probs > 0)
+                  & self.reachable[:, None])
+        # modes no plan within the limits can respect even at their mean motion
+        tol = FEASIBILITY_TOLERANCE_M
+        unavoidable = active & (
+            (lead_role & (room0 < s_lo + headway * v_lo - tol)).any(axis=2)
+            | (follow_role & (need0 > s_hi + tol)).any(axis=2))
+        allocation = allocate_risk(self.probs, active, chance.risk_budget,
+                                   probability_floor=chance.mode_probability_floor,
+                                   drop_share=chance.drop_share, unavoidable=unavoidable,
+                                   order_key=self.order_key)
+        if not allocation.feasible:
+            return mpc.infeasible(ego.x0, "infeasible: likely modes no plan avoids"), \
+                allocation, None
+        kept = allocation.constrained
+        radius = np.zeros(self.probs.shape)
+        radius[kept] = joint_radius(allocation.conditional_risk[kept])
+        leader = lead_role & kept[:, :, None]
+        follower = follow_role & kept[:, :, None]
+        r = radius[:, :, None]
+        upper = np.where(leader, room0 - r * sig_l, math.inf).min(axis=(0, 1))
+        lower = np.where(follower, need0 + r * sig_f, -math.inf).max(axis=(0, 1))
+        sol = mpc.solve(ego.x0, m.desired_speed_mps, upper, upper, lower)
+        model = PlanRiskModel(
+            t_s=t, ego_s_m=ego.s_m + sol.s_m, ego_d_m=self.d_e, ego_speed_mps=sol.speed_mps,
+            mean_s_m=s_other + ego.s_m, mean_d_m=preds.d_m, mean_speed_mps=v_other,
+            sigma_d_m=preds.sigma_d_m[:, 1, :], covariance=preds.state_covariance,
+            acceleration_std_mps2=preds.acceleration_std_mps2, probabilities=self.probs,
+            leader=self.ahead, follower=self.follower_rows,
+            follower_steps=self.follower_steps,
+            reach_m=self.reach, half_length_m=self.half_len, min_gap_m=m.min_gap_m,
+            leader_headway_s=m.min_time_headway_s, follower_headway_s=m.follower_time_headway_s,
+            bound=allocation.bound)
+        return sol, allocation, model
