@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     settings = (PlannerSettings.from_yaml(args.config) if args.config
                 else PlannerSettings.from_yaml())
     lanes = LaneLayout.uniform(4, HIGHWAY_ENV_LANE_WIDTH_M)
-    episodes = [_record_episode(args, args.seed + k, lanes) for k in range(args.episodes)]
+    episodes = [record_dense_episode(args, args.seed + k, lanes) for k in range(args.episodes)]
     scenes = [scene for episode in episodes for scene in episode]
     if not scenes:
         raise ValueError(f"no scene had {args.min_vehicles} vehicles within {args.range_m} m; "
@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def _record_episode(args: argparse.Namespace, seed: int, lanes: Any) -> list[tuple[Any, Any]]:
+def record_dense_episode(args: argparse.Namespace, seed: int, lanes: Any) -> list[tuple[Any, Any]]:
     import dataclasses
     from collections import deque
 

@@ -239,17 +239,22 @@ class _GapProblem:
 
         lead_role, follow_role = self._roles()
         headway = m.min_time_headway_s
-        s_lo, v_lo, s_hi = ego.s_lo_m, ego.v_lo_mps, ego.s_hi_m
+        s_lo, s_hi = ego.s_lo_m, ego.s_hi_m
         # could bind on some plan within the screening spread: otherwise screened out
         can_lead = lead_role & (s_hi + headway * ego.v_hi_mps >= room0 - SCREEN_RADIUS * sig_l)
         can_follow = follow_role & (s_lo <= need0 + SCREEN_RADIUS * sig_f)
         active = ((can_lead | can_follow).any(axis=2) & (self.probs > 0)
                   & self.reachable[:, None])
-        # modes no plan within the limits can respect even at their mean motion
+        # modes that collide with every plan within the limits even at their mean motion
+        # (a car cutting in right beside the ego): charged in full, or the manoeuvre is
+        # infeasible when they are likely. A headway that cannot be kept at once is not
+        # among them: the MPC recovers it.
         tol = FEASIBILITY_TOLERANCE_M
+        contact_ahead = (s_other - half)[:, :, 1:]
+        contact_behind = (s_other + half)[:, :, 1:]
         unavoidable = active & (
-            (lead_role & (room0 < s_lo + headway * v_lo - tol)).any(axis=2)
-            | (follow_role & (need0 > s_hi + tol)).any(axis=2))
+            (lead_role & (contact_ahead < s_lo - tol)).any(axis=2)
+            | (follow_role & (contact_behind > s_hi + tol)).any(axis=2))
         allocation = allocate_risk(self.probs, active, chance.risk_budget,
                                    probability_floor=chance.mode_probability_floor,
                                    drop_share=chance.drop_share, unavoidable=unavoidable,

@@ -18,6 +18,7 @@ BENCHMARKS: dict[str, str] = {
     "agent": "benchmarks.agent_episodes",
     "closed-loop": "benchmarks.closed_loop",
     "planner": "benchmarks.planner",
+    "risk": "benchmarks.risk",
     "tracker": "benchmarks.tracker",
     "native-reference": "benchmarks.native_reference",
 }

@@ -263,3 +263,66 @@ def test_fallback_brakes_harder_only_when_max_braking_would_hit_the_braking_car_
     decision = plan_once(HybridPlanner(PlannerSettings()), lanes, ego, [steady, beside])
     assert decision.fallback  # too close for the 0.4 s headway, but max braking keeps clear
     assert decision.acceleration_mps2 == pytest.approx(-6.0)
+
+
+def _random_scene(rng: np.random.Generator) -> Observation:
+    lanes = THREE_LANES
+    lane = int(rng.integers(1, 4))
+    ego = EgoState(0.0, float(lanes.lane_center_m(lane)) + float(rng.normal(0.0, 0.3)),
+                   float(rng.uniform(15.0, 30.0)), lane,
+                   lateral_speed_mps=float(rng.normal(0.0, 0.3)))
+    tracks = []
+    for k in range(int(rng.integers(2, 9))):
+        other = int(rng.integers(1, 4))
+        s = float(rng.uniform(-70.0, 90.0))
+        if other == lane and abs(s) < 15.0:
+            s = 15.0 + abs(s)
+        tracks.append(track_from_state(
+            100 + k, s, float(lanes.lane_center_m(other)) + float(rng.normal(0.0, 0.3)),
+            float(rng.uniform(12.0, 32.0)), float(rng.normal(0.0, 0.3))))
+    return Observation(ego, tuple(tracks), lanes, 0.0)
+
+
+def test_the_decision_does_not_depend_on_the_order_of_the_tracks():
+    rng = np.random.default_rng(11)
+    for _ in range(30):
+        scene = _random_scene(rng)
+        shuffled = list(scene.tracks)
+        rng.shuffle(shuffled)
+        decisions = []
+        for tracks in (scene.tracks, tuple(shuffled), tuple(reversed(scene.tracks))):
+            planner = HybridPlanner()
+            planner.reset(THREE_LANES)
+            decisions.append(planner.plan(Observation(scene.ego, tracks, THREE_LANES, 0.0)))
+        first = decisions[0]
+        for other in decisions[1:]:
+            assert other.action == first.action
+            assert other.fallback == first.fallback
+            assert other.acceleration_mps2 == pytest.approx(first.acceleration_mps2, abs=1e-9)
+            assert other.costs == pytest.approx(first.costs, rel=1e-9)
+
+
+def test_the_assumed_follower_response_is_its_best_response_to_the_returned_plan(planner):
+    for aggressiveness in (0.0, 0.2, 0.4):
+        intents = {1: intent(1), 2: intent(2, aggressiveness)}
+        plan_once(planner, TWO_LANES, ego_in_lane(TWO_LANES, 2), MERGE_TRACKS, intents)
+        left = planner.last_candidates["left"]
+        if left.feasible:
+            assert abs(left.follower_response_mps2 - left.follower_acceleration_mps2) <= 0.05
+
+
+def test_a_follower_in_the_lane_being_entered_counts_once_the_centre_has_crossed(planner):
+    # The ego's centre has just crossed into lane 1 (d < 4): lane 1 is "its" lane now,
+    # but the car closing in from behind in lane 1 is still the follower it merges in
+    # front of (its origin lane is 2): the lane change goes on only if it stays ahead.
+    planner.reset(TWO_LANES)
+    start = ego_in_lane(TWO_LANES, 2)
+    lead = car(1, 45.0, 2, 18.0, TWO_LANES)
+    assert planner.plan(Observation(start, (lead,), TWO_LANES, 0.0)).action == "left"
+    crossing = EgoState(8.0, 3.9, 25.0, 1, lateral_speed_mps=-1.0)
+    fast_behind = car(2, -7.0, 1, 29.0, TWO_LANES)  # 10 m bumper gap, closing at 4 m/s
+    decision = planner.plan(Observation(crossing, (lead, fast_behind), TWO_LANES, 0.2))
+    assert decision.target_lane_id == 2 or decision.fallback
+    entering = planner.last_candidates["keep"]  # lane 1: the lane under the ego's centre
+    assert entering.target_lane_id == 1
+    assert not entering.feasible or entering.follower_id == 2

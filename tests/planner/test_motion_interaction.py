@@ -136,3 +136,39 @@ def test_a_lane_change_under_way_gets_at_least_the_begun_probability():
                       threshold_mps=0.4, floor=0.6)
     assert out[0].tolist() == prior
     assert np.allclose(out.sum(axis=1), 1.0)
+
+
+def test_the_game_converges_where_plain_best_response_iteration_cycles():
+    from planner.interaction import consistent_response
+
+    # the plan moves the merge point so much that F(a) = -1.5 a - 0.5: fixed-point
+    # steps from 0 go 0 -> -0.5 -> 0.25 -> -0.875 ... away from the fixed point -0.2
+    def plan_for(a: float) -> np.ndarray:
+        return np.array([a])
+
+    def respond(plan: np.ndarray) -> float:
+        return float(np.clip(-1.5 * plan[0] - 0.5, -2.0, 1.0))
+
+    out = consistent_response(plan_for, respond, 0.0, lowest=-2.0, highest=1.0,
+                              tolerance=0.05, max_solves=12)
+    assert out.converged
+    assert abs(out.response - out.assumed) <= 0.05
+    assert out.assumed == pytest.approx(-0.2, abs=0.05)
+
+
+def test_an_unconverged_game_returns_a_plan_for_a_follower_no_slower_than_its_response():
+    from planner.interaction import consistent_response
+
+    out = consistent_response(lambda a: np.array([a]),
+                              lambda plan: float(np.clip(-1.5 * plan[0] - 0.5, -2.0, 1.0)),
+                              0.0, lowest=-2.0, highest=1.0, tolerance=1e-6, max_solves=3)
+    assert not out.converged
+    assert out.response <= out.assumed  # the follower brakes at least as much as assumed
+
+
+def test_a_game_with_no_feasible_plan_is_infeasible():
+    from planner.interaction import consistent_response
+
+    out = consistent_response(lambda a: None, lambda plan: 0.0, 0.0, lowest=-2.0, highest=1.0,
+                              tolerance=0.05, max_solves=6)
+    assert np.isnan(out.response) and out.solves == 1
