@@ -296,11 +296,15 @@ def recent_acceleration(track: Track, window_s: float = 0.3) -> float:
     ``planner.hybrid.recent_acceleration``, here so this module stands alone."""
     history = track.history
     t = history[:, 0]
-    window = history[t >= t[-1] - window_s - 1e-9]
-    if window.shape[0] < 2 or window[-1, 0] <= window[0, 0]:
+    start = int(np.searchsorted(t, t[-1] - window_s - 1e-9, side="left"))
+    times, speeds = history[start:, 0].tolist(), history[start:, 3].tolist()
+    if len(times) < 2 or times[-1] <= times[0]:
         return float(track.acceleration_mps2)
-    dt = window[:, 0] - window[:, 0].mean()
-    return float((dt * (window[:, 3] - window[:, 3].mean())).sum() / (dt * dt).sum())
+    # a handful of rows: plain floats beat numpy's per-call overhead here
+    t_mean, v_mean = sum(times) / len(times), sum(speeds) / len(speeds)
+    sxx = sum((x - t_mean) ** 2 for x in times)
+    sxy = sum((x - t_mean) * (y - v_mean) for x, y in zip(times, speeds, strict=True))
+    return sxy / sxx
 
 
 def _footprint_lanes(lanes: LaneLayout, d: np.ndarray, width: np.ndarray
