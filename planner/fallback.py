@@ -225,7 +225,8 @@ class _Others:
     """The constraining tracks as (n,) arrays, sorted by track id (the plan must not
     depend on the order the tracks come in). A leader brakes at ``accel`` (its recent
     acceleration if negative, else 0) throughout; a follower keeps ``accel`` for
-    ``reaction`` and then brakes at ``braking``."""
+    ``reaction_s`` and then brakes at ``braking_mps2``. ``beside``: alongside the ego now,
+    sharing a lane with it but laterally clear, in neither group."""
 
     track_id: np.ndarray
     s: np.ndarray
@@ -237,6 +238,9 @@ class _Others:
     beside: np.ndarray
     lanes_lo: np.ndarray
     lanes_hi: np.ndarray
+    d: np.ndarray
+    width_m: np.ndarray
+    lateral_margin_m: float
     reaction_s: float
     braking_mps2: np.ndarray
 
@@ -277,7 +281,8 @@ class _Others:
         braking = np.maximum(follower_braking_mps2, -accel)
         keep = leader | follower | beside
         return cls(tid[keep], s[keep], v[keep], accel[keep], length[keep], leader[keep],
-                   follower[keep], beside[keep], lo[keep], hi[keep], reaction_s, braking[keep])
+                   follower[keep], beside[keep], lo[keep], hi[keep], d[keep], width[keep],
+                   lateral_margin_m, reaction_s, braking[keep])
 
     def profile(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """s, v (n, T) on the samples ``t`` (T,) and each track's constant braking after
@@ -322,21 +327,24 @@ def _footprint_lanes(lanes: LaneLayout, d: np.ndarray, width: np.ndarray
 def _kept_lane(ego: EgoState, lanes: LaneLayout, others: _Others, ok: np.ndarray) -> int:
     """The lane the ego keeps: with its footprint in one lane, that one. Straddling, the
     plan already respects both lanes' vehicles (the ego occupies both until it has moved
-    over); the lane sets only where it steers: the one under its centre (the shorter
-    move out of the other, and the lane it is mostly in), unless the plan predicts a
-    collision there with a vehicle not in the other lane while the other has none."""
+    over); the lane sets only where it steers: the one with the fewest vehicles the plan
+    collides with (a car alongside that the ego, centred in that lane, would touch counts
+    too); on a tie the lane under its centre (the lane it is mostly in, the shorter move
+    out of the other)."""
     lo, hi = _footprint_lanes(lanes, np.array([ego.d_m]), np.array([ego.width_m]))
-    centre = int(lanes.lane_at(ego.d_m))
     if lo[0] == hi[0]:
         return int(lo[0])
-    candidates = [lane for lane in range(int(lo[0]), int(hi[0]) + 1)]
+    centre = int(lanes.lane_at(ego.d_m))
     relevant = others.leader | others.follower
+    reach = 0.5 * (others.width_m + ego.width_m) + others.lateral_margin_m
 
     def hits(lane: int) -> int:
         inside = relevant & (others.lanes_lo <= lane) & (lane <= others.lanes_hi)
-        return int(np.sum(inside & ~ok))
+        in_the_way = others.beside & (np.abs(others.d - float(lanes.lane_center_m(lane))) < reach)
+        return int(np.sum(inside & ~ok) + np.sum(in_the_way))
 
-    return min(candidates, key=lambda lane: (hits(lane), lane != centre, abs(lane - centre)))
+    return min(range(int(lo[0]), int(hi[0]) + 1),
+               key=lambda lane: (hits(lane), lane != centre, abs(lane - centre)))
 
 
 @functools.lru_cache(maxsize=8)

@@ -185,6 +185,11 @@ def test_straddling_ego_steers_away_from_the_lane_where_the_plan_collides():
     assert fallback.lane_id == 1
     assert fallback.target_d_m == pytest.approx(2.0)
     assert plan(dataclasses.replace(ego, d_m=6.0), [wall]).lane_id == 2
+    # not into a car alongside in lane 1: centred there the ego would touch it
+    alongside = track_from_state(2, -1.0, 2.0, 25.0)
+    blocked = plan(ego, [wall, alongside])
+    assert blocked.diagnostics.beside_ids == (2,)
+    assert blocked.lane_id == 2
 
 
 def test_no_vehicles_gives_the_comfort_braking_to_a_stop():
