@@ -12,7 +12,8 @@ acceleration at the jerk limit, if one is given) is chosen on a grid:
 2. no rear-end by any follower (the same gap);
 3. among those, the level closest to ``comfort_braking_mps2``: a fallback means no plan
    could be verified, so the ego slows down and stops; but never harder than a close
-   follower allows, and never gentler than the leaders need.
+   follower allows (down to ``min_braking_mps2``, by default 0: braking that gets the ego
+   rear-ended lowers no risk), and never gentler than the leaders need.
 
 When 1 and 2 cannot both hold, the leader wins (hitting the car ahead is the ego's
 fault, being hit by a tailgater is not) with the gentlest level that avoids the leader;
@@ -117,6 +118,7 @@ def minimal_risk_braking(
     min_gap_m: float,
     lateral_margin_m: float,
     comfort_braking_mps2: float = COMFORT_BRAKING_MPS2,
+    min_braking_mps2: float = 0.0,
     follower_reaction_s: float = FOLLOWER_REACTION_S,
     follower_braking_mps2: float = FOLLOWER_BRAKING_MPS2,
     braking_step_mps2: float = 0.25,
@@ -126,20 +128,22 @@ def minimal_risk_braking(
     """The fallback's braking plan (see the module docstring for the rule).
 
     t_s: (N+1,) plan times [s], 0 first, increasing. max_jerk_mps3: the ramp from the
-    ego's current acceleration to the braking level (None: a step). Levels: 0 to
-    ``emergency_braking_mps2`` every ``braking_step_mps2``, plus the comfort, max and
+    ego's current acceleration to the braking level (None: a step). Levels:
+    ``min_braking_mps2`` (0: a follower may make the ego coast) to
+    ``emergency_braking_mps2`` every ``braking_step_mps2``, plus the min, comfort, max and
     emergency levels exactly. Levels above ``max_braking_mps2`` are used only for a
     leader. command_period_s: how long the command is held (None: ``t_s[1]``).
     Raises ValueError naming the track with a NaN or infinite state, or the bad setting.
     """
     t_s = np.asarray(t_s, dtype=float)
     _check_inputs(t_s, max_braking_mps2, emergency_braking_mps2, max_jerk_mps3, min_gap_m,
-                  lateral_margin_m, comfort_braking_mps2, follower_reaction_s,
-                  follower_braking_mps2, braking_step_mps2, command_period_s)
+                  lateral_margin_m, comfort_braking_mps2, min_braking_mps2,
+                  follower_reaction_s, follower_braking_mps2, braking_step_mps2,
+                  command_period_s)
     others = _Others.from_tracks(ego, tracks, lanes, lateral_margin_m, acceleration_window_s,
                                  follower_reaction_s, follower_braking_mps2)
-    levels = _levels(comfort_braking_mps2, max_braking_mps2, emergency_braking_mps2,
-                     braking_step_mps2)
+    levels = _levels(min_braking_mps2, comfort_braking_mps2, max_braking_mps2,
+                     emergency_braking_mps2, braking_step_mps2)
     v0 = max(ego.speed_mps, 0.0)
     a0 = float(ego.acceleration_mps2)
     jerk = math.inf if max_jerk_mps3 is None else float(max_jerk_mps3)
@@ -348,18 +352,21 @@ def _kept_lane(ego: EgoState, lanes: LaneLayout, others: _Others, ok: np.ndarray
 
 
 @functools.lru_cache(maxsize=8)
-def _levels_cached(comfort: float, max_braking: float, emergency: float, step: float
-                   ) -> np.ndarray:
+def _levels_cached(lowest: float, comfort: float, max_braking: float, emergency: float,
+                   step: float) -> np.ndarray:
     grid = np.arange(0.0, emergency + 1e-9, step)
-    levels = np.unique(np.round(np.concatenate([grid, [comfort, max_braking, emergency]]), 9))
-    levels = levels[levels <= emergency + 1e-12]
+    named = [lowest, comfort, max_braking, emergency]
+    levels = np.unique(np.round(np.concatenate([grid, named]), 9))
+    levels = levels[(levels >= lowest - 1e-12) & (levels <= emergency + 1e-12)]
     levels.flags.writeable = False
     return levels
 
 
-def _levels(comfort: float, max_braking: float, emergency: float, step: float) -> np.ndarray:
-    """Braking levels (L,) from 0 to the emergency braking, increasing."""
-    return _levels_cached(float(comfort), float(max_braking), float(emergency), float(step))
+def _levels(lowest: float, comfort: float, max_braking: float, emergency: float, step: float
+            ) -> np.ndarray:
+    """Braking levels (L,) from ``lowest`` to the emergency braking, increasing."""
+    return _levels_cached(float(lowest), float(comfort), float(max_braking), float(emergency),
+                          float(step))
 
 
 def _two_phase(s0: np.ndarray, v0: np.ndarray, a1: np.ndarray, t1: np.ndarray,
@@ -482,15 +489,17 @@ def _tail_min_gap(gap0: np.ndarray, v_front: np.ndarray, b_front: np.ndarray,
 
 
 def _check_inputs(t_s: np.ndarray, max_braking: float, emergency: float, jerk: float | None,
-                  min_gap: float, lateral_margin: float, comfort: float, reaction: float,
-                  follower_braking: float, step: float, period: float | None) -> None:
+                  min_gap: float, lateral_margin: float, comfort: float, lowest: float,
+                  reaction: float, follower_braking: float, step: float,
+                  period: float | None) -> None:
     if t_s.ndim != 1 or t_s.size < 2 or not np.all(np.isfinite(t_s)) or t_s[0] != 0.0 \
             or np.any(np.diff(t_s) <= 0):
         raise ValueError(f"t_s must be (N+1,) finite increasing times from 0, got {t_s!r}")
     named = {"max_braking_mps2": max_braking, "emergency_braking_mps2": emergency,
              "min_gap_m": min_gap, "lateral_margin_m": lateral_margin,
-             "comfort_braking_mps2": comfort, "follower_reaction_s": reaction,
-             "follower_braking_mps2": follower_braking, "braking_step_mps2": step}
+             "comfort_braking_mps2": comfort, "min_braking_mps2": lowest,
+             "follower_reaction_s": reaction, "follower_braking_mps2": follower_braking,
+             "braking_step_mps2": step}
     if jerk is not None:
         named["max_jerk_mps3"] = jerk
     if period is not None:
@@ -502,6 +511,7 @@ def _check_inputs(t_s: np.ndarray, max_braking: float, emergency: float, jerk: f
                  "emergency_braking_mps2", "command_period_s"):
         if name in named and not named[name] > 0:
             raise ValueError(f"{name} must be positive, got {named[name]!r}")
-    if not comfort <= max_braking <= emergency:
-        raise ValueError(f"need comfort_braking_mps2 ({comfort}) <= max_braking_mps2 "
-                         f"({max_braking}) <= emergency_braking_mps2 ({emergency})")
+    if not lowest <= comfort <= max_braking <= emergency:
+        raise ValueError(f"need min_braking_mps2 ({lowest}) <= comfort_braking_mps2 "
+                         f"({comfort}) <= max_braking_mps2 ({max_braking}) <= "
+                         f"emergency_braking_mps2 ({emergency})")

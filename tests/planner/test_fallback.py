@@ -122,6 +122,10 @@ def test_a_follower_too_close_for_comfort_braking_gets_gentler_still():
     assert rear_gap(ego, ego_s, follower) >= MIN_GAP_M - 0.01
     # the hardest such level: a step harder and the follower hits
     assert rear_gap(ego, ego_path(ego, fallback.braking_mps2 + 0.25), follower) < MIN_GAP_M
+    # a floor on the braking: the follower cannot be spared, the leader-free level is the floor
+    floored = plan(ego, [follower], min_braking_mps2=1.5)
+    assert floored.braking_mps2 == pytest.approx(1.5)
+    assert floored.diagnostics.reason == "rear-end unavoidable"
 
 
 def test_a_leader_braking_hard_close_ahead_wins_over_the_follower():
@@ -283,6 +287,8 @@ def test_bad_settings_are_errors_naming_them():
     ego = EgoState(0.0, 6.0, 25.0, 2)
     with pytest.raises(ValueError, match="comfort_braking_mps2"):
         plan(ego, [], comfort_braking_mps2=7.0)
+    with pytest.raises(ValueError, match="min_braking_mps2"):
+        plan(ego, [], min_braking_mps2=3.0)
     with pytest.raises(ValueError, match="max_jerk_mps3"):
         plan(ego, [], max_jerk_mps3=0.0)
     with pytest.raises(ValueError, match="t_s"):
