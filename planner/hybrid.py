@@ -30,17 +30,17 @@ from planner.candidates import (
     unplannable,
 )
 from planner.factors import factor_table, find_neighbours
+from planner.fallback import minimal_risk_braking, recent_acceleration
 from planner.intents import IntentSource, begun_moves, mode_weights, reweight_prior
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
 from planner.motion import ModePredictions, lane_change_duration, predict_modes, quintic_profile
-from planner.mpc import LongitudinalMPC, braking_profile, fallback_braking
+from planner.mpc import LongitudinalMPC
 from planner.ranking import candidate_scores, choose
 from planner.risk import can_reach_ego
 from planner.settings import PlannerSettings
 from predictors.intent import IntentModel, KeepLaneIntentModel
 from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
-from predictors.tracking.kalman import regressed_acceleration
 
 LANE_OFFSET: dict[str, int] = {"left": -1, "keep": 0, "right": 1}
 MIN_LATERAL_TIME_S = 0.6  # [s] the last part of a lateral move is never squeezed shorter
@@ -49,6 +49,7 @@ EGO_TRACK_ID = -1
 """Track id of the ego in the scene handed to the intent model (tracks have ids >= 0)."""
 EGO_POSITION_STD_M = 0.1  # [m] the ego's own state is known; the Track needs a covariance
 EGO_SPEED_STD_MPS = 0.1  # [m/s]
+FALLBACK_GAP_M = 0.5  # [m] bumper gap the fallback keeps: an emergency stop, not a plan
 
 __all__ = ["CandidatePlan", "HybridPlanner", "recent_acceleration", "reweight_prior"]
 
@@ -349,40 +350,28 @@ class HybridPlanner(Planner):
                   intents: dict[int, IntentDistribution],
                   modes: dict[int, tuple[float, float, float]], status: dict[str, str],
                   aborted: bool) -> Decision:
-        """Keep the lane under the ego and brake: at max_braking, or harder, up to the
-        emergency braking, when that would still hit the car ahead as it brakes now."""
-        m = self.settings.mpc
-        gap, speed, acceleration = math.inf, 0.0, 0.0
-        for track in tracks:
-            s_other, d_other, v_other = (float(x) for x in track.mean[:3])
-            beside = abs(d_other - ego.d_m) < (0.5 * (ego.width_m + track.width_m)
-                                               + self.settings.chance.lateral_margin_m)
-            bumper = s_other - ego.s_m - 0.5 * (ego.length_m + track.length_m)
-            if beside and s_other > ego.s_m and bumper < gap:
-                gap, speed, acceleration = bumper, v_other, recent_acceleration(track)
-        b = fallback_braking(ego.speed_mps, gap, speed, acceleration, m.max_braking_mps2,
-                             m.emergency_braking_mps2, horizon_s=float(self._t[-1]))
-        s, v, a = braking_profile(np.array([ego.s_m, ego.speed_mps, 0.0]), self._t, b)
-        centre = float(lanes.lane_center_m(ego.lane_id))
-        trajectory = PlannedTrajectory(self._t.copy(), s, np.full(self._t.size, centre), v, a)
+        """Nothing verified: the minimal-risk braking of planner.fallback, against the
+        cars ahead and behind in every lane the ego's footprint overlaps (immediate, no
+        jerk ramp: it is the emergency answer)."""
+        m, chance = self.settings.mpc, self.settings.chance
+        plan = minimal_risk_braking(
+            ego, tracks, lanes, self._t, max_braking_mps2=m.max_braking_mps2,
+            emergency_braking_mps2=m.emergency_braking_mps2, max_jerk_mps3=None,
+            min_gap_m=FALLBACK_GAP_M, lateral_margin_m=chance.lateral_margin_m,
+            command_period_s=self.settings.decision.replan_period_s)
+        trajectory = PlannedTrajectory(self._t.copy(), plan.s_m,
+                                       np.full(self._t.size, plan.target_d_m), plan.speed_mps,
+                                       plan.acceleration_mps2)
+        factors = {**factors, "fallback": {"braking_mps2": plan.braking_mps2,
+                                           "min_front_gap_m": plan.diagnostics.min_front_gap_m,
+                                           "min_rear_gap_m": plan.diagnostics.min_rear_gap_m}}
         return Decision(
-            action="keep", target_lane_id=ego.lane_id, trajectory=trajectory,
-            acceleration_mps2=-b if ego.speed_mps > 0 else 0.0, target_d_m=centre,
+            action="keep", target_lane_id=plan.lane_id, trajectory=trajectory,
+            acceleration_mps2=plan.command_acceleration_mps2, target_d_m=plan.target_d_m,
             costs=costs, factors=factors, intents=intents, mode_probabilities=modes,
-            solver_status=status, fallback=True, aborted=aborted,
+            solver_status={**status, "fallback": plan.diagnostics.reason}, fallback=True,
+            aborted=aborted,
         )
-
-
-def recent_acceleration(track: Track, window_s: float = 0.3) -> float:
-    """The track's longitudinal acceleration now: the least-squares slope of its speed
-    over the last ``window_s`` of history. (``acceleration_mps2`` is 0 on truth tracks,
-    and the tracker's is a 2 s fit, too slow for a car that has just started braking.)
-    With fewer than two rows in the window, ``acceleration_mps2``."""
-    t = track.history[:, 0]
-    window = track.history[t >= t[-1] - window_s - 1e-9]
-    if window.shape[0] < 2 or window[-1, 0] <= window[0, 0]:
-        return float(track.acceleration_mps2)
-    return float(regressed_acceleration(window[None], np.array([window.shape[0]]))[0])
 
 
 def _validate(observation: Observation) -> None:

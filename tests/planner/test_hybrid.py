@@ -242,7 +242,8 @@ def test_a_car_already_moving_into_the_ego_lane_is_planned_around():
 def test_fallback_brakes_harder_only_when_max_braking_would_hit_the_braking_car_ahead():
     """Spawned 6.5 m behind a car that brakes at 6 m/s^2, 3.7 m/s faster than it (a
     highway-env episode start): at 6 m/s^2 the ego would close the gap; it brakes
-    harder, but no harder than keeps it clear (7.5 of the 8 allowed)."""
+    harder, but no harder than keeps it clear (7.25 of the 8 allowed, on the fallback's
+    0.25 m/s^2 grid)."""
     from planner.hybrid import recent_acceleration
 
     lanes = TWO_LANES
@@ -257,12 +258,12 @@ def test_fallback_brakes_harder_only_when_max_braking_would_hit_the_braking_car_
     fresh = HybridPlanner(PlannerSettings())
     decision = plan_once(fresh, lanes, ego, [braking, beside])
     assert decision.fallback
-    assert decision.acceleration_mps2 == pytest.approx(-7.5)
+    assert decision.acceleration_mps2 == pytest.approx(-7.25)
     steady = type(leader)(1, leader.mean, leader.covariance,
                           np.array([[-0.1, 11.5 - 2.07, 6.0, 20.7, 0.0], history[1]]))
     decision = plan_once(HybridPlanner(PlannerSettings()), lanes, ego, [steady, beside])
-    assert decision.fallback  # too close for the 0.4 s headway, but max braking keeps clear
-    assert decision.acceleration_mps2 == pytest.approx(-6.0)
+    assert decision.fallback  # too close for the 0.4 s headway, but a firm stop keeps clear
+    assert decision.acceleration_mps2 == pytest.approx(-2.0)  # the fallback's comfort braking
 
 
 def _random_scene(rng: np.random.Generator) -> Observation:
