@@ -1,0 +1,572 @@
+"""The ego's lateral motion along a given longitudinal speed profile: a kinematic
+model in road coordinates, linearised by casadi at every solve (real-time
+iteration) and solved as one QP by OSQP, warm-started.
+
+Model (straight road, Frenet coordinates), state x = (d, psi, kappa), input the
+curvature rate u:
+
+    d_dot = v(t) sin(psi),   psi_dot = v(t) kappa,   kappa_dot = u
+
+with v(t) the longitudinal plan's speed, linear between the grid points. Why
+curvature and its rate rather than a steering angle: the lateral acceleration
+v^2 kappa and the lateral jerk v^2 u are then linear in the decision variables,
+so the comfort limits are box bounds set from v alone (no linearisation), no
+wheelbase enters, and v = 0 is no special case (psi_dot = d_dot = 0: a stopped
+car cannot move sideways). The nonlinearity is v sin(psi), through the RK4 step.
+
+Decision variables, N = horizon steps, x_0 the current state:
+
+    z = (x_1, ..., x_N, u_0, ..., u_{N-1}, s_1..s_N (heading slack), r_1..r_N (road slack))
+
+    min  sum_k w_d (d_k - d_T)^2 + w_y (v_k psi_k)^2 + w_psi psi_k^2
+             + w_a (v_k^2 kappa_k)^2 + w_kappa kappa_k^2
+             + w_j (v^2 u_{k-1})^2 + w_u u_{k-1}^2 + rho (s_k + r_k) + rho2 (s_k^2 + r_k^2)
+         + W_d (d_N - d_T)^2 + W_psi psi_N^2                    (terminal: in the lane, aligned)
+    s.t. x_{k+1} = F(xbar_k, ubar_k) + A_k (x_k - xbar_k) + B_k (u_k - ubar_k)   (RTI)
+         |kappa_k| <= min(kappa_max, a_lat_max / v_k^2),  |u_k| <= min(u_max, j_lat_max / v^2)
+         |psi_k| <= psi_max + s_k,   d_lo - r_k <= d_k <= d_hi + r_k,   s, r >= 0
+
+The heading and road limits are soft with an exact (linear) penalty, so a start
+beyond them (a heading the controller overshot, an ego outside the span) is
+still a QP with a solution that returns inside as fast as the limits allow.
+The dynamics' Jacobians change with every solve (with v and with the
+linearisation point), so A's values and the cost's v-dependent Hessian are
+updated in place; the sparsity never changes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from planner.motion import QUINTIC_PEAK_SPEED_FACTOR, quintic_profile
+from planner.settings import check_numbers
+
+INF = float(osqp.constant("OSQP_INFTY"))
+
+STATE_LAYOUT: tuple[str, str, str] = ("d", "psi", "kappa")
+"""Layout of the ego's lateral state [m, rad, 1/m]."""
+
+_INTERRUPTED = osqp.SolverStatus.OSQP_SIGINT
+SETUP_SPEED_MPS = 15.0  # [m/s] OSQP's scaling is computed once, from a problem at this
+# speed (mid of the range the planner sees); later solves update the values only
+
+
+@dataclass(frozen=True)
+class LateralSettings:
+    """The ego's lateral MPC (one instance per lane-change candidate)."""
+
+    dt_s: float = 0.2  # [s] grid step: the longitudinal MPC's, so speeds line up
+    horizon_steps: int = 25  # [-] 5 s, the longitudinal MPC's horizon
+    # [rad] steepest heading to the road: real highway lane changes stay below 0.1 rad,
+    # this binds only at low speed (lateral speed <= v sin(psi_max): 1.1 m/s at 3 m/s),
+    # where pulling out of a queue takes headings of 0.3-0.4 rad
+    max_heading_rad: float = math.pi / 8
+    max_lateral_acceleration_mps2: float = 3.0  # [m/s^2] v^2 kappa: firm but comfortable
+    # (comfort studies put everyday driving below 2-3 m/s^2; a lane change needs ~1.5)
+    max_lateral_jerk_mps3: float = 5.0  # [m/s^3] v^2 kappa_dot: the comfort jerk bound
+    max_curvature_1pm: float = 0.2  # [1/m] a car's tightest turn (5 m radius)
+    max_curvature_rate_1pms: float = 0.2  # [1/(m s)] steering-wheel speed: ~0.5 rad/s at the
+    # road wheels over a 2.7 m wheelbase; binds below ~5 m/s, the jerk bound above
+    weight_offset: float = 1.0  # cost per m^2 of distance to the target centre per step
+    weight_lateral_speed: float = 1.0  # cost per (m/s)^2 of v psi per step: the damping
+    # (with the acceleration and jerk terms the cost is the same at every speed, in
+    # lateral units, so the move's shape does not change until a limit binds)
+    weight_heading: float = 0.1  # cost per rad^2 per step: aligned at standstill too
+    weight_lateral_acceleration: float = 0.5  # cost per (m/s^2)^2 per step (comfort)
+    weight_lateral_jerk: float = 0.1  # cost per (m/s^3)^2 per step (comfort)
+    weight_curvature: float = 1.0  # cost per (1/m)^2 per step: keeps the wheel straight at
+    # standstill, where the acceleration terms vanish (negligible at speed: kappa ~ 1e-3)
+    weight_curvature_rate: float = 1.0  # cost per (1/(m s))^2 per step, likewise
+    weight_terminal_offset: float = 20.0  # cost per m^2 at the last step: in the lane
+    weight_terminal_heading: float = 200.0  # cost per rad^2 at the last step: aligned
+    weight_slack_linear: float = 1000.0  # cost per m (rad) of a soft limit broken per step:
+    # exact penalty, above any multiplier of these limits, so they hold when they can
+    weight_slack_quadratic: float = 1000.0  # cost per m^2 (rad^2), for a unique solution
+    # [m] how far d may pass the span of d0 and the target when the caller gives no range:
+    # a bound right at the target is nearly active all along the approach, which costs
+    # OSQP 2-3x the iterations; the terminal cost alone keeps overshoot to centimetres
+    range_margin_m: float = 0.5
+    # [-] the cost tracks this share of the fastest lateral move the limits allow (see
+    # reachable_reference): a reserve for the controller's tracking error, and with it
+    # the low-speed QPs, where every limit binds, converge in 20 iterations, not 200+
+    reference_reach_fraction: float = 0.8
+    arrival_tolerance_m: float = 0.1  # [m] |d - target| within this from then on: arrived
+    osqp_eps: float = 1e-4  # [-] the QP holds curvatures scaled to lateral accelerations
+    osqp_max_iter: int = 400
+
+    def __post_init__(self) -> None:
+        check_numbers(self, positive=(
+            "dt_s", "horizon_steps", "max_heading_rad", "max_lateral_acceleration_mps2",
+            "max_lateral_jerk_mps3", "max_curvature_1pm", "max_curvature_rate_1pms",
+            "weight_offset", "weight_terminal_offset", "weight_slack_linear",
+            "weight_curvature", "weight_curvature_rate", "arrival_tolerance_m", "osqp_eps",
+            "reference_reach_fraction",
+            "osqp_max_iter"))
+        if not self.max_heading_rad < math.pi / 2:
+            raise ValueError(f"LateralSettings.max_heading_rad must lie in (0, pi/2), got "
+                             f"{self.max_heading_rad}")
+        if self.horizon_steps > 150 or self.dt_s * self.horizon_steps > 30.0 + 1e-9:
+            raise ValueError(f"LateralSettings.horizon_steps: {self.horizon_steps} steps of "
+                             f"{self.dt_s} s is beyond the longest horizon (150 steps, 30 s)")
+        if not self.reference_reach_fraction <= 1.0:
+            raise ValueError("LateralSettings.reference_reach_fraction must lie in (0, 1], got "
+                             f"{self.reference_reach_fraction}")
+        if not self.osqp_eps < 1.0:
+            raise ValueError(f"LateralSettings.osqp_eps must lie in (0, 1), got "
+                             f"{self.osqp_eps}")
+
+
+@dataclass(frozen=True)
+class LateralSolution:
+    """One solve. Arrays of shape (N+1,) on t = 0, dt, ..., N dt (index 0 is the
+    current state), ``curvature_rate_1pms`` (N,) the input of each step.
+
+    ``arrival_time_s``: the first grid time from which |d - d_target| stays within
+    the arrival tolerance (inf if not within the horizon; 0 if already there).
+    ``model_error_m``: the largest |d| difference between the QP's (linearised)
+    prediction and the nonlinear model driven by the same inputs.
+    ``max_slack``: how far the soft heading / road limits are broken [rad or m].
+    ``ok`` False only when OSQP returned no usable solution (then the arrays hold
+    the current state, d constant)."""
+
+    ok: bool
+    status: str
+    cost: float
+    t_s: np.ndarray
+    d_m: np.ndarray
+    heading_rad: np.ndarray
+    curvature_1pm: np.ndarray
+    curvature_rate_1pms: np.ndarray
+    lateral_speed_mps: np.ndarray
+    lateral_acceleration_mps2: np.ndarray
+    arrival_time_s: float
+    iterations: int
+    rti_iterations: int
+    model_error_m: float
+    max_slack: float
+
+
+def kinematic_rhs(x: ca.SX, u: ca.SX, v: ca.SX) -> ca.SX:
+    """d/dt of (d, psi, kappa) at speed v with curvature rate u."""
+    return ca.vertcat(v * ca.sin(x[1]), v * x[2], u)
+
+
+def rk4_step(dt: float) -> ca.Function:
+    """F(x, u, v0, v1): one RK4 step of ``dt`` with the speed linear from v0 to v1."""
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u")
+    v0 = ca.SX.sym("v0")
+    v1 = ca.SX.sym("v1")
+    vm = 0.5 * (v0 + v1)
+    k1 = kinematic_rhs(x, u, v0)
+    k2 = kinematic_rhs(x + 0.5 * dt * k1, u, vm)
+    k3 = kinematic_rhs(x + 0.5 * dt * k2, u, vm)
+    k4 = kinematic_rhs(x + dt * k3, u, v1)
+    return ca.Function("F", [x, u, v0, v1], [x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)])
+
+
+def curvature_scale(speed_mps: np.ndarray) -> float:
+    """[m^2/s^2] the QP holds kappa * this (and u * this): a lateral acceleration at
+    the plan's mean speed, of order 1 at every speed (kappa itself spans 1e-3 1/m at
+    30 m/s to 0.2 1/m at walking pace, and OSQP's scaling is fixed at setup)."""
+    return max(float(np.mean(speed_mps)), MIN_SCALE_SPEED_MPS) ** 2
+
+
+MIN_SCALE_SPEED_MPS = 3.0  # [m/s] below this the scale stays put (v = 0 would make it 0)
+
+
+def reachable_reference(x0: np.ndarray, d_target_m: float, speed_mps: np.ndarray,
+                        settings: LateralSettings) -> np.ndarray:
+    """d_ref (N,) on t = dt, ..., N dt: the target, or ``reference_reach_fraction`` of
+    the way the fastest move the limits allow (curvature ramped at its rate cap up to
+    its cap, heading up to its cap, from x0 = (d, psi, kappa)) has got by then if that
+    is short of it.
+
+    The cost tracks this rather than the target itself: at low speed, pulling
+    towards an unreachable target presses every limit at once with multipliers in
+    the hundreds, and OSQP then needs thousands of iterations; at speed the two are
+    the same after the first second."""
+    cfg, v = settings, speed_mps
+    distance = d_target_m - float(x0[0])
+    sign = 1.0 if distance >= 0.0 else -1.0
+    dt = cfg.dt_s
+    v_mid = 0.5 * (v[:-1] + v[1:])
+    with np.errstate(divide="ignore"):
+        kappa_cap = np.minimum(cfg.max_curvature_1pm,
+                               cfg.max_lateral_acceleration_mps2 / v[1:] ** 2)
+        rate_cap = np.minimum(cfg.max_curvature_rate_1pms,
+                              cfg.max_lateral_jerk_mps3 / np.maximum(v[:-1], v[1:]) ** 2)
+    kappa = np.minimum(kappa_cap, sign * x0[2] + np.cumsum(rate_cap) * dt)
+    psi = np.minimum(cfg.max_heading_rad, sign * x0[1] + np.cumsum(v_mid * kappa) * dt)
+    reach = np.cumsum(v_mid * np.sin(psi)) * dt
+    reach = np.maximum(cfg.reference_reach_fraction * reach, 0.0)
+    return float(x0[0]) + sign * np.minimum(abs(distance), reach)
+
+
+class _Evaluator:
+    """A casadi Function evaluated through its buffer interface into numpy arrays
+    allocated once: ~10 us a call instead of ~50 us through DM conversion."""
+
+    def __init__(self, fn: ca.Function) -> None:
+        # casadi's stubs misstate FunctionBuffer's signatures (set_res takes 2 arguments)
+        buffer: Any
+        buffer, self._trigger = fn.buffer()
+        self._buffer = buffer  # the arrays below must outlive it: it holds their memory
+        self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.out = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        for i, a in enumerate(self.args):
+            buffer.set_arg(i, a.data)
+        for i, o in enumerate(self.out):
+            buffer.set_res(i, o.data)
+
+    def __call__(self, *args: np.ndarray | float) -> list[np.ndarray]:
+        for buf, value in zip(self.args, args, strict=True):
+            buf[:] = value
+        self._trigger()
+        return self.out
+
+
+@dataclass(frozen=True)
+class _QP:
+    """What casadi builds once per settings: numeric Functions and fixed sparsities."""
+
+    linearise: ca.Function  # (z, x0, v, scale) -> (A values, dynamics rhs)
+    cost: ca.Function  # (v, d_ref, scale) -> (P values, q)
+    rollout: ca.Function  # (x0, u, v, scale) -> X (3, N): the nonlinear model
+    A_pattern: sp.csc_matrix
+    P_pattern: sp.csc_matrix
+    n_z: int
+    n_rows: int
+    row_step: np.ndarray  # (n_rows,) the step k (0..N-1) each constraint row belongs to
+
+
+def build_qp(settings: LateralSettings) -> _QP:
+    """The QP's symbolic pieces; the Jacobians become numeric Functions (SX,
+    expanded, so every evaluation is one flat instruction list). The curvature
+    and its rate enter scaled: kappa = kappa_hat / scale, u = u_hat / scale."""
+    cfg, N = settings, settings.horizon_steps
+    F = rk4_step(cfg.dt_s)
+    X = ca.SX.sym("X", 3, N)
+    U = ca.SX.sym("U", N)
+    S = ca.SX.sym("S", N)
+    R = ca.SX.sym("R", N)
+    x0 = ca.SX.sym("x0", 3)  # (d, psi, kappa_hat)
+    v = ca.SX.sym("v", N + 1)
+    scale = ca.SX.sym("scale")
+    d_ref = ca.SX.sym("d_ref", N)
+    z = ca.vertcat(ca.reshape(X, 3 * N, 1), U, S, R)
+    to_si = ca.vertcat(1.0, 1.0, 1.0 / scale)
+
+    def step(x: ca.SX, u: ca.SX, k: int) -> ca.SX:
+        return F(x * to_si, u / scale, v[k], v[k + 1]) / to_si
+
+    dyn, prev = [], x0
+    for k in range(N):
+        dyn.append(X[:, k] - step(prev, U[k], k))
+        prev = X[:, k]
+    g_dyn = ca.vertcat(*dyn)
+    d_row, psi_row, kappa_row = X[0, :].T, X[1, :].T, X[2, :].T
+    blocks = [
+        g_dyn,
+        kappa_row,  # |kappa_k| <= its bound
+        U,  # |u_k| <= its bound
+        S, R,  # slacks >= 0
+        psi_row + S, psi_row - S,  # >= -psi_max, <= psi_max
+        d_row + R, d_row - R,  # >= d_lo, <= d_hi
+    ]
+    g = ca.vertcat(*blocks)
+    row_step = np.concatenate([np.repeat(np.arange(N), 3)] + [np.arange(N)] * (len(blocks) - 1))
+    J = ca.jacobian(g, z)
+    # The dynamics rows, linearised at z: J(z) z' = J(z) z - g_dyn(z) for the next
+    # iterate z' (x0 is a parameter, so the first step's rhs carries F(x0, u_0)).
+    rhs = ca.mtimes(ca.jacobian(g_dyn, z), z) - g_dyn
+    linearise = ca.Function("linearise", [z, x0, v, scale], [J.nz[:], rhs]).expand()
+
+    v2 = v**2
+    kappa_si, u_si = kappa_row / scale, U / scale
+    cost: ca.SX = ca.SX(0)
+    for k in range(N):
+        last = k == N - 1
+        w_d = cfg.weight_offset + (cfg.weight_terminal_offset if last else 0.0)
+        w_psi = cfg.weight_heading + (cfg.weight_terminal_heading if last else 0.0)
+        v_step2 = ca.fmax(v2[k], v2[k + 1])
+        cost += (w_d * (d_row[k] - d_ref[k]) ** 2 + w_psi * psi_row[k] ** 2
+                 + cfg.weight_lateral_speed * v2[k + 1] * psi_row[k] ** 2
+                 + cfg.weight_lateral_acceleration * (v2[k + 1] * kappa_si[k]) ** 2
+                 + cfg.weight_curvature * kappa_si[k] ** 2
+                 + cfg.weight_lateral_jerk * (v_step2 * u_si[k]) ** 2
+                 + cfg.weight_curvature_rate * u_si[k] ** 2
+                 + cfg.weight_slack_linear * (S[k] + R[k])
+                 + cfg.weight_slack_quadratic * (S[k] ** 2 + R[k] ** 2))
+    H, grad = ca.hessian(cost, z)
+    H_up = ca.triu(H)
+    q = ca.substitute(grad, z, ca.DM.zeros(z.shape[0]))
+    cost_fn = ca.Function("cost", [v, d_ref, scale], [H_up.nz[:], q]).expand()
+
+    Uin = ca.SX.sym("u", N)
+    xs, prev = [], x0
+    for k in range(N):
+        prev = step(prev, Uin[k], k)
+        xs.append(prev)
+    rollout = ca.Function("rollout", [x0, Uin, v, scale], [ca.horzcat(*xs)]).expand()
+
+    def pattern(m: ca.SX) -> sp.csc_matrix:
+        s = m.sparsity()
+        return sp.csc_matrix((np.ones(s.nnz()), np.array(s.row()), np.array(s.colind())),
+                             shape=(s.size1(), s.size2()))
+
+    return _QP(linearise, cost_fn, rollout, pattern(J), pattern(H_up), int(z.shape[0]),
+               int(g.shape[0]), row_step)
+
+
+_QP_CACHE: dict[LateralSettings, _QP] = {}
+
+
+class LateralMPC:
+    """One warm-started OSQP instance of the lateral MPC (one per lane-change
+    candidate, so each warm-starts and linearises from its own last solution).
+
+    ``solve(d0_m, heading0_rad, curvature0_1pm, d_target_m, speed_mps)``:
+    the current lateral state, the target lane centre and the longitudinal plan's
+    speed (N+1,) on t = 0, dt, ..., N dt (the longitudinal MPC's ``speed_mps``, or
+    the current speed held constant). ``d_range_m`` (lo, hi): where d may go,
+    default the span of d0 and d_target widened by ``range_margin_m`` (the
+    caller passes the road: its outer lane edges less half the ego's width).
+    ``iterations``: linearise-and-solve rounds (1 is real-time iteration: the
+    next decision's solve refines this one's).
+    The linearisation point is the previous solution shifted by one step, or
+    without one (after ``reset``) a quintic to the target at the speed's pace.
+    """
+
+    def __init__(self, settings: LateralSettings | None = None) -> None:
+        self.settings = settings = settings or LateralSettings()
+        if settings not in _QP_CACHE:
+            _QP_CACHE[settings] = build_qp(settings)
+        self._qp = qp = _QP_CACHE[settings]
+        N = self.N = settings.horizon_steps
+        self.t_s = settings.dt_s * np.arange(N + 1)
+        self._linearise = _Evaluator(qp.linearise)
+        self._cost = _Evaluator(qp.cost)
+        self._rollout = _Evaluator(qp.rollout)
+        # setup at a representative problem, so OSQP's one-time scaling fits
+        v_setup = np.full(N + 1, SETUP_SPEED_MPS)
+        scale = curvature_scale(v_setup)
+        A_x, _ = self._linearise(np.zeros(qp.n_z), np.zeros(3), v_setup, scale)
+        P_x, q = self._cost(v_setup, 0.0, scale)
+        A = qp.A_pattern.copy()
+        A.data = A_x.copy()
+        P = qp.P_pattern.copy()
+        P.data = P_x.copy()
+        self._l = np.full(qp.n_rows, -INF)
+        self._u = np.full(qp.n_rows, INF)
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P, q.copy(), A, self._l, self._u,
+            verbose=False, warm_starting=True, polishing=False,
+            eps_abs=settings.osqp_eps, eps_rel=settings.osqp_eps,
+            max_iter=settings.osqp_max_iter, check_termination=5,
+            # a fixed rho-update interval: OSQP's default times the setup to choose
+            # it, which makes iteration counts (and results) machine-dependent
+            adaptive_rho_interval=25,
+        )
+        # the warm start's shift: row i takes the dual of row shift_rows[i] (its step + 1)
+        steps = qp.row_step
+        nxt = np.arange(qp.n_rows) + np.where(np.arange(qp.n_rows) < 3 * N, 3, 1)
+        self._shift_rows = np.where(steps < N - 1, np.minimum(nxt, qp.n_rows - 1),
+                                    np.arange(qp.n_rows))
+        self._last: tuple[np.ndarray, np.ndarray | None, float] | None = None  # z, y, scale
+
+    def reset(self) -> None:
+        """Forget the warm start (a new episode, or a new target)."""
+        self._last = None
+
+    def solve(
+        self,
+        d0_m: float,
+        heading0_rad: float,
+        curvature0_1pm: float,
+        d_target_m: float,
+        speed_mps: np.ndarray,
+        d_range_m: tuple[float, float] | None = None,
+        iterations: int = 1,
+    ) -> LateralSolution:
+        N = self.N
+        v = self._check_inputs(d0_m, heading0_rad, curvature0_1pm, d_target_m, speed_mps,
+                               d_range_m, iterations)
+        scale = curvature_scale(v)
+        x0_si = np.array([d0_m, heading0_rad, curvature0_1pm], dtype=float)
+        x0 = x0_si * (1.0, 1.0, scale)
+        if d_range_m is None:
+            margin = self.settings.range_margin_m
+            lo_d, hi_d = min(d0_m, d_target_m) - margin, max(d0_m, d_target_m) + margin
+        else:
+            lo_d, hi_d = d_range_m
+        self._set_bounds(x0_si, v, float(lo_d), float(hi_d), scale)
+        d_ref = reachable_reference(x0_si, d_target_m, v, self.settings)
+        P_x, q = self._cost(v, d_ref, scale)
+        self._solver.update(q=q)
+        if self._last is not None:
+            z_bar, y = self._shifted(*self._last, scale)
+        else:
+            z_bar, y = self._guess(x0_si, d_target_m, v, scale), None
+        total_iter, status, cost = 0, "", math.inf
+        for i in range(iterations):
+            A_x, rhs = self._linearise(z_bar, x0, v, scale)
+            self._l[:3 * N] = rhs
+            self._u[:3 * N] = rhs
+            if i == 0:  # one update of both matrices: one factorisation
+                self._solver.update(Px=P_x, Ax=A_x, l=self._l, u=self._u)
+            else:
+                self._solver.update(Ax=A_x, l=self._l, u=self._u)
+            self._solver.warm_start(x=z_bar, y=y)
+            res = self._solver.solve(raise_error=False)
+            if res.info.status_val == _INTERRUPTED:
+                self._last = None
+                raise KeyboardInterrupt("OSQP solve interrupted (Ctrl-C)")
+            total_iter += int(res.info.iter)
+            status = res.info.status
+            if res.x is None or not np.all(np.isfinite(res.x)):
+                self._last = None
+                return self._failed(x0_si, d_target_m, status, total_iter)
+            z_bar, y, cost = np.array(res.x), np.array(res.y), float(res.info.obj_val)
+        z = z_bar
+        self._last = (z, y, scale)
+        X = z[:3 * N].reshape(N, 3) / (1.0, 1.0, scale)
+        U = z[3 * N:4 * N] / scale
+        d = np.concatenate([[d0_m], X[:, 0]])
+        psi = np.concatenate([[heading0_rad], X[:, 1]])
+        kappa = np.concatenate([[curvature0_1pm], X[:, 2]])
+        d_nonlinear = self._rollout(x0, z[3 * N:4 * N], v, scale)[0][0::3]
+        return LateralSolution(
+            ok=True,
+            status=status,
+            cost=cost,
+            t_s=self.t_s,
+            d_m=d,
+            heading_rad=psi,
+            curvature_1pm=kappa,
+            curvature_rate_1pms=U,
+            lateral_speed_mps=v * np.sin(psi),
+            lateral_acceleration_mps2=v**2 * kappa,
+            arrival_time_s=self._arrival(d, d_target_m),
+            iterations=total_iter,
+            rti_iterations=iterations,
+            model_error_m=float(np.max(np.abs(d_nonlinear - X[:, 0]))),
+            max_slack=float(max(np.max(z[4 * N:]), 0.0)),
+        )
+
+    def _check_inputs(self, d0: float, psi0: float, kappa0: float, d_target: float,
+                      speed: np.ndarray, d_range: tuple[float, float] | None,
+                      iterations: int) -> np.ndarray:
+        for name, value in (("d0_m", d0), ("heading0_rad", psi0),
+                            ("curvature0_1pm", kappa0), ("d_target_m", d_target)):
+            if not math.isfinite(value):
+                raise ValueError(f"LateralMPC.solve: {name} must be finite, got {value}")
+        if not abs(psi0) < math.pi / 2:
+            raise ValueError(f"LateralMPC.solve: heading0_rad must lie in (-pi/2, pi/2) "
+                             f"(driving forwards along the road), got {psi0}")
+        v = np.asarray(speed, dtype=float)
+        if v.shape != (self.N + 1,):
+            raise ValueError(f"LateralMPC.solve: speed_mps must have shape ({self.N + 1},) "
+                             f"(t = 0, dt, ..., N dt), got {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError("LateralMPC.solve: speed_mps contains NaN or inf")
+        if np.any(v < 0.0):
+            raise ValueError(f"LateralMPC.solve: speed_mps must be >= 0 (the ego drives "
+                             f"forwards), got {float(np.min(v))}")
+        if d_range is not None and not (math.isfinite(d_range[0]) and math.isfinite(d_range[1])
+                                        and d_range[0] <= d_range[1]):
+            raise ValueError(f"LateralMPC.solve: d_range_m must be finite (lo, hi) with "
+                             f"lo <= hi, got {d_range}")
+        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+            raise ValueError(f"LateralMPC.solve: iterations must be an int >= 1, got "
+                             f"{iterations!r}")
+        return v
+
+    def _set_bounds(self, x0: np.ndarray, v: np.ndarray, lo_d: float, hi_d: float,
+                    scale: float) -> None:
+        cfg, N = self.settings, self.N
+        with np.errstate(divide="ignore"):
+            kappa_cap = np.minimum(cfg.max_curvature_1pm,
+                                   cfg.max_lateral_acceleration_mps2 / v[1:] ** 2)
+            v_step = np.maximum(v[:-1], v[1:])
+            rate_cap = np.minimum(cfg.max_curvature_rate_1pms,
+                                  cfg.max_lateral_jerk_mps3 / v_step**2)
+        # A current curvature beyond the next steps' caps (the speed plan rising) is let
+        # down at the fastest rate, not made infeasible.
+        unwind = abs(x0[2]) - cfg.dt_s * np.cumsum(rate_cap)
+        kappa_cap = np.maximum(kappa_cap, unwind) * scale
+        rate_cap = rate_cap * scale
+        lo, hi = self._l, self._u
+        r = 3 * N
+        lo[r:r + N], hi[r:r + N] = -kappa_cap, kappa_cap
+        r += N
+        lo[r:r + N], hi[r:r + N] = -rate_cap, rate_cap
+        r += N
+        lo[r:r + 2 * N], hi[r:r + 2 * N] = 0.0, INF
+        r += 2 * N
+        psi_max = cfg.max_heading_rad
+        lo[r:r + N], hi[r:r + N] = -psi_max, INF
+        lo[r + N:r + 2 * N], hi[r + N:r + 2 * N] = -INF, psi_max
+        r += 2 * N
+        lo[r:r + N], hi[r:r + N] = lo_d, INF
+        lo[r + N:r + 2 * N], hi[r + N:r + 2 * N] = -INF, hi_d
+
+    def _shifted(self, z: np.ndarray, y: np.ndarray | None, old_scale: float, scale: float
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The previous solution one step on (the last step repeated, no input),
+        its curvatures re-scaled to this solve's scale; the duals likewise."""
+        N = self.N
+        X = z[:3 * N].reshape(N, 3)
+        X = np.vstack([X[1:], X[-1:]])
+        X[:, 2] *= scale / old_scale
+        U = np.concatenate([z[3 * N + 1:4 * N], [0.0]]) * (scale / old_scale)
+        S = z[4 * N:5 * N]
+        R = z[5 * N:]
+        z_new = np.concatenate([X.ravel(), U, S[1:], [0.0], R[1:], [0.0]])
+        return z_new, None if y is None else y[self._shift_rows]
+
+    def _guess(self, x0: np.ndarray, d_target: float, v: np.ndarray, scale: float
+               ) -> np.ndarray:
+        """A first linearisation point: a quintic to the target in the time the
+        heading cap allows at the mean planned speed (at least 3 s), its heading
+        from the lateral speed."""
+        cfg, N, t = self.settings, self.N, self.t_s
+        distance = abs(d_target - x0[0])
+        reach = float(np.mean(v)) * math.sin(cfg.max_heading_rad)
+        if reach > 0.0:
+            duration = max(3.0, QUINTIC_PEAK_SPEED_FACTOR * distance / reach)
+            d = quintic_profile(x0[0], 0.0, d_target, duration, t)
+        else:
+            d = np.full(N + 1, x0[0])
+        lateral = np.gradient(d, cfg.dt_s)
+        ratio = lateral / np.maximum(v, 0.1)
+        limit = math.sin(cfg.max_heading_rad)
+        psi = np.arcsin(np.clip(ratio, -limit, limit))
+        X = np.column_stack([d[1:], psi[1:], np.zeros(N)])
+        return np.concatenate([X.ravel(), np.zeros(3 * N)])
+
+    def _arrival(self, d: np.ndarray, d_target: float) -> float:
+        off = np.abs(d - d_target) > self.settings.arrival_tolerance_m
+        if off[-1]:
+            return math.inf
+        if not off.any():
+            return 0.0
+        last_off = int(np.flatnonzero(off)[-1])
+        return float(self.t_s[last_off + 1])
+
+    def _failed(self, x0: np.ndarray, d_target: float, status: str,
+                iterations: int) -> LateralSolution:
+        N = self.N
+        d = np.full(N + 1, x0[0])
+        zeros = np.zeros(N + 1)
+        return LateralSolution(False, status, math.inf, self.t_s, d, zeros.copy(),
+                               zeros.copy(), np.zeros(N), zeros.copy(), zeros.copy(),
+                               self._arrival(d, d_target), iterations, 0, math.inf, math.inf)
