@@ -126,7 +126,9 @@ class LateralSettings:
 @dataclass(frozen=True)
 class LateralSolution:
     """One solve. Arrays of shape (N+1,) on t = 0, dt, ..., N dt (index 0 is the
-    current state), ``curvature_rate_1pms`` (N,) the input of each step.
+    current state), ``curvature_rate_1pms`` (N,) the input of each step. The states
+    are the nonlinear model driven by these inputs; ``qp_d_m`` (N+1,) is the QP's
+    own, linearised, prediction of d.
 
     ``arrival_time_s``: the first grid time from which |d - d_target| stays within
     the arrival tolerance (inf if not within the horizon; 0 if already there).
@@ -149,6 +151,7 @@ class LateralSolution:
     arrival_time_s: float
     iterations: int
     rti_iterations: int
+    qp_d_m: np.ndarray
     model_error_m: float
     max_slack: float
 
@@ -438,12 +441,14 @@ class LateralMPC:
             z_bar, y, cost = np.array(res.x), np.array(res.y), float(res.info.obj_val)
         z = z_bar
         self._last = (z, y, scale)
-        X = z[:3 * N].reshape(N, 3) / (1.0, 1.0, scale)
+        # The plan is the inputs and what they do to the nonlinear model (exactly
+        # still at v = 0); the QP's linearised prediction differs by model_error_m.
         U = z[3 * N:4 * N] / scale
+        X = self._rollout(x0, z[3 * N:4 * N], v, scale)[0].reshape(N, 3) / (1.0, 1.0, scale)
         d = np.concatenate([[d0_m], X[:, 0]])
         psi = np.concatenate([[heading0_rad], X[:, 1]])
         kappa = np.concatenate([[curvature0_1pm], X[:, 2]])
-        d_nonlinear = self._rollout(x0, z[3 * N:4 * N], v, scale)[0][0::3]
+        d_qp = np.concatenate([[d0_m], z[0:3 * N:3]])
         return LateralSolution(
             ok=True,
             status=status,
@@ -458,7 +463,8 @@ class LateralMPC:
             arrival_time_s=self._arrival(d, d_target_m),
             iterations=total_iter,
             rti_iterations=iterations,
-            model_error_m=float(np.max(np.abs(d_nonlinear - X[:, 0]))),
+            qp_d_m=d_qp,
+            model_error_m=float(np.max(np.abs(d_qp - d))),
             max_slack=float(max(np.max(z[4 * N:]), 0.0)),
         )
 
@@ -569,4 +575,5 @@ class LateralMPC:
         zeros = np.zeros(N + 1)
         return LateralSolution(False, status, math.inf, self.t_s, d, zeros.copy(),
                                zeros.copy(), np.zeros(N), zeros.copy(), zeros.copy(),
-                               self._arrival(d, d_target), iterations, 0, math.inf, math.inf)
+                               self._arrival(d, d_target), iterations, 0, d.copy(), math.inf,
+                               math.inf)

@@ -1,0 +1,197 @@
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.lateral import LateralMPC, LateralSettings
+
+SETTINGS = LateralSettings()
+N = SETTINGS.horizon_steps
+DT = SETTINGS.dt_s
+LANE_M = 4.0
+CAP = SETTINGS.max_heading_rad
+TOL = 1e-3  # [rad, m/s] OSQP is a first-order method: limits hold to about its tolerance
+
+
+def speeds(v: float) -> np.ndarray:
+    return np.full(N + 1, v)
+
+
+def drive(x0: np.ndarray, rates: np.ndarray, speed: np.ndarray, substeps: int = 50
+          ) -> np.ndarray:
+    """The kinematic model integrated independently of the MPC (RK4 on a 50x finer
+    grid, speed linear within each step): states (N+1, 3) under the piecewise
+    constant curvature rates (N,)."""
+    def f(x: np.ndarray, u: float, v: float) -> np.ndarray:
+        return np.array([v * math.sin(x[1]), v * x[2], u])
+
+    out, x, h = [x0.copy()], x0.astype(float).copy(), DT / substeps
+    for k, u in enumerate(rates):
+        for j in range(substeps):
+            v_at = [speed[k] + (speed[k + 1] - speed[k]) * (j + a) / substeps
+                    for a in (0.0, 0.5, 1.0)]
+            k1 = f(x, u, v_at[0])
+            k2 = f(x + 0.5 * h * k1, u, v_at[1])
+            k3 = f(x + 0.5 * h * k2, u, v_at[1])
+            k4 = f(x + h * k3, u, v_at[2])
+            x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        out.append(x.copy())
+    return np.array(out)
+
+
+@pytest.fixture()
+def mpc() -> LateralMPC:
+    return LateralMPC(SETTINGS)
+
+
+def test_highway_lane_change_takes_3_to_5_s_within_the_heading_cap(mpc):
+    v = speeds(25.0)
+    sol = mpc.solve(0.0, 0.0, 0.0, LANE_M, v)
+    assert sol.ok and sol.status == "solved"
+    assert 3.0 <= sol.arrival_time_s <= 5.0
+    assert np.all(np.abs(sol.lateral_speed_mps) <= v * math.sin(CAP) + TOL)
+    assert np.all(np.abs(sol.lateral_acceleration_mps2)
+                  <= SETTINGS.max_lateral_acceleration_mps2 + 0.05)
+    assert np.max(sol.d_m) <= LANE_M + 0.03  # no overshoot
+    assert sol.heading_rad[-1] == pytest.approx(0.0, abs=0.01)  # aligned with the road
+
+
+def test_slow_ego_moves_much_slower_and_keeps_the_heading_cap(mpc):
+    fast = LateralMPC(SETTINGS).solve(0.0, 0.0, 0.0, LANE_M, speeds(25.0))
+    v = speeds(3.0)
+    slow = mpc.solve(0.0, 0.0, 0.0, LANE_M, v)
+    assert slow.ok
+    assert np.all(np.abs(slow.heading_rad) <= CAP + TOL)
+    assert np.all(np.abs(slow.lateral_speed_mps) <= 3.0 * math.sin(CAP) + TOL)
+    # not there within the horizon, or at least a second later than at 25 m/s
+    assert slow.arrival_time_s >= fast.arrival_time_s + 1.0
+    half = N // 2  # 2.4 s in: well behind the fast move, but moving
+    assert 0.05 < slow.d_m[half] < 0.7 * fast.d_m[half]
+    # tracking the full kinematic reach (no reserve), the heading rides the cap
+    pushed = LateralMPC(LateralSettings(reference_reach_fraction=1.0)).solve(
+        0.0, 0.0, 0.0, LANE_M, v)
+    assert pushed.ok and np.max(np.abs(pushed.heading_rad)) > CAP - 0.01
+    assert np.all(np.abs(pushed.heading_rad) <= CAP + TOL)
+
+
+def test_accelerating_speed_plan_bounds_the_lateral_speed_at_every_step(mpc):
+    v = np.linspace(1.0, 15.0, N + 1)  # pulling out of a queue
+    sol = mpc.solve(0.0, 0.0, 0.0, LANE_M, v)
+    assert sol.ok
+    assert np.all(np.abs(sol.lateral_speed_mps) <= v * math.sin(CAP) + TOL)
+    assert sol.d_m[-1] > 1.0  # and it does move once it has speed
+
+
+def test_stopped_ego_does_not_move_sideways(mpc):
+    sol = mpc.solve(1.3, 0.1, 0.02, 1.3 + LANE_M, speeds(0.0))
+    assert sol.ok and math.isfinite(sol.cost)
+    assert np.all(np.abs(sol.d_m - 1.3) < 1e-6)
+    assert np.all(sol.lateral_speed_mps == 0.0)
+    assert sol.arrival_time_s == math.inf
+
+
+def test_rti_prediction_matches_the_nonlinear_model_and_improves_with_iterations():
+    # a poor linearisation point: the previous plan went the other way; 3 m/s, where
+    # the heading reaches its cap and sin(psi) is far from linear
+    x0 = np.array([0.0, 0.0, 0.0])
+    v = speeds(3.0)
+    errors = []
+    for iterations in (1, 2, 3):
+        mpc = LateralMPC(SETTINGS)
+        mpc.solve(*x0, LANE_M, v)
+        sol = mpc.solve(*x0, -LANE_M, v, iterations=iterations)
+        assert sol.ok
+        d_true = drive(x0, sol.curvature_rate_1pms, v)[:, 0]
+        errors.append(float(np.max(np.abs(d_true - sol.qp_d_m))))
+        assert np.max(np.abs(d_true - sol.d_m)) < 1e-3  # the plan is the model's, to RK4's
+        assert sol.model_error_m == pytest.approx(errors[-1], abs=1e-3)
+    assert errors[0] < 0.5  # even from the wrong side, the first QP is close
+    assert errors[1] < 0.5 * errors[0]
+    assert errors[2] < 0.02 and errors[2] <= errors[1] + 1e-4
+
+
+def test_rti_prediction_is_accurate_at_highway_speed(mpc):
+    v = np.linspace(25.0, 20.0, N + 1)  # braking while changing lanes
+    sol = mpc.solve(0.0, 0.0, 0.0, LANE_M, v)
+    states = drive(np.zeros(3), sol.curvature_rate_1pms, v)
+    assert np.max(np.abs(states[:, 0] - sol.qp_d_m)) < 0.02  # the linearised prediction
+    assert np.max(np.abs(states[:, 0] - sol.d_m)) < 1e-4  # the plan: RK4 on 0.2 s steps
+    assert np.max(np.abs(states[:, 1] - sol.heading_rad)) < 1e-5
+
+
+def test_warm_start_on_the_shifted_problem_needs_fewer_iterations():
+    v = speeds(25.0)
+    warm = LateralMPC(SETTINGS)
+    first = warm.solve(0.0, 0.0, 0.0, LANE_M, v)
+    x1 = (first.d_m[1], first.heading_rad[1], first.curvature_1pm[1])
+    again = warm.solve(*x1, LANE_M, v)
+    cold = LateralMPC(SETTINGS).solve(*x1, LANE_M, v)
+    assert again.ok and cold.ok
+    assert again.iterations < cold.iterations
+    assert np.max(np.abs(again.d_m - cold.d_m)) < 0.02  # the same plan
+
+
+def test_mid_change_start_continues_without_overshoot(mpc):
+    v = speeds(25.0)
+    psi0 = math.asin(1.5 / 25.0)  # half-way across at 1.5 m/s lateral speed
+    sol = mpc.solve(2.0, psi0, 0.0, LANE_M, v)
+    assert sol.ok and sol.max_slack < 1e-3
+    assert np.max(sol.d_m) <= LANE_M + 0.03
+    assert np.all(np.diff(sol.d_m) >= -0.01)  # no turning back
+    assert 0.5 < sol.arrival_time_s <= 3.5
+
+
+def test_closed_loop_lane_change_arrives_smoothly():
+    """Apply each plan's first input to the (independent) model, re-plan from where
+    the car got to, 10 s at 25 m/s: one RTI per step."""
+    mpc = LateralMPC(SETTINGS)
+    v = speeds(25.0)
+    x = np.zeros(3)
+    path = [x]
+    for _ in range(50):
+        sol = mpc.solve(*x, LANE_M, v)
+        assert sol.ok
+        x = drive(x, sol.curvature_rate_1pms[:1], v[:2])[-1]
+        path.append(x)
+    d = np.array(path)[:, 0]
+    assert np.max(d) <= LANE_M + 0.05
+    assert abs(d[-1] - LANE_M) < 0.02
+    arrived = int(np.argmax(np.abs(d - LANE_M) < SETTINGS.arrival_tolerance_m))
+    assert 3.0 <= arrived * DT <= 5.5
+
+
+def test_heading_beyond_the_cap_is_recovered_not_infeasible(mpc):
+    sol = mpc.solve(0.0, 0.6, 0.0, LANE_M, speeds(3.0))  # the controller overshot
+    assert sol.ok and sol.max_slack > 0.1
+    assert np.all(np.abs(sol.heading_rad[-5:]) <= CAP + TOL)  # back within it later
+
+
+def test_bad_input_is_rejected_by_name(mpc):
+    v = speeds(20.0)
+    with pytest.raises(ValueError, match="d0_m"):
+        mpc.solve(float("nan"), 0.0, 0.0, LANE_M, v)
+    with pytest.raises(ValueError, match="d_target_m"):
+        mpc.solve(0.0, 0.0, 0.0, float("inf"), v)
+    with pytest.raises(ValueError, match="speed_mps must be >= 0"):
+        mpc.solve(0.0, 0.0, 0.0, LANE_M, np.full(N + 1, -1.0))
+    bad = v.copy()
+    bad[3] = np.nan
+    with pytest.raises(ValueError, match="speed_mps contains NaN"):
+        mpc.solve(0.0, 0.0, 0.0, LANE_M, bad)
+    with pytest.raises(ValueError, match="shape"):
+        mpc.solve(0.0, 0.0, 0.0, LANE_M, v[:-1])
+    with pytest.raises(ValueError, match="heading0_rad"):
+        mpc.solve(0.0, 2.0, 0.0, LANE_M, v)
+    with pytest.raises(ValueError, match="d_range_m"):
+        mpc.solve(0.0, 0.0, 0.0, LANE_M, v, d_range_m=(4.0, 0.0))
+
+
+def test_settings_are_validated_by_name():
+    with pytest.raises(ValueError, match="max_heading_rad"):
+        LateralSettings(max_heading_rad=2.0)
+    with pytest.raises(ValueError, match="max_lateral_acceleration_mps2"):
+        LateralSettings(max_lateral_acceleration_mps2=-1.0)
+    with pytest.raises(ValueError, match="reference_reach_fraction"):
+        LateralSettings(reference_reach_fraction=1.5)
