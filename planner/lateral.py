@@ -81,11 +81,14 @@ class LateralSettings:
     weight_heading: float = 0.1  # cost per rad^2 per step: aligned at standstill too
     weight_lateral_acceleration: float = 0.5  # cost per (m/s^2)^2 per step (comfort)
     weight_lateral_jerk: float = 0.1  # cost per (m/s^3)^2 per step (comfort)
-    weight_curvature: float = 1.0  # cost per (1/m)^2 per step: keeps the wheel straight at
-    # standstill, where the acceleration terms vanish (negligible at speed: kappa ~ 1e-3)
-    weight_curvature_rate: float = 1.0  # cost per (1/(m s))^2 per step, likewise
+    weight_curvature: float = 10.0  # cost per (1/m)^2 per step: keeps the wheel straight
+    # at standstill, where the acceleration terms vanish (negligible at speed: kappa ~ 1e-3);
+    # with 1 instead, plans that brake to a stop took OSQP up to 400 iterations (p99 175
+    # over the bench's starts), with 10 at most 80 (p99 55)
+    weight_curvature_rate: float = 10.0  # cost per (1/(m s))^2 per step, likewise
     weight_terminal_offset: float = 20.0  # cost per m^2 at the last step: in the lane
-    weight_terminal_heading: float = 200.0  # cost per rad^2 at the last step: aligned
+    weight_terminal_heading: float = 50.0  # cost per rad^2 at the last step: aligned (a
+    # plan that stops mid-move cannot turn back straight; 200 fought that for 400 iterations)
     weight_slack_linear: float = 1000.0  # cost per m (rad) of a soft limit broken per step:
     # exact penalty, above any multiplier of these limits, so they hold when they can
     weight_slack_quadratic: float = 1000.0  # cost per m^2 (rad^2), for a unique solution

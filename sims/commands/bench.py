@@ -20,6 +20,7 @@ BENCHMARKS: dict[str, str] = {
     "planner": "benchmarks.planner",
     "tracker": "benchmarks.tracker",
     "native-reference": "benchmarks.native_reference",
+    "lateral": "benchmarks.lateral",
 }
 
 

@@ -1,0 +1,116 @@
+"""Lateral MPC solve time (planner.lateral.LateralMPC) over seeded random starts.
+
+Each start draws a speed plan (0-35 m/s, accelerating or braking at up to 3 m/s^2
+over the horizon), a lateral state (in the origin lane or part-way across, with a
+heading and curvature that fit the speed) and a target lane centre one lane away.
+The first solve of a start is cold (no previous solution: the quintic guess);
+then the ego is moved to the plan's state one step on and the plan re-solved
+``--steps`` times, warm-started and linearised around the shifted previous
+solution (one QP per decision, as the planner runs it). Wall-clock and thread-CPU
+percentiles, one thread, pinned to one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+LANE_WIDTH_M = 4.0  # [m] highway-env's lane width
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seed", type=int, default=0, help="random starts' seed")
+    parser.add_argument("--starts", type=int, default=300, help="random starts")
+    parser.add_argument("--steps", type=int, default=5,
+                        help="warm-started re-solves after each start's cold solve")
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    import os
+
+    from sims.cli import CommandError
+
+    if args.starts < 1:
+        raise CommandError(f"--starts must be at least 1, got {args.starts}")
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    return measure(args.seed, args.starts, args.steps)
+
+
+def measure(seed: int, starts: int, steps: int) -> dict[str, Any]:
+    """The figures of ``run`` (without pinning the process to a core)."""
+    import math
+    import time
+
+    import numpy as np
+
+    from planner.lateral import LateralMPC, LateralSettings
+
+    if starts < 1:
+        raise ValueError(f"--starts must be at least 1, got {starts}")
+    settings = LateralSettings()
+    mpc = LateralMPC(settings)
+    N, dt = settings.horizon_steps, settings.dt_s
+    t = dt * np.arange(N + 1)
+    rng = np.random.default_rng(seed)
+    cold_ms: list[float] = []
+    warm_ms: list[float] = []
+    cold_cpu: list[float] = []
+    warm_cpu: list[float] = []
+    cold_iter: list[int] = []
+    warm_iter: list[int] = []
+    unsolved = 0
+    model_error: list[float] = []
+
+    for _ in range(starts):
+        v0 = rng.uniform(0.0, 35.0)
+        speed = np.clip(v0 + rng.uniform(-3.0, 2.0) * t, 0.0, 40.0)
+        direction = rng.choice([-1.0, 1.0])
+        d0 = rng.uniform(-0.3, 0.3) + (rng.uniform(0.0, 0.8) if rng.random() < 0.3 else 0.0
+                                       ) * direction * LANE_WIDTH_M
+        lateral = rng.uniform(-0.3, 1.5) * direction if v0 > 0.5 else 0.0
+        psi0 = math.asin(float(np.clip(lateral / max(v0, 1e-3), -0.35, 0.35)))
+        kappa0 = rng.normal(0.0, 0.3) / max(v0, 3.0) ** 2
+        target = direction * LANE_WIDTH_M
+        mpc.reset()
+        state = (d0, psi0, kappa0)
+        for step in range(steps + 1):
+            start, cpu_start = time.perf_counter(), time.thread_time()
+            sol = mpc.solve(*state, target, speed)
+            wall, cpu = time.perf_counter() - start, time.thread_time() - cpu_start
+            unsolved += sol.status != "solved"
+            if step == 0:
+                cold_ms.append(1e3 * wall)
+                cold_cpu.append(1e3 * cpu)
+                cold_iter.append(sol.iterations)
+            else:
+                warm_ms.append(1e3 * wall)
+                warm_cpu.append(1e3 * cpu)
+                warm_iter.append(sol.iterations)
+                model_error.append(sol.model_error_m)
+            state = (float(sol.d_m[1]), float(sol.heading_rad[1]), float(sol.curvature_1pm[1]))
+            speed = np.concatenate([speed[1:], speed[-1:]])
+
+    def pct(values: list[float] | list[int], q: float) -> float:
+        return float(np.percentile(values, q)) if values else math.nan
+
+    all_ms = cold_ms + warm_ms
+    return {
+        "starts": starts,
+        "solves": len(all_ms),
+        "p50_ms": pct(all_ms, 50),
+        "p99_ms": pct(all_ms, 99),
+        "cold_p50_ms": pct(cold_ms, 50),
+        "cold_p99_ms": pct(cold_ms, 99),
+        "warm_p50_ms": pct(warm_ms, 50),
+        "warm_p99_ms": pct(warm_ms, 99),
+        "cold_cpu_p50_ms": pct(cold_cpu, 50),
+        "warm_cpu_p50_ms": pct(warm_cpu, 50),
+        "warm_cpu_p99_ms": pct(warm_cpu, 99),
+        "cold_iterations_p50": pct(cold_iter, 50),
+        "cold_iterations_p99": pct(cold_iter, 99),
+        "warm_iterations_p50": pct(warm_iter, 50),
+        "warm_iterations_p99": pct(warm_iter, 99),
+        "not_solved_fraction": unsolved / max(len(all_ms), 1),
+        "warm_model_error_m_p99": pct(model_error, 99),
+    }
