@@ -18,13 +18,26 @@ Decision variables, N = horizon steps, x_0 the current state:
 
     z = (x_1, ..., x_N, u_0, ..., u_{N-1}, s_1..s_N (heading slack), r_1..r_N (road slack))
 
-    min  sum_k w_d (d_k - d_T)^2 + w_y (v_k psi_k)^2 + w_psi psi_k^2
+    min  sum_k w_d (d_k - dref_k)^2 + w_y (v_k psi_k)^2 + w_psi psi_k^2
              + w_a (v_k^2 kappa_k)^2 + w_kappa kappa_k^2
              + w_j (v^2 u_{k-1})^2 + w_u u_{k-1}^2 + rho (s_k + r_k) + rho2 (s_k^2 + r_k^2)
-         + W_d (d_N - d_T)^2 + W_psi psi_N^2                    (terminal: in the lane, aligned)
+         + W_d (d_N - dref_N)^2 + W_psi psi_N^2                 (terminal: in the lane, aligned)
     s.t. x_{k+1} = F(xbar_k, ubar_k) + A_k (x_k - xbar_k) + B_k (u_k - ubar_k)   (RTI)
          |kappa_k| <= min(kappa_max, a_lat_max / v_k^2),  |u_k| <= min(u_max, j_lat_max / v^2)
          |psi_k| <= psi_max + s_k,   d_lo - r_k <= d_k <= d_hi + r_k,   s, r >= 0
+
+dref is the target lane centre, or short of it where even the fastest move the
+limits allow could not be there yet (``reachable_reference``). In lateral units
+(offset, lateral speed v psi, acceleration v^2 kappa, jerk v^2 u) the cost is the
+same at every speed, so the move keeps its shape (4.6 s for a lane at 25 m/s and
+at 5 m/s) until a limit binds: the heading cap below ~5 m/s, nothing at all at v = 0.
+
+casadi builds the model once (RK4 steps of the nonlinear ODE), differentiates the
+stacked dynamics and the cost symbolically, and turns the Jacobian, the
+linearised right-hand side, the cost Hessian and the nonlinear rollout into
+expanded SX Functions evaluated through preallocated buffers (~10 us each).
+Each solve: one linearisation around the previous solution shifted by one step
+(real-time iteration), one OSQP update (values only) and one warm-started solve.
 
 The heading and road limits are soft with an exact (linear) penalty, so a start
 beyond them (a heading the controller overshot, an ego outside the span) is
@@ -358,6 +371,7 @@ class LateralMPC:
         self._qp = qp = _QP_CACHE[settings]
         N = self.N = settings.horizon_steps
         self.t_s = settings.dt_s * np.arange(N + 1)
+        self.t_s.flags.writeable = False  # shared by every solution
         self._linearise = _Evaluator(qp.linearise)
         self._cost = _Evaluator(qp.cost)
         self._rollout = _Evaluator(qp.rollout)
@@ -387,6 +401,13 @@ class LateralMPC:
         nxt = np.arange(qp.n_rows) + np.where(np.arange(qp.n_rows) < 3 * N, 3, 1)
         self._shift_rows = np.where(steps < N - 1, np.minimum(nxt, qp.n_rows - 1),
                                     np.arange(qp.n_rows))
+        rows = np.arange(qp.n_rows)
+        # rows in scaled curvature units (their duals rescale with the scale)
+        self._curvature_rows = ((rows < 3 * N) & (rows % 3 == 2)) | (
+            (rows >= 3 * N) & (rows < 5 * N))
+        # the constant the QP's objective leaves out: sum_k w_d,k dref_k^2
+        self._offset_weights = np.full(N, settings.weight_offset)
+        self._offset_weights[-1] += settings.weight_terminal_offset
         self._last: tuple[np.ndarray, np.ndarray | None, float] | None = None  # z, y, scale
 
     def reset(self) -> None:
@@ -441,7 +462,12 @@ class LateralMPC:
             if res.x is None or not np.all(np.isfinite(res.x)):
                 self._last = None
                 return self._failed(x0_si, d_target_m, status, total_iter)
-            z_bar, y, cost = np.array(res.x), np.array(res.y), float(res.info.obj_val)
+            z_bar, y = np.array(res.x), np.array(res.y)
+            # + the constant; slacks a hair below 0 (OSQP's tolerance) would each take
+            # weight_slack_linear x that off the cost
+            cost = (float(res.info.obj_val) + float(self._offset_weights @ d_ref**2)
+                    + self.settings.weight_slack_linear * float(np.sum(np.maximum(
+                        -z_bar[4 * N:], 0.0))))
         z = z_bar
         self._last = (z, y, scale)
         # The plan is the inputs and what they do to the nonlinear model (exactly
@@ -540,7 +566,11 @@ class LateralMPC:
         S = z[4 * N:5 * N]
         R = z[5 * N:]
         z_new = np.concatenate([X.ravel(), U, S[1:], [0.0], R[1:], [0.0]])
-        return z_new, None if y is None else y[self._shift_rows]
+        if y is None:
+            return z_new, None
+        y_new = y[self._shift_rows]
+        y_new[self._curvature_rows] *= old_scale / scale
+        return z_new, y_new
 
     def _guess(self, x0: np.ndarray, d_target: float, v: np.ndarray, scale: float
                ) -> np.ndarray:

@@ -168,6 +168,23 @@ def test_heading_beyond_the_cap_is_recovered_not_infeasible(mpc):
     assert np.all(np.abs(sol.heading_rad[-5:]) <= CAP + TOL)  # back within it later
 
 
+def test_plan_stays_on_the_road(mpc):
+    # a target beyond the outer edge (a stale lane id): d stops at the edge given
+    sol = mpc.solve(0.0, 0.0, 0.0, 6.0, speeds(20.0), d_range_m=(-1.0, 5.0))
+    assert sol.ok
+    assert np.max(sol.d_m) <= 5.0 + 0.01
+    assert np.max(sol.d_m) > 4.5  # and goes as far as it may
+
+
+def test_cost_is_the_objective_with_its_constant():
+    # already at the target, straight and still: nothing to pay
+    sol = LateralMPC(SETTINGS).solve(LANE_M, 0.0, 0.0, LANE_M, speeds(25.0))
+    assert sol.cost == pytest.approx(0.0, abs=1e-3)
+    assert sol.arrival_time_s == 0.0
+    moving = LateralMPC(SETTINGS).solve(0.0, 0.0, 0.0, LANE_M, speeds(25.0))
+    assert moving.cost > 1.0
+
+
 def test_bad_input_is_rejected_by_name(mpc):
     v = speeds(20.0)
     with pytest.raises(ValueError, match="d0_m"):
