@@ -4,10 +4,11 @@ Each start draws a speed plan (0-35 m/s, accelerating or braking at up to 3 m/s^
 over the horizon), a lateral state (in the origin lane or part-way across, with a
 heading and curvature that fit the speed) and a target lane centre one lane away.
 The first solve of a start is cold (no previous solution: the quintic guess);
-then the ego is moved to the plan's state one step on and the plan re-solved
-``--steps`` times, warm-started and linearised around the shifted previous
-solution (one QP per decision, as the planner runs it). Wall-clock and thread-CPU
-percentiles, one thread, pinned to one core.
+then the ego is moved along the plan by ``--replan-s`` (10 Hz) and the plan
+re-solved ``--steps`` times, warm-started and linearised around the previous
+solution moved on by that time (one QP per decision, as the planner runs it).
+Wall-clock and thread-CPU percentiles (a busy machine inflates the first, not the
+second), one thread, pinned to one core.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--starts", type=int, default=300, help="random starts")
     parser.add_argument("--steps", type=int, default=5,
                         help="warm-started re-solves after each start's cold solve")
+    parser.add_argument("--replan-s", type=float, default=0.1,
+                        help="time between re-solves [s] (the planner runs at 10 Hz)")
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -34,10 +37,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise CommandError(f"--starts must be at least 1, got {args.starts}")
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-    return measure(args.seed, args.starts, args.steps)
+    return measure(args.seed, args.starts, args.steps, args.replan_s)
 
 
-def measure(seed: int, starts: int, steps: int) -> dict[str, Any]:
+def measure(seed: int, starts: int, steps: int, replan_s: float = 0.1) -> dict[str, Any]:
     """The figures of ``run`` (without pinning the process to a core)."""
     import math
     import time
@@ -48,6 +51,8 @@ def measure(seed: int, starts: int, steps: int) -> dict[str, Any]:
 
     if starts < 1:
         raise ValueError(f"--starts must be at least 1, got {starts}")
+    if not 0.0 < replan_s <= 1.0:
+        raise ValueError(f"--replan-s must lie in (0, 1], got {replan_s}")
     settings = LateralSettings()
     mpc = LateralMPC(settings)
     N, dt = settings.horizon_steps, settings.dt_s
@@ -76,7 +81,7 @@ def measure(seed: int, starts: int, steps: int) -> dict[str, Any]:
         state = (d0, psi0, kappa0)
         for step in range(steps + 1):
             start, cpu_start = time.perf_counter(), time.thread_time()
-            sol = mpc.solve(*state, target, speed)
+            sol = mpc.solve(*state, target, speed, elapsed_s=replan_s)
             wall, cpu = time.perf_counter() - start, time.thread_time() - cpu_start
             unsolved += sol.status != "solved"
             if step == 0:
@@ -88,8 +93,11 @@ def measure(seed: int, starts: int, steps: int) -> dict[str, Any]:
                 warm_cpu.append(1e3 * cpu)
                 warm_iter.append(sol.iterations)
                 model_error.append(sol.model_error_m)
-            state = (float(sol.d_m[1]), float(sol.heading_rad[1]), float(sol.curvature_1pm[1]))
-            speed = np.concatenate([speed[1:], speed[-1:]])
+            # the ego drives the plan for replan_s (linear between its grid states)
+            d1, psi1, kappa1 = (float(np.interp(replan_s, t, x))
+                                for x in (sol.d_m, sol.heading_rad, sol.curvature_1pm))
+            state = (d1, psi1, kappa1)
+            speed = np.interp(t + replan_s, t, speed)
 
     def pct(values: list[float] | list[int], q: float) -> float:
         return float(np.percentile(values, q)) if values else math.nan
@@ -105,6 +113,7 @@ def measure(seed: int, starts: int, steps: int) -> dict[str, Any]:
         "warm_p50_ms": pct(warm_ms, 50),
         "warm_p99_ms": pct(warm_ms, 99),
         "cold_cpu_p50_ms": pct(cold_cpu, 50),
+        "cold_cpu_p99_ms": pct(cold_cpu, 99),
         "warm_cpu_p50_ms": pct(warm_cpu, 50),
         "warm_cpu_p99_ms": pct(warm_cpu, 99),
         "cold_iterations_p50": pct(cold_iter, 50),

@@ -359,9 +359,11 @@ class LateralMPC:
     default the span of d0 and d_target widened by ``range_margin_m`` (the
     caller passes the road: its outer lane edges less half the ego's width).
     ``iterations``: linearise-and-solve rounds (1 is real-time iteration: the
-    next decision's solve refines this one's).
-    The linearisation point is the previous solution shifted by one step, or
-    without one (after ``reset``) a quintic to the target at the speed's pace.
+    next decision's solve refines this one's). The linearisation point and warm
+    start are the previous solution moved on by ``elapsed_s`` (default one grid
+    step; pass 0.1 when re-planning at 10 Hz), or without one (after ``reset``,
+    or once the previous solution is older than the horizon) a quintic to the
+    target at the speed's pace.
     """
 
     def __init__(self, settings: LateralSettings | None = None) -> None:
@@ -396,12 +398,8 @@ class LateralMPC:
             # it, which makes iteration counts (and results) machine-dependent
             adaptive_rho_interval=25,
         )
-        # the warm start's shift: row i takes the dual of row shift_rows[i] (its step + 1)
-        steps = qp.row_step
-        nxt = np.arange(qp.n_rows) + np.where(np.arange(qp.n_rows) < 3 * N, 3, 1)
-        self._shift_rows = np.where(steps < N - 1, np.minimum(nxt, qp.n_rows - 1),
-                                    np.arange(qp.n_rows))
         rows = np.arange(qp.n_rows)
+        self._stride = np.where(rows < 3 * N, 3, 1)  # rows between a step and the next
         # rows in scaled curvature units (their duals rescale with the scale)
         self._curvature_rows = ((rows < 3 * N) & (rows % 3 == 2)) | (
             (rows >= 3 * N) & (rows < 5 * N))
@@ -423,10 +421,15 @@ class LateralMPC:
         speed_mps: np.ndarray,
         d_range_m: tuple[float, float] | None = None,
         iterations: int = 1,
+        elapsed_s: float | None = None,
     ) -> LateralSolution:
         N = self.N
         v = self._check_inputs(d0_m, heading0_rad, curvature0_1pm, d_target_m, speed_mps,
                                d_range_m, iterations)
+        elapsed = self.settings.dt_s if elapsed_s is None else float(elapsed_s)
+        if not (math.isfinite(elapsed) and elapsed >= 0.0):
+            raise ValueError(f"LateralMPC.solve: elapsed_s must be finite and >= 0, got "
+                             f"{elapsed_s}")
         scale = curvature_scale(v)
         x0_si = np.array([d0_m, heading0_rad, curvature0_1pm], dtype=float)
         x0 = x0_si * (1.0, 1.0, scale)
@@ -439,8 +442,8 @@ class LateralMPC:
         d_ref = reachable_reference(x0_si, d_target_m, v, self.settings)
         P_x, q = self._cost(v, d_ref, scale)
         self._solver.update(q=q)
-        if self._last is not None:
-            z_bar, y = self._shifted(*self._last, scale)
+        if self._last is not None and elapsed < self.N * self.settings.dt_s:
+            z_bar, y = self._shifted(*self._last, scale, elapsed)
         else:
             z_bar, y = self._guess(x0_si, d_target_m, v, scale), None
         total_iter, status, cost = 0, "", math.inf
@@ -554,21 +557,31 @@ class LateralMPC:
         lo[r:r + N], hi[r:r + N] = lo_d, INF
         lo[r + N:r + 2 * N], hi[r + N:r + 2 * N] = -INF, hi_d
 
-    def _shifted(self, z: np.ndarray, y: np.ndarray | None, old_scale: float, scale: float
-                 ) -> tuple[np.ndarray, np.ndarray | None]:
-        """The previous solution one step on (the last step repeated, no input),
-        its curvatures re-scaled to this solve's scale; the duals likewise."""
-        N = self.N
+    def _shifted(self, z: np.ndarray, y: np.ndarray | None, old_scale: float, scale: float,
+                 elapsed_s: float) -> tuple[np.ndarray, np.ndarray | None]:
+        """The previous solution ``elapsed_s`` on (interpolated between its grid
+        points, the last state held and no input beyond it), its curvatures
+        re-scaled to this solve's scale; the duals moved by whole steps."""
+        N, dt = self.N, self.settings.dt_s
+        t_old = self.t_s[1:]
+        t_new = t_old + elapsed_s
         X = z[:3 * N].reshape(N, 3)
-        X = np.vstack([X[1:], X[-1:]])
+        X = np.column_stack([np.interp(t_new, t_old, X[:, c]) for c in range(3)])
         X[:, 2] *= scale / old_scale
-        U = np.concatenate([z[3 * N + 1:4 * N], [0.0]]) * (scale / old_scale)
-        S = z[4 * N:5 * N]
-        R = z[5 * N:]
-        z_new = np.concatenate([X.ravel(), U, S[1:], [0.0], R[1:], [0.0]])
+        # inputs and slacks hold over [t_k, t_k+1): take the one in force then
+        index = np.floor((self.t_s[:-1] + elapsed_s) / dt + 1e-9).astype(int)
+        inside = index < N
+        index = np.minimum(index, N - 1)
+        U = np.where(inside, z[3 * N:4 * N][index], 0.0) * (scale / old_scale)
+        S = np.where(inside, z[4 * N:5 * N][index], 0.0)
+        R = np.where(inside, z[5 * N:][index], 0.0)
+        z_new = np.concatenate([X.ravel(), U, S, R])
         if y is None:
             return z_new, None
-        y_new = y[self._shift_rows]
+        shift = round(elapsed_s / dt)
+        steps = self._qp.row_step
+        rows = np.arange(steps.size) + (np.minimum(steps + shift, N - 1) - steps) * self._stride
+        y_new = y[rows]
         y_new[self._curvature_rows] *= old_scale / scale
         return z_new, y_new
 

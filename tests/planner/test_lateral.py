@@ -133,6 +133,22 @@ def test_warm_start_on_the_shifted_problem_needs_fewer_iterations():
     assert np.max(np.abs(again.d_m - cold.d_m)) < 0.02  # the same plan
 
 
+def test_warm_start_at_10_hz_moves_the_previous_plan_half_a_step():
+    v = speeds(25.0)
+    warm = LateralMPC(SETTINGS)
+    first = warm.solve(0.0, 0.0, 0.0, LANE_M, v)
+    # 0.1 s on (10 Hz re-planning): half-way between the plan's first two states
+    mid = 0.5 * (first.d_m[0] + first.d_m[1])
+    x = (mid, 0.5 * (first.heading_rad[0] + first.heading_rad[1]),
+         0.5 * (first.curvature_1pm[0] + first.curvature_1pm[1]))
+    again = warm.solve(*x, LANE_M, v, elapsed_s=0.1)
+    cold = LateralMPC(SETTINGS).solve(*x, LANE_M, v)
+    assert again.ok and again.iterations < cold.iterations
+    assert np.max(np.abs(again.d_m - cold.d_m)) < 0.02
+    with pytest.raises(ValueError, match="elapsed_s"):
+        warm.solve(*x, LANE_M, v, elapsed_s=-0.1)
+
+
 def test_mid_change_start_continues_without_overshoot(mpc):
     v = speeds(25.0)
     psi0 = math.asin(1.5 / 25.0)  # half-way across at 1.5 m/s lateral speed
