@@ -388,6 +388,10 @@ class LateralMPC:
         P.data = P_x.copy()
         self._l = np.full(qp.n_rows, -INF)
         self._u = np.full(qp.n_rows, INF)
+        r, psi_max = 5 * N, settings.max_heading_rad
+        self._l[r:r + 2 * N] = 0.0  # slacks >= 0
+        self._l[r + 2 * N:r + 3 * N] = -psi_max  # psi + s >= -psi_max
+        self._u[r + 3 * N:r + 4 * N] = psi_max  # psi - s <= psi_max
         self._solver = osqp.OSQP()
         self._solver.setup(
             P, q.copy(), A, self._l, self._u,
@@ -441,7 +445,6 @@ class LateralMPC:
         self._set_bounds(x0_si, v, float(lo_d), float(hi_d), scale)
         d_ref = reachable_reference(x0_si, d_target_m, v, self.settings)
         P_x, q = self._cost(v, d_ref, scale)
-        self._solver.update(q=q)
         if self._last is not None and elapsed < self.N * self.settings.dt_s:
             z_bar, y = self._shifted(*self._last, scale, elapsed)
         else:
@@ -452,7 +455,7 @@ class LateralMPC:
             self._l[:3 * N] = rhs
             self._u[:3 * N] = rhs
             if i == 0:  # one update of both matrices: one factorisation
-                self._solver.update(Px=P_x, Ax=A_x, l=self._l, u=self._u)
+                self._solver.update(q=q, Px=P_x, Ax=A_x, l=self._l, u=self._u)
             else:
                 self._solver.update(Ax=A_x, l=self._l, u=self._u)
             self._solver.warm_start(x=z_bar, y=y)
@@ -547,15 +550,9 @@ class LateralMPC:
         lo[r:r + N], hi[r:r + N] = -kappa_cap, kappa_cap
         r += N
         lo[r:r + N], hi[r:r + N] = -rate_cap, rate_cap
-        r += N
-        lo[r:r + 2 * N], hi[r:r + 2 * N] = 0.0, INF
-        r += 2 * N
-        psi_max = cfg.max_heading_rad
-        lo[r:r + N], hi[r:r + N] = -psi_max, INF
-        lo[r + N:r + 2 * N], hi[r + N:r + 2 * N] = -INF, psi_max
-        r += 2 * N
-        lo[r:r + N], hi[r:r + N] = lo_d, INF
-        lo[r + N:r + 2 * N], hi[r + N:r + 2 * N] = -INF, hi_d
+        r += 5 * N  # the slack and heading rows' bounds never change (set in __init__)
+        lo[r:r + N] = lo_d
+        hi[r + N:r + 2 * N] = hi_d
 
     def _shifted(self, z: np.ndarray, y: np.ndarray | None, old_scale: float, scale: float,
                  elapsed_s: float) -> tuple[np.ndarray, np.ndarray | None]:
