@@ -67,6 +67,15 @@ STATE_LAYOUT: tuple[str, str, str] = ("d", "psi", "kappa")
 """Layout of the ego's lateral state [m, rad, 1/m]."""
 
 _INTERRUPTED = osqp.SolverStatus.OSQP_SIGINT
+# Every QP here is feasible (soft heading and road limits, the curvature limits
+# relaxed from the current curvature), so OSQP's infeasibility verdicts are its
+# failures on badly conditioned problems: its x then is a certificate, not a plan.
+_NO_SOLUTION = {
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
+    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE_INACCURATE,
+}
 SETUP_SPEED_MPS = 15.0  # [m/s] OSQP's scaling is computed once, from a problem at this
 # speed (mid of the range the planner sees); later solves update the values only
 
@@ -102,18 +111,19 @@ class LateralSettings:
     weight_terminal_offset: float = 20.0  # cost per m^2 at the last step: in the lane
     weight_terminal_heading: float = 50.0  # cost per rad^2 at the last step: aligned (a
     # plan that stops mid-move cannot turn back straight; 200 fought that for 400 iterations)
-    weight_slack_linear: float = 1000.0  # cost per m (rad) of a soft limit broken per step:
+    weight_slack_linear: float = 100.0  # cost per m (rad) of a soft limit broken per step:
     # exact penalty, above any multiplier of these limits, so they hold when they can
-    weight_slack_quadratic: float = 1000.0  # cost per m^2 (rad^2), for a unique solution
-    # [m] how far d may pass the span of d0 and the target when the caller gives no range:
-    # a bound right at the target is nearly active all along the approach, which costs
-    # OSQP 2-3x the iterations; the terminal cost alone keeps overshoot to centimetres
-    range_margin_m: float = 0.5
+    weight_slack_quadratic: float = 100.0  # cost per m^2 (rad^2), for a unique solution
     # [-] the cost tracks this share of the fastest lateral move the limits allow (see
     # reachable_reference): a reserve for the controller's tracking error, and with it
     # the low-speed QPs, where every limit binds, converge in 20 iterations, not 200+
     reference_reach_fraction: float = 0.8
     arrival_tolerance_m: float = 0.1  # [m] |d - target| within this from then on: arrived
+    # [m] a solve re-linearises around its own result while the QP's d is off the
+    # nonlinear model by more than this (a cold start from a poor guess: up to 0.25 m
+    # at 3 m/s; a warm one: under 1 cm, one round)...
+    rti_tolerance_m: float = 0.05
+    max_rti_iterations: int = 3  # [-] ...up to this many rounds (a QP each)
     osqp_eps: float = 1e-4  # [-] the QP holds curvatures scaled to lateral accelerations
     osqp_max_iter: int = 400
 
@@ -123,7 +133,7 @@ class LateralSettings:
             "max_lateral_jerk_mps3", "max_curvature_1pm", "max_curvature_rate_1pms",
             "weight_offset", "weight_terminal_offset", "weight_slack_linear",
             "weight_curvature", "weight_curvature_rate", "arrival_tolerance_m", "osqp_eps",
-            "reference_reach_fraction",
+            "reference_reach_fraction", "rti_tolerance_m", "max_rti_iterations",
             "osqp_max_iter"))
         if not self.max_heading_rad < math.pi / 2:
             raise ValueError(f"LateralSettings.max_heading_rad must lie in (0, pi/2), got "
@@ -259,6 +269,7 @@ class _QP:
     linearise: ca.Function  # (z, x0, v, scale) -> (A values, dynamics rhs)
     cost: ca.Function  # (v, d_ref, scale) -> (P values, q)
     rollout: ca.Function  # (x0, u, v, scale) -> X (3, N): the nonlinear model
+    objective: ca.Function  # (z, v, d_ref, scale) -> the cost of a point z
     A_pattern: sp.csc_matrix
     P_pattern: sp.csc_matrix
     n_z: int
@@ -328,6 +339,7 @@ def build_qp(settings: LateralSettings) -> _QP:
     H_up = ca.triu(H)
     q = ca.substitute(grad, z, ca.DM.zeros(z.shape[0]))
     cost_fn = ca.Function("cost", [v, d_ref, scale], [H_up.nz[:], q]).expand()
+    objective = ca.Function("objective", [z, v, d_ref, scale], [cost]).expand()
 
     Uin = ca.SX.sym("u", N)
     xs, prev = [], x0
@@ -341,7 +353,8 @@ def build_qp(settings: LateralSettings) -> _QP:
         return sp.csc_matrix((np.ones(s.nnz()), np.array(s.row()), np.array(s.colind())),
                              shape=(s.size1(), s.size2()))
 
-    return _QP(linearise, cost_fn, rollout, pattern(J), pattern(H_up), int(z.shape[0]),
+    return _QP(linearise, cost_fn, rollout, objective, pattern(J), pattern(H_up),
+               int(z.shape[0]),
                int(g.shape[0]), row_step)
 
 
@@ -355,15 +368,22 @@ class LateralMPC:
     ``solve(d0_m, heading0_rad, curvature0_1pm, d_target_m, speed_mps)``:
     the current lateral state, the target lane centre and the longitudinal plan's
     speed (N+1,) on t = 0, dt, ..., N dt (the longitudinal MPC's ``speed_mps``, or
-    the current speed held constant). ``d_range_m`` (lo, hi): where d may go,
-    default the span of d0 and d_target widened by ``range_margin_m`` (the
-    caller passes the road: its outer lane edges less half the ego's width).
-    ``iterations``: linearise-and-solve rounds (1 is real-time iteration: the
-    next decision's solve refines this one's). The linearisation point and warm
-    start are the previous solution moved on by ``elapsed_s`` (default one grid
-    step; pass 0.1 when re-planning at 10 Hz), or without one (after ``reset``,
-    or once the previous solution is older than the horizon) a quintic to the
-    target at the speed's pace.
+    the current speed held constant). ``d_range_m`` (lo, hi): where d may go (the
+    road: its outer lane edges less half the ego's width), soft; default none.
+    A bound at the target itself is not needed (the cost keeps overshoot to
+    centimetres) and would cost OSQP 2-3x the iterations: it is nearly active
+    all along the approach.
+    ``iterations``: linearise-and-solve rounds. None (default): one (real-time
+    iteration: the next decision's solve refines this one's), more only while
+    the QP's linearised d is off the nonlinear model by more than
+    ``rti_tolerance_m``, at most ``max_rti_iterations`` (a cold start, or a new
+    target, from a poor linearisation point); an int: exactly that many.
+    The linearisation point and warm start are the previous solution moved on by
+    ``elapsed_s`` (default one grid step; pass 0.1 when re-planning at 10 Hz),
+    or without one (after ``reset``, or once the previous solution is older than
+    the horizon) a quintic to the target at the speed's pace. A current
+    curvature beyond the lateral-acceleration limit at the current speed is
+    projected onto it (``curvature_1pm[0]`` is the one planned from).
     """
 
     def __init__(self, settings: LateralSettings | None = None) -> None:
@@ -377,6 +397,7 @@ class LateralMPC:
         self._linearise = _Evaluator(qp.linearise)
         self._cost = _Evaluator(qp.cost)
         self._rollout = _Evaluator(qp.rollout)
+        self._objective = _Evaluator(qp.objective)
         # setup at a representative problem, so OSQP's one-time scaling fits
         v_setup = np.full(N + 1, SETUP_SPEED_MPS)
         scale = curvature_scale(v_setup)
@@ -407,9 +428,6 @@ class LateralMPC:
         # rows in scaled curvature units (their duals rescale with the scale)
         self._curvature_rows = ((rows < 3 * N) & (rows % 3 == 2)) | (
             (rows >= 3 * N) & (rows < 5 * N))
-        # the constant the QP's objective leaves out: sum_k w_d,k dref_k^2
-        self._offset_weights = np.full(N, settings.weight_offset)
-        self._offset_weights[-1] += settings.weight_terminal_offset
         self._last: tuple[np.ndarray, np.ndarray | None, float] | None = None  # z, y, scale
 
     def reset(self) -> None:
@@ -424,7 +442,7 @@ class LateralMPC:
         d_target_m: float,
         speed_mps: np.ndarray,
         d_range_m: tuple[float, float] | None = None,
-        iterations: int = 1,
+        iterations: int | None = None,
         elapsed_s: float | None = None,
     ) -> LateralSolution:
         N = self.N
@@ -435,13 +453,16 @@ class LateralMPC:
             raise ValueError(f"LateralMPC.solve: elapsed_s must be finite and >= 0, got "
                              f"{elapsed_s}")
         scale = curvature_scale(v)
+        # The current curvature projected onto what the limits allow now: beyond them it
+        # is a sensing glitch or a skid, and unwinding it at the comfort jerk (0.004 1/(m s)
+        # at 35 m/s) would take the plan sideways for seconds.
+        cfg = self.settings
+        kappa_now = min(cfg.max_curvature_1pm,
+                        cfg.max_lateral_acceleration_mps2 / max(float(v[0]), 1e-9) ** 2)
+        curvature0_1pm = float(np.clip(curvature0_1pm, -kappa_now, kappa_now))
         x0_si = np.array([d0_m, heading0_rad, curvature0_1pm], dtype=float)
         x0 = x0_si * (1.0, 1.0, scale)
-        if d_range_m is None:
-            margin = self.settings.range_margin_m
-            lo_d, hi_d = min(d0_m, d_target_m) - margin, max(d0_m, d_target_m) + margin
-        else:
-            lo_d, hi_d = d_range_m
+        lo_d, hi_d = (-INF, INF) if d_range_m is None else d_range_m
         self._set_bounds(x0_si, v, float(lo_d), float(hi_d), scale)
         d_ref = reachable_reference(x0_si, d_target_m, v, self.settings)
         P_x, q = self._cost(v, d_ref, scale)
@@ -449,37 +470,48 @@ class LateralMPC:
             z_bar, y = self._shifted(*self._last, scale, elapsed)
         else:
             z_bar, y = self._guess(x0_si, d_target_m, v, scale), None
-        total_iter, status, cost = 0, "", math.inf
-        for i in range(iterations):
+        total_iter, status, rounds = 0, "", 0
+        limit = cfg.max_rti_iterations if iterations is None else iterations
+        while True:
             A_x, rhs = self._linearise(z_bar, x0, v, scale)
             self._l[:3 * N] = rhs
             self._u[:3 * N] = rhs
-            if i == 0:  # one update of both matrices: one factorisation
+            if rounds == 0:  # one update of both matrices: one factorisation
                 self._solver.update(q=q, Px=P_x, Ax=A_x, l=self._l, u=self._u)
             else:
                 self._solver.update(Ax=A_x, l=self._l, u=self._u)
             self._solver.warm_start(x=z_bar, y=y)
             res = self._solver.solve(raise_error=False)
+            rounds += 1
             if res.info.status_val == _INTERRUPTED:
                 self._last = None
                 raise KeyboardInterrupt("OSQP solve interrupted (Ctrl-C)")
             total_iter += int(res.info.iter)
             status = res.info.status
-            if res.x is None or not np.all(np.isfinite(res.x)):
+            if (res.info.status_val in _NO_SOLUTION or res.x is None
+                    or not np.all(np.isfinite(res.x))):
                 self._last = None
-                return self._failed(x0_si, d_target_m, status, total_iter)
+                return self._failed(x0_si, d_target_m, v, scale, status, total_iter)
             z_bar, y = np.array(res.x), np.array(res.y)
-            # + the constant; slacks a hair below 0 (OSQP's tolerance) would each take
-            # weight_slack_linear x that off the cost
-            cost = (float(res.info.obj_val) + float(self._offset_weights @ d_ref**2)
-                    + self.settings.weight_slack_linear * float(np.sum(np.maximum(
-                        -z_bar[4 * N:], 0.0))))
+            # The plan is the inputs (within their limits exactly: an unconverged
+            # iterate can be a hair out) and what they do to the nonlinear model
+            # (exactly still at v = 0); the QP's linearised d differs by model_error.
+            U_hat = np.clip(z_bar[3 * N:4 * N], self._l[4 * N:5 * N], self._u[4 * N:5 * N])
+            X_hat = self._rollout(x0, U_hat, v, scale)[0].reshape(N, 3)
+            model_error = float(np.max(np.abs(X_hat[:, 0] - z_bar[0:3 * N:3])))
+            if rounds >= limit or (iterations is None
+                                   and model_error <= cfg.rti_tolerance_m):
+                break
         z = z_bar
         self._last = (z, y, scale)
-        # The plan is the inputs and what they do to the nonlinear model (exactly
-        # still at v = 0); the QP's linearised prediction differs by model_error_m.
-        U = z[3 * N:4 * N] / scale
-        X = self._rollout(x0, z[3 * N:4 * N], v, scale)[0].reshape(N, 3) / (1.0, 1.0, scale)
+        U = U_hat / scale
+        X = X_hat / (1.0, 1.0, scale)
+        # the plan's cost, on the plan itself (the QP's objective leaves out a constant,
+        # and would price the linearised states and slacks a hair below 0)
+        heading_excess = np.maximum(np.abs(X[:, 1]) - cfg.max_heading_rad, 0.0)
+        road_excess = np.maximum(np.maximum(lo_d - X[:, 0], X[:, 0] - hi_d), 0.0)
+        z_plan = np.concatenate([X_hat.ravel(), U_hat, heading_excess, road_excess])
+        cost = float(self._objective(z_plan, v, d_ref, scale)[0][0])
         d = np.concatenate([[d0_m], X[:, 0]])
         psi = np.concatenate([[heading0_rad], X[:, 1]])
         kappa = np.concatenate([[curvature0_1pm], X[:, 2]])
@@ -497,15 +529,15 @@ class LateralMPC:
             lateral_acceleration_mps2=v**2 * kappa,
             arrival_time_s=self._arrival(d, d_target_m),
             iterations=total_iter,
-            rti_iterations=iterations,
+            rti_iterations=rounds,
             qp_d_m=d_qp,
-            model_error_m=float(np.max(np.abs(d_qp - d))),
+            model_error_m=model_error,
             max_slack=float(max(np.max(z[4 * N:]), 0.0)),
         )
 
     def _check_inputs(self, d0: float, psi0: float, kappa0: float, d_target: float,
                       speed: np.ndarray, d_range: tuple[float, float] | None,
-                      iterations: int) -> np.ndarray:
+                      iterations: int | None) -> np.ndarray:
         for name, value in (("d0_m", d0), ("heading0_rad", psi0),
                             ("curvature0_1pm", kappa0), ("d_target_m", d_target)):
             if not math.isfinite(value):
@@ -526,9 +558,10 @@ class LateralMPC:
                                         and d_range[0] <= d_range[1]):
             raise ValueError(f"LateralMPC.solve: d_range_m must be finite (lo, hi) with "
                              f"lo <= hi, got {d_range}")
-        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
-            raise ValueError(f"LateralMPC.solve: iterations must be an int >= 1, got "
-                             f"{iterations!r}")
+        if iterations is not None and (isinstance(iterations, bool)
+                                       or not isinstance(iterations, int) or iterations < 1):
+            raise ValueError(f"LateralMPC.solve: iterations must be None or an int >= 1, "
+                             f"got {iterations!r}")
         return v
 
     def _set_bounds(self, x0: np.ndarray, v: np.ndarray, lo_d: float, hi_d: float,
@@ -611,12 +644,15 @@ class LateralMPC:
         last_off = int(np.flatnonzero(off)[-1])
         return float(self.t_s[last_off + 1])
 
-    def _failed(self, x0: np.ndarray, d_target: float, status: str,
-                iterations: int) -> LateralSolution:
+    def _failed(self, x0: np.ndarray, d_target: float, v: np.ndarray, scale: float,
+                status: str, iterations: int) -> LateralSolution:
+        """No usable QP solution: the plan is what the car does holding its wheel
+        (the current curvature kept, the nonlinear model), ``ok`` False."""
         N = self.N
-        d = np.full(N + 1, x0[0])
-        zeros = np.zeros(N + 1)
-        return LateralSolution(False, status, math.inf, self.t_s, d, zeros.copy(),
-                               zeros.copy(), np.zeros(N), zeros.copy(), zeros.copy(),
-                               self._arrival(d, d_target), iterations, 0, d.copy(), math.inf,
-                               math.inf)
+        x0_hat = x0 * (1.0, 1.0, scale)
+        X = self._rollout(x0_hat, np.zeros(N), v, scale)[0].reshape(N, 3) / (1.0, 1.0, scale)
+        X = np.vstack([x0, X])
+        d, psi, kappa = X[:, 0].copy(), X[:, 1].copy(), X[:, 2].copy()
+        return LateralSolution(False, status, math.inf, self.t_s, d, psi, kappa, np.zeros(N),
+                               v * np.sin(psi), v**2 * kappa, self._arrival(d, d_target),
+                               iterations, 0, d.copy(), math.inf, math.inf)

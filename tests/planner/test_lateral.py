@@ -201,6 +201,40 @@ def test_cost_is_the_objective_with_its_constant():
     assert moving.cost > 1.0
 
 
+def test_cold_start_relinearises_until_the_model_agrees():
+    # the default (iterations=None): one QP when the linearisation point is good,
+    # more from a poor one (the previous plan went the other way), until the QP's
+    # d is within rti_tolerance_m of the nonlinear model
+    v = speeds(3.0)
+    mpc = LateralMPC(SETTINGS)
+    mpc.solve(0.0, 0.0, 0.0, LANE_M, v)
+    sol = mpc.solve(0.0, 0.0, 0.0, -LANE_M, v)
+    assert sol.rti_iterations >= 2
+    assert sol.model_error_m <= SETTINGS.rti_tolerance_m
+    again = mpc.solve(*(float(np.interp(0.2, sol.t_s, x))
+                        for x in (sol.d_m, sol.heading_rad, sol.curvature_1pm)), -LANE_M, v)
+    assert again.rti_iterations == 1  # warm: one QP
+
+
+def test_curvature_beyond_the_limits_is_projected_onto_them(mpc):
+    # 0.05 1/m at 30 m/s would be 45 m/s^2 of lateral acceleration: a glitch
+    sol = mpc.solve(0.0, 0.0, 0.05, LANE_M, speeds(30.0))
+    assert sol.ok
+    assert np.all(np.abs(sol.lateral_acceleration_mps2)
+                  <= SETTINGS.max_lateral_acceleration_mps2 + 0.05)
+    assert np.max(sol.d_m) <= LANE_M + 0.1
+
+
+def test_infeasible_looking_start_still_gives_a_drivable_plan(mpc):
+    # a nearly stopped car at the heading cap, wheel turned the wrong way, braking
+    v = np.clip(1.2 - 1.0 * np.arange(N + 1) * DT, 0.0, None)
+    sol = mpc.solve(1.5, CAP, -0.17, 0.0, v)
+    assert np.all(np.isfinite(sol.d_m))
+    states = drive(np.array([1.5, CAP, sol.curvature_1pm[0]]), sol.curvature_rate_1pms, v)
+    assert np.max(np.abs(states[:, 0] - sol.d_m)) < 1e-3  # the plan is what the car does
+    assert np.all(np.abs(sol.curvature_rate_1pms) <= SETTINGS.max_curvature_rate_1pms + 1e-9)
+
+
 def test_bad_input_is_rejected_by_name(mpc):
     v = speeds(20.0)
     with pytest.raises(ValueError, match="d0_m"):
