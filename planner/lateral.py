@@ -208,6 +208,9 @@ def curvature_scale(speed_mps: np.ndarray) -> float:
     return max(float(np.mean(speed_mps)), MIN_SCALE_SPEED_MPS) ** 2
 
 
+HEADING_RECOVERY_MARGIN_RAD = 0.01  # [rad] the relaxed heading cap's room for the
+# linearisation error of the recovery it allows
+STANDSTILL_MPS = 0.05  # [m/s] a step whose speed stays below this is standing still
 MIN_SCALE_SPEED_MPS = 3.0  # [m/s] below this the scale stays put (v = 0 would make it 0)
 
 
@@ -573,17 +576,30 @@ class LateralMPC:
             v_step = np.maximum(v[:-1], v[1:])
             rate_cap = np.minimum(cfg.max_curvature_rate_1pms,
                                   cfg.max_lateral_jerk_mps3 / v_step**2)
+        # no steering over a step at standstill: it moves nothing, and the free inputs of a
+        # plan that stops took OSQP hundreds of iterations to settle
+        rate_cap[v_step < STANDSTILL_MPS] = 0.0
         # A current curvature beyond the next steps' caps (the speed plan rising) is let
         # down at the fastest rate, not made infeasible.
         unwind = abs(x0[2]) - cfg.dt_s * np.cumsum(rate_cap)
-        kappa_cap = np.maximum(kappa_cap, unwind) * scale
-        rate_cap = rate_cap * scale
+        kappa_cap = np.maximum(kappa_cap, unwind)
+        # Likewise a heading at or beyond its cap with the wheel turned outwards keeps
+        # growing while the wheel comes back: the cap is relaxed to the fastest
+        # recovery (else the soft limit's large multipliers cost OSQP 300+ iterations).
+        side = 1.0 if x0[1] >= 0.0 else -1.0
+        kappa_back = np.maximum(side * x0[2] - cfg.dt_s * np.cumsum(rate_cap), -kappa_cap)
+        v_mid = 0.5 * (v[:-1] + v[1:])
+        psi_back = side * x0[1] + cfg.dt_s * np.cumsum(v_mid * kappa_back)
+        psi_cap = np.maximum(cfg.max_heading_rad, psi_back + HEADING_RECOVERY_MARGIN_RAD)
         lo, hi = self._l, self._u
         r = 3 * N
-        lo[r:r + N], hi[r:r + N] = -kappa_cap, kappa_cap
+        lo[r:r + N], hi[r:r + N] = -kappa_cap * scale, kappa_cap * scale
         r += N
-        lo[r:r + N], hi[r:r + N] = -rate_cap, rate_cap
-        r += 5 * N  # the slack and heading rows' bounds never change (set in __init__)
+        lo[r:r + N], hi[r:r + N] = -rate_cap * scale, rate_cap * scale
+        r += 3 * N  # the slack rows' bounds never change (set in __init__)
+        lo[r:r + N] = -psi_cap if side < 0 else -cfg.max_heading_rad
+        hi[r + N:r + 2 * N] = psi_cap if side > 0 else cfg.max_heading_rad
+        r += 2 * N
         lo[r:r + N] = lo_d
         hi[r + N:r + 2 * N] = hi_d
 

@@ -180,8 +180,13 @@ def test_closed_loop_lane_change_arrives_smoothly():
 
 def test_heading_beyond_the_cap_is_recovered_not_infeasible(mpc):
     sol = mpc.solve(0.0, 0.6, 0.0, LANE_M, speeds(3.0))  # the controller overshot
-    assert sol.ok and sol.max_slack > 0.1
-    assert np.all(np.abs(sol.heading_rad[-5:]) <= CAP + TOL)  # back within it later
+    assert sol.ok and sol.status == "solved"
+    assert np.max(sol.heading_rad) <= 0.6 + 1e-6  # no further out
+    assert np.all(np.abs(sol.heading_rad[-10:]) <= CAP + TOL)  # back within it by 3 s
+    # with the wheel turned outwards too it first grows, then comes back
+    out = mpc.solve(0.0, CAP, 0.15, LANE_M, speeds(1.5))
+    assert out.ok and np.max(out.heading_rad) > CAP + 0.05
+    assert np.abs(out.heading_rad[-1]) <= CAP + TOL
 
 
 def test_plan_stays_on_the_road(mpc):
