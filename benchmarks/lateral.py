@@ -26,6 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="warm-started re-solves after each start's cold solve")
     parser.add_argument("--replan-s", type=float, default=0.1,
                         help="time between re-solves [s] (the planner runs at 10 Hz)")
+    parser.add_argument("--harsh", action="store_true",
+                        help="harsher starts: a third below 2 m/s, braking up to 6 m/s^2, "
+                        "lateral speed up to 2.5 m/s either way (aborts), curvature up to "
+                        "the lateral-acceleration limit")
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -37,10 +41,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise CommandError(f"--starts must be at least 1, got {args.starts}")
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-    return measure(args.seed, args.starts, args.steps, args.replan_s)
+    return measure(args.seed, args.starts, args.steps, args.replan_s, args.harsh)
 
 
-def measure(seed: int, starts: int, steps: int, replan_s: float = 0.1) -> dict[str, Any]:
+def measure(seed: int, starts: int, steps: int, replan_s: float = 0.1,
+            harsh: bool = False) -> dict[str, Any]:
     """The figures of ``run`` (without pinning the process to a core)."""
     import math
     import time
@@ -64,19 +69,31 @@ def measure(seed: int, starts: int, steps: int, replan_s: float = 0.1) -> dict[s
     warm_cpu: list[float] = []
     cold_iter: list[int] = []
     warm_iter: list[int] = []
-    unsolved = 0
+    unsolved = failed = 0
     model_error: list[float] = []
 
+    cap = math.sin(settings.max_heading_rad)
     for _ in range(starts):
-        v0 = rng.uniform(0.0, 35.0)
-        speed = np.clip(v0 + rng.uniform(-3.0, 2.0) * t, 0.0, 40.0)
         direction = rng.choice([-1.0, 1.0])
-        d0 = rng.uniform(-0.3, 0.3) + (rng.uniform(0.0, 0.8) if rng.random() < 0.3 else 0.0
-                                       ) * direction * LANE_WIDTH_M
-        lateral = rng.uniform(-0.3, 1.5) * direction if v0 > 0.5 else 0.0
-        psi0 = math.asin(float(np.clip(lateral / max(v0, 1e-3), -0.35, 0.35)))
-        kappa0 = rng.normal(0.0, 0.3) / max(v0, 3.0) ** 2
         target = direction * LANE_WIDTH_M
+        if harsh:
+            v0 = float(rng.choice([0.0, rng.uniform(0.0, 2.0), rng.uniform(0.0, 40.0)]))
+            speed = np.clip(v0 + rng.uniform(-6.0, 3.0) * t, 0.0, 45.0)
+            d0 = rng.uniform(-0.5, 4.5) * direction
+            lateral = rng.uniform(-2.5, 2.5)
+            psi0 = (math.asin(float(np.clip(lateral / v0, -cap, cap))) if v0 > 0.0
+                    else rng.uniform(-settings.max_heading_rad, settings.max_heading_rad))
+            kappa0 = rng.uniform(-1.0, 1.0) * min(
+                settings.max_curvature_1pm,
+                settings.max_lateral_acceleration_mps2 / max(v0, 1e-6) ** 2)
+        else:
+            v0 = rng.uniform(0.0, 35.0)
+            speed = np.clip(v0 + rng.uniform(-3.0, 2.0) * t, 0.0, 40.0)
+            d0 = rng.uniform(-0.3, 0.3) + (
+                rng.uniform(0.0, 0.8) if rng.random() < 0.3 else 0.0) * direction * LANE_WIDTH_M
+            lateral = rng.uniform(-0.3, 1.5) * direction if v0 > 0.5 else 0.0
+            psi0 = math.asin(float(np.clip(lateral / max(v0, 1e-3), -0.35, 0.35)))
+            kappa0 = rng.normal(0.0, 0.3) / max(v0, 3.0) ** 2
         mpc.reset()
         state = (d0, psi0, kappa0)
         for step in range(steps + 1):
@@ -84,6 +101,7 @@ def measure(seed: int, starts: int, steps: int, replan_s: float = 0.1) -> dict[s
             sol = mpc.solve(*state, target, speed, elapsed_s=replan_s)
             wall, cpu = time.perf_counter() - start, time.thread_time() - cpu_start
             unsolved += sol.status != "solved"
+            failed += not sol.ok
             if step == 0:
                 cold_ms.append(1e3 * wall)
                 cold_cpu.append(1e3 * cpu)
@@ -96,7 +114,7 @@ def measure(seed: int, starts: int, steps: int, replan_s: float = 0.1) -> dict[s
             # the ego drives the plan for replan_s (linear between its grid states)
             d1, psi1, kappa1 = (float(np.interp(replan_s, t, x))
                                 for x in (sol.d_m, sol.heading_rad, sol.curvature_1pm))
-            state = (d1, psi1, kappa1)
+            state = (d1, float(np.clip(psi1, -1.5, 1.5)), kappa1)
             speed = np.interp(t + replan_s, t, speed)
 
     def pct(values: list[float] | list[int], q: float) -> float:
@@ -121,5 +139,6 @@ def measure(seed: int, starts: int, steps: int, replan_s: float = 0.1) -> dict[s
         "warm_iterations_p50": pct(warm_iter, 50),
         "warm_iterations_p99": pct(warm_iter, 99),
         "not_solved_fraction": unsolved / max(len(all_ms), 1),
+        "failed_fraction": failed / max(len(all_ms), 1),
         "warm_model_error_m_p99": pct(model_error, 99),
     }

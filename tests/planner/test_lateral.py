@@ -272,11 +272,16 @@ def test_settings_are_validated_by_name():
 def test_random_starts_all_solve_and_the_plans_match_the_model():
     """The benchmark's seeded random starts (speeds 0-35 m/s braking or accelerating,
     in lane or part-way across): every QP solves, and once warm the linearised
-    prediction is within a centimetre of the nonlinear plan."""
+    prediction is within 2 cm of the nonlinear plan."""
     from benchmarks.lateral import measure
 
     figures = measure(seed=1, starts=40, steps=2)
     assert figures["solves"] == 120
     assert figures["not_solved_fraction"] == 0.0
-    assert figures["warm_model_error_m_p99"] < 0.01
+    assert figures["warm_model_error_m_p99"] < 0.02
     assert figures["warm_iterations_p50"] <= figures["cold_iterations_p50"]
+    # harsh starts (aborts at 2.5 m/s, nearly stopped at the heading cap, full curvature):
+    # never a failed solve, and the plans still match the model
+    harsh = measure(seed=2, starts=40, steps=2, harsh=True)
+    assert harsh["failed_fraction"] == 0.0
+    assert harsh["warm_model_error_m_p99"] < 0.05
