@@ -59,7 +59,7 @@ import osqp
 import scipy.sparse as sp
 
 from planner.motion import QUINTIC_PEAK_SPEED_FACTOR, quintic_profile
-from planner.settings import check_numbers
+from planner.settings import _from_dict, check_numbers
 
 INF = float(osqp.constant("OSQP_INFTY"))
 
@@ -112,7 +112,8 @@ class LateralSettings:
     weight_terminal_heading: float = 50.0  # cost per rad^2 at the last step: aligned (a
     # plan that stops mid-move cannot turn back straight; 200 fought that for 400 iterations)
     weight_slack_linear: float = 100.0  # cost per m (rad) of a soft limit broken per step:
-    # exact penalty, above any multiplier of these limits, so they hold when they can
+    # an exact penalty (above the limits' multipliers on the bench's starts, so they hold
+    # where they can); 1000 cost OSQP twice the iterations on starts that must break them
     weight_slack_quadratic: float = 100.0  # cost per m^2 (rad^2), for a unique solution
     # [-] the cost tracks this share of the fastest lateral move the limits allow (see
     # reachable_reference): a reserve for the controller's tracking error, and with it
@@ -126,6 +127,11 @@ class LateralSettings:
     max_rti_iterations: int = 3  # [-] ...up to this many rounds (a QP each)
     osqp_eps: float = 1e-4  # [-] the QP holds curvatures scaled to lateral accelerations
     osqp_max_iter: int = 400
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> LateralSettings:
+        """From a YAML mapping; an unknown key is an error naming it."""
+        return _from_dict(cls, data, "lateral")
 
     def __post_init__(self) -> None:
         check_numbers(self, positive=(
@@ -160,9 +166,12 @@ class LateralSolution:
     the arrival tolerance (inf if not within the horizon; 0 if already there).
     ``model_error_m``: the largest |d| difference between the QP's (linearised)
     prediction and the nonlinear model driven by the same inputs.
-    ``max_slack``: how far the soft heading / road limits are broken [rad or m].
-    ``ok`` False only when OSQP returned no usable solution (then the arrays hold
-    the current state, d constant)."""
+    ``max_slack``: how far the QP broke its soft heading / road limits [rad or m]
+    (the heading cap relaxed to the fastest recovery from the current state).
+    ``status``: OSQP's; "solved inaccurate" and "maximum iterations reached" still
+    give a plan (``ok``; on the bench's harsh starts within 1 cm of a converged
+    solve). ``ok`` False only when OSQP returned no usable solution: then the
+    arrays are what the car does holding its wheel, and ``cost`` is inf."""
 
     ok: bool
     status: str

@@ -267,6 +267,9 @@ def test_settings_are_validated_by_name():
         LateralSettings(max_lateral_acceleration_mps2=-1.0)
     with pytest.raises(ValueError, match="reference_reach_fraction"):
         LateralSettings(reference_reach_fraction=1.5)
+    with pytest.raises(ValueError, match="max_heading_deg"):
+        LateralSettings.from_dict({"max_heading_deg": 22.5})  # a misspelt key
+    assert LateralSettings.from_dict({"max_heading_rad": 0.3}).max_heading_rad == 0.3
 
 
 def test_random_starts_all_solve_and_the_plans_match_the_model():
