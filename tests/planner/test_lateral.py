@@ -84,6 +84,24 @@ def test_accelerating_speed_plan_bounds_the_lateral_speed_at_every_step(mpc):
     assert sol.d_m[-1] > 1.0  # and it does move once it has speed
 
 
+def test_pulling_out_from_standstill_along_the_longitudinal_plan(mpc):
+    # the lead's use: the longitudinal MPC's speed plan, here from standstill on a free
+    # road (2 m/s^2 after the jerk ramp), handed to the lateral MPC
+    from planner.mpc import LongitudinalMPC
+    from planner.settings import MPCSettings
+
+    free = np.full(N, np.inf)
+    plan = LongitudinalMPC(MPCSettings()).solve(np.zeros(3), 30.0, free, free, -free)
+    assert plan.feasible and plan.speed_mps[0] == 0.0
+    v = plan.speed_mps
+    sol = mpc.solve(0.0, 0.0, 0.0, LANE_M, v)
+    assert sol.ok
+    assert np.all(np.abs(sol.lateral_speed_mps) <= v * math.sin(CAP) + TOL)
+    assert sol.d_m[2] < 0.01  # hardly any sideways motion while still crawling
+    assert sol.d_m[-1] > 0.8 * LANE_M  # but most of the way across by 5 s, at < 10 m/s
+    assert np.max(sol.d_m) <= LANE_M + 0.03
+
+
 def test_stopped_ego_does_not_move_sideways(mpc):
     sol = mpc.solve(1.3, 0.1, 0.02, 1.3 + LANE_M, speeds(0.0))
     assert sol.ok and math.isfinite(sol.cost)
