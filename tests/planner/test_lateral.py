@@ -306,3 +306,13 @@ def test_random_starts_all_solve_and_the_plans_match_the_model():
     harsh = measure(seed=2, starts=40, steps=2, harsh=True)
     assert harsh["failed_fraction"] == 0.0
     assert harsh["warm_model_error_m_p99"] < 0.05
+
+
+def test_same_inputs_same_plan():
+    # OSQP's rho-update interval is fixed (its default times the setup), so the
+    # iteration count and the plan do not depend on the machine's speed
+    v = np.linspace(20.0, 10.0, N + 1)
+    a = LateralMPC(SETTINGS).solve(0.3, 0.01, 0.001, LANE_M, v)
+    b = LateralMPC(SETTINGS).solve(0.3, 0.01, 0.001, LANE_M, v)
+    assert a.iterations == b.iterations
+    assert np.array_equal(a.d_m, b.d_m) and np.array_equal(a.heading_rad, b.heading_rad)
