@@ -21,6 +21,7 @@ BENCHMARKS: dict[str, str] = {
     "risk": "benchmarks.risk",
     "tracker": "benchmarks.tracker",
     "native-reference": "benchmarks.native_reference",
+    "lateral": "benchmarks.lateral",
 }
 
 
