@@ -32,6 +32,7 @@ from planner.candidates import (
 from planner.factors import factor_table, find_neighbours
 from planner.fallback import minimal_risk_braking, recent_acceleration
 from planner.intents import IntentSource, begun_moves, mode_weights, reweight_prior
+from planner.lateral import LateralMPC, LateralSolution
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
 from planner.motion import ModePredictions, lane_change_duration, predict_modes, quintic_profile
 from planner.mpc import LongitudinalMPC
@@ -87,6 +88,10 @@ class HybridPlanner(Planner):
                                            require_observation_intents=require_observation_intents,
                                            owner=f"{type(self).__name__} ({self.name})")
         self._mpcs = {m: LongitudinalMPC(self.settings.mpc) for m in MANEUVERS}
+        self._laterals = ({m: LateralMPC(self.settings.lateral) for m in ("left", "right")}
+                          if self.settings.lateral.enabled else {})
+        self._lateral_last: dict[str, tuple[int, LateralSolution]] = {}
+        self._speed_plans: dict[str, np.ndarray] = {}
         mpc = self.settings.mpc
         self._t = mpc.dt_s * np.arange(mpc.horizon_steps + 1)
         self._committed_lane: int | None = None
@@ -110,6 +115,10 @@ class HybridPlanner(Planner):
     def _reset(self, lanes: LaneLayout) -> None:
         for mpc in self._mpcs.values():
             mpc.reset()
+        for lateral in self._laterals.values():
+            lateral.reset()
+        self._lateral_last = {}
+        self._speed_plans = {}
         self._committed_lane = None
         self._origin_lane = None
         self._changing = False
@@ -237,6 +246,8 @@ class HybridPlanner(Planner):
         plans = {m: self._candidate(m, observation, start, preds, probs, alpha, reachable,
                                     in_lane) for m in MANEUVERS}
         self.last_candidates = plans
+        self._speed_plans = {m: p.solution.speed_mps for m, p in plans.items()
+                             if p.solution is not None and p.feasible}
 
         # rank
         scores = candidate_scores(plans, factors, lane_now, self._committed_lane, d)
@@ -300,7 +311,7 @@ class HybridPlanner(Planner):
             recent = observation.time_s - self._last_change_end_s < cfg.decision.min_dwell_s
             if recent and target != self._committed_lane:
                 return unplannable(maneuver, target, ego.d_m, t.size, "dwell after lane change")
-        d_e, duration = self._lateral_profile(ego, lanes, target, observation.time_s)
+        d_e, duration = self._lateral_profile(maneuver, ego, lanes, target, observation.time_s)
         origin = self._origin_lane if self._origin_lane is not None else lane_now
         edges = np.asarray(lanes.boundaries_m)
         half_w = 0.5 * ego.width_m
@@ -308,25 +319,57 @@ class HybridPlanner(Planner):
         return plan_candidate(maneuver, target, origin, start, d_e, duration, outside_origin,
                               preds, probs, alpha, reachable, self._mpcs[maneuver], cfg)
 
-    def _lateral_profile(self, ego: EgoState, lanes: LaneLayout, target: int, time_s: float
-                         ) -> tuple[np.ndarray, float]:
-        """The ego's lateral positions (N+1,) towards the centre of ``target``, and the
-        duration of the move."""
+    def _lateral_profile(self, maneuver: str, ego: EgoState, lanes: LaneLayout, target: int,
+                         time_s: float) -> tuple[np.ndarray, float]:
+        """The ego's lateral positions (N+1,) towards the centre of ``target``, and when
+        it arrives. A lane change comes from the lateral MPC (planner.lateral) along the
+        speed this candidate planned last step, so it respects the ego's speed; keeping
+        or centring in the lane, and a lateral MPC that failed, use the quintic."""
         centre = float(lanes.lane_center_m(target))
+        lateral = self._laterals.get(maneuver) if target != ego.lane_id else None
+        if lateral is not None:
+            solution = self._lateral_mpc(maneuver, lateral, ego, lanes, target, centre)
+            if solution is not None:
+                arrival = solution.arrival_time_s
+                return solution.d_m, float(arrival if math.isfinite(arrival) else self._t[-1])
         width = float(lanes.lane_width_m(target))
         if target == self._committed_lane and self._lateral_end_s is not None:
             # continuing the committed move: keep its timing (re-timing it from the
             # remaining distance each step would make the profile overshoot)
             duration = max(self._lateral_end_s - time_s, MIN_LATERAL_TIME_S)
         else:
-            # No kinematic bound from the ego's current speed (unlike the others'
-            # predictions): the ego accelerates into a free lane, and from standstill
-            # at 2 m/s^2 it is at 4 m/s half-way through a 4 s change, more than the
-            # quintic's 1.875 m/s peak needs. Bounding by the current speed kept a
-            # stopped ego behind a stopped car for good.
             duration = float(lane_change_duration(centre - ego.d_m, width,
                                                   self.settings.motion.lane_change_duration_s))
         return quintic_profile(ego.d_m, ego.lateral_speed_mps, centre, duration, self._t), duration
+
+    def _lateral_mpc(self, maneuver: str, lateral: LateralMPC, ego: EgoState,
+                     lanes: LaneLayout, target: int, centre: float) -> LateralSolution | None:
+        """One real-time iteration of the lateral MPC towards ``centre``: linearised
+        around its last plan moved on by the replan period, along the speed plan this
+        candidate made last step (the current speed held, the first time)."""
+        period = self.settings.decision.replan_period_s
+        last = self._lateral_last.get(maneuver)
+        if last is None or last[0] != target:
+            lateral.reset()  # a new target: no warm start from the old one
+            curvature = 0.0
+        else:
+            curvature = float(np.interp(period, self._t, last[1].curvature_1pm))
+        speed_plan = self._speed_plans.get(maneuver)
+        speed = (np.interp(self._t + period, self._t, speed_plan) if speed_plan is not None
+                 else np.full(self._t.size, ego.speed_mps))
+        speed = np.maximum(speed, 0.0)
+        speed[0] = max(ego.speed_mps, 0.0)
+        edges = np.asarray(lanes.boundaries_m)
+        half_w = 0.5 * ego.width_m
+        heading = float(np.clip(ego.heading_rad, -1.5, 1.5))
+        solution = lateral.solve(ego.d_m, heading, curvature, centre, speed,
+                                 d_range_m=(float(edges[0]) + half_w, float(edges[-1]) - half_w),
+                                 elapsed_s=period)
+        if not solution.ok:
+            self._lateral_last.pop(maneuver, None)
+            return None
+        self._lateral_last[maneuver] = (target, solution)
+        return solution
 
     def _reachable(self, start: EgoStart, preds: ModePredictions) -> np.ndarray:
         """(n,) whether each predicted vehicle can reach the ego within the horizon

@@ -289,6 +289,84 @@ class IntentSettings:
 
 
 @dataclass(frozen=True)
+class LateralSettings:
+    """The ego's lateral MPC (planner.lateral; one instance per lane-change candidate)."""
+
+    enabled: bool = True  # false: the ego's lane change is a fixed-duration quintic
+    # (motion.lane_change_duration_s), whatever its speed
+
+    dt_s: float = 0.2  # [s] grid step: the longitudinal MPC's, so speeds line up
+    horizon_steps: int = 25  # [-] 5 s, the longitudinal MPC's horizon
+    # [rad] steepest heading to the road: real highway lane changes stay below 0.1 rad,
+    # this binds only at low speed (lateral speed <= v sin(psi_max): 1.1 m/s at 3 m/s),
+    # where pulling out of a queue takes headings of 0.3-0.4 rad
+    max_heading_rad: float = math.pi / 8
+    max_lateral_acceleration_mps2: float = 3.0  # [m/s^2] v^2 kappa: firm but comfortable
+    # (comfort studies put everyday driving below 2-3 m/s^2; a lane change needs ~1.5)
+    max_lateral_jerk_mps3: float = 5.0  # [m/s^3] v^2 kappa_dot: the comfort jerk bound
+    max_curvature_1pm: float = 0.2  # [1/m] a car's tightest turn (5 m radius)
+    max_curvature_rate_1pms: float = 0.2  # [1/(m s)] steering-wheel speed: ~0.5 rad/s at the
+    # road wheels over a 2.7 m wheelbase; binds below ~5 m/s, the jerk bound above
+    weight_offset: float = 1.0  # cost per m^2 of distance to the target centre per step
+    weight_lateral_speed: float = 1.0  # cost per (m/s)^2 of v psi per step: the damping
+    # (with the acceleration and jerk terms the cost is the same at every speed, in
+    # lateral units, so the move's shape does not change until a limit binds)
+    weight_heading: float = 0.1  # cost per rad^2 per step: aligned at standstill too
+    weight_lateral_acceleration: float = 0.5  # cost per (m/s^2)^2 per step (comfort)
+    weight_lateral_jerk: float = 0.1  # cost per (m/s^3)^2 per step (comfort)
+    weight_curvature: float = 10.0  # cost per (1/m)^2 per step: keeps the wheel straight
+    # at standstill, where the acceleration terms vanish (negligible at speed: kappa ~ 1e-3);
+    # with 1 instead, plans that brake to a stop took OSQP up to 400 iterations (p99 175
+    # over the bench's starts), with 10 at most 80 (p99 55)
+    weight_curvature_rate: float = 10.0  # cost per (1/(m s))^2 per step, likewise
+    weight_terminal_offset: float = 20.0  # cost per m^2 at the last step: in the lane
+    weight_terminal_heading: float = 50.0  # cost per rad^2 at the last step: aligned (a
+    # plan that stops mid-move cannot turn back straight; 200 fought that for 400 iterations)
+    weight_slack_linear: float = 100.0  # cost per m (rad) of a soft limit broken per step:
+    # an exact penalty (above the limits' multipliers on the bench's starts, so they hold
+    # where they can); 1000 cost OSQP twice the iterations on starts that must break them
+    weight_slack_quadratic: float = 100.0  # cost per m^2 (rad^2), for a unique solution
+    # [-] the cost tracks this share of the fastest lateral move the limits allow (see
+    # reachable_reference): a reserve for the controller's tracking error, and with it
+    # the low-speed QPs, where every limit binds, converge in 20 iterations, not 200+
+    reference_reach_fraction: float = 0.8
+    arrival_tolerance_m: float = 0.1  # [m] |d - target| within this from then on: arrived
+    # [m] a solve re-linearises around its own result while the QP's d is off the
+    # nonlinear model by more than this (a cold start from a poor guess: up to 0.25 m
+    # at 3 m/s; a warm one: under 1 cm, one round)...
+    rti_tolerance_m: float = 0.05
+    max_rti_iterations: int = 3  # [-] ...up to this many rounds (a QP each)
+    osqp_eps: float = 1e-4  # [-] the QP holds curvatures scaled to lateral accelerations
+    osqp_max_iter: int = 400
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> LateralSettings:
+        """From a YAML mapping; an unknown key is an error naming it."""
+        return _from_dict(cls, data, "lateral")
+
+    def __post_init__(self) -> None:
+        check_numbers(self, positive=(
+            "dt_s", "horizon_steps", "max_heading_rad", "max_lateral_acceleration_mps2",
+            "max_lateral_jerk_mps3", "max_curvature_1pm", "max_curvature_rate_1pms",
+            "weight_offset", "weight_terminal_offset", "weight_slack_linear",
+            "weight_curvature", "weight_curvature_rate", "arrival_tolerance_m", "osqp_eps",
+            "reference_reach_fraction", "rti_tolerance_m", "max_rti_iterations",
+            "osqp_max_iter"))
+        if not self.max_heading_rad < math.pi / 2:
+            raise ValueError(f"LateralSettings.max_heading_rad must lie in (0, pi/2), got "
+                             f"{self.max_heading_rad}")
+        if self.horizon_steps > 150 or self.dt_s * self.horizon_steps > 30.0 + 1e-9:
+            raise ValueError(f"LateralSettings.horizon_steps: {self.horizon_steps} steps of "
+                             f"{self.dt_s} s is beyond the longest horizon (150 steps, 30 s)")
+        if not self.reference_reach_fraction <= 1.0:
+            raise ValueError("LateralSettings.reference_reach_fraction must lie in (0, 1], got "
+                             f"{self.reference_reach_fraction}")
+        if not self.osqp_eps < 1.0:
+            raise ValueError(f"LateralSettings.osqp_eps must lie in (0, 1), got "
+                             f"{self.osqp_eps}")
+
+
+@dataclass(frozen=True)
 class PlannerSettings:
     """Everything the hybrid planner needs, grouped by component."""
 
@@ -298,6 +376,19 @@ class PlannerSettings:
     interaction: InteractionSettings = field(default_factory=InteractionSettings)
     decision: DecisionSettings = field(default_factory=DecisionSettings)
     intent: IntentSettings = field(default_factory=IntentSettings)
+    lateral: LateralSettings = field(default_factory=LateralSettings)
+
+    def __post_init__(self) -> None:
+        grid = (self.lateral.dt_s, self.lateral.horizon_steps)
+        if grid == (LateralSettings.dt_s, LateralSettings.horizon_steps):
+            # not set in the lateral section: it follows the MPC's grid
+            object.__setattr__(self, "lateral", dataclasses.replace(
+                self.lateral, dt_s=self.mpc.dt_s, horizon_steps=self.mpc.horizon_steps))
+        elif grid != (self.mpc.dt_s, self.mpc.horizon_steps):
+            raise ValueError(
+                f"lateral.dt_s / lateral.horizon_steps ({self.lateral.dt_s}, "
+                f"{self.lateral.horizon_steps}) must equal mpc.dt_s / mpc.horizon_steps "
+                f"({self.mpc.dt_s}, {self.mpc.horizon_steps}): the two plans share a grid")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> PlannerSettings:

@@ -40,8 +40,8 @@ def plan_once(planner: HybridPlanner, lanes: LaneLayout, ego: EgoState, tracks, 
 
 def simulate(planner: HybridPlanner, lanes: LaneLayout, ego: EgoState, tracks, steps: int,
              dt_s: float = 0.2, intents=None):
-    """Closed loop on a kinematic world: the ego applies the first controls (its
-    lateral position reaches target_d_m in one step), the others drive at
+    """Closed loop on a kinematic world: the ego applies the acceleration command and
+    follows the planned lateral path exactly (heading from its lateral speed), the others drive at
     constant speed in their lanes. Returns the decisions and the ego states."""
     planner.reset(lanes)
     tracks = list(tracks)
@@ -50,10 +50,13 @@ def simulate(planner: HybridPlanner, lanes: LaneLayout, ego: EgoState, tracks, s
         decision = planner.plan(Observation(ego, tuple(tracks), lanes, k * dt_s, intents))
         decisions.append(decision)
         speed = max(ego.speed_mps + decision.acceleration_mps2 * dt_s, 0.0)
-        d = decision.target_d_m
+        traj = decision.trajectory
+        d = float(np.interp(dt_s, traj.t_s, traj.d_m))  # the plan's lateral path, followed
+        lateral_speed = (d - ego.d_m) / dt_s
         ego = EgoState(ego.s_m + 0.5 * (ego.speed_mps + speed) * dt_s, d, speed,
                        int(lanes.lane_at(d)), acceleration_mps2=decision.acceleration_mps2,
-                       lateral_speed_mps=(d - ego.d_m) / dt_s)
+                       heading_rad=float(np.arctan2(lateral_speed, max(speed, 1e-3))),
+                       lateral_speed_mps=lateral_speed)
         egos.append(ego)
         tracks = [track_from_state(t.track_id, t.s + t.speed_mps * dt_s, t.d, t.speed_mps)
                   for t in tracks]
