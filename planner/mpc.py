@@ -1,26 +1,37 @@
-"""The ego's longitudinal chance-constrained MPC as a QP, built once with
-casadi, solved by OSQP, warm-started.
+"""The ego's longitudinal chance-constrained MPC as a QP, built once with numpy,
+solved by OSQP, warm-started.
 
 Decision variables, N = horizon_steps, state x_k = (s_k, v_k, a_k) relative to
 the ego's current position (s_0 = 0):
 
-    z = (x_1, ..., x_N, j_0, ..., j_{N-1}, sigma_1, ..., sigma_N)
+    z = (x_1, ..., x_N, j_0, ..., j_{N-1}, sigma_1..N, e_1..N, f_1..N, t)
 
-with jerk j as the input and sigma >= 0 the slack of the comfort headway.
+with jerk j as the input, sigma >= 0 the slack of the comfort headway and e, f,
+t >= 0 the slacks of the hard leader, follower and terminal constraints.
 
     min  sum_k w_v (v_k - v_ref)^2 + w_a a_k^2 + w_j j_{k-1}^2 + w_h sigma_k^2
          + w_T (v_N - v_ref)^2            (terminal: the value of the lane beyond N)
+         + sum_k rho (e_k + f_k) + rho t + mu (|e|^2 + |f|^2 + t^2)   (exact penalty)
     s.t. x_k = A x_{k-1} + B j_{k-1}                    (triple integrator)
          0 <= v_k <= v_max, -b_max <= a_k <= a_max, |j_k| <= j_max
-         s_k + T_min v_k             <= U_k             (leader, hard)
+         s_k + T_min v_k - e_k       <= U_k             (leader, hard)
          s_k + T_comfort v_k - sigma_k <= U_k           (leader, comfort headway, soft)
-         s_k                         >= L_k             (target-lane follower, hard)
+         s_k + f_k                   >= L_k             (target-lane follower, hard)
+         s_N + l_i(v_N) - t          <= R               (terminal: can stop behind the
+                                                         leader's stop, see below)
 
-``U_k`` (the tightened room to the leaders) and ``L_k`` (the tightened room to
-the followers) come in through the constraint bounds only, and ``x_0`` and
-``v_ref`` through the bounds and the linear cost, so every step updates the
-vectors q, l, u of the same OSQP problem and warm-starts it from the
-previous solution shifted by one step.
+The hard constraints' slacks carry an L1 penalty rho above any multiplier the
+cost produces (MPCSettings.weight_violation), so the penalty is exact: the
+slacks are 0 whenever the hard problem is feasible, and otherwise the plan is
+the one of least violation (a best-effort plan; ``MPCSolution.feasible`` says
+which). With the initial state projected onto what the limits allow
+(:func:`project_initial_state`) the QP is feasible from every own state.
+
+``U_k`` (the tightened room to the leaders), ``L_k`` (the tightened room to
+the followers) and ``R`` come in through the constraint bounds only, and ``x_0``
+and ``v_ref`` through the bounds and the linear cost, so every step updates the
+vectors q, l, u of the same OSQP problem and warm-starts it from the previous
+solution shifted by one step.
 """
 
 from __future__ import annotations
@@ -29,7 +40,6 @@ import functools
 import math
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 import osqp
 import scipy.sparse as sp
@@ -44,6 +54,16 @@ INF = float(osqp.constant("OSQP_INFTY"))
 STATE_LAYOUT: tuple[str, str, str] = ("s", "v", "a")
 """Layout of the ego's longitudinal state [m, m/s, m/s^2]."""
 
+STOP_SECANT_MPS = 4.0  # [m/s] speed interval of each secant of the terminal stop distance:
+# the linear bound overestimates v^2 / (2 b) by at most 4^2 / (8 b) = 0.33 m at b = 6
+
+BEST_EFFORT_MAX_ITER = 20  # [-] OSQP iterations for a plan already known to break a
+# hard constraint (the least-violation plan need not be polished to 1e-4)
+
+SLACK_UNIT_M = 0.1  # [m] unit of the hard constraints' slack variables: in decimetres
+# the penalty's linear cost is 10x smaller next to the tracking cost, and OSQP (ADMM is
+# not scale invariant) needs half the iterations (planner bench: p90 130 -> 60)
+
 _INTERRUPTED = osqp.SolverStatus.OSQP_SIGINT
 _INFEASIBLE = {
     osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
@@ -53,9 +73,21 @@ _INFEASIBLE = {
 
 @dataclass(frozen=True)
 class MPCSolution:
-    """One solve. Arrays of shape (N+1,) on t = 0, dt, ..., N dt (index 0 is the
-    current state); ``feasible`` False when the problem was infeasible (then the
-    arrays are the constant-deceleration guess and ``cost`` is inf)."""
+    """One solve. Arrays of shape (N+1,) on ``t_s`` = 0, dt, ..., N dt (index 0 is
+    the current state, projected onto the limits); ``jerk_mps3`` (N,) the jerk held
+    over each step. The plan is the jerk sequence rolled out through the exact
+    dynamics, so its states are consistent even when OSQP stopped unconverged.
+
+    ``feasible``: the plan keeps every hard constraint (leader, follower, terminal)
+    within ``MPCSettings.feasibility_tolerance_m`` and the speed and acceleration
+    limits to the same tolerance; then ``cost`` is the plan's objective (the exact
+    penalty not included: it is ~0), else inf.
+    ``has_plan``: the arrays are the QP's plan. When not feasible, that is the plan
+    of least violation (a best-effort plan: e.g. maximal braking behind a leader
+    that is too close); False only when no QP could be solved (invalid data), and
+    then the arrays are a constant max-braking profile.
+    ``constraint_violation_m``: the largest hard-constraint slack of the plan [m]
+    (0 when it keeps them all; inf without a plan)."""
 
     feasible: bool
     status: str
@@ -65,7 +97,20 @@ class MPCSolution:
     acceleration_mps2: np.ndarray
     jerk_mps3: np.ndarray
     iterations: int
-    max_violation: float
+    constraint_violation_m: float
+    has_plan: bool
+    t_s: np.ndarray
+
+    def command_acceleration(self, period_s: float) -> float:
+        """The plan's acceleration at t = ``period_s`` [m/s^2]: the command to hold
+        for one replan period shorter than the MPC step. The jerk is piecewise
+        constant, so this is a0 + j0 period_s within the first step: a loop that
+        applies it and replans from the resulting state changes its acceleration
+        by at most max_jerk per second of period."""
+        if not (math.isfinite(period_s) and period_s >= 0.0):
+            raise ValueError(f"command_acceleration: period_s must be a finite, "
+                             f"non-negative number of seconds, got {period_s}")
+        return float(np.interp(period_s, self.t_s, self.acceleration_mps2))
 
 
 def _discrete_model(dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -78,64 +123,170 @@ def _discrete_model(dt: float) -> tuple[np.ndarray, np.ndarray]:
 class _QPData:
     P: sp.csc_matrix
     A: sp.csc_matrix
-    q_of_vref: np.ndarray  # (n_z,) q = q_of_vref * v_ref
+    q_const: np.ndarray  # (n_z,) q = q_const + q_of_vref * v_ref
+    q_of_vref: np.ndarray
     cost_const_of_vref2: float  # constant cost term = this * v_ref^2
     x0_map: np.ndarray  # (3N, 3) the dynamics rows' bound = x0_map @ x0
+    rollout_x0: np.ndarray  # (3N, 3) states x_1..N = rollout_x0 @ x0 + rollout_j @ jerks
+    rollout_j: np.ndarray  # (3N, N)
+    stop_slope_s: np.ndarray  # (K,) terminal rows: s_N + slope v_N - t <= R + offset
+    stop_offset_m: np.ndarray  # (K,)
     n_z: int
     n_rows: int
 
 
-def build_qp(settings: MPCSettings) -> _QPData:
-    """The QP matrices of the MPC, from casadi symbolics (cost Hessian, constraint
-    Jacobian, the linear cost's dependence on v_ref)."""
-    N = settings.horizon_steps
-    A_d, B_d = _discrete_model(settings.dt_s)
-    X = ca.SX.sym("x", 3, N)
-    J = ca.SX.sym("j", N)
-    S = ca.SX.sym("sigma", N)
-    x0 = ca.SX.sym("x0", 3)
-    v_ref = ca.SX.sym("v_ref")
-    z = ca.vertcat(ca.reshape(X, 3 * N, 1), J, S)
+@dataclass(frozen=True)
+class _Layout:
+    """Offsets of the blocks of z (jerk, comfort, leader, follower slacks, terminal
+    slack) and of the constraint rows: dynamics (3N), simple bounds (n_z), leader
+    hard (N), comfort (N), follower (N), terminal (K)."""
 
-    cost: ca.SX = ca.SX(0)
-    dyn = []
-    prev = x0
-    for k in range(N):
-        xk = X[:, k]
-        dyn.append(xk - (ca.mtimes(ca.DM(A_d), prev) + ca.DM(B_d) * J[k]))
-        w_v = settings.weight_speed + (settings.weight_terminal_speed if k == N - 1 else 0.0)
-        cost += (w_v * (xk[1] - v_ref) ** 2
-                 + settings.weight_acceleration * xk[2] ** 2
-                 + settings.weight_jerk * J[k] ** 2
-                 + settings.weight_headway_slack * S[k] ** 2)
-        prev = xk
-    s_row = X[0, :].T
-    v_row = X[1, :].T
-    g = ca.vertcat(
-        *dyn,
-        z,  # simple bounds
-        s_row + settings.min_time_headway_s * v_row,  # leader, hard
-        s_row + settings.comfort_time_headway_s * v_row - S,  # leader, comfort (soft)
-        s_row,  # follower
-    )
-    hess, grad = ca.hessian(cost, z)
-    jac_g = ca.jacobian(g, z)
-    f_mats = ca.Function("qp", [x0, v_ref], [hess, jac_g, ca.jacobian(grad, v_ref)])
-    zero3 = np.zeros(3)
-    H, Ag, dq = (np.asarray(ca.DM(m).full()) for m in f_mats(zero3, 0.0))
-    # g's dynamics rows are  x_k - A x_{k-1} - B j; at k = 0 they contain -A x0.
-    dyn_fun = ca.Function("dyn", [z, x0], [ca.vertcat(*dyn)])
-    x0_map = -np.asarray(ca.DM(ca.jacobian(dyn_fun(ca.SX.zeros(z.shape[0]), x0), x0)).full())
-    const = settings.weight_speed * N + settings.weight_terminal_speed
+    N: int
+    K: int
+    jerk: int
+    comfort: int
+    leader: int
+    follower: int
+    terminal: int
+    n_z: int
+    row_leader: int
+    row_comfort: int
+    row_follower: int
+    row_terminal: int
+    n_rows: int
+
+
+def _layout(settings: MPCSettings) -> _Layout:
+    N = settings.horizon_steps
+    K = max(1, math.ceil(settings.max_speed_mps / STOP_SECANT_MPS - 1e-9))
+    n_z = 7 * N + 1
+    row_leader = 3 * N + n_z
+    return _Layout(N, K, jerk=3 * N, comfort=4 * N, leader=5 * N, follower=6 * N,
+                   terminal=7 * N, n_z=n_z, row_leader=row_leader,
+                   row_comfort=row_leader + N, row_follower=row_leader + 2 * N,
+                   row_terminal=row_leader + 3 * N, n_rows=row_leader + 3 * N + K)
+
+
+def stop_secants(max_speed_mps: float, braking_mps2: float, pieces: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Slopes [s] and offsets [m] of the secants of d(v) = v^2 / (2 b) over ``pieces``
+    equal speed intervals of [0, max_speed]: d is convex, so each secant lies above d
+    on its interval and their maximum is an upper bound of d on all of [0, max_speed]
+    (by at most (max_speed / pieces)^2 / (8 b)). Row i of s + slope_i v <= R +
+    offset_i is then a linear, safe inner approximation of s + d(v) <= R."""
+    v = np.linspace(0.0, max_speed_mps, pieces + 1)
+    lo, hi = v[:-1], v[1:]
+    return (lo + hi) / (2.0 * braking_mps2), lo * hi / (2.0 * braking_mps2)
+
+
+def build_qp(settings: MPCSettings) -> _QPData:
+    """The QP matrices of the MPC (OSQP's 0.5 z'Pz + q'z, l <= Az <= u; see the module
+    docstring for z and the rows)."""
+    N, L = settings.horizon_steps, _layout(settings)
+    A_d, B_d = _discrete_model(settings.dt_s)
+    n_z = L.n_z
+    v_idx = 3 * np.arange(N) + 1
+    a_idx = 3 * np.arange(N) + 2
+
+    w_v = np.full(N, settings.weight_speed)
+    w_v[-1] += settings.weight_terminal_speed
+    diag = np.zeros(n_z)
+    diag[v_idx] = 2.0 * w_v
+    diag[a_idx] = 2.0 * settings.weight_acceleration
+    diag[L.jerk:L.comfort] = 2.0 * settings.weight_jerk
+    diag[L.comfort:L.leader] = 2.0 * settings.weight_headway_slack
+    diag[L.leader:] = 2.0 * settings.weight_violation_quadratic * SLACK_UNIT_M**2
+    q_of_vref = np.zeros(n_z)
+    q_of_vref[v_idx] = -2.0 * w_v
+    q_const = np.zeros(n_z)
+    q_const[L.leader:] = settings.weight_violation * SLACK_UNIT_M
+
+    # dynamics: x_k - A x_{k-1} - B j_{k-1} = 0, with -A x0 moved to the bound at k = 1
+    eye_x = sp.identity(3 * N, format="csc")
+    sub = sp.kron(sp.eye(N, k=-1), A_d)
+    dyn = sp.hstack([eye_x - sp.csc_matrix(sub), sp.kron(sp.identity(N), -B_d[:, None]),
+                     sp.csc_matrix((3 * N, n_z - 4 * N))])
+    x0_map = np.zeros((3 * N, 3))
+    x0_map[:3] = A_d
+
+    def rows(columns: list[tuple[np.ndarray, np.ndarray, float]], count: int) -> sp.csc_matrix:
+        r, c, d = [], [], []
+        for row, col, value in columns:
+            r.append(row)
+            c.append(col)
+            d.append(np.full(row.size, value))
+        return sp.csc_matrix((np.concatenate(d), (np.concatenate(r), np.concatenate(c))),
+                             shape=(count, n_z))
+
+    k = np.arange(N)
+    s_idx = 3 * k
+    leader = rows([(k, s_idx, 1.0), (k, v_idx, settings.min_time_headway_s),
+                   (k, L.leader + k, -SLACK_UNIT_M)], N)
+    comfort = rows([(k, s_idx, 1.0), (k, v_idx, settings.comfort_time_headway_s),
+                    (k, L.comfort + k, -1.0)], N)
+    follower = rows([(k, s_idx, 1.0), (k, L.follower + k, SLACK_UNIT_M)], N)
+    slope, offset = stop_secants(settings.max_speed_mps, settings.max_braking_mps2, L.K)
+    i = np.arange(L.K)
+    terminal = sp.csc_matrix(
+        (np.concatenate([np.ones(L.K), slope, np.full(L.K, -SLACK_UNIT_M)]),
+         (np.concatenate([i, i, i]),
+          np.concatenate([np.full(L.K, s_idx[-1]), np.full(L.K, v_idx[-1]),
+                          np.full(L.K, L.terminal)]))),
+        shape=(L.K, n_z))
+    A = sp.vstack([dyn, sp.identity(n_z), leader, comfort, follower, terminal], format="csc")
+
+    # closed-form rollout: x_k = A^k x0 + sum_{i<k} A^(k-1-i) B j_i
+    powers = [np.eye(3)]
+    for _ in range(N):
+        powers.append(A_d @ powers[-1])
+    rollout_j = np.zeros((3 * N, N))
+    for row in range(N):
+        for col in range(row + 1):
+            rollout_j[3 * row:3 * row + 3, col] = powers[row - col] @ B_d
     return _QPData(
-        P=sp.csc_matrix(np.triu(H)),
-        A=sp.csc_matrix(Ag),
-        q_of_vref=dq.ravel(),
-        cost_const_of_vref2=const,
+        P=sp.csc_matrix(sp.diags(diag)),
+        A=A,
+        q_const=q_const,
+        q_of_vref=q_of_vref,
+        cost_const_of_vref2=float(w_v.sum()),
         x0_map=x0_map,
-        n_z=int(z.shape[0]),
-        n_rows=int(g.shape[0]),
+        rollout_x0=np.vstack(powers[1:]),
+        rollout_j=rollout_j,
+        stop_slope_s=slope,
+        stop_offset_m=offset,
+        n_z=n_z,
+        n_rows=L.n_rows,
     )
+
+
+def project_initial_state(x0: np.ndarray, settings: MPCSettings) -> np.ndarray:
+    """x0 = (s, v, a) moved onto the states from which the limits can be kept: v in
+    [0, max_speed], a in [-max_braking, max_acceleration], and |a| no larger than the
+    jerk limit can take back before v leaves [0, max_speed]. Releasing a braking a0 < 0
+    at full jerk j lowers v by a0^2 / (2 j) (continuous time, so at every step too), so
+    a0 >= -sqrt(2 j v0) keeps v >= 0; likewise a0 <= sqrt(2 j (max_speed - v0))."""
+    s0, v0, a0 = (float(x) for x in x0)
+    v0 = min(max(v0, 0.0), settings.max_speed_mps)
+    j = settings.max_jerk_mps3
+    a0 = min(max(a0, -settings.max_braking_mps2, -math.sqrt(2.0 * j * v0)),
+             settings.max_acceleration_mps2,
+             math.sqrt(2.0 * j * (settings.max_speed_mps - v0)))
+    return np.array([s0, v0, a0])
+
+
+def leader_stop_bound(room_m: np.ndarray | float, leader_speed_mps: np.ndarray | float,
+                      braking_mps2: float) -> float:
+    """The ``leader_stop_m`` of :meth:`LongitudinalMPC.solve`: the farthest ego
+    position (ego-relative [m]) at which the ego may come to a stop behind the leaders
+    if each braked at ``braking_mps2`` from step N on. ``room_m``: each leader's room
+    at step N, as in ``leader_hard[-1]`` (its position less the half lengths, the gap
+    and the tightening); ``leader_speed_mps``: its speed at step N. The nearest stop
+    of several leaders binds; inf without leaders."""
+    room = np.atleast_1d(np.asarray(room_m, dtype=float))
+    speed = np.maximum(np.atleast_1d(np.asarray(leader_speed_mps, dtype=float)), 0.0)
+    if room.size == 0:
+        return math.inf
+    return float(np.min(room + speed**2 / (2.0 * braking_mps2)))
 
 
 _QP_CACHE: dict[MPCSettings, _QPData] = {}
@@ -145,8 +296,8 @@ class LongitudinalMPC:
     """One warm-started OSQP instance of the MPC (the planner keeps one per
     candidate manoeuvre so each warm-starts from its own last solution).
 
-    ``solve(x0, v_ref, leader_hard, leader_comfort, follower)``: x0 (3,) the
-    current (0, v, a); the bound vectors (N,) in ego-relative metres, +inf /
+    ``solve(x0, v_ref, leader_hard, leader_comfort, follower[, leader_stop_m])``: x0
+    (3,) the current (0, v, a); the bound vectors (N,) in ego-relative metres, +inf /
     -inf where a step has no leader / follower.
     """
 
@@ -155,33 +306,45 @@ class LongitudinalMPC:
         if settings not in _QP_CACHE:
             _QP_CACHE[settings] = build_qp(settings)
         self._qp = _QP_CACHE[settings]
+        self._layout = _layout(settings)
         N = settings.horizon_steps
         self.N = N
         self.t_s = settings.dt_s * np.arange(N + 1)
-        qp = self._qp
+        self.t_s.flags.writeable = False  # shared by every solution
+        qp, L = self._qp, self._layout
         lo = np.full(qp.n_z, -INF)
         hi = np.full(qp.n_z, INF)
-        # bounds on s, v, a per step; jerk; slack >= 0
+        # bounds on s, v, a per step; jerk; slacks >= 0
         lo[1:3 * N:3], hi[1:3 * N:3] = 0.0, settings.max_speed_mps
         lo[2:3 * N:3], hi[2:3 * N:3] = -settings.max_braking_mps2, settings.max_acceleration_mps2
-        lo[3 * N:4 * N], hi[3 * N:4 * N] = -settings.max_jerk_mps3, settings.max_jerk_mps3
-        lo[4 * N:], hi[4 * N:] = 0.0, INF
-        self._z_lo, self._z_hi = lo, hi
-        self._l = np.concatenate([np.zeros(3 * N), lo, np.full(3 * N, -INF)])
-        self._u = np.concatenate([np.zeros(3 * N), hi, np.full(3 * N, INF)])
+        lo[L.jerk:L.comfort], hi[L.jerk:L.comfort] = (-settings.max_jerk_mps3,
+                                                      settings.max_jerk_mps3)
+        lo[L.comfort:], hi[L.comfort:] = 0.0, INF
+        self._l = np.concatenate([np.zeros(3 * N), lo, np.full(3 * N + L.K, -INF)])
+        self._u = np.concatenate([np.zeros(3 * N), hi, np.full(3 * N + L.K, INF)])
         self._solver = osqp.OSQP()
         self._solver.setup(
-            qp.P, np.zeros(qp.n_z), qp.A, self._l, self._u,
+            qp.P, qp.q_const.copy(), qp.A, self._l, self._u,
             verbose=False, warm_starting=True, polishing=False,
             eps_abs=settings.osqp_eps, eps_rel=settings.osqp_eps,
             max_iter=settings.osqp_max_iter, check_termination=10,
-            eps_prim_inf=1e-3, eps_dual_inf=1e-3,
+            # every QP here is feasible (all but the limits are soft, and x0 is projected):
+            # a looser certificate test fired on slow best-effort solves
+            eps_prim_inf=1e-5, eps_dual_inf=1e-3,
         )
         self._last_z: np.ndarray | None = None
+        self._last_y: np.ndarray | None = None  # duals to restart from after a best effort
+        self._restore_y = False
+        self._max_iter = settings.osqp_max_iter
+        step = np.arange(1, N + 1).clip(max=N - 1)  # k -> k + 1, the last one repeated
+        self._shift_index = np.concatenate(
+            [(3 * step[:, None] + np.arange(3)).ravel()]
+            + [block + step for block in (L.jerk, L.comfort, L.leader, L.follower)]
+            + [[L.terminal]])
 
     def reset(self) -> None:
         """Forget the warm start (a new episode)."""
-        self._last_z = None
+        self._last_z = self._last_y = None
 
     def solve(
         self,
@@ -190,32 +353,57 @@ class LongitudinalMPC:
         leader_hard: np.ndarray,
         leader_comfort: np.ndarray,
         follower: np.ndarray,
+        *,
+        leader_stop_m: float | None = None,
     ) -> MPCSolution:
-        N, qp = self.N, self._qp
-        x0 = np.asarray(x0, dtype=float)
-        reason = self._obviously_infeasible(x0, leader_hard, follower)
-        if reason:
+        """The plan from ``x0`` (projected, :func:`project_initial_state`).
+        ``leader_stop_m``: where the ego must be able to stop at the latest
+        (ego-relative [m], :func:`leader_stop_bound`): at step N it must be able to
+        brake at max_braking to a stop before it. None or inf: no terminal
+        condition (no leader at step N)."""
+        N, qp, L = self.N, self._qp, self._layout
+        x0 = project_initial_state(np.asarray(x0, dtype=float), self.settings)
+        leader_hard = np.asarray(leader_hard, dtype=float)
+        leader_comfort = np.asarray(leader_comfort, dtype=float)
+        follower = np.asarray(follower, dtype=float)
+        stop = math.inf if leader_stop_m is None else float(leader_stop_m)
+        bounds = np.concatenate((leader_hard, leader_comfort, -follower, [stop]))
+        if not (bool(np.all(bounds > -INF)) and bool(np.all(np.abs(x0) < INF))
+                and abs(v_ref) < INF):
+            # OSQP would refuse the update (printing "data validation") and solve the
+            # previous problem again: e.g. a state beyond its infinity of 1e30; NaNs
+            # fail these tests too
             self._last_z = None
-            return self._infeasible(x0, reason, 0)
+            return self._no_plan(x0, "invalid QP data (NaN, or a bound beyond 1e30)", 0)
         dyn = qp.x0_map @ x0
         lower, upper = self._l, self._u
         lower[:3 * N] = dyn
         upper[:3 * N] = dyn
-        base = 3 * N + qp.n_z
-        upper[base:base + N] = np.minimum(leader_hard, INF)
-        upper[base + N:base + 2 * N] = np.minimum(leader_comfort, INF)
-        lower[base + 2 * N:] = np.maximum(follower, -INF)
-        if not (np.all(np.maximum(lower, -INF) <= np.minimum(upper, INF))
-                and math.isfinite(v_ref) and abs(v_ref) < INF):
-            # OSQP would refuse the update (printing "data validation") and solve the
-            # previous problem again: e.g. a state beyond its infinity of 1e30
-            self._last_z = None
-            return self._infeasible(x0, "invalid QP data (NaN, or a bound beyond 1e30)", 0)
-        self._solver.update(q=qp.q_of_vref * v_ref, l=lower, u=upper)
-        if self._last_z is not None:
-            self._solver.warm_start(x=self._shifted(self._last_z))
+        upper[L.row_leader:L.row_follower] = np.minimum(bounds[:2 * N], INF)
+        lower[L.row_follower:L.row_terminal] = np.maximum(follower, -INF)
+        upper[L.row_terminal:] = INF if stop == math.inf else np.minimum(
+            stop + qp.stop_offset_m, INF)
+        self._solver.update(q=qp.q_const + qp.q_of_vref * v_ref, l=lower, u=upper)
+        # When a cheap test proves the hard problem infeasible, the verdict is known and
+        # only the best-effort plan is wanted: a few iterations give it (its violation is
+        # judged on the rolled-out plan either way), so it costs no more than a solve.
+        # A cold start (first solve of an episode) has no warm start: twice the cap.
+        surely_infeasible = self._surely_infeasible(x0, leader_hard, follower, stop)
+        cap = (min(BEST_EFFORT_MAX_ITER, self.settings.osqp_max_iter) if surely_infeasible
+               else self.settings.osqp_max_iter * (2 if self._last_z is None else 1))
+        if cap != self._max_iter:
+            self._solver.update_settings(max_iter=cap)
+            self._max_iter = cap
+        # Warm start from the last plan that kept the hard constraints: a best-effort
+        # solve leaves duals of the size of the penalty in OSQP, which would slow the
+        # next, usually feasible, solve down.
+        x_start = (self._rollout_guess(x0, leader_hard, leader_comfort, follower, stop)
+                   if self._last_z is None else self._shifted(self._last_z))
+        if self._restore_y and self._last_y is not None:
+            self._solver.warm_start(x=x_start, y=self._last_y)
         else:
-            self._solver.warm_start(x=self._rollout_guess(x0))
+            self._solver.warm_start(x=x_start)
+        self._restore_y = False
         res = self._solver.solve(raise_error=False)
         if res.info.status_val == _INTERRUPTED:
             # OSQP installs its own SIGINT handler during a solve: a Ctrl-C then only
@@ -224,71 +412,181 @@ class LongitudinalMPC:
             raise KeyboardInterrupt("OSQP solve interrupted (Ctrl-C)")
         status = res.info.status
         if res.info.status_val in _INFEASIBLE or res.x is None or not np.all(np.isfinite(res.x)):
+            # only the dynamics and the box limits are hard, and the projected x0 can
+            # keep them: this is a numerical failure, not a verdict on the scene
             self._last_z = None
-            return self._infeasible(x0, status, int(res.info.iter))
+            return self._no_plan(x0, f"no plan: {status}", int(res.info.iter))
         z = np.asarray(res.x)
-        Az = qp.A @ z
-        violation = float(max(np.max(lower - Az), np.max(Az - upper), 0.0))
-        if violation > 0.05:  # [m, m/s] a "solution" that breaks a gap is no solution
-            self._last_z = None
-            return self._infeasible(x0, f"rejected: {status}, violation {violation:.2g} > 0.05",
-                                    int(res.info.iter))
-        self._last_z = z
-        X = z[:3 * N].reshape(N, 3)
-        cost = float(res.info.obj_val) + qp.cost_const_of_vref2 * v_ref**2
+        # ADMM needs thousands of iterations to build up multipliers of the size of the
+        # penalty, so a few iterations of a best effort may leave a plan that breaks
+        # the gaps more than braking (or accelerating) as hard as possible: keep the
+        # least violation of the three
+        cfg = self.settings
+        alternatives = (tuple(extreme_jerks(x0, N, cfg.dt_s, target, cfg.max_jerk_mps3)
+                              for target in (-cfg.max_braking_mps2, cfg.max_acceleration_mps2))
+                        if surely_infeasible else ())
+        sol = self._plan(x0, z[3 * N:4 * N], v_ref, leader_hard, leader_comfort, follower,
+                         stop, status, int(res.info.iter), alternatives)
+        if sol.feasible:
+            self._last_z, self._last_y, self._restore_y = z, np.asarray(res.y), False
+        else:
+            self._restore_y = True
+        return sol
+
+    def _plan(self, x0: np.ndarray, jerk: np.ndarray, v_ref: float, leader_hard: np.ndarray,
+              leader_comfort: np.ndarray, follower: np.ndarray, stop: float, status: str,
+              iterations: int, alternatives: tuple[np.ndarray, ...] = ()) -> MPCSolution:
+        """The solution from OSQP's iterate: its jerks (clipped to the limit) rolled out
+        through the exact dynamics, judged on that plan, so an unconverged iterate is
+        neither trusted to keep the constraints nor ranked by an objective it has not
+        reached. ``alternatives``: other jerk sequences (the hardest braking and
+        acceleration when the hard problem is surely infeasible); the least violation
+        of all is the plan."""
+        cfg, qp = self.settings, self._qp
+        jerk = np.minimum(np.maximum(jerk, -cfg.max_jerk_mps3), cfg.max_jerk_mps3)
+        X = (qp.rollout_x0 @ x0 + qp.rollout_j @ jerk).reshape(self.N, 3)
+        s, v, a = X[:, 0], X[:, 1], X[:, 2]
+        slack = 0.02  # [m/s, m/s^2] about what OSQP keeps bounds to: not worth the slow path
+        if (np.min(a) < -cfg.max_braking_mps2 - slack
+                or np.max(a) > cfg.max_acceleration_mps2 + slack
+                or np.min(v) < -slack or np.max(v) > cfg.max_speed_mps + slack):
+            s, v, a, jerk = saturated_rollout(x0, jerk, cfg)
+        violation = self._violation(s, v, leader_hard, follower, stop)
+        for other in alternatives:
+            plan = saturated_rollout(x0, other, cfg)
+            other_violation = self._violation(plan[0], plan[1], leader_hard, follower, stop)
+            if other_violation < violation - 1e-3:
+                (s, v, a, jerk), violation = plan, other_violation
+                status = f"{status}; the hardest braking or acceleration breaks less"
+        feasible = violation <= cfg.feasibility_tolerance_m
+        if feasible:
+            comfort = np.maximum(s + cfg.comfort_time_headway_s * v - leader_comfort, 0.0)
+            speed_error = v - v_ref
+            cost = float(cfg.weight_speed * np.sum(speed_error**2)
+                         + cfg.weight_terminal_speed * speed_error[-1]**2
+                         + cfg.weight_acceleration * np.sum(a**2)
+                         + cfg.weight_jerk * np.sum(jerk**2)
+                         + cfg.weight_headway_slack * np.sum(comfort**2))
+        else:
+            cost = math.inf
+            status = (f"infeasible: best effort ({status}), hard constraints broken by "
+                      f"{violation:.2g} m")
         return MPCSolution(
-            feasible=True,
+            feasible=feasible,
             status=status,
             cost=cost,
-            s_m=np.concatenate([[x0[0]], X[:, 0]]),
-            speed_mps=np.concatenate([[x0[1]], X[:, 1]]),
-            acceleration_mps2=np.concatenate([[x0[2]], X[:, 2]]),
-            jerk_mps3=z[3 * N:4 * N].copy(),
-            iterations=int(res.info.iter),
-            max_violation=violation,
+            s_m=np.concatenate([[x0[0]], s]),
+            speed_mps=np.concatenate([[x0[1]], v]),
+            acceleration_mps2=np.concatenate([[x0[2]], a]),
+            jerk_mps3=jerk,
+            iterations=iterations,
+            constraint_violation_m=violation,
+            has_plan=True,
+            t_s=self.t_s,
         )
 
-    def _obviously_infeasible(self, x0: np.ndarray, leader: np.ndarray, follower: np.ndarray
-                              ) -> str:
-        """A cheap necessary test before OSQP (whose infeasibility certificate can
-        take thousands of iterations): the hardest braking minimises s_k and v_k
-        at every step, the hardest acceleration maximises s_k."""
-        cfg, tol = self.settings, 0.2  # [m] leave borderline cases to OSQP
+    def _violation(self, s: np.ndarray, v: np.ndarray, leader_hard: np.ndarray,
+                   follower: np.ndarray, stop: float) -> float:
+        """The largest slack [m] the plan needs in the hard constraints (0 if none)."""
+        cfg, qp = self.settings, self._qp
+        worst = max(float(np.max(s + cfg.min_time_headway_s * v - leader_hard)),
+                    float(np.max(follower - s)), 0.0)
+        if math.isfinite(stop):
+            worst = max(worst, float(np.max(s[-1] + qp.stop_slope_s * v[-1] - stop
+                                            - qp.stop_offset_m)))
+        return worst
+
+    def _surely_infeasible(self, x0: np.ndarray, leader: np.ndarray, follower: np.ndarray,
+                           stop: float) -> bool:
+        """A cheap sufficient test that no plan keeps the hard constraints within the
+        feasibility tolerance: the hardest braking minimises s_k and v_k at every step,
+        the hardest acceleration maximises s_k."""
+        cfg = self.settings
+        margin = cfg.feasibility_tolerance_m + 0.15  # [m] borderline cases get the full solve
         s_lo, v_lo = extreme_rollout(x0, self.N, cfg.dt_s, -cfg.max_braking_mps2,
                                      cfg.max_jerk_mps3, cfg.max_speed_mps)
         s_hi, _ = extreme_rollout(x0, self.N, cfg.dt_s, cfg.max_acceleration_mps2,
                                   cfg.max_jerk_mps3, cfg.max_speed_mps)
-        if np.any(leader < s_lo + cfg.min_time_headway_s * v_lo - tol):
-            return "infeasible: cannot stay behind the leader"
-        if np.any(follower > s_hi + tol):
-            return "infeasible: cannot stay ahead of the follower"
-        if np.any(follower > leader + tol):
-            return "infeasible: no gap between leader and follower"
-        return ""
+        return bool((leader - s_lo - cfg.min_time_headway_s * v_lo).min() < -margin
+                    or (s_hi - follower).min() < -margin
+                    or (leader - follower).min() < -margin
+                    or stop < s_lo[-1] + v_lo[-1] ** 2 / (2.0 * cfg.max_braking_mps2) - margin)
 
     def _shifted(self, z: np.ndarray) -> np.ndarray:
+        """The last solution one step on: every per-step block shifted by one step (its
+        last value repeated), the last jerk 0, positions relative to the new origin."""
         N = self.N
-        X = z[:3 * N].reshape(N, 3)
-        X = np.vstack([X[1:], X[-1:]])
-        X[:, 0] -= X[0, 0] - X[0, 1] * self.settings.dt_s  # positions are ego-relative
-        J = np.concatenate([z[3 * N + 1:4 * N], [0.0]])
-        S = np.concatenate([z[4 * N + 1:], z[-1:]])
-        return np.concatenate([X.ravel(), J, S])
+        out = z[self._shift_index]
+        out[4 * N - 1] = 0.0
+        out[:3 * N:3] -= z[3] - z[4] * self.settings.dt_s  # positions are ego-relative
+        return out
 
-    def _rollout_guess(self, x0: np.ndarray) -> np.ndarray:
-        N = self.N
-        A, _ = _discrete_model(self.settings.dt_s)
-        X = np.empty((N, 3))
-        x = np.array([x0[0], x0[1], 0.0])
-        for k in range(N):
-            x = A @ x
-            X[k] = x
-        return np.concatenate([X.ravel(), np.zeros(2 * N)])
+    def _rollout_guess(self, x0: np.ndarray, leader_hard: np.ndarray,
+                       leader_comfort: np.ndarray, follower: np.ndarray, stop: float
+                       ) -> np.ndarray:
+        """A cold start: constant speed, with the slacks that plan needs (zero slacks
+        against a closing leader start ADMM far from consistent)."""
+        N, qp, L, cfg = self.N, self._qp, self._layout, self.settings
+        s = x0[0] + x0[1] * self.t_s[1:]
+        v = np.full(N, x0[1])
+        z = np.zeros(qp.n_z)
+        z[0:3 * N:3], z[1:3 * N:3] = s, v
+        z[L.comfort:L.leader] = np.maximum(s + cfg.comfort_time_headway_s * v - leader_comfort,
+                                           0.0)
+        z[L.leader:L.follower] = np.maximum(
+            s + cfg.min_time_headway_s * v - leader_hard, 0.0) / SLACK_UNIT_M
+        z[L.follower:L.terminal] = np.maximum(follower - s, 0.0) / SLACK_UNIT_M
+        if math.isfinite(stop):
+            z[L.terminal] = max(float(np.max(s[-1] + qp.stop_slope_s * v[-1] - stop
+                                              - qp.stop_offset_m)), 0.0) / SLACK_UNIT_M
+        return z
 
-    def _infeasible(self, x0: np.ndarray, status: str, iterations: int) -> MPCSolution:
+    def _no_plan(self, x0: np.ndarray, status: str, iterations: int) -> MPCSolution:
         s, v, a = braking_profile(x0, self.t_s, self.settings.max_braking_mps2)
-        return MPCSolution(False, status, float("inf"), s, v, a, np.zeros(self.N), iterations,
-                           float("inf"))
+        return MPCSolution(False, status, math.inf, s, v, a, np.zeros(self.N), iterations,
+                           math.inf, False, self.t_s)
+
+
+def saturated_rollout(x0: np.ndarray, jerk_mps3: np.ndarray, settings: MPCSettings
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """s, v, a (N,) and the jerk (N,) actually applied when the car executes the
+    jerk sequence from x0 under its limits: the jerk clipped to +-max_jerk, the
+    acceleration saturating at its limits (which only lowers |jerk|), and at 0 and
+    max_speed the speed held with a = 0 (the brakes hold a stopped car: the one jerk
+    beyond the limit a real stop has). An OSQP iterate's states drift from its jerks
+    by its primal residual; this plan is what the car does with them."""
+    dt, j_max = settings.dt_s, settings.max_jerk_mps3
+    a_lo, a_hi = -settings.max_braking_mps2, settings.max_acceleration_mps2
+    v_max = settings.max_speed_mps
+    n = len(jerk_mps3)
+    out = np.empty((4, n))
+    s, v, a = float(x0[0]), float(x0[1]), float(x0[2])
+    for k, j in enumerate(jerk_mps3.tolist()):
+        a_next = min(max(a + min(max(j, -j_max), j_max) * dt, a_lo), a_hi)
+        j = (a_next - a) / dt
+        v_next = v + (a + 0.5 * j * dt) * dt
+        if 0.0 <= v_next <= v_max:
+            s += v * dt + (0.5 * a + j * dt / 6.0) * dt * dt
+        else:
+            v_next = min(max(v_next, 0.0), v_max)
+            s += 0.5 * (v + v_next) * dt
+            a_next, j = 0.0, -a / dt
+        v, a = v_next, a_next
+        out[0, k], out[1, k], out[2, k], out[3, k] = s, v, a, j
+    return out[0], out[1], out[2], out[3]
+
+
+def extreme_jerks(x0: np.ndarray, steps: int, dt: float, target_mps2: float,
+                  jerk_mps3: float) -> np.ndarray:
+    """The jerks (steps,) that move the acceleration from x0's towards ``target_mps2``
+    as fast as the limit allows and hold it: the hardest braking or acceleration, as
+    :func:`saturated_rollout` input (which stops the car at v = 0 or max_speed)."""
+    a = float(x0[2])
+    out = np.empty(steps)
+    for k in range(steps):
+        out[k] = min(max((target_mps2 - a) / dt, -jerk_mps3), jerk_mps3)
+        a += out[k] * dt
+    return out
 
 
 def extreme_rollout(x0: np.ndarray, steps: int, dt: float, target_mps2: float,

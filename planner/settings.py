@@ -93,14 +93,27 @@ class MPCSettings:
     comfort_time_headway_s: float = 1.0  # [s] soft headway (slack-penalised); ACC time
     # gaps are 0.8-2.2 s (ISO 15622: shortest setting >= 0.8 s); 1.2 s cost 1-2 % of speed
     follower_time_headway_s: float = 0.4  # [s] hard headway the target-lane follower needs
-    osqp_max_iter: int = 200  # unconverged at 200 -> judged by its constraint violation;
-    # planner-bench solves converge in 30 (median) to 110 (p90) iterations, about 2.5 % of them
-    # (near-conflicting constraints) run to the cap
+    # Exact (L1) penalty of the slacks of the hard leader, follower and terminal constraints,
+    # per m of violation per step: it leaves the slacks at exactly 0 whenever the hard problem
+    # is feasible iff it exceeds those rows' Lagrange multipliers, the cost's value of one more
+    # metre of room. A metre at step N lets v_N rise by 1 / min_time_headway_s = 2.5 m/s, worth
+    # at most 2 (weight_speed + weight_terminal_speed) max_speed = 880 per m/s: ~2200 per m.
+    # Measured on the planner bench's 1470 feasible solves: p99 266, max 1262. 3000 is above
+    # both; much larger weights cost OSQP iterations (ADMM is not scale invariant).
+    weight_violation: float = 3000.0
+    weight_violation_quadratic: float = 100.0  # per m^2 of slack: curvature for OSQP (it
+    # halves the iterations against a purely linear one); its gradient is 0 at zero slack,
+    # so the penalty stays exact
+    feasibility_tolerance_m: float = 0.05  # [m] slack up to this still counts as feasible
+    osqp_max_iter: int = 200  # unconverged at 200 -> the iterate's jerks are rolled out and
+    # that plan is judged (cold starts get twice this); planner-bench feasible solves converge
+    # in 40 (median) to 60 (p90) iterations, 0.1 % run to the cap
     osqp_eps: float = 1e-4
 
     def __post_init__(self) -> None:
         check_numbers(self, positive=("dt_s", "horizon_steps", "desired_speed_mps",
-                                      "max_speed_mps", "osqp_max_iter", "osqp_eps"))
+                                      "max_speed_mps", "osqp_max_iter", "osqp_eps",
+                                      "weight_violation", "feasibility_tolerance_m"))
         if self.horizon_steps > MAX_HORIZON_STEPS or (
                 self.dt_s * self.horizon_steps > MAX_HORIZON_S + 1e-9):
             raise ValueError(

@@ -18,6 +18,9 @@ mpc:
   min_time_headway_s: 0.4
   comfort_time_headway_s: 1.0  # soft: ACC time gaps are 0.8-2.2 s
   follower_time_headway_s: 0.4
+  weight_violation: 3000.0  # exact (L1) penalty per m of hard-constraint slack: > any multiplier
+  weight_violation_quadratic: 100.0
+  feasibility_tolerance_m: 0.05  # slack beyond this: a best-effort plan, not a feasible one
 motion:
   lane_change_duration_s: 4.0
   max_lane_change_heading_rad: 0.785  # lateral speed <= speed * tan(this): stopped cars stay

@@ -37,17 +37,20 @@ def test_slow_leader_keeps_the_gap(mpc):
     assert sol.speed_mps[-1] < 22.0  # slowing down towards the leader's 18 m/s
 
 
-def test_infeasible_problem_is_reported(mpc):
+def test_infeasible_problem_gives_a_best_effort_plan(mpc):
+    """A follower no plan can stay ahead of: reported infeasible (cost inf), but with the
+    plan of least violation, which accelerates as hard as it may."""
     sol = mpc.solve(np.array([0.0, 25.0, 0.0]), 30.0, FREE, FREE, 10.0 + 30.0 * T)
     assert not sol.feasible and sol.cost == np.inf and "infeasible" in sol.status
+    assert sol.has_plan and sol.constraint_violation_m > SETTINGS.feasibility_tolerance_m
+    assert sol.acceleration_mps2[-1] == pytest.approx(SETTINGS.max_acceleration_mps2, abs=0.1)
     # Beyond the cheap precheck (each bound alone is reachable): stay ahead of a
     # follower at 25 m/s yet be slow enough at the end to keep the leader's headway.
     squeeze = np.full(N, np.inf)
     squeeze[-1] = 25.0 * T[-1] + 5.0
     sol = mpc.solve(np.array([0.0, 25.0, 0.0]), 30.0, squeeze, squeeze, 25.0 * T)
-    assert not sol.feasible
-    # proven infeasible by OSQP, or stopped at the iteration cap breaking a gap
-    assert "infeasible" in sol.status or sol.status.startswith("rejected: maximum iterations")
+    assert not sol.feasible and sol.has_plan and "infeasible" in sol.status
+    assert sol.constraint_violation_m > SETTINGS.feasibility_tolerance_m
 
 
 def test_warm_start_reduces_iterations():
@@ -99,3 +102,244 @@ def test_fallback_braking_is_the_gentlest_level_that_keeps_clear():
     assert fallback_braking(20.0, 0.3, 25.0, 0.0, **args) == 6.0
     assert fallback_braking(25.0, 4.0, 0.0, 0.0, braking_mps2=6.0,
                             emergency_braking_mps2=6.0) == 6.0  # no harder level allowed
+
+
+# -- a well-posed closed loop (issue 13, item 4) ---------------------------------------
+
+def stopped_car_room(gap_m: float) -> np.ndarray:
+    """Room [m] to a stopped car whose rear bumper is ``gap_m`` ahead of the ego's front."""
+    return np.full(N, gap_m - SETTINGS.min_gap_m)
+
+
+def assert_physical(sol, settings=SETTINGS):
+    """The plan is a real motion: finite, within the limits, kinematically consistent."""
+    for x in (sol.s_m, sol.speed_mps, sol.acceleration_mps2, sol.jerk_mps3):
+        assert np.all(np.isfinite(x))
+    assert np.all(sol.speed_mps >= -TOL)
+    assert np.all(sol.speed_mps <= settings.max_speed_mps + TOL)
+    assert np.all(sol.acceleration_mps2 >= -settings.max_braking_mps2 - TOL)
+    assert np.all(sol.acceleration_mps2 <= settings.max_acceleration_mps2 + TOL)
+    # the jerk limit holds but where the car comes to a stop (its brakes then hold it)
+    stops = (sol.speed_mps[1:] <= 1e-9) & (sol.speed_mps[:-1] > 1e-9)
+    assert np.all(np.abs(sol.jerk_mps3[~stops]) <= settings.max_jerk_mps3 + 1e-9)
+    dt = settings.dt_s
+    # constant jerk over each step: v and s follow from a by the trapezoid/Simpson rules
+    np.testing.assert_allclose(np.diff(sol.acceleration_mps2), sol.jerk_mps3 * dt, atol=1e-9)
+    dv = np.diff(sol.speed_mps)
+    trapezoid = 0.5 * (sol.acceleration_mps2[:-1] + sol.acceleration_mps2[1:]) * dt
+    moving = (sol.speed_mps[1:] > 1e-6) & (sol.speed_mps[:-1] > 1e-6)
+    np.testing.assert_allclose(dv[moving], trapezoid[moving], atol=1e-9)
+
+
+@pytest.mark.parametrize("v0", [0.0, 0.5, 3.5, 40.0, 45.0])
+@pytest.mark.parametrize("a0", [-10.0, -6.0, 0.0, 3.0])
+def test_every_own_state_gives_a_plan(mpc, v0, a0):
+    """No own state makes the QP infeasible: a hard stop, a standstill while braking, a
+    measured acceleration beyond the limits, a speed beyond the cap. The state is
+    projected onto what the limits allow; on a free road the plan is feasible."""
+    x0 = np.array([0.0, v0, a0])
+    free = mpc.solve(x0, 30.0, FREE, FREE, -FREE)
+    assert free.feasible and free.has_plan
+    assert_physical(free)
+    assert free.command_acceleration(0.1) == pytest.approx(
+        free.acceleration_mps2[0] + 0.1 * free.jerk_mps3[0])
+    for room in (stopped_car_room(15.0), 30.0 + 18.0 * T - 7.0):
+        sol = mpc.solve(x0, 30.0, room, room, -FREE)
+        assert sol.has_plan and np.isfinite(sol.constraint_violation_m)
+        assert_physical(sol)
+        assert sol.feasible == (sol.constraint_violation_m <= SETTINGS.feasibility_tolerance_m)
+
+
+def test_a_too_close_leader_gives_the_hardest_braking_not_an_exception(mpc):
+    """A stopped car 10 m ahead at 20 m/s: no plan keeps the gap. The best effort is
+    reported as infeasible, with how far it breaks the gap, and brakes as hard as the
+    limits allow (the least violation)."""
+    from planner.mpc import extreme_rollout
+
+    x0 = np.array([0.0, 20.0, 0.0])
+    room = stopped_car_room(10.0)
+    sol = mpc.solve(x0, 30.0, room, room, -FREE)
+    assert not sol.feasible and sol.has_plan and "infeasible" in sol.status
+    assert sol.constraint_violation_m > SETTINGS.feasibility_tolerance_m
+    assert_physical(sol)
+    # how far the hardest braking overruns the room: the least any plan can do
+    s_lo, v_lo = extreme_rollout(x0, N, SETTINGS.dt_s, -SETTINGS.max_braking_mps2,
+                                 SETTINGS.max_jerk_mps3, SETTINGS.max_speed_mps)
+    least = float(np.max(s_lo + SETTINGS.min_time_headway_s * v_lo - room))
+    assert sol.constraint_violation_m == pytest.approx(least, abs=0.5)
+    assert np.all(sol.speed_mps[1:] <= np.maximum(v_lo, 0.0) + 0.3)
+    assert np.min(sol.acceleration_mps2) == pytest.approx(-SETTINGS.max_braking_mps2, abs=0.05)
+
+
+def solve_hard_independently(settings, x0, v_ref, room):
+    """The same MPC with hard gap constraints, solved by SLSQP over the jerks and the
+    comfort slacks (the states by integrating the kinematics): an independent check of
+    the QP's matrices and of the exact penalty."""
+    from scipy.optimize import minimize
+
+    n, dt = settings.horizon_steps, settings.dt_s
+
+    def states(jerk):
+        a = x0[2] + dt * np.cumsum(jerk)
+        a_prev = np.concatenate([[x0[2]], a[:-1]])
+        v = x0[1] + np.cumsum(dt * a_prev + 0.5 * dt * dt * jerk)
+        v_prev = np.concatenate([[x0[1]], v[:-1]])
+        s = x0[0] + np.cumsum(dt * v_prev + 0.5 * dt * dt * a_prev + dt**3 / 6.0 * jerk)
+        return s, v, a
+
+    # the kinematics are linear in the jerks: their maps, column by column
+    s0, v0, a0 = states(np.zeros(n))
+    maps = [np.column_stack([states(e)[i] - base for e in np.eye(n)])
+            for i, base in enumerate((s0, v0, a0))]
+    Ms, Mv, Ma = maps
+    w_v = np.full(n, settings.weight_speed)
+    w_v[-1] += settings.weight_terminal_speed
+
+    def cost(z):
+        jerk, sigma = z[:n], z[n:]
+        v, a = v0 + Mv @ jerk, a0 + Ma @ jerk
+        return float(np.sum(w_v * (v - v_ref) ** 2) + settings.weight_acceleration * a @ a
+                     + settings.weight_jerk * jerk @ jerk
+                     + settings.weight_headway_slack * sigma @ sigma)
+
+    def gradient(z):
+        jerk, sigma = z[:n], z[n:]
+        v, a = v0 + Mv @ jerk, a0 + Ma @ jerk
+        g_jerk = (2 * Mv.T @ (w_v * (v - v_ref)) + 2 * settings.weight_acceleration * Ma.T @ a
+                  + 2 * settings.weight_jerk * jerk)
+        return np.concatenate([g_jerk, 2 * settings.weight_headway_slack * sigma])
+
+    eye, zero = np.eye(n), np.zeros((n, n))
+    # rows >= 0: hard headway, comfort headway with its slack, speed and acceleration limits
+    G = np.block([[-Ms - settings.min_time_headway_s * Mv, zero],
+                  [-Ms - settings.comfort_time_headway_s * Mv, eye],
+                  [Mv, zero], [-Mv, zero], [Ma, zero], [-Ma, zero]])
+    h = np.concatenate([room - s0 - settings.min_time_headway_s * v0,
+                        room - s0 - settings.comfort_time_headway_s * v0,
+                        v0, settings.max_speed_mps - v0,
+                        a0 + settings.max_braking_mps2, settings.max_acceleration_mps2 - a0])
+
+    bounds = [(-settings.max_jerk_mps3, settings.max_jerk_mps3)] * n + [(0.0, None)] * n
+    res = minimize(cost, np.zeros(2 * n), jac=gradient, method="SLSQP", bounds=bounds,
+                   constraints=[{"type": "ineq", "fun": lambda z: h + G @ z,
+                                 "jac": lambda z: G}],
+                   options={"maxiter": 500, "ftol": 1e-6})
+    assert res.success, res.message
+    s, v, a = states(res.x[:n])
+    return float(res.fun), v
+
+
+@pytest.mark.parametrize("settings", [
+    MPCSettings(weight_headway_slack=0.05),
+    MPCSettings(dt_s=0.25, horizon_steps=20, weight_jerk=0.7, min_time_headway_s=0.6,
+                weight_headway_slack=0.05),
+    MPCSettings(weight_terminal_speed=3.0, comfort_time_headway_s=1.5,
+                weight_headway_slack=0.02, max_jerk_mps3=3.0),
+])
+def test_the_penalty_is_exact_when_the_hard_problem_is_feasible(settings):
+    """Closing in on a slower leader with the hard headway active (a weak comfort
+    headway): the slacks stay at zero (to OSQP's tolerance), and the plan and its cost
+    are those of the hard problem solved independently (SLSQP over the jerks), which
+    also checks the QP's matrices on three settings."""
+    n = settings.horizon_steps
+    t = settings.dt_s * np.arange(1, n + 1)
+    x0 = np.array([0.0, 26.0, 0.5])
+    room = 35.0 + 17.0 * t - 7.0
+    sol = LongitudinalMPC(settings).solve(x0, 30.0, room, room, np.full(n, -np.inf))
+    assert sol.feasible and sol.status == "solved"
+    assert sol.constraint_violation_m <= TOL
+    gap = room - sol.s_m[1:] - settings.min_time_headway_s * sol.speed_mps[1:]
+    assert np.min(gap) < 0.05  # the hard headway is active: the penalty is at work
+    cost, speed = solve_hard_independently(settings, x0, 30.0, room)
+    np.testing.assert_allclose(sol.speed_mps[1:], speed, atol=0.05)
+    assert sol.cost == pytest.approx(cost, rel=5e-3)
+
+
+def test_the_ego_can_still_stop_behind_its_leader_at_the_horizon(mpc):
+    """A leader 30 m ahead braking at 4 m/s^2 from 20 m/s; the ego at 28 m/s. The
+    headway alone lets the ego end the horizon too fast to stop behind the leader's
+    stop; with ``leader_stop_m`` it can brake at max_braking to a stop before it."""
+    from planner.mpc import leader_stop_bound
+
+    b = SETTINGS.max_braking_mps2
+    leader_v = np.maximum(20.0 - 4.0 * T, 0.0)
+    leader_s = 30.0 + np.where(leader_v > 0, 20.0 * T - 2.0 * T**2, 50.0)
+    room = leader_s - 5.0 - SETTINGS.min_gap_m
+    x0 = np.array([0.0, 28.0, 0.0])
+    # a leader that drives on at 20 m/s after N, as the hard headway sees it: the bound
+    # this test holds the plan to is where that leader stops at max_braking
+    stop = leader_stop_bound(room[-1], 20.0, b)
+    assert stop == pytest.approx(room[-1] + 20.0**2 / (2 * b))
+
+    def stop_position(sol):
+        return sol.s_m[-1] + sol.speed_mps[-1] ** 2 / (2 * b)
+
+    fresh = LongitudinalMPC(SETTINGS)
+    free_end = fresh.solve(x0, 30.0, room + 40.0, room + 40.0, -FREE)
+    assert stop_position(free_end) > stop + 5.0  # without the condition: beyond the stop
+    fresh.reset()
+    sol = fresh.solve(x0, 30.0, room + 40.0, room + 40.0, -FREE, leader_stop_m=stop)
+    assert sol.feasible
+    assert stop_position(sol) <= stop + TOL
+    # a leader stop that cannot be reached: best effort, the violation reported
+    fresh.reset()
+    late = fresh.solve(x0, 30.0, room, room, -FREE, leader_stop_m=20.0)
+    assert not late.feasible and late.has_plan and late.constraint_violation_m > 1.0
+
+
+def closed_loop_10hz(command, seconds=12.0):
+    """A pure-numpy 10 Hz loop behind a leader that brakes at 5 m/s^2 to a stop: every
+    0.1 s the MPC replans from the measured (s, v, a), ``command(sol)`` is held for
+    0.1 s (as highway-env holds an action). Returns the applied accelerations, the
+    smallest bumper gap and the final speed."""
+    period = 0.1
+    mpc = LongitudinalMPC(SETTINGS)
+    v, a = 25.0, 0.0
+    gap = 40.0  # [m] bumper to bumper
+    leader_v = 22.0
+    applied, gaps = [], []
+    for _ in range(round(seconds / period)):
+        lv = np.maximum(leader_v - 5.0 * T, 0.0)
+        t_stop = leader_v / 5.0
+        tc = np.minimum(T, t_stop)
+        leader_travel = leader_v * tc - 2.5 * tc**2
+        room = gap + leader_travel - SETTINGS.min_gap_m
+        from planner.mpc import leader_stop_bound
+
+        stop = leader_stop_bound(room[-1], lv[-1], SETTINGS.max_braking_mps2)
+        sol = mpc.solve(np.array([0.0, v, a]), 30.0, room, room, -FREE, leader_stop_m=stop)
+        a = float(command(sol))
+        travel = max(v * period + 0.5 * a * period**2, 0.0)
+        v = max(v + a * period, 0.0)
+        if v == 0.0:
+            a = 0.0  # a stopped car does not roll back
+        lead_dt = min(period, leader_v / 5.0)
+        gap += leader_v * lead_dt - 2.5 * lead_dt**2 - travel
+        leader_v = max(leader_v - 5.0 * period, 0.0)
+        applied.append(a)
+        gaps.append(gap)
+    return np.asarray(applied), min(gaps), v
+
+
+def test_a_10hz_loop_applying_the_period_command_keeps_the_jerk_limit():
+    applied, min_gap, final_v = closed_loop_10hz(lambda sol: sol.command_acceleration(0.1))
+    jerk = np.diff(np.concatenate([[0.0], applied])) / 0.1
+    assert np.max(np.abs(jerk)) <= SETTINGS.max_jerk_mps3 + 1e-6
+    assert min_gap > 0.0 and final_v == pytest.approx(0.0, abs=0.05)
+    assert np.min(applied) < -3.0  # it did have to brake hard
+
+
+def test_applying_the_mpc_step_acceleration_at_10hz_doubles_the_jerk():
+    """What the command of the real period fixes: the acceleration planned for +0.2 s,
+    held for 0.1 s, changes twice as fast as the plan's jerk limit."""
+    applied, _, _ = closed_loop_10hz(lambda sol: sol.acceleration_mps2[1])
+    jerk = np.diff(np.concatenate([[0.0], applied])) / 0.1
+    assert np.max(np.abs(jerk)) > 1.5 * SETTINGS.max_jerk_mps3
+
+
+def test_command_acceleration_rejects_a_bad_period(mpc):
+    sol = mpc.solve(np.array([0.0, 20.0, 0.0]), 30.0, FREE, FREE, -FREE)
+    assert sol.command_acceleration(0.0) == sol.acceleration_mps2[0]
+    assert sol.command_acceleration(SETTINGS.dt_s) == pytest.approx(sol.acceleration_mps2[1])
+    with pytest.raises(ValueError, match="period_s"):
+        sol.command_acceleration(float("nan"))
