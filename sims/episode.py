@@ -19,8 +19,13 @@ Metrics (SI units):
 - lane_changes: times the lane under the ego's centre changed.
 - min_ttc_s: smallest time to collision with a vehicle ahead overlapping the
   ego laterally and closing in (gap / closing speed), capped at TTC_CAP_S.
-- rms_jerk_mps3: RMS of the derivative of the ego's measured longitudinal
-  acceleration.
+- rms_jerk_mps3: RMS of the second derivative of the ego's measured speed (its
+  longitudinal jerk, from speed samples at the decision rate).
+- jerk_p99_mps3: 99th percentile over all steps of |applied jerk|: the change, per
+  decision period, of the acceleration highway-env's ego applied (its
+  ``action["acceleration"]`` after each step, the commanded acceleration after the
+  env's clipping: what the env gives, not a derivative of noisy speeds); the first
+  sample is the acceleration before the first step. ``applied_jerk_mps3`` holds them.
 - decision times: the wall time of every planner call.
 - fallbacks: decisions that kept the lane and braked (nothing feasible, or an error);
   planner_errors: those of them the planner made because it could not plan (an
@@ -50,8 +55,9 @@ CSV_COLUMNS: tuple[str, ...] = (
     "planner", "scenario", "episode", "seed", "collided", "ego_at_fault", "crash_time_s",
     "steps", "duration_s", "mean_speed_mps", "distance_m", "lane_changes", "min_ttc_s",
     "rms_jerk_mps3", "decision_ms_p50", "decision_ms_p99", "fallbacks", "planner_errors",
-    "wall_s",
+    "wall_s", "jerk_p99_mps3",
 )
+"""The CSV columns, in order; new ones go at the end (readers of older files index them)."""
 
 
 @dataclass(frozen=True)
@@ -79,6 +85,10 @@ class EpisodeResult:
     decision_ms: tuple[float, ...] = field(default=(), repr=False)
     planner_errors: int = 0
     """Decisions that were a fallback after a planner error (Decision.error)."""
+    jerk_p99_mps3: float = float("nan")
+    """99th percentile of |applied jerk| [m/s^3] over the episode's steps (NaN: not measured)."""
+    applied_jerk_mps3: tuple[float, ...] = field(default=(), repr=False)
+    """Every step's applied jerk [m/s^3] (the summary's percentile pools them)."""
 
     def row(self) -> dict[str, Any]:
         """The CSV row (every column but the raw decision times)."""
@@ -168,6 +178,7 @@ def run_episode(
     ego = world.ego_state()
     start_s = ego.s_m
     speeds, lanes_seen, ttcs = [ego.speed_mps], [ego.lane_id], []
+    applied = [ego.acceleration_mps2]
     collided = at_fault = False
     crash_time = float("nan")
     fallbacks = planner_errors = 0
@@ -197,6 +208,7 @@ def run_episode(
         steps += 1
         ego = world.ego_state()
         speeds.append(ego.speed_mps)
+        applied.append(ego.acceleration_mps2)
         lanes_seen.append(ego.lane_id)
         if crashed or done:
             ttcs.append(min_ttc(ego, *_truth(world)))
@@ -215,6 +227,7 @@ def run_episode(
     speed = np.asarray(speeds)
     acceleration = np.diff(speed) / dt
     jerk = np.diff(acceleration) / dt
+    applied_jerk = applied_jerk_mps3(np.asarray(applied), dt)
     times_ms = tuple(1000.0 * x for x in planner.decision_times_s)
     return EpisodeResult(
         planner=planner.name, scenario=scenario.name, episode=episode, seed=int(seed),
@@ -227,7 +240,20 @@ def run_episode(
         decision_ms_p50=float(np.percentile(times_ms, 50)) if times_ms else 0.0,
         decision_ms_p99=float(np.percentile(times_ms, 99)) if times_ms else 0.0,
         fallbacks=fallbacks, wall_s=wall, decision_ms=times_ms, planner_errors=planner_errors,
+        jerk_p99_mps3=jerk_percentile(applied_jerk, 99.0),
+        applied_jerk_mps3=tuple(applied_jerk.tolist()),
     )
+
+
+def applied_jerk_mps3(acceleration_mps2: np.ndarray, dt_s: float) -> np.ndarray:
+    """The jerk [m/s^3] between consecutive applied accelerations (one per step)."""
+    return np.diff(np.asarray(acceleration_mps2, dtype=float)) / dt_s
+
+
+def jerk_percentile(jerk_mps3: np.ndarray | tuple[float, ...], q: float) -> float:
+    """The q-th percentile of |jerk| [m/s^3]; NaN without samples."""
+    values = np.abs(np.asarray(jerk_mps3, dtype=float))
+    return float(np.percentile(values, q)) if values.size else float("nan")
 
 
 def _truth(world: HighwayWorld) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from predictors.outputs import atomic_path, write_json_atomic
-from sims.episode import CSV_COLUMNS, EpisodeResult
+from sims.episode import CSV_COLUMNS, EpisodeResult, jerk_percentile
 
 Z_95 = 1.959963984540054  # two-sided 95 % standard normal quantile
 
@@ -114,12 +114,25 @@ def summarize(results: Sequence[EpisodeResult]) -> dict[str, Any]:
         "lane_changes_per_episode": float(np.mean([r.lane_changes for r in results])),
         "min_ttc_s_p5": float(np.percentile([r.min_ttc_s for r in results], 5)),
         "rms_jerk": float(np.mean([r.rms_jerk_mps3 for r in results])),
+        # applied jerk over all steps of all episodes (the MPC's limit is the target)
+        "jerk_p99_mps3": _pooled_jerk_p99(results),
         "decision_ms": {"p50": float(np.percentile(times, 50)),
                         "p99": float(np.percentile(times, 99))},
         "wall_s_per_episode": float(np.mean([r.wall_s for r in results])),
         # fallbacks after planner errors (an observation it could not act on, a failure)
         "planner_errors": int(sum(r.planner_errors for r in results)),
     }
+
+
+def _pooled_jerk_p99(results: Sequence[EpisodeResult]) -> float:
+    """99th percentile of |applied jerk| over every step of the ``results`` that carry
+    their samples; if none does (results rebuilt from CSV rows), the largest episode p99
+    (NaN if none has one)."""
+    steps = [r.applied_jerk_mps3 for r in results if r.applied_jerk_mps3]
+    if steps:
+        return jerk_percentile(np.concatenate([np.asarray(s) for s in steps]), 99.0)
+    own = [r.jerk_p99_mps3 for r in results if np.isfinite(r.jerk_p99_mps3)]
+    return float(max(own)) if own else float("nan")
 
 
 def write_csv(results: Sequence[EpisodeResult], path: str | Path) -> Path:
@@ -145,7 +158,7 @@ TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
     ("success_rate", "success"),
     ("ego_at_fault_collisions", "at fault"), ("mean_speed", "speed m/s"),
     ("lane_changes_per_episode", "LC/ep"), ("min_ttc_s_p5", "TTC p5 s"),
-    ("rms_jerk", "jerk"), ("decision_ms", "ms p50/p99"),
+    ("rms_jerk", "jerk"), ("jerk_p99_mps3", "jerk p99"), ("decision_ms", "ms p50/p99"),
 )
 
 

@@ -51,6 +51,35 @@ class FullThrottle(Planner):
                         acceleration_mps2=6.0, target_d_m=centre)
 
 
+class BangBang(Planner):
+    """Alternates +-1.5 m/s^2 every decision: an applied jerk of 3 / 0.1 = 30 m/s^3."""
+
+    name = "bang-bang"
+
+    def _plan(self, observation: Observation) -> Decision:
+        ego = observation.ego
+        centre = float(observation.lanes.lane_center_m(ego.lane_id))
+        a = 1.5 if round(observation.time_s * 10) % 2 == 0 else -1.5
+        return Decision(action="keep", target_lane_id=ego.lane_id,
+                        trajectory=constant_acceleration_plan(ego.s_m, ego.speed_mps, a,
+                                                              centre),
+                        acceleration_mps2=a, target_d_m=centre)
+
+
+def test_jerk_p99_is_the_applied_jerk(light: Scenario) -> None:
+    """The applied acceleration flips by 3 m/s^2 every 0.1 s: |jerk| 30 m/s^3 at every
+    step but the first (from the initial acceleration). The summary pools the steps."""
+    result = run_episode(BangBang(), light, seed=2, duration_s=2.0)
+    assert len(result.applied_jerk_mps3) == result.steps
+    assert np.abs(result.applied_jerk_mps3[1:]) == pytest.approx(30.0)
+    assert result.jerk_p99_mps3 == pytest.approx(30.0, rel=0.02)
+    smooth = run_episode(IdmMobilPlanner(enable_lane_change=False), light, seed=2,
+                         duration_s=2.0)
+    summary = summarize([result, smooth])
+    pooled = np.abs(np.concatenate([result.applied_jerk_mps3, smooth.applied_jerk_mps3]))
+    assert summary["jerk_p99_mps3"] == pytest.approx(float(np.percentile(pooled, 99)))
+
+
 @pytest.mark.parametrize("planner", ["idm-mobil", "hybrid"])
 def test_short_episode_runs_end_to_end(light: Scenario, planner: str) -> None:
     result = run_episode(make_planner(planner), light, seed=3, duration_s=SHORT_S)
@@ -178,7 +207,9 @@ def test_csv_and_table(tmp_path: Path, light: Scenario) -> None:
     header, row = path.read_text().splitlines()
     assert header.startswith("planner,scenario,episode,seed,collided")
     assert row.startswith("idm-keep,light,0,1,False")
-    assert "idm-keep" in comparison_table([summarize(results)])
+    assert header.endswith(",wall_s,jerk_p99_mps3")  # new columns go at the end
+    table = comparison_table([summarize(results)])
+    assert "idm-keep" in table and "jerk p99" in table
 
 
 # -- driving ---------------------------------------------------------------------
