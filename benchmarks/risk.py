@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     rates: list[float] = []
     bounds: list[float] = []
     response_errors: list[float] = []
-    fallbacks = planned = 0
+    fallbacks = planned = best_efforts = 0
     total = sum(len(e) for e in episodes)
     with tqdm(total=total, desc="risk", unit="scene", disable=None) as progress:
         for episode in episodes:
@@ -72,8 +72,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     if candidate.feasible and math.isfinite(candidate.follower_acceleration_mps2):
                         response_errors.append(abs(candidate.follower_response_mps2
                                                    - candidate.follower_acceleration_mps2))
-                if decision.fallback:
-                    fallbacks += 1
+                if decision.fallback or decision.best_effort:
+                    fallbacks += int(decision.fallback)
+                    best_efforts += int(decision.best_effort)
                     continue
                 planned += 1
                 if planned % args.every:
@@ -84,7 +85,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 rates.append(monte_carlo_violation(model, args.samples, rng))
                 bounds.append(model.bound)
     if not rates:
-        raise ValueError("no scene was planned without the fallback: nothing to check")
+        raise ValueError("no scene had a feasible plan: nothing to check")
     budget = settings.chance.risk_budget
     r = np.asarray(rates)
     return {
@@ -100,5 +101,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "candidates_with_follower": len(response_errors),
         "scenes_planned": planned,
         "fallbacks": fallbacks,
+        "best_effort_plans": best_efforts,  # nothing feasible, headway only: no bound kept
         "intent": args.intent,
     }

@@ -21,7 +21,7 @@ import numpy as np
 
 from planner.interaction import apply_acceleration, consistent_response, follower_response
 from planner.motion import ModePredictions, position_std
-from planner.mpc import LongitudinalMPC, MPCSolution, extreme_rollout
+from planner.mpc import LongitudinalMPC, MPCSolution, extreme_rollout, leader_stop_bound
 from planner.risk import (
     LATERAL_BOUND_STD,
     SCREEN_RADIUS,
@@ -268,9 +268,15 @@ class _GapProblem:
         leader = lead_role & kept[:, :, None]
         follower = follow_role & kept[:, :, None]
         r = radius[:, :, None]
-        upper = np.where(leader, room0 - r * sig_l, math.inf).min(axis=(0, 1))
+        room = room0 - r * sig_l
+        upper = np.where(leader, room, math.inf).min(axis=(0, 1))
         lower = np.where(follower, need0 + r * sig_f, -math.inf).max(axis=(0, 1))
-        sol = mpc.solve(ego.x0, m.desired_speed_mps, upper, upper, lower)
+        # the terminal condition: at the end of the plan the ego can still stop behind
+        # every leader it may then overlap, should that leader brake as hard as it can
+        last = leader[:, :, -1]
+        stop = (leader_stop_bound(room[:, :, -1][last], v_other[:, :, -1][last],
+                                  m.max_braking_mps2) if last.any() else None)
+        sol = mpc.solve(ego.x0, m.desired_speed_mps, upper, upper, lower, leader_stop_m=stop)
         model = PlanRiskModel(
             t_s=t, ego_s_m=ego.s_m + sol.s_m, ego_d_m=self.d_e, ego_speed_mps=sol.speed_mps,
             mean_s_m=s_other + ego.s_m, mean_d_m=preds.d_m, mean_speed_mps=v_other,

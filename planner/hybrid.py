@@ -263,13 +263,18 @@ class HybridPlanner(Planner):
                           if plans[m].target_lane_id == self._committed_lane), None)
         was_changing = self._changing or not in_lane
         chosen = choose(plans, scores, self._committed_lane, d.hysteresis)
+        best_effort = False
+        if chosen is None:
+            chosen = self._best_effort(plans, lane_now)
+            best_effort = chosen is not None
         if chosen is None:
             self._committed_lane = lane_now
             self._changing = False
             self._lateral_end_s = None
             return self._fallback(ego, observation.tracks, lanes, costs, factors, intents,
                                   modes, status, aborted=was_changing)
-        aborted = was_changing and (committed is None or not plans[committed].feasible)
+        aborted = was_changing and (committed is None or not plans[committed].feasible
+                                    or best_effort)
         plan = plans[chosen]
         assert plan.solution is not None
         if plan.target_lane_id != lane_now:
@@ -287,13 +292,29 @@ class HybridPlanner(Planner):
         period = d.replan_period_s
         return Decision(
             action=chosen, target_lane_id=plan.target_lane_id, trajectory=trajectory,
-            acceleration_mps2=float(np.interp(period, self._t, sol.acceleration_mps2)),
+            acceleration_mps2=sol.command_acceleration(period),
             target_d_m=float(np.interp(period, self._t, plan.d_m)),
             costs=costs, factors=factors, intents=intents, mode_probabilities=modes,
-            solver_status=status, fallback=False, aborted=aborted,
+            solver_status=status, fallback=False, aborted=aborted, best_effort=best_effort,
         )
 
     # -- pieces --------------------------------------------------------------
+    def _best_effort(self, plans: dict[str, CandidatePlan], lane_now: int) -> str | None:
+        """With nothing feasible: the candidate that stays in the lane under the ego,
+        when its least-violation plan (the MPC's exact penalty) only shortens the
+        headway: its tightened bumper gap stays positive and no mode it cannot avoid
+        outweighs the budget. None otherwise (then the minimal-risk fallback)."""
+        keep = next((m for m, p in plans.items() if p.target_lane_id == lane_now), None)
+        if keep is None:
+            return None
+        plan, m = plans[keep], self.settings.mpc
+        sol = plan.solution
+        if (sol is None or not sol.has_plan or plan.allocation is None
+                or not plan.allocation.feasible):
+            return None
+        contact = m.min_gap_m + m.min_time_headway_s * float(np.min(sol.speed_mps))
+        return keep if sol.constraint_violation_m < contact else None
+
     def _candidate(self, maneuver: str, observation: Observation, start: EgoStart,
                    preds: ModePredictions, probs: np.ndarray, alpha: np.ndarray,
                    reachable: np.ndarray, in_lane: bool) -> CandidatePlan:

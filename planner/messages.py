@@ -88,6 +88,9 @@ class Decision:
         hard as allowed.
     aborted: a lane change in progress was given up this step because it
         became unsafe.
+    best_effort: no manoeuvre was feasible, but staying in the lane only shortens
+        the headway: the plan is that candidate's least-violation plan (it keeps no
+        risk bound), not the fallback's braking.
     error: why the planner could not plan ("" when it did): an observation it
         cannot act on or a failure inside it. The decision is then a fallback
         (``fallback`` True): keep the lane and brake.
@@ -106,6 +109,7 @@ class Decision:
     solve_time_s: float = 0.0
     fallback: bool = False
     aborted: bool = False
+    best_effort: bool = False
     error: str = ""
 
     def __post_init__(self) -> None:

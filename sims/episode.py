@@ -28,6 +28,8 @@ Metrics (SI units):
   sample is the acceleration before the first step. ``applied_jerk_mps3`` holds them.
 - decision times: the wall time of every planner call.
 - fallbacks: decisions that kept the lane and braked (nothing feasible, or an error);
+  best_efforts: decisions with nothing feasible that drove the lane's least-violation
+  plan instead (only the headway was short);
   planner_errors: those of them the planner made because it could not plan (an
   observation it could not act on, a failure inside it: ``Decision.error``).
 """
@@ -55,7 +57,7 @@ CSV_COLUMNS: tuple[str, ...] = (
     "planner", "scenario", "episode", "seed", "collided", "ego_at_fault", "crash_time_s",
     "steps", "duration_s", "mean_speed_mps", "distance_m", "lane_changes", "min_ttc_s",
     "rms_jerk_mps3", "decision_ms_p50", "decision_ms_p99", "fallbacks", "planner_errors",
-    "wall_s", "jerk_p99_mps3",
+    "wall_s", "jerk_p99_mps3", "best_efforts",
 )
 """The CSV columns, in order; new ones go at the end (readers of older files index them)."""
 
@@ -89,6 +91,9 @@ class EpisodeResult:
     """99th percentile of |applied jerk| [m/s^3] over the episode's steps (NaN: not measured)."""
     applied_jerk_mps3: tuple[float, ...] = field(default=(), repr=False)
     """Every step's applied jerk [m/s^3] (the summary's percentile pools them)."""
+    best_efforts: int = 0
+    """Decisions with nothing feasible that drove the lane's least-violation plan
+    (Decision.best_effort) instead of the fallback."""
 
     def row(self) -> dict[str, Any]:
         """The CSV row (every column but the raw decision times)."""
@@ -181,7 +186,7 @@ def run_episode(
     applied = [ego.acceleration_mps2]
     collided = at_fault = False
     crash_time = float("nan")
-    fallbacks = planner_errors = 0
+    fallbacks = planner_errors = best_efforts = 0
     steps = 0
     crashed_before = {i for i, v in enumerate(world.road.vehicles) if v.crashed}
     while steps * dt < horizon - 1e-9:
@@ -196,6 +201,7 @@ def run_episode(
                                   intents=intents)
         decision = planner.plan(observation)
         fallbacks += int(decision.fallback)
+        best_efforts += int(decision.best_effort)
         planner_errors += int(bool(decision.error))
         if on_step is not None:
             on_step(world, observation, decision)
@@ -242,6 +248,7 @@ def run_episode(
         fallbacks=fallbacks, wall_s=wall, decision_ms=times_ms, planner_errors=planner_errors,
         jerk_p99_mps3=jerk_percentile(applied_jerk, 99.0),
         applied_jerk_mps3=tuple(applied_jerk.tolist()),
+        best_efforts=best_efforts,
     )
 
 

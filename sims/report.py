@@ -121,6 +121,8 @@ def summarize(results: Sequence[EpisodeResult]) -> dict[str, Any]:
         "wall_s_per_episode": float(np.mean([r.wall_s for r in results])),
         # fallbacks after planner errors (an observation it could not act on, a failure)
         "planner_errors": int(sum(r.planner_errors for r in results)),
+        "fallbacks": int(sum(r.fallbacks for r in results)),
+        "best_efforts": int(sum(r.best_efforts for r in results)),
     }
 
 

@@ -207,7 +207,7 @@ def test_csv_and_table(tmp_path: Path, light: Scenario) -> None:
     header, row = path.read_text().splitlines()
     assert header.startswith("planner,scenario,episode,seed,collided")
     assert row.startswith("idm-keep,light,0,1,False")
-    assert header.endswith(",wall_s,jerk_p99_mps3")  # new columns go at the end
+    assert header.endswith(",wall_s,jerk_p99_mps3,best_efforts")  # new columns go at the end
     table = comparison_table([summarize(results)])
     assert "idm-keep" in table and "jerk p99" in table
 
