@@ -11,6 +11,7 @@ from collections import Counter
 import numpy as np
 
 from planner.messages import Decision, Observation, PlannedTrajectory
+from planner.mpc import braking_profile
 from predictors.road import LaneLayout
 
 ERROR_BRAKING_MPS2 = 6.0  # [m/s^2] the braking of a fallback after a planner error (the
@@ -136,12 +137,9 @@ def error_fallback(observation: Observation, reason: str,
     t = ERROR_DT_S * np.arange(int(round(ERROR_HORIZON_S / ERROR_DT_S)) + 1)
     speed = max(ego.speed_mps, 0.0) if math.isfinite(ego.speed_mps) else 0.0
     s0 = ego.s_m if math.isfinite(ego.s_m) else 0.0
-    t_stop = speed / braking_mps2
-    tc = np.minimum(t, t_stop)
-    trajectory = PlannedTrajectory(
-        t_s=t, s_m=s0 + speed * tc - 0.5 * braking_mps2 * tc**2, d_m=np.full(t.size, centre),
-        speed_mps=np.maximum(speed - braking_mps2 * t, 0.0),
-        acceleration_mps2=np.where(t < t_stop, -braking_mps2, 0.0))
+    s, v, a = braking_profile(np.array([s0, speed, 0.0]), t, braking_mps2)
+    trajectory = PlannedTrajectory(t_s=t, s_m=s, d_m=np.full(t.size, centre), speed_mps=v,
+                                   acceleration_mps2=a)
     return Decision(action="keep", target_lane_id=lane, trajectory=trajectory,
                     acceleration_mps2=-braking_mps2 if speed > 0 else 0.0, target_d_m=centre,
                     costs={"left": math.inf, "keep": math.inf, "right": math.inf},

@@ -110,13 +110,16 @@ def plan_candidate(
     probs: np.ndarray,
     alpha: np.ndarray,
     reachable: np.ndarray,
+    follower_id: int | None,
     mpc: LongitudinalMPC,
     settings: PlannerSettings,
 ) -> CandidatePlan:
     """The candidate for moving to ``target_lane`` along the lateral profile ``d_e``
     (N+1,). ``outside_origin`` (N+1,): whether the ego's footprint leaves its origin
     lane at each step; ``probs`` (n, 3) mode probabilities, ``alpha`` (n,) styles,
-    ``reachable`` (n,) the vehicles that can reach the ego at all."""
+    ``reachable`` (n,) the vehicles that can reach the ego at all; ``follower_id``
+    the nearest vehicle behind in the target lane (the neighbour set's FL / FR), the
+    one whose response the game models."""
     cfg = settings
     m = cfg.mpc
     t = preds.t_s
@@ -126,12 +129,9 @@ def plan_candidate(
         return CandidatePlan(maneuver, target_lane, sol.feasible, sol.status, sol.cost, d_e,
                              sol, lateral_duration_s=lateral_duration_s)
     rel_s0 = preds.s_m[:, 1, 0] - ego.s_m
-    ahead = rel_s0 > 0.0
     follower_k: int | None = None
-    if cfg.interaction.enabled and target_lane != origin_lane:
-        behind = np.flatnonzero(~ahead & (preds.lane_id == target_lane) & ~preds.off_road)
-        if behind.size:
-            follower_k = int(behind[np.argmax(rel_s0[behind])])
+    if cfg.interaction.enabled and target_lane != origin_lane and follower_id is not None:
+        follower_k = preds.track_ids.index(follower_id)
     problem = _GapProblem(ego, d_e, outside_origin, origin_lane, preds, probs, reachable,
                           settings)
     if follower_k is None:

@@ -29,7 +29,7 @@ from planner.candidates import (
     plan_candidate,
     unplannable,
 )
-from planner.factors import factor_table, find_neighbours
+from planner.factors import Neighbour, factor_table, find_neighbours
 from planner.fallback import minimal_risk_braking, recent_acceleration
 from planner.intents import IntentSource, begun_moves, mode_weights, reweight_prior
 from planner.lateral import LateralMPC, LateralSolution
@@ -243,8 +243,9 @@ class HybridPlanner(Planner):
                                cfg.motion.free_gap_m)
 
         # constrain and solve, one candidate per manoeuvre
+        followers = {"left": neighbours.FL, "keep": None, "right": neighbours.FR}
         plans = {m: self._candidate(m, observation, start, preds, probs, alpha, reachable,
-                                    in_lane) for m in MANEUVERS}
+                                    in_lane, _id_of(followers[m])) for m in MANEUVERS}
         self.last_candidates = plans
         self._speed_plans = {m: p.solution.speed_mps for m, p in plans.items()
                              if p.solution is not None and p.feasible}
@@ -317,7 +318,8 @@ class HybridPlanner(Planner):
 
     def _candidate(self, maneuver: str, observation: Observation, start: EgoStart,
                    preds: ModePredictions, probs: np.ndarray, alpha: np.ndarray,
-                   reachable: np.ndarray, in_lane: bool) -> CandidatePlan:
+                   reachable: np.ndarray, in_lane: bool, follower_id: int | None
+                   ) -> CandidatePlan:
         cfg = self.settings
         lanes, ego, t = observation.lanes, observation.ego, self._t
         lane_now = ego.lane_id
@@ -338,7 +340,8 @@ class HybridPlanner(Planner):
         half_w = 0.5 * ego.width_m
         outside_origin = ((d_e - half_w < edges[origin - 1]) | (d_e + half_w > edges[origin]))
         return plan_candidate(maneuver, target, origin, start, d_e, duration, outside_origin,
-                              preds, probs, alpha, reachable, self._mpcs[maneuver], cfg)
+                              preds, probs, alpha, reachable, follower_id,
+                              self._mpcs[maneuver], cfg)
 
     def _lateral_profile(self, maneuver: str, ego: EgoState, lanes: LaneLayout, target: int,
                          time_s: float) -> tuple[np.ndarray, float]:
@@ -436,6 +439,10 @@ class HybridPlanner(Planner):
             solver_status={**status, "fallback": plan.diagnostics.reason}, fallback=True,
             aborted=aborted,
         )
+
+
+def _id_of(neighbour: Neighbour | None) -> int | None:
+    return neighbour.track_id if neighbour is not None else None
 
 
 def _validate(observation: Observation) -> None:

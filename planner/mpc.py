@@ -625,34 +625,6 @@ def _extreme_rollout(s: float, v: float, a: float, steps: int, dt: float, target
     return out_s, out_v
 
 
-def fallback_braking(ego_speed_mps: float, gap_m: float, leader_speed_mps: float,
-                     leader_acceleration_mps2: float, braking_mps2: float,
-                     emergency_braking_mps2: float, horizon_s: float = 5.0,
-                     margin_m: float = 0.5) -> float:
-    """The gentlest constant braking in [braking, emergency] (0.5 m/s^2 steps) that
-    keeps at least ``margin_m`` of bumper gap (or, if the gap is already smaller, no
-    less than now) to the car ahead while it goes on braking as now
-    (``leader_acceleration_mps2`` if negative) until it stops, checked until both have
-    stopped or ``horizon_s`` has passed, whichever is later; the emergency braking
-    when none does. With no car ahead (``gap_m`` inf), ``braking_mps2``."""
-    if not math.isfinite(gap_m):
-        return braking_mps2
-    a_lead = min(float(leader_acceleration_mps2), 0.0)
-    v_lead = max(float(leader_speed_mps), 0.0)
-    v_ego = max(float(ego_speed_mps), 0.0)
-    lead_stop = v_lead / -a_lead if a_lead < 0 else 0.0
-    t = np.linspace(0.0, max(horizon_s, v_ego / braking_mps2, lead_stop), 201)
-    s_lead = (braking_profile(np.array([gap_m, v_lead, 0.0]), t, -a_lead)[0] if a_lead < 0
-              else gap_m + v_lead * t)
-    keep = min(margin_m, gap_m)
-    levels = np.arange(braking_mps2, emergency_braking_mps2, 0.5)
-    for b in [*levels.tolist(), emergency_braking_mps2]:
-        s_ego = braking_profile(np.array([0.0, v_ego, 0.0]), t, b)[0]
-        if np.min(s_lead - s_ego) >= keep - 1e-9:
-            return float(b)
-    return float(emergency_braking_mps2)
-
-
 def braking_profile(
     x0: np.ndarray, t_s: np.ndarray, braking_mps2: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,7 +1,5 @@
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
@@ -82,29 +80,6 @@ def test_warm_started_solves_converge_while_following(gap_m):
     assert statuses == ["solved"] * 30
 
 
-
-def test_fallback_braking_is_the_gentlest_level_that_keeps_clear():
-    from planner.mpc import fallback_braking
-
-    args = dict(braking_mps2=6.0, emergency_braking_mps2=8.0)
-    assert fallback_braking(25.0, math.inf, 0.0, 0.0, **args) == 6.0  # nobody ahead
-    assert fallback_braking(25.0, 60.0, 0.0, 0.0, **args) == 6.0  # 52 m stop < 60 m
-    # a stopped car 45 m ahead: 25^2 / (2 b) <= 45 - 0.5 needs b >= 7.02 -> 7.5
-    assert fallback_braking(25.0, 45.0, 0.0, 0.0, **args) == 7.5
-    assert fallback_braking(25.0, 4.0, 0.0, 0.0, **args) == 8.0  # nothing avoids it
-    # a car braking at 6 m/s^2, 3.7 m/s slower: the gap shrinks by 3.7^2 / (2 (b - 6)),
-    # which leaves 0.5 m of the 6.5 from b = 7.15 on -> 7.5
-    assert fallback_braking(25.0, 6.5, 21.3, -6.0, **args) == 7.5
-    assert fallback_braking(25.0, 6.5, 21.3, 0.0, **args) == 6.0
-    # checked past the 5 s horizon until the ego stops: 40^2 / 12 = 133 m > 130 m
-    assert fallback_braking(40.0, 130.0, 0.0, 0.0, **args) == 6.5
-    # already closer than the margin, but the car ahead pulls away: no need for more
-    assert fallback_braking(20.0, 0.3, 25.0, 0.0, **args) == 6.0
-    assert fallback_braking(25.0, 4.0, 0.0, 0.0, braking_mps2=6.0,
-                            emergency_braking_mps2=6.0) == 6.0  # no harder level allowed
-
-
-# -- a well-posed closed loop (issue 13, item 4) ---------------------------------------
 
 def stopped_car_room(gap_m: float) -> np.ndarray:
     """Room [m] to a stopped car whose rear bumper is ``gap_m`` ahead of the ego's front."""
