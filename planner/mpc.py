@@ -57,8 +57,10 @@ STATE_LAYOUT: tuple[str, str, str] = ("s", "v", "a")
 STOP_SECANT_MPS = 4.0  # [m/s] speed interval of each secant of the terminal stop distance:
 # the linear bound overestimates v^2 / (2 b) by at most 4^2 / (8 b) = 0.33 m at b = 6
 
-BEST_EFFORT_MAX_ITER = 20  # [-] OSQP iterations for a plan already known to break a
-# hard constraint (the least-violation plan need not be polished to 1e-4)
+BEST_EFFORT_MAX_ITER = 20  # [-] OSQP iterations for a plan already known to break a hard
+# constraint: converging takes ADMM thousands; after 20 its iterate breaks the gaps less than
+# the hardest braking or acceleration in 349 of the planner bench's 825 such solves (after
+# 10: never), and the plan is the least violation of the three
 
 SLACK_UNIT_M = 0.1  # [m] unit of the hard constraints' slack variables: in decimetres
 # the penalty's linear cost is 10x smaller next to the tracking cost, and OSQP (ADMM is
@@ -422,7 +424,8 @@ class LongitudinalMPC:
         # the gaps more than braking (or accelerating) as hard as possible: keep the
         # least violation of the three
         cfg = self.settings
-        alternatives = (tuple(extreme_jerks(x0, N, cfg.dt_s, target, cfg.max_jerk_mps3)
+        alternatives = (tuple(_extreme_plan(float(x0[0]), float(x0[1]), float(x0[2]),
+                                            target, cfg)
                               for target in (-cfg.max_braking_mps2, cfg.max_acceleration_mps2))
                         if surely_infeasible else ())
         sol = self._plan(x0, z[3 * N:4 * N], v_ref, leader_hard, leader_comfort, follower,
@@ -435,11 +438,13 @@ class LongitudinalMPC:
 
     def _plan(self, x0: np.ndarray, jerk: np.ndarray, v_ref: float, leader_hard: np.ndarray,
               leader_comfort: np.ndarray, follower: np.ndarray, stop: float, status: str,
-              iterations: int, alternatives: tuple[np.ndarray, ...] = ()) -> MPCSolution:
+              iterations: int,
+              alternatives: tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], ...]
+              = ()) -> MPCSolution:
         """The solution from OSQP's iterate: its jerks (clipped to the limit) rolled out
         through the exact dynamics, judged on that plan, so an unconverged iterate is
         neither trusted to keep the constraints nor ranked by an objective it has not
-        reached. ``alternatives``: other jerk sequences (the hardest braking and
+        reached. ``alternatives``: other plans (s, v, a, jerk) (the hardest braking and
         acceleration when the hard problem is surely infeasible); the least violation
         of all is the plan."""
         cfg, qp = self.settings, self._qp
@@ -452,8 +457,7 @@ class LongitudinalMPC:
                 or np.min(v) < -slack or np.max(v) > cfg.max_speed_mps + slack):
             s, v, a, jerk = saturated_rollout(x0, jerk, cfg)
         violation = self._violation(s, v, leader_hard, follower, stop)
-        for other in alternatives:
-            plan = saturated_rollout(x0, other, cfg)
+        for plan in alternatives:
             other_violation = self._violation(plan[0], plan[1], leader_hard, follower, stop)
             if other_violation < violation - 1e-3:
                 (s, v, a, jerk), violation = plan, other_violation
@@ -478,7 +482,7 @@ class LongitudinalMPC:
             s_m=np.concatenate([[x0[0]], s]),
             speed_mps=np.concatenate([[x0[1]], v]),
             acceleration_mps2=np.concatenate([[x0[2]], a]),
-            jerk_mps3=jerk,
+            jerk_mps3=np.array(jerk),
             iterations=iterations,
             constraint_violation_m=violation,
             has_plan=True,
@@ -558,22 +562,25 @@ def saturated_rollout(x0: np.ndarray, jerk_mps3: np.ndarray, settings: MPCSettin
     dt, j_max = settings.dt_s, settings.max_jerk_mps3
     a_lo, a_hi = -settings.max_braking_mps2, settings.max_acceleration_mps2
     v_max = settings.max_speed_mps
-    n = len(jerk_mps3)
-    out = np.empty((4, n))
+    out: list[tuple[float, float, float, float]] = []
     s, v, a = float(x0[0]), float(x0[1]), float(x0[2])
-    for k, j in enumerate(jerk_mps3.tolist()):
-        a_next = min(max(a + min(max(j, -j_max), j_max) * dt, a_lo), a_hi)
-        j = (a_next - a) / dt
+    for j in jerk_mps3.tolist():
+        j = j_max if j > j_max else (-j_max if j < -j_max else j)
+        a_next = a + j * dt
+        if a_next > a_hi or a_next < a_lo:
+            a_next = a_hi if a_next > a_hi else a_lo
+            j = (a_next - a) / dt
         v_next = v + (a + 0.5 * j * dt) * dt
         if 0.0 <= v_next <= v_max:
             s += v * dt + (0.5 * a + j * dt / 6.0) * dt * dt
         else:
-            v_next = min(max(v_next, 0.0), v_max)
+            v_next = v_max if v_next > v_max else 0.0
             s += 0.5 * (v + v_next) * dt
             a_next, j = 0.0, -a / dt
         v, a = v_next, a_next
-        out[0, k], out[1, k], out[2, k], out[3, k] = s, v, a, j
-    return out[0], out[1], out[2], out[3]
+        out.append((s, v, a, j))
+    arr = np.array(out).T
+    return arr[0], arr[1], arr[2], arr[3]
 
 
 def extreme_jerks(x0: np.ndarray, steps: int, dt: float, target_mps2: float,
@@ -587,6 +594,19 @@ def extreme_jerks(x0: np.ndarray, steps: int, dt: float, target_mps2: float,
         out[k] = min(max((target_mps2 - a) / dt, -jerk_mps3), jerk_mps3)
         a += out[k] * dt
     return out
+
+
+@functools.lru_cache(maxsize=16)
+def _extreme_plan(s: float, v: float, a: float, target_mps2: float, settings: MPCSettings
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The hardest braking or acceleration plan from (s, v, a) (read-only arrays: every
+    candidate of a decision starts from the same state, so it is cached)."""
+    x0 = np.array([s, v, a])
+    plan = saturated_rollout(x0, extreme_jerks(x0, settings.horizon_steps, settings.dt_s,
+                                               target_mps2, settings.max_jerk_mps3), settings)
+    for x in plan:
+        x.flags.writeable = False
+    return plan
 
 
 def extreme_rollout(x0: np.ndarray, steps: int, dt: float, target_mps2: float,
