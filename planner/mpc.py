@@ -140,7 +140,8 @@ class _QPData:
 @dataclass(frozen=True)
 class _Layout:
     """Offsets of the blocks of z (jerk, comfort, leader, follower slacks, terminal
-    slack) and of the constraint rows: dynamics (3N), simple bounds (n_z), leader
+    slack) and of the constraint rows: dynamics (3N), simple bounds (n_z - N: all
+    but the unbounded positions), leader
     hard (N), comfort (N), follower (N), terminal (K)."""
 
     N: int
@@ -162,11 +163,17 @@ def _layout(settings: MPCSettings) -> _Layout:
     N = settings.horizon_steps
     K = max(1, math.ceil(settings.max_speed_mps / STOP_SECANT_MPS - 1e-9))
     n_z = 7 * N + 1
-    row_leader = 3 * N + n_z
+    row_leader = 3 * N + n_z - N
     return _Layout(N, K, jerk=3 * N, comfort=4 * N, leader=5 * N, follower=6 * N,
                    terminal=7 * N, n_z=n_z, row_leader=row_leader,
                    row_comfort=row_leader + N, row_follower=row_leader + 2 * N,
                    row_terminal=row_leader + 3 * N, n_rows=row_leader + 3 * N + K)
+
+
+def _bounded(N: int, n_z: int) -> np.ndarray:
+    """Indices of z with simple bounds: all but the positions s_k (one row fewer each
+    for OSQP)."""
+    return np.setdiff1d(np.arange(n_z), 3 * np.arange(N))
 
 
 def stop_secants(max_speed_mps: float, braking_mps2: float, pieces: int
@@ -235,7 +242,8 @@ def build_qp(settings: MPCSettings) -> _QPData:
           np.concatenate([np.full(L.K, s_idx[-1]), np.full(L.K, v_idx[-1]),
                           np.full(L.K, L.terminal)]))),
         shape=(L.K, n_z))
-    A = sp.vstack([dyn, sp.identity(n_z), leader, comfort, follower, terminal], format="csc")
+    bounded = sp.identity(n_z, format="csr")[_bounded(N, n_z)]
+    A = sp.vstack([dyn, bounded, leader, comfort, follower, terminal], format="csc")
 
     # closed-form rollout: x_k = A^k x0 + sum_{i<k} A^(k-1-i) B j_i
     powers = [np.eye(3)]
@@ -322,8 +330,9 @@ class LongitudinalMPC:
         lo[L.jerk:L.comfort], hi[L.jerk:L.comfort] = (-settings.max_jerk_mps3,
                                                       settings.max_jerk_mps3)
         lo[L.comfort:], hi[L.comfort:] = 0.0, INF
-        self._l = np.concatenate([np.zeros(3 * N), lo, np.full(3 * N + L.K, -INF)])
-        self._u = np.concatenate([np.zeros(3 * N), hi, np.full(3 * N + L.K, INF)])
+        bounded = _bounded(N, qp.n_z)
+        self._l = np.concatenate([np.zeros(3 * N), lo[bounded], np.full(3 * N + L.K, -INF)])
+        self._u = np.concatenate([np.zeros(3 * N), hi[bounded], np.full(3 * N + L.K, INF)])
         self._solver = osqp.OSQP()
         self._solver.setup(
             qp.P, qp.q_const.copy(), qp.A, self._l, self._u,
@@ -357,12 +366,17 @@ class LongitudinalMPC:
         follower: np.ndarray,
         *,
         leader_stop_m: float | None = None,
+        best_effort: bool = True,
     ) -> MPCSolution:
         """The plan from ``x0`` (projected, :func:`project_initial_state`).
         ``leader_stop_m``: where the ego must be able to stop at the latest
         (ego-relative [m], :func:`leader_stop_bound`): at step N it must be able to
         brake at max_braking to a stop before it. None or inf: no terminal
-        condition (no leader at step N)."""
+        condition (no leader at step N). ``best_effort`` False: when a cheap test
+        proves the hard problem infeasible, return at once without a plan
+        (``has_plan`` False, the max-braking profile) instead of the least-violation
+        plan; for a caller that only ranks feasible candidates (it saves the ~0.3 ms
+        of a best-effort solve)."""
         N, qp, L = self.N, self._qp, self._layout
         x0 = project_initial_state(np.asarray(x0, dtype=float), self.settings)
         leader_hard = np.asarray(leader_hard, dtype=float)
@@ -385,12 +399,15 @@ class LongitudinalMPC:
         lower[L.row_follower:L.row_terminal] = np.maximum(follower, -INF)
         upper[L.row_terminal:] = INF if stop == math.inf else np.minimum(
             stop + qp.stop_offset_m, INF)
-        self._solver.update(q=qp.q_const + qp.q_of_vref * v_ref, l=lower, u=upper)
         # When a cheap test proves the hard problem infeasible, the verdict is known and
         # only the best-effort plan is wanted: a few iterations give it (its violation is
-        # judged on the rolled-out plan either way), so it costs no more than a solve.
-        # A cold start (first solve of an episode) has no warm start: twice the cap.
+        # judged on the rolled-out plan either way).
         surely_infeasible = self._surely_infeasible(x0, leader_hard, follower, stop)
+        if surely_infeasible and not best_effort:
+            return self._no_plan(x0, "infeasible: the hardest braking or acceleration "
+                                     "breaks a gap (no best effort asked)", 0)
+        self._solver.update(q=qp.q_const + qp.q_of_vref * v_ref, l=lower, u=upper)
+        # A cold start (first solve of an episode) has no warm start: twice the cap.
         cap = (min(BEST_EFFORT_MAX_ITER, self.settings.osqp_max_iter) if surely_infeasible
                else self.settings.osqp_max_iter * (2 if self._last_z is None else 1))
         if cap != self._max_iter:

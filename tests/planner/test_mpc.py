@@ -343,3 +343,13 @@ def test_command_acceleration_rejects_a_bad_period(mpc):
     assert sol.command_acceleration(SETTINGS.dt_s) == pytest.approx(sol.acceleration_mps2[1])
     with pytest.raises(ValueError, match="period_s"):
         sol.command_acceleration(float("nan"))
+
+
+def test_without_best_effort_a_surely_infeasible_problem_returns_at_once(mpc):
+    room = stopped_car_room(10.0)
+    sol = mpc.solve(np.array([0.0, 20.0, 0.0]), 30.0, room, room, -FREE, best_effort=False)
+    assert not sol.feasible and not sol.has_plan and sol.iterations == 0
+    assert "infeasible" in sol.status and sol.cost == np.inf
+    # a feasible problem is solved as ever
+    sol = mpc.solve(np.array([0.0, 20.0, 0.0]), 30.0, FREE, FREE, -FREE, best_effort=False)
+    assert sol.feasible and sol.has_plan
