@@ -17,15 +17,27 @@ t >= 0 the slacks of the hard leader, follower and terminal constraints.
          s_k + T_min v_k - e_k       <= U_k             (leader, hard)
          s_k + T_comfort v_k - sigma_k <= U_k           (leader, comfort headway, soft)
          s_k + f_k                   >= L_k             (target-lane follower, hard)
-         s_N + l_i(v_N) - t          <= R               (terminal: can stop behind the
+         s_N + l_i(v_N) - t          <= R, i = 1..K     (terminal: can stop behind the
                                                          leader's stop, see below)
 
-The hard constraints' slacks carry an L1 penalty rho above any multiplier the
-cost produces (MPCSettings.weight_violation), so the penalty is exact: the
-slacks are 0 whenever the hard problem is feasible, and otherwise the plan is
-the one of least violation (a best-effort plan; ``MPCSolution.feasible`` says
-which). With the initial state projected onto what the limits allow
+The hard constraints' slacks (in units of SLACK_UNIT_M) carry an L1 penalty rho
+above any multiplier the cost produces (MPCSettings.weight_violation), so the
+penalty is exact: the slacks are 0 whenever the hard problem is feasible, and
+otherwise the plan is a best effort at the least violation (``MPCSolution.feasible``
+says which; ADMM converges slowly there, so a best effort gets a few iterations
+and the least violation of its iterate and the hardest braking and acceleration
+is kept). With the initial state projected onto what the limits allow
 (:func:`project_initial_state`) the QP is feasible from every own state.
+
+Terminal condition: at step N the ego braking at b = max_braking stops at
+s_N + v_N^2 / (2 b), which must not pass R, the point where the leader stops if it
+brakes at b from N on (``leader_stop_m``, :func:`leader_stop_bound`). v^2 / (2 b)
+is convex, so its secant l_i over a speed interval [v_i, v_i+1] lies above it on
+that interval; with the intervals partitioning [0, v_max] (where v_N is bounded),
+max_i l_i(v_N) >= v_N^2 / (2 b), and the K linear rows s_N + l_i(v_N) <= R are a
+safe inner approximation, within (v_max / K)^2 / (8 b) of the exact condition
+(:func:`stop_secants`). Both brake from N without the jerk-limited onset (the
+same for both at equal accelerations). The rows share one slack t.
 
 ``U_k`` (the tightened room to the leaders), ``L_k`` (the tightened room to
 the followers) and ``R`` come in through the constraint bounds only, and ``x_0``
@@ -81,13 +93,14 @@ class MPCSolution:
     dynamics, so its states are consistent even when OSQP stopped unconverged.
 
     ``feasible``: the plan keeps every hard constraint (leader, follower, terminal)
-    within ``MPCSettings.feasibility_tolerance_m`` and the speed and acceleration
-    limits to the same tolerance; then ``cost`` is the plan's objective (the exact
-    penalty not included: it is ~0), else inf.
-    ``has_plan``: the arrays are the QP's plan. When not feasible, that is the plan
-    of least violation (a best-effort plan: e.g. maximal braking behind a leader
-    that is too close); False only when no QP could be solved (invalid data), and
-    then the arrays are a constant max-braking profile.
+    within ``MPCSettings.feasibility_tolerance_m`` (the speed, acceleration and jerk
+    limits hold by construction of the rollout); then ``cost`` is the plan's objective
+    evaluated on it (the exact penalty, ~0, not included), else inf.
+    ``has_plan``: the arrays are a planned motion. When not feasible, that is a best
+    effort at the least violation (e.g. the hardest braking behind a leader that is
+    too close). False when there is no plan: invalid data, a numerical failure of
+    OSQP, or ``best_effort=False`` on a surely infeasible problem; the arrays are
+    then a constant max-braking profile.
     ``constraint_violation_m``: the largest hard-constraint slack of the plan [m]
     (0 when it keeps them all; inf without a plan)."""
 
@@ -107,8 +120,8 @@ class MPCSolution:
         """The plan's acceleration at t = ``period_s`` [m/s^2]: the command to hold
         for one replan period shorter than the MPC step. The jerk is piecewise
         constant, so this is a0 + j0 period_s within the first step: a loop that
-        applies it and replans from the resulting state changes its acceleration
-        by at most max_jerk per second of period."""
+        holds it for the period and replans from the resulting state changes its
+        acceleration by at most max_jerk x period per period."""
         if not (math.isfinite(period_s) and period_s >= 0.0):
             raise ValueError(f"command_acceleration: period_s must be a finite, "
                              f"non-negative number of seconds, got {period_s}")
@@ -448,7 +461,7 @@ class LongitudinalMPC:
         sol = self._plan(x0, z[3 * N:4 * N], v_ref, leader_hard, leader_comfort, follower,
                          stop, status, int(res.info.iter), alternatives)
         if sol.feasible:
-            self._last_z, self._last_y, self._restore_y = z, np.asarray(res.y), False
+            self._last_z, self._last_y, self._restore_y = z, np.array(res.y), False
         else:
             self._restore_y = True
         return sol
