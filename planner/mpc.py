@@ -17,15 +17,27 @@ t >= 0 the slacks of the hard leader, follower and terminal constraints.
          s_k + T_min v_k - e_k       <= U_k             (leader, hard)
          s_k + T_comfort v_k - sigma_k <= U_k           (leader, comfort headway, soft)
          s_k + f_k                   >= L_k             (target-lane follower, hard)
-         s_N + l_i(v_N) - t          <= R               (terminal: can stop behind the
+         s_N + l_i(v_N) - t          <= R, i = 1..K     (terminal: can stop behind the
                                                          leader's stop, see below)
 
-The hard constraints' slacks carry an L1 penalty rho above any multiplier the
-cost produces (MPCSettings.weight_violation), so the penalty is exact: the
-slacks are 0 whenever the hard problem is feasible, and otherwise the plan is
-the one of least violation (a best-effort plan; ``MPCSolution.feasible`` says
-which). With the initial state projected onto what the limits allow
+The hard constraints' slacks (in units of SLACK_UNIT_M) carry an L1 penalty rho
+above any multiplier the cost produces (MPCSettings.weight_violation), so the
+penalty is exact: the slacks are 0 whenever the hard problem is feasible, and
+otherwise the plan is a best effort at the least violation (``MPCSolution.feasible``
+says which; ADMM converges slowly there, so a best effort gets a few iterations
+and the least violation of its iterate and the hardest braking and acceleration
+is kept). With the initial state projected onto what the limits allow
 (:func:`project_initial_state`) the QP is feasible from every own state.
+
+Terminal condition: at step N the ego braking at b = max_braking stops at
+s_N + v_N^2 / (2 b), which must not pass R, the point where the leader stops if it
+brakes at b from N on (``leader_stop_m``, :func:`leader_stop_bound`). v^2 / (2 b)
+is convex, so its secant l_i over a speed interval [v_i, v_i+1] lies above it on
+that interval; with the intervals partitioning [0, v_max] (where v_N is bounded),
+max_i l_i(v_N) >= v_N^2 / (2 b), and the K linear rows s_N + l_i(v_N) <= R are a
+safe inner approximation, within (v_max / K)^2 / (8 b) of the exact condition
+(:func:`stop_secants`). Both brake from N without the jerk-limited onset (the
+same for both at equal accelerations). The rows share one slack t.
 
 ``U_k`` (the tightened room to the leaders), ``L_k`` (the tightened room to
 the followers) and ``R`` come in through the constraint bounds only, and ``x_0``
@@ -57,8 +69,10 @@ STATE_LAYOUT: tuple[str, str, str] = ("s", "v", "a")
 STOP_SECANT_MPS = 4.0  # [m/s] speed interval of each secant of the terminal stop distance:
 # the linear bound overestimates v^2 / (2 b) by at most 4^2 / (8 b) = 0.33 m at b = 6
 
-BEST_EFFORT_MAX_ITER = 20  # [-] OSQP iterations for a plan already known to break a
-# hard constraint (the least-violation plan need not be polished to 1e-4)
+BEST_EFFORT_MAX_ITER = 20  # [-] OSQP iterations for a plan already known to break a hard
+# constraint: converging takes ADMM thousands; after 20 its iterate breaks the gaps less than
+# the hardest braking or acceleration in 349 of the planner bench's 825 such solves (after
+# 10: never), and the plan is the least violation of the three
 
 SLACK_UNIT_M = 0.1  # [m] unit of the hard constraints' slack variables: in decimetres
 # the penalty's linear cost is 10x smaller next to the tracking cost, and OSQP (ADMM is
@@ -79,13 +93,14 @@ class MPCSolution:
     dynamics, so its states are consistent even when OSQP stopped unconverged.
 
     ``feasible``: the plan keeps every hard constraint (leader, follower, terminal)
-    within ``MPCSettings.feasibility_tolerance_m`` and the speed and acceleration
-    limits to the same tolerance; then ``cost`` is the plan's objective (the exact
-    penalty not included: it is ~0), else inf.
-    ``has_plan``: the arrays are the QP's plan. When not feasible, that is the plan
-    of least violation (a best-effort plan: e.g. maximal braking behind a leader
-    that is too close); False only when no QP could be solved (invalid data), and
-    then the arrays are a constant max-braking profile.
+    within ``MPCSettings.feasibility_tolerance_m`` (the speed, acceleration and jerk
+    limits hold by construction of the rollout); then ``cost`` is the plan's objective
+    evaluated on it (the exact penalty, ~0, not included), else inf.
+    ``has_plan``: the arrays are a planned motion. When not feasible, that is a best
+    effort at the least violation (e.g. the hardest braking behind a leader that is
+    too close). False when there is no plan: invalid data, a numerical failure of
+    OSQP, or ``best_effort=False`` on a surely infeasible problem; the arrays are
+    then a constant max-braking profile.
     ``constraint_violation_m``: the largest hard-constraint slack of the plan [m]
     (0 when it keeps them all; inf without a plan)."""
 
@@ -105,8 +120,8 @@ class MPCSolution:
         """The plan's acceleration at t = ``period_s`` [m/s^2]: the command to hold
         for one replan period shorter than the MPC step. The jerk is piecewise
         constant, so this is a0 + j0 period_s within the first step: a loop that
-        applies it and replans from the resulting state changes its acceleration
-        by at most max_jerk per second of period."""
+        holds it for the period and replans from the resulting state changes its
+        acceleration by at most max_jerk x period per period."""
         if not (math.isfinite(period_s) and period_s >= 0.0):
             raise ValueError(f"command_acceleration: period_s must be a finite, "
                              f"non-negative number of seconds, got {period_s}")
@@ -138,7 +153,8 @@ class _QPData:
 @dataclass(frozen=True)
 class _Layout:
     """Offsets of the blocks of z (jerk, comfort, leader, follower slacks, terminal
-    slack) and of the constraint rows: dynamics (3N), simple bounds (n_z), leader
+    slack) and of the constraint rows: dynamics (3N), simple bounds (n_z - N: all
+    but the unbounded positions), leader
     hard (N), comfort (N), follower (N), terminal (K)."""
 
     N: int
@@ -160,11 +176,17 @@ def _layout(settings: MPCSettings) -> _Layout:
     N = settings.horizon_steps
     K = max(1, math.ceil(settings.max_speed_mps / STOP_SECANT_MPS - 1e-9))
     n_z = 7 * N + 1
-    row_leader = 3 * N + n_z
+    row_leader = 3 * N + n_z - N
     return _Layout(N, K, jerk=3 * N, comfort=4 * N, leader=5 * N, follower=6 * N,
                    terminal=7 * N, n_z=n_z, row_leader=row_leader,
                    row_comfort=row_leader + N, row_follower=row_leader + 2 * N,
                    row_terminal=row_leader + 3 * N, n_rows=row_leader + 3 * N + K)
+
+
+def _bounded(N: int, n_z: int) -> np.ndarray:
+    """Indices of z with simple bounds: all but the positions s_k (one row fewer each
+    for OSQP)."""
+    return np.setdiff1d(np.arange(n_z), 3 * np.arange(N))
 
 
 def stop_secants(max_speed_mps: float, braking_mps2: float, pieces: int
@@ -233,7 +255,8 @@ def build_qp(settings: MPCSettings) -> _QPData:
           np.concatenate([np.full(L.K, s_idx[-1]), np.full(L.K, v_idx[-1]),
                           np.full(L.K, L.terminal)]))),
         shape=(L.K, n_z))
-    A = sp.vstack([dyn, sp.identity(n_z), leader, comfort, follower, terminal], format="csc")
+    bounded = sp.identity(n_z, format="csr")[_bounded(N, n_z)]
+    A = sp.vstack([dyn, bounded, leader, comfort, follower, terminal], format="csc")
 
     # closed-form rollout: x_k = A^k x0 + sum_{i<k} A^(k-1-i) B j_i
     powers = [np.eye(3)]
@@ -320,8 +343,9 @@ class LongitudinalMPC:
         lo[L.jerk:L.comfort], hi[L.jerk:L.comfort] = (-settings.max_jerk_mps3,
                                                       settings.max_jerk_mps3)
         lo[L.comfort:], hi[L.comfort:] = 0.0, INF
-        self._l = np.concatenate([np.zeros(3 * N), lo, np.full(3 * N + L.K, -INF)])
-        self._u = np.concatenate([np.zeros(3 * N), hi, np.full(3 * N + L.K, INF)])
+        bounded = _bounded(N, qp.n_z)
+        self._l = np.concatenate([np.zeros(3 * N), lo[bounded], np.full(3 * N + L.K, -INF)])
+        self._u = np.concatenate([np.zeros(3 * N), hi[bounded], np.full(3 * N + L.K, INF)])
         self._solver = osqp.OSQP()
         self._solver.setup(
             qp.P, qp.q_const.copy(), qp.A, self._l, self._u,
@@ -355,12 +379,17 @@ class LongitudinalMPC:
         follower: np.ndarray,
         *,
         leader_stop_m: float | None = None,
+        best_effort: bool = True,
     ) -> MPCSolution:
         """The plan from ``x0`` (projected, :func:`project_initial_state`).
         ``leader_stop_m``: where the ego must be able to stop at the latest
         (ego-relative [m], :func:`leader_stop_bound`): at step N it must be able to
         brake at max_braking to a stop before it. None or inf: no terminal
-        condition (no leader at step N)."""
+        condition (no leader at step N). ``best_effort`` False: when a cheap test
+        proves the hard problem infeasible, return at once without a plan
+        (``has_plan`` False, the max-braking profile) instead of the least-violation
+        plan; for a caller that only ranks feasible candidates (it saves the ~0.3 ms
+        of a best-effort solve)."""
         N, qp, L = self.N, self._qp, self._layout
         x0 = project_initial_state(np.asarray(x0, dtype=float), self.settings)
         leader_hard = np.asarray(leader_hard, dtype=float)
@@ -383,12 +412,15 @@ class LongitudinalMPC:
         lower[L.row_follower:L.row_terminal] = np.maximum(follower, -INF)
         upper[L.row_terminal:] = INF if stop == math.inf else np.minimum(
             stop + qp.stop_offset_m, INF)
-        self._solver.update(q=qp.q_const + qp.q_of_vref * v_ref, l=lower, u=upper)
         # When a cheap test proves the hard problem infeasible, the verdict is known and
         # only the best-effort plan is wanted: a few iterations give it (its violation is
-        # judged on the rolled-out plan either way), so it costs no more than a solve.
-        # A cold start (first solve of an episode) has no warm start: twice the cap.
+        # judged on the rolled-out plan either way).
         surely_infeasible = self._surely_infeasible(x0, leader_hard, follower, stop)
+        if surely_infeasible and not best_effort:
+            return self._no_plan(x0, "infeasible: the hardest braking or acceleration "
+                                     "breaks a gap (no best effort asked)", 0)
+        self._solver.update(q=qp.q_const + qp.q_of_vref * v_ref, l=lower, u=upper)
+        # A cold start (first solve of an episode) has no warm start: twice the cap.
         cap = (min(BEST_EFFORT_MAX_ITER, self.settings.osqp_max_iter) if surely_infeasible
                else self.settings.osqp_max_iter * (2 if self._last_z is None else 1))
         if cap != self._max_iter:
@@ -422,24 +454,27 @@ class LongitudinalMPC:
         # the gaps more than braking (or accelerating) as hard as possible: keep the
         # least violation of the three
         cfg = self.settings
-        alternatives = (tuple(extreme_jerks(x0, N, cfg.dt_s, target, cfg.max_jerk_mps3)
+        alternatives = (tuple(_extreme_plan(float(x0[0]), float(x0[1]), float(x0[2]),
+                                            target, cfg)
                               for target in (-cfg.max_braking_mps2, cfg.max_acceleration_mps2))
                         if surely_infeasible else ())
         sol = self._plan(x0, z[3 * N:4 * N], v_ref, leader_hard, leader_comfort, follower,
                          stop, status, int(res.info.iter), alternatives)
         if sol.feasible:
-            self._last_z, self._last_y, self._restore_y = z, np.asarray(res.y), False
+            self._last_z, self._last_y, self._restore_y = z, np.array(res.y), False
         else:
             self._restore_y = True
         return sol
 
     def _plan(self, x0: np.ndarray, jerk: np.ndarray, v_ref: float, leader_hard: np.ndarray,
               leader_comfort: np.ndarray, follower: np.ndarray, stop: float, status: str,
-              iterations: int, alternatives: tuple[np.ndarray, ...] = ()) -> MPCSolution:
+              iterations: int,
+              alternatives: tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], ...]
+              = ()) -> MPCSolution:
         """The solution from OSQP's iterate: its jerks (clipped to the limit) rolled out
         through the exact dynamics, judged on that plan, so an unconverged iterate is
         neither trusted to keep the constraints nor ranked by an objective it has not
-        reached. ``alternatives``: other jerk sequences (the hardest braking and
+        reached. ``alternatives``: other plans (s, v, a, jerk) (the hardest braking and
         acceleration when the hard problem is surely infeasible); the least violation
         of all is the plan."""
         cfg, qp = self.settings, self._qp
@@ -452,8 +487,7 @@ class LongitudinalMPC:
                 or np.min(v) < -slack or np.max(v) > cfg.max_speed_mps + slack):
             s, v, a, jerk = saturated_rollout(x0, jerk, cfg)
         violation = self._violation(s, v, leader_hard, follower, stop)
-        for other in alternatives:
-            plan = saturated_rollout(x0, other, cfg)
+        for plan in alternatives:
             other_violation = self._violation(plan[0], plan[1], leader_hard, follower, stop)
             if other_violation < violation - 1e-3:
                 (s, v, a, jerk), violation = plan, other_violation
@@ -478,7 +512,7 @@ class LongitudinalMPC:
             s_m=np.concatenate([[x0[0]], s]),
             speed_mps=np.concatenate([[x0[1]], v]),
             acceleration_mps2=np.concatenate([[x0[2]], a]),
-            jerk_mps3=jerk,
+            jerk_mps3=np.array(jerk),
             iterations=iterations,
             constraint_violation_m=violation,
             has_plan=True,
@@ -564,22 +598,25 @@ def saturated_rollout(x0: np.ndarray, jerk_mps3: np.ndarray, settings: MPCSettin
     dt, j_max = settings.dt_s, settings.max_jerk_mps3
     a_lo, a_hi = -settings.max_braking_mps2, settings.max_acceleration_mps2
     v_max = settings.max_speed_mps
-    n = len(jerk_mps3)
-    out = np.empty((4, n))
+    out: list[tuple[float, float, float, float]] = []
     s, v, a = float(x0[0]), float(x0[1]), float(x0[2])
-    for k, j in enumerate(jerk_mps3.tolist()):
-        a_next = min(max(a + min(max(j, -j_max), j_max) * dt, a_lo), a_hi)
-        j = (a_next - a) / dt
+    for j in jerk_mps3.tolist():
+        j = j_max if j > j_max else (-j_max if j < -j_max else j)
+        a_next = a + j * dt
+        if a_next > a_hi or a_next < a_lo:
+            a_next = a_hi if a_next > a_hi else a_lo
+            j = (a_next - a) / dt
         v_next = v + (a + 0.5 * j * dt) * dt
         if 0.0 <= v_next <= v_max:
             s += v * dt + (0.5 * a + j * dt / 6.0) * dt * dt
         else:
-            v_next = min(max(v_next, 0.0), v_max)
+            v_next = v_max if v_next > v_max else 0.0
             s += 0.5 * (v + v_next) * dt
             a_next, j = 0.0, -a / dt
         v, a = v_next, a_next
-        out[0, k], out[1, k], out[2, k], out[3, k] = s, v, a, j
-    return out[0], out[1], out[2], out[3]
+        out.append((s, v, a, j))
+    arr = np.array(out).T
+    return arr[0], arr[1], arr[2], arr[3]
 
 
 def extreme_jerks(x0: np.ndarray, steps: int, dt: float, target_mps2: float,
@@ -593,6 +630,19 @@ def extreme_jerks(x0: np.ndarray, steps: int, dt: float, target_mps2: float,
         out[k] = min(max((target_mps2 - a) / dt, -jerk_mps3), jerk_mps3)
         a += out[k] * dt
     return out
+
+
+@functools.lru_cache(maxsize=16)
+def _extreme_plan(s: float, v: float, a: float, target_mps2: float, settings: MPCSettings
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The hardest braking or acceleration plan from (s, v, a) (read-only arrays: every
+    candidate of a decision starts from the same state, so it is cached)."""
+    x0 = np.array([s, v, a])
+    plan = saturated_rollout(x0, extreme_jerks(x0, settings.horizon_steps, settings.dt_s,
+                                               target_mps2, settings.max_jerk_mps3), settings)
+    for x in plan:
+        x.flags.writeable = False
+    return plan
 
 
 def extreme_rollout(x0: np.ndarray, steps: int, dt: float, target_mps2: float,
