@@ -56,6 +56,9 @@ class CandidatePlan:
     lateral_duration_s: float = 0.0
     allocation: RiskAllocation | None = None
     risk_model: PlanRiskModel | None = None
+    contact_free: bool = False
+    """Infeasible, but its least-violation plan keeps clear of every constrained mode's
+    mean motion (asked for with ``best_effort``)."""
 
     @property
     def risk_bound(self) -> float:
@@ -113,6 +116,8 @@ def plan_candidate(
     follower_id: int | None,
     mpc: LongitudinalMPC,
     settings: PlannerSettings,
+    *,
+    best_effort: bool = False,
 ) -> CandidatePlan:
     """The candidate for moving to ``target_lane`` along the lateral profile ``d_e``
     (N+1,). ``outside_origin`` (N+1,): whether the ego's footprint leaves its origin
@@ -133,11 +138,11 @@ def plan_candidate(
     if cfg.interaction.enabled and target_lane != origin_lane and follower_id is not None:
         follower_k = preds.track_ids.index(follower_id)
     problem = _GapProblem(ego, d_e, outside_origin, origin_lane, preds, probs, reachable,
-                          settings)
+                          settings, best_effort)
     if follower_k is None:
         sol, allocation, model = problem.solve(mpc, None, 0.0)
         return _candidate(maneuver, target_lane, d_e, lateral_duration_s, sol, allocation,
-                          model, None, math.nan, math.nan)
+                          model, None, math.nan, math.nan, problem.contact_free)
 
     ic = cfg.interaction
     k_f = follower_k
@@ -171,17 +176,20 @@ def plan_candidate(
         max_solves=ic.max_game_solves)
     sol, allocation, model = solved[outcome.assumed]
     return _candidate(maneuver, target_lane, d_e, lateral_duration_s, sol, allocation, model,
-                      preds.track_ids[k_f], outcome.assumed, outcome.response)
+                      preds.track_ids[k_f], outcome.assumed, outcome.response,
+                      problem.contact_free)
 
 
 def _candidate(maneuver: str, target: int, d_e: np.ndarray, duration: float,
                sol: MPCSolution, allocation: RiskAllocation, model: PlanRiskModel | None,
-               follower_id: int | None, assumed: float, response: float) -> CandidatePlan:
+               follower_id: int | None, assumed: float, response: float,
+               contact_free: bool) -> CandidatePlan:
     feasible = sol.feasible and allocation.feasible
     status = sol.status if allocation.feasible else "infeasible: likely modes no plan avoids"
     return CandidatePlan(maneuver, target, feasible, status, sol.cost if feasible else math.inf,
                          d_e, sol, follower_id, assumed, response,
-                         int(allocation.constrained.sum()), duration, allocation, model)
+                         int(allocation.constrained.sum()), duration, allocation, model,
+                         contact_free and allocation.feasible and not feasible)
 
 
 class _GapProblem:
@@ -189,8 +197,10 @@ class _GapProblem:
 
     def __init__(self, ego: EgoStart, d_e: np.ndarray, outside_origin: np.ndarray,
                  origin_lane: int, preds: ModePredictions, probs: np.ndarray,
-                 reachable: np.ndarray, settings: PlannerSettings) -> None:
+                 reachable: np.ndarray, settings: PlannerSettings, best_effort: bool) -> None:
         self.ego, self.d_e, self.preds, self.probs = ego, d_e, preds, probs
+        self.best_effort = best_effort
+        self.contact_free = False
         self.settings = settings
         m, chance = settings.mpc, settings.chance
         t = preds.t_s
@@ -276,9 +286,19 @@ class _GapProblem:
         last = leader[:, :, -1]
         stop = (leader_stop_bound(room[:, :, -1][last], v_other[:, :, -1][last],
                                   m.max_braking_mps2) if last.any() else None)
-        sol = mpc.solve(ego.x0, m.desired_speed_mps, upper, upper, lower, leader_stop_m=stop)
+        sol = mpc.solve(ego.x0, m.desired_speed_mps, upper, upper, lower, leader_stop_m=stop,
+                        best_effort=self.best_effort)
+        if not sol.feasible and sol.has_plan:
+            # no contact with any constrained mode's mean motion: only the headway and
+            # the spreads' margins are short
+            ego_s = sol.s_m[1:][None, None, :]
+            ahead_gap = np.where(leader, contact_ahead - ego_s, math.inf)
+            behind_gap = np.where(follower, ego_s - contact_behind, math.inf)
+            self.contact_free = bool(min(ahead_gap.min(initial=math.inf),
+                                         behind_gap.min(initial=math.inf)) > 0.0)
         model = PlanRiskModel(
-            t_s=t, ego_s_m=ego.s_m + sol.s_m, ego_d_m=self.d_e, ego_speed_mps=sol.speed_mps,
+            track_ids=preds.track_ids, t_s=t, ego_s_m=ego.s_m + sol.s_m, ego_d_m=self.d_e,
+            ego_speed_mps=sol.speed_mps,
             mean_s_m=s_other + ego.s_m, mean_d_m=preds.d_m, mean_speed_mps=v_other,
             sigma_d_m=preds.sigma_d_m[:, 1, :], covariance=preds.state_covariance,
             acceleration_std_mps2=preds.acceleration_std_mps2, probabilities=self.probs,

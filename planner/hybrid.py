@@ -51,6 +51,9 @@ EGO_TRACK_ID = -1
 EGO_POSITION_STD_M = 0.1  # [m] the ego's own state is known; the Track needs a covariance
 EGO_SPEED_STD_MPS = 0.1  # [m/s]
 FALLBACK_GAP_M = 0.5  # [m] bumper gap the fallback keeps: an emergency stop, not a plan
+FALLBACK_CALM = frozenset({"clear", "follower"})
+"""Fallback verdicts (planner.fallback) in which no car ahead needs more than comfort
+braking: then a least-violation plan may drive instead."""
 
 __all__ = ["CandidatePlan", "HybridPlanner", "recent_acceleration", "reweight_prior"]
 
@@ -266,14 +269,25 @@ class HybridPlanner(Planner):
         chosen = choose(plans, scores, self._committed_lane, d.hysteresis)
         best_effort = False
         if chosen is None:
-            chosen = self._best_effort(plans, lane_now)
-            best_effort = chosen is not None
-        if chosen is None:
-            self._committed_lane = lane_now
-            self._changing = False
-            self._lateral_end_s = None
-            return self._fallback(ego, observation.tracks, lanes, costs, factors, intents,
-                                  modes, status, aborted=was_changing)
+            # Nothing verified. The minimal-risk fallback judges the emergency from the
+            # others' current braking; when no car ahead needs more than its comfort
+            # braking, the lane's least-violation plan (only the headway and the spreads'
+            # margins short, clear of every constrained mode's mean motion) drives on.
+            fallback = self._fallback(ego, observation.tracks, lanes, costs, factors,
+                                      intents, modes, status, aborted=was_changing)
+            keep = next((m for m, p in plans.items() if p.target_lane_id == lane_now), None)
+            calm = fallback.solver_status.get("fallback") in FALLBACK_CALM
+            if calm and keep is not None and plans[keep].allocation is not None:
+                plans[keep] = self._candidate(keep, observation, start, preds, probs, alpha,
+                                              reachable, in_lane, None, best_effort=True)
+                self.last_candidates = plans
+                if plans[keep].contact_free:
+                    chosen, best_effort = keep, True
+            if chosen is None:
+                self._committed_lane = lane_now
+                self._changing = False
+                self._lateral_end_s = None
+                return fallback
         aborted = was_changing and (committed is None or not plans[committed].feasible
                                     or best_effort)
         plan = plans[chosen]
@@ -300,26 +314,10 @@ class HybridPlanner(Planner):
         )
 
     # -- pieces --------------------------------------------------------------
-    def _best_effort(self, plans: dict[str, CandidatePlan], lane_now: int) -> str | None:
-        """With nothing feasible: the candidate that stays in the lane under the ego,
-        when its least-violation plan (the MPC's exact penalty) only shortens the
-        headway: its tightened bumper gap stays positive and no mode it cannot avoid
-        outweighs the budget. None otherwise (then the minimal-risk fallback)."""
-        keep = next((m for m, p in plans.items() if p.target_lane_id == lane_now), None)
-        if keep is None:
-            return None
-        plan, m = plans[keep], self.settings.mpc
-        sol = plan.solution
-        if (sol is None or not sol.has_plan or plan.allocation is None
-                or not plan.allocation.feasible):
-            return None
-        contact = m.min_gap_m + m.min_time_headway_s * float(np.min(sol.speed_mps))
-        return keep if sol.constraint_violation_m < contact else None
-
     def _candidate(self, maneuver: str, observation: Observation, start: EgoStart,
                    preds: ModePredictions, probs: np.ndarray, alpha: np.ndarray,
-                   reachable: np.ndarray, in_lane: bool, follower_id: int | None
-                   ) -> CandidatePlan:
+                   reachable: np.ndarray, in_lane: bool, follower_id: int | None,
+                   *, best_effort: bool = False) -> CandidatePlan:
         cfg = self.settings
         lanes, ego, t = observation.lanes, observation.ego, self._t
         lane_now = ego.lane_id
@@ -341,7 +339,7 @@ class HybridPlanner(Planner):
         outside_origin = ((d_e - half_w < edges[origin - 1]) | (d_e + half_w > edges[origin]))
         return plan_candidate(maneuver, target, origin, start, d_e, duration, outside_origin,
                               preds, probs, alpha, reachable, follower_id,
-                              self._mpcs[maneuver], cfg)
+                              self._mpcs[maneuver], cfg, best_effort=best_effort)
 
     def _lateral_profile(self, maneuver: str, ego: EgoState, lanes: LaneLayout, target: int,
                          time_s: float) -> tuple[np.ndarray, float]:

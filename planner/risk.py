@@ -212,6 +212,7 @@ class PlanRiskModel:
     """Everything needed to sample the others' motion around one returned plan and
     judge it against the planner's promises (what `lanechange bench risk` checks).
 
+    track_ids: the others, in the order of every (n, ...) array below.
     Ego plan on t_s (N+1,): s_m, d_m, speed_mps (absolute road coordinates).
     Others, (n, 3, N+1) per mode: mean_s_m, mean_d_m, mean_speed_mps (the follower's
     assumed response included); sigma_d_m (n, N+1) the lateral factor's profile;
@@ -223,6 +224,7 @@ class PlanRiskModel:
     half_length_m (n,); min_gap_m, leader_headway_s, follower_headway_s: the gap rule.
     """
 
+    track_ids: tuple[int, ...]
     t_s: np.ndarray
     ego_s_m: np.ndarray
     ego_d_m: np.ndarray

@@ -262,8 +262,10 @@ def test_fallback_brakes_harder_only_when_max_braking_would_hit_the_braking_car_
     steady = type(leader)(1, leader.mean, leader.covariance,
                           np.array([[-0.1, 11.5 - 2.07, 6.0, 20.7, 0.0], history[1]]))
     decision = plan_once(HybridPlanner(PlannerSettings()), lanes, ego, [steady, beside])
-    assert decision.fallback  # too close for the 0.4 s headway, but a firm stop keeps clear
-    assert decision.acceleration_mps2 == pytest.approx(-2.0)  # the fallback's comfort braking
+    # too close for the 0.4 s headway, but no contact: the lane's least-violation plan
+    # brakes to win the headway back, no fallback
+    assert decision.best_effort and not decision.fallback
+    assert decision.acceleration_mps2 < 0.0
 
 
 def _random_scene(rng: np.random.Generator) -> Observation:
@@ -323,7 +325,11 @@ def test_a_follower_in_the_lane_being_entered_counts_once_the_centre_has_crossed
     crossing = EgoState(8.0, 3.9, 25.0, 1, lateral_speed_mps=-1.0)
     fast_behind = car(2, -7.0, 1, 29.0, TWO_LANES)  # 10 m bumper gap, closing at 4 m/s
     decision = planner.plan(Observation(crossing, (lead, fast_behind), TWO_LANES, 0.2))
-    assert decision.target_lane_id == 2 or decision.fallback
     entering = planner.last_candidates["keep"]  # lane 1: the lane under the ego's centre
     assert entering.target_lane_id == 1
-    assert not entering.feasible or entering.follower_id == 2
+    model = entering.risk_model
+    assert model is not None and model.follower[model.track_ids.index(2)]
+    assert not entering.feasible  # 10 m behind, 4 m/s faster: inside the follower headway
+    if decision.target_lane_id == 1:  # going on: only as a plan that keeps clear of it
+        assert decision.best_effort and entering.contact_free
+        assert decision.acceleration_mps2 > 0.0
