@@ -59,6 +59,9 @@ class CandidatePlan:
     contact_free: bool = False
     """Infeasible, but its least-violation plan keeps clear of every constrained mode's
     mean motion (asked for with ``best_effort``)."""
+    over_budget: bool = False
+    """Infeasible only because modes no plan can avoid exceed the budget: its plan keeps
+    every other constraint, and its ``risk_bound`` (above the budget) says how far."""
 
     @property
     def risk_bound(self) -> float:
@@ -185,11 +188,13 @@ def _candidate(maneuver: str, target: int, d_e: np.ndarray, duration: float,
                follower_id: int | None, assumed: float, response: float,
                contact_free: bool) -> CandidatePlan:
     feasible = sol.feasible and allocation.feasible
-    status = sol.status if allocation.feasible else "infeasible: likely modes no plan avoids"
+    status = (sol.status if allocation.feasible else
+              f"infeasible: likely modes no plan avoids (bound {allocation.bound:.2g})")
     return CandidatePlan(maneuver, target, feasible, status, sol.cost if feasible else math.inf,
                          d_e, sol, follower_id, assumed, response,
                          int(allocation.constrained.sum()), duration, allocation, model,
-                         contact_free and allocation.feasible and not feasible)
+                         contact_free and allocation.feasible and not feasible,
+                         over_budget=sol.feasible and not allocation.feasible)
 
 
 class _GapProblem:
@@ -269,9 +274,6 @@ class _GapProblem:
                                    probability_floor=chance.mode_probability_floor,
                                    drop_share=chance.drop_share, unavoidable=unavoidable,
                                    order_key=self.order_key)
-        if not allocation.feasible:
-            return mpc.infeasible(ego.x0, "infeasible: likely modes no plan avoids"), \
-                allocation, None
         kept = allocation.constrained
         radius = np.zeros(self.probs.shape)
         radius[kept] = joint_radius(allocation.conditional_risk[kept])

@@ -277,7 +277,13 @@ class HybridPlanner(Planner):
                                       intents, modes, status, aborted=was_changing)
             keep = next((m for m, p in plans.items() if p.target_lane_id == lane_now), None)
             calm = fallback.solver_status.get("fallback") in FALLBACK_CALM
-            if calm and keep is not None and plans[keep].allocation is not None:
+            over = [m for m, p in plans.items() if p.over_budget]
+            if calm and over:
+                # every manoeuvre meets modes it cannot avoid (a car beside that may cut
+                # in): braking would not avoid them either; the least risk drives
+                chosen = min(over, key=lambda m: (plans[m].risk_bound, scores[m]))
+                best_effort = True
+            elif calm and keep is not None and plans[keep].allocation is not None:
                 plans[keep] = self._candidate(keep, observation, start, preds, probs, alpha,
                                               reachable, in_lane, None, best_effort=True)
                 self.last_candidates = plans

@@ -79,8 +79,9 @@ class RiskAllocation:
     constrained: pairs with a gap constraint at radius ``joint_radius(delta)``;
     charged: pairs without one, their probability counted in full (charged_mass);
     screened_mass: probability of the screened-out pairs (charged SCREEN_RISK each);
-    bound: the resulting bound on P(any violation over the plan), <= budget;
-    feasible: False when the modes no plan can respect already exceed the budget.
+    bound: the resulting bound on P(any violation over the plan), <= budget when
+    feasible; feasible: False when the modes no plan can respect already exceed the
+    budget (the rest is then allocated as if they were not there: bound > budget).
     """
 
     conditional_risk: np.ndarray
@@ -124,12 +125,16 @@ def allocate_risk(
     must = (np.zeros(p.shape, dtype=bool) if unavoidable is None
             else np.asarray(unavoidable, dtype=bool) & act)
     screened_mass = float(p[~act & (p > 0.0)].sum())
-    spent = screened_mass * SCREEN_RISK + float(p[must].sum())
+    unavoidable_mass = float(p[must].sum())
+    spent = screened_mass * SCREEN_RISK + unavoidable_mass
     charged = must.copy()
-    if spent > budget:
-        return RiskAllocation(np.full(p.shape, np.nan), np.zeros(p.shape, bool), charged,
-                              float(p[charged].sum()), screened_mass, min(spent, 1.0), budget,
-                              False)
+    over = spent > budget
+    if over:
+        # the unavoidable modes alone break the budget: the manoeuvre is infeasible, but
+        # the rest is still allocated (as if they were not there) so that its plan and
+        # its bound, above the budget, can be compared with the others' when no
+        # manoeuvre is feasible
+        spent -= unavoidable_mass
     key = (np.zeros(p.shape[0]) if order_key is None
            else np.asarray(order_key, dtype=float))
     flat = np.flatnonzero((act & ~must & (p < probability_floor)).ravel())
@@ -162,7 +167,7 @@ def allocate_risk(
         risk[constrained] = share / p[constrained]
         spent += share * n
     return RiskAllocation(risk, constrained, charged, float(p[charged].sum()), screened_mass,
-                          min(spent, 1.0), budget, True)
+                          min(spent + (unavoidable_mass if over else 0.0), 1.0), budget, not over)
 
 
 def can_reach_ego(

@@ -68,8 +68,10 @@ def test_modes_no_plan_can_respect_are_charged_first_or_make_the_manoeuvre_infea
     assert alloc.feasible and alloc.charged[0, 0]
     assert alloc.bound <= 0.05 + 1e-12
     unavoidable[1, 1] = True  # a certain mode no plan avoids
-    assert not allocate_risk(p, active, 0.05, probability_floor=0.02, drop_share=0.5,
-                             unavoidable=unavoidable).feasible
+    over = allocate_risk(p, active, 0.05, probability_floor=0.02, drop_share=0.5,
+                         unavoidable=unavoidable)
+    assert not over.feasible
+    assert over.bound > 1.0 - 1e-9  # it says how far over: the certain mode in full
 
 
 def test_a_pair_whose_share_exceeds_its_probability_is_charged_instead():
