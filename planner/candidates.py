@@ -216,9 +216,8 @@ class _GapProblem:
         self.follower_rows = (~self.ahead) & (preds.lane_id != origin_lane)
         self.follower_steps = outside_origin  # (N+1,)
         self.half_len = 0.5 * (preds.length_m + ego.length_m)  # (n,)
-        self.sigma_lead = position_std(preds.state_covariance, t, preds.acceleration_std_mps2)
-        self.sigma_follow = position_std(preds.state_covariance, t, preds.acceleration_std_mps2,
-                                         headway_s=m.follower_time_headway_s)
+        self.sigma_lead = preds.sigma_s_m[:, 1, :]  # position_std of s: the same in every mode
+        self.sigma_follow = _follower_std(preds, m.follower_time_headway_s)
         self.reachable = reachable
         # a vehicle's distance to the ego breaks ties in the allocation, never track order
         self.order_key = np.abs(rel_s0) + 1e-3 * np.abs(preds.d_m[:, 1, 0] - d_e[0])
@@ -310,3 +309,19 @@ class _GapProblem:
             leader_headway_s=m.min_time_headway_s, follower_headway_s=m.follower_time_headway_s,
             bound=allocation.bound)
         return sol, allocation, model
+
+
+_FOLLOWER_STD: dict[int, tuple[ModePredictions, float, np.ndarray]] = {}
+
+
+def _follower_std(preds: ModePredictions, headway_s: float) -> np.ndarray:
+    """position_std of s + headway * s_dot (n, N+1), once per prediction (all three
+    candidates of a decision share it)."""
+    cached = _FOLLOWER_STD.get(id(preds))
+    if cached is not None and cached[0] is preds and cached[1] == headway_s:
+        return cached[2]
+    sigma = position_std(preds.state_covariance, preds.t_s, preds.acceleration_std_mps2,
+                         headway_s=headway_s)
+    _FOLLOWER_STD.clear()
+    _FOLLOWER_STD[id(preds)] = (preds, headway_s, sigma)
+    return sigma
