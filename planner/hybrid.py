@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 
@@ -182,8 +183,7 @@ class HybridPlanner(Planner):
     # -- one step ------------------------------------------------------------
     def _plan(self, observation: Observation) -> Decision:
         cfg = self.settings
-        lanes = observation.lanes
-        ego = observation.ego
+        lanes, ego = observation.lanes, observation.ego
         _validate(observation)
         # a canonical order (by position, then id): nothing downstream depends on the
         # order the tracks came in
@@ -201,39 +201,12 @@ class HybridPlanner(Planner):
                           ego.width_m, cfg)
         reachable = (self._reachable(start, preds) if cfg.intent.reachable_only
                      else np.ones(len(preds), dtype=bool))
-
-        # weigh: the model was trained on vehicles in the lanes; one off the modelled
-        # road (an on-ramp) gets the prior, and the model's answer once it is in a lane
-        asked = reachable & ~preds.off_road
-        asked_ids = {tid for tid, a in zip(preds.track_ids, asked, strict=True) if a}
-        off_road = {tid for tid, o in zip(preds.track_ids, preds.off_road, strict=True) if o}
-        given = observation.intents if self.use_observation_intents else None
-        intents = self._intent_source.intents(lanes, given, tracks, ego_track, asked_ids,
-                                              off_road)
-        probs, alpha = mode_weights(preds, intents)
-        lateral_speed = np.array([t.mean[3] for t in tracks])  # preds' order
-        predicted = np.array([given is None or tid not in given for tid in preds.track_ids],
-                             dtype=bool)  # true intents (the oracle's) are kept as given
-        offset = preds.d_m[:, 1, 0] - lanes.lane_center_m(preds.lane_id)
-        probs = begun_moves(probs, preds.possible, lateral_speed, offset, preds.off_road,
-                            predicted, threshold_mps=cfg.intent.begun_lateral_speed_mps,
-                            floor=cfg.intent.begun_probability)
+        # weigh
+        intents, probs, alpha = self._weigh(observation, tracks, ego_track, preds, reachable)
         modes = {tid: (float(p[0]), float(p[1]), float(p[2]))
                  for tid, p in zip(preds.track_ids, probs, strict=True)}
-
-        # the commitment: the lane change under way, and the lane it started from
+        in_lane = self._update_commitment(observation)
         lane_now = ego.lane_id
-        centre_now = float(lanes.lane_center_m(lane_now))
-        in_lane = abs(ego.d_m - centre_now) <= cfg.decision.lane_tolerance_m
-        if self._committed_lane is None:
-            self._committed_lane = lane_now
-        if self._changing and in_lane and self._committed_lane == lane_now:
-            self._changing = False
-            self._last_change_end_s = observation.time_s
-            self._lateral_end_s = None
-        if self._origin_lane is None or (in_lane and not self._changing):
-            self._origin_lane = lane_now
-
         neighbours = find_neighbours(
             ego.s_m, ego.speed_mps, lane_now, ego.length_m,
             preds.s_m[:, 1, 0], preds.speed_mps[:, 1, 0],
@@ -267,36 +240,23 @@ class HybridPlanner(Planner):
                           if plans[m].target_lane_id == self._committed_lane), None)
         was_changing = self._changing or not in_lane
         chosen = choose(plans, scores, self._committed_lane, d.hysteresis)
-        best_effort = False
+        best_effort = chosen is None
         if chosen is None:
-            # Nothing verified. The minimal-risk fallback judges the emergency from the
-            # others' current braking; when no car ahead needs more than its comfort
-            # braking, the lane's least-violation plan (only the headway and the spreads'
-            # margins short, clear of every constrained mode's mean motion) drives on.
             fallback = self._fallback(ego, observation.tracks, lanes, costs, factors,
                                       intents, modes, status, aborted=was_changing)
-            keep = next((m for m, p in plans.items() if p.target_lane_id == lane_now), None)
-            calm = fallback.solver_status.get("fallback") in FALLBACK_CALM
-            over = [m for m, p in plans.items() if p.over_budget]
-            if calm and over:
-                # every manoeuvre meets modes it cannot avoid (a car beside that may cut
-                # in): braking would not avoid them either; the least risk drives
-                chosen = min(over, key=lambda m: (plans[m].risk_bound, scores[m]))
-                best_effort = True
-            elif calm and keep is not None and plans[keep].allocation is not None:
-                plans[keep] = self._candidate(keep, observation, start, preds, probs, alpha,
-                                              reachable, in_lane, None, best_effort=True)
-                self.last_candidates = plans
-                if plans[keep].contact_free:
-                    chosen, best_effort = keep, True
+            chosen = self._when_nothing_is_feasible(
+                plans, scores, fallback,
+                lambda m: self._candidate(m, observation, start, preds, probs, alpha,
+                                          reachable, in_lane, None, best_effort=True),
+                lane_now)
             if chosen is None:
                 self._committed_lane = lane_now
                 self._changing = False
                 self._lateral_end_s = None
                 return fallback
-        aborted = was_changing and (committed is None or not plans[committed].feasible
-                                    or best_effort)
         plan = plans[chosen]
+        aborted = was_changing and plan.target_lane_id != self._committed_lane and (
+            committed is None or not plans[committed].feasible)
         assert plan.solution is not None
         if plan.target_lane_id != lane_now:
             self._changing = True
@@ -319,7 +279,71 @@ class HybridPlanner(Planner):
             solver_status=status, fallback=False, aborted=aborted, best_effort=best_effort,
         )
 
-    # -- pieces --------------------------------------------------------------
+    # -- stages ----------------------------------------------------------------
+    def _weigh(self, observation: Observation, tracks: tuple[Track, ...], ego_track: Track,
+               preds: ModePredictions, reachable: np.ndarray
+               ) -> tuple[dict[int, IntentDistribution], np.ndarray, np.ndarray]:
+        """Intents per track, and the (n, 3) mode probabilities and (n,) styles in the
+        predictions' order. The model was trained on vehicles in the lanes: one off the
+        modelled road (an on-ramp) gets the prior, and the model's answer once it is in
+        a lane; a lane change already under way gets at least the begun probability."""
+        cfg, lanes = self.settings, observation.lanes
+        asked = reachable & ~preds.off_road
+        asked_ids = {tid for tid, a in zip(preds.track_ids, asked, strict=True) if a}
+        off_road = {tid for tid, o in zip(preds.track_ids, preds.off_road, strict=True) if o}
+        given = observation.intents if self.use_observation_intents else None
+        intents = self._intent_source.intents(lanes, given, tracks, ego_track, asked_ids,
+                                              off_road)
+        probs, alpha = mode_weights(preds, intents)
+        lateral_speed = np.array([t.mean[3] for t in tracks])  # preds' order
+        predicted = np.array([given is None or tid not in given for tid in preds.track_ids],
+                             dtype=bool)  # true intents (the oracle's) are kept as given
+        offset = preds.d_m[:, 1, 0] - lanes.lane_center_m(preds.lane_id)
+        probs = begun_moves(probs, preds.possible, lateral_speed, offset, preds.off_road,
+                            predicted, threshold_mps=cfg.intent.begun_lateral_speed_mps,
+                            floor=cfg.intent.begun_probability)
+        return intents, probs, alpha
+
+    def _update_commitment(self, observation: Observation) -> bool:
+        """The lane change under way and the lane it started from, before this step's
+        candidates; whether the ego is centred in its lane."""
+        ego, lanes = observation.ego, observation.lanes
+        lane_now = ego.lane_id
+        in_lane = (abs(ego.d_m - float(lanes.lane_center_m(lane_now)))
+                   <= self.settings.decision.lane_tolerance_m)
+        if self._committed_lane is None:
+            self._committed_lane = lane_now
+        if self._changing and in_lane and self._committed_lane == lane_now:
+            self._changing = False
+            self._last_change_end_s = observation.time_s
+            self._lateral_end_s = None
+        if self._origin_lane is None or (in_lane and not self._changing):
+            self._origin_lane = lane_now
+        return in_lane
+
+    def _when_nothing_is_feasible(self, plans: dict[str, CandidatePlan],
+                                  scores: dict[str, float], fallback: Decision,
+                                  best_effort_of: Callable[[str], CandidatePlan],
+                                  lane_now: int) -> str | None:
+        """With nothing verified, which candidate's plan drives (None: the fallback).
+        The minimal-risk fallback judges the emergency from the others' current braking;
+        only when no car ahead needs more than its comfort braking does a plan drive:
+        the one with the least risk bound when every manoeuvre meets modes no plan can
+        avoid (a car beside that may cut in: braking would not avoid them either), else
+        the lane's least-violation plan if it keeps clear of every constrained mode's
+        mean motion (only the headway and the spreads' margins are short). ``plans`` is
+        updated with the best-effort candidate it asks for."""
+        if fallback.solver_status.get("fallback") not in FALLBACK_CALM:
+            return None
+        over = [m for m, p in plans.items() if p.over_budget]
+        if over:
+            return min(over, key=lambda m: (plans[m].risk_bound, scores[m]))
+        keep = next((m for m, p in plans.items() if p.target_lane_id == lane_now), None)
+        if keep is None or plans[keep].allocation is None:
+            return None
+        plans[keep] = best_effort_of(keep)
+        return keep if plans[keep].contact_free else None
+
     def _candidate(self, maneuver: str, observation: Observation, start: EgoStart,
                    preds: ModePredictions, probs: np.ndarray, alpha: np.ndarray,
                    reachable: np.ndarray, in_lane: bool, follower_id: int | None,
