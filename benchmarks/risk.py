@@ -11,6 +11,8 @@ assumed response included), and every gap promise the plan makes is checked at
 every step of the horizon. Figures: the largest and mean violation probability
 against the budget, and how far the target-lane follower's best response to each
 returned plan is from the response that plan assumed (every feasible candidate).
+Decisions with nothing feasible (the fallback, best-effort plans, plans over the
+budget because of modes no plan avoids) keep no bound and are counted, not sampled.
 """
 
 from __future__ import annotations
@@ -58,7 +60,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     rates: list[float] = []
     bounds: list[float] = []
     response_errors: list[float] = []
-    fallbacks = planned = best_efforts = 0
+    fallbacks = planned = best_efforts = unconverged = 0
+    over_budget_bounds: list[float] = []
     total = sum(len(e) for e in episodes)
     with tqdm(total=total, desc="risk", unit="scene", disable=None) as progress:
         for episode in episodes:
@@ -72,6 +75,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     if candidate.feasible and math.isfinite(candidate.follower_acceleration_mps2):
                         response_errors.append(abs(candidate.follower_response_mps2
                                                    - candidate.follower_acceleration_mps2))
+                        unconverged += int(not candidate.game_converged)
+                chosen = planner.last_candidates.get(decision.action)
+                if decision.best_effort and chosen is not None and chosen.over_budget:
+                    over_budget_bounds.append(chosen.risk_bound)
                 if decision.fallback or decision.best_effort:
                     fallbacks += int(decision.fallback)
                     best_efforts += int(decision.best_effort)
@@ -99,8 +106,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "follower_response_error_mps2_max": (float(max(response_errors))
                                              if response_errors else 0.0),
         "candidates_with_follower": len(response_errors),
+        "games_not_converged": unconverged,
         "scenes_planned": planned,
         "fallbacks": fallbacks,
-        "best_effort_plans": best_efforts,  # nothing feasible, headway only: no bound kept
+        # nothing feasible: the lane's least-violation plan (no bound kept) or, when every
+        # manoeuvre meets modes no plan avoids, the least bound (above the budget)
+        "best_effort_plans": best_efforts,
+        "over_budget_plans": len(over_budget_bounds),
+        "over_budget_bound_max": max(over_budget_bounds) if over_budget_bounds else None,
         "intent": args.intent,
     }

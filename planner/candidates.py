@@ -15,13 +15,19 @@ Who constrains the ego at step k, for every (vehicle, mode):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from planner.interaction import apply_acceleration, consistent_response, follower_response
 from planner.motion import ModePredictions, position_std
-from planner.mpc import LongitudinalMPC, MPCSolution, extreme_rollout, leader_stop_bound
+from planner.mpc import (
+    LongitudinalMPC,
+    MPCSolution,
+    extreme_rollout,
+    leader_stop_bound,
+    project_initial_state,
+)
 from planner.risk import (
     LATERAL_BOUND_STD,
     SCREEN_RADIUS,
@@ -59,6 +65,10 @@ class CandidatePlan:
     contact_free: bool = False
     """Infeasible, but its least-violation plan keeps clear of every constrained mode's
     mean motion (asked for with ``best_effort``)."""
+    game_converged: bool = True
+    """The follower's best response to the returned plan is within
+    interaction.consistency_mps2 of the response it assumed (True without a follower);
+    when not, the plan assumed a follower no more yielding than its best response."""
     over_budget: bool = False
     """Infeasible only because modes no plan can avoid exceed the budget: its plan keeps
     every other constraint, and its ``risk_bound`` (above the budget) says how far."""
@@ -94,9 +104,9 @@ class EgoStart:
 def ego_start(s_m: float, speed_mps: float, acceleration_mps2: float, length_m: float,
               width_m: float, settings: PlannerSettings) -> EgoStart:
     m = settings.mpc
-    x0 = np.array([0.0, max(speed_mps, 0.0),
-                   float(np.clip(acceleration_mps2, -m.max_braking_mps2,
-                                 m.max_acceleration_mps2))])
+    # the state the MPC plans from (planner.mpc.project_initial_state), so the reachable
+    # range below is the one its plans have
+    x0 = project_initial_state(np.array([0.0, speed_mps, acceleration_mps2]), m)
     s_lo, v_lo = extreme_rollout(x0, m.horizon_steps, m.dt_s, -m.max_braking_mps2,
                                  m.max_jerk_mps3, m.max_speed_mps)
     s_hi, v_hi = extreme_rollout(x0, m.horizon_steps, m.dt_s, m.max_acceleration_mps2,
@@ -178,9 +188,10 @@ def plan_candidate(
         highest=max(ic.aggressive_acceleration_mps2, 0.0), tolerance=ic.consistency_mps2,
         max_solves=ic.max_game_solves)
     sol, allocation, model = solved[outcome.assumed]
-    return _candidate(maneuver, target_lane, d_e, lateral_duration_s, sol, allocation, model,
-                      preds.track_ids[k_f], outcome.assumed, outcome.response,
-                      problem.contact_free)
+    candidate = _candidate(maneuver, target_lane, d_e, lateral_duration_s, sol, allocation,
+                           model, preds.track_ids[k_f], outcome.assumed, outcome.response,
+                           problem.contact_free)
+    return replace(candidate, game_converged=outcome.converged)
 
 
 def _candidate(maneuver: str, target: int, d_e: np.ndarray, duration: float,
@@ -237,6 +248,7 @@ class _GapProblem:
               ) -> tuple[MPCSolution, RiskAllocation, PlanRiskModel | None]:
         m, chance, ic = self.settings.mpc, self.settings.chance, self.settings.interaction
         preds, ego, t = self.preds, self.ego, self.t
+        self.contact_free = False
         s_other = preds.s_m - ego.s_m  # (n, 3, N+1) relative to the ego now
         v_other = preds.speed_mps
         if follower_k is not None:
@@ -283,11 +295,16 @@ class _GapProblem:
         upper = np.where(leader, room, math.inf).min(axis=(0, 1))
         lower = np.where(follower, need0 + r * sig_f, -math.inf).max(axis=(0, 1))
         # the terminal condition: at the end of the plan the ego can still stop behind
-        # every leader it may then overlap, should that leader brake as hard as it can
+        # every leader it may then overlap, should that leader (at its tightened mean)
+        # brake at the ego's own max_braking (planner.mpc.leader_stop_bound)
         last = leader[:, :, -1]
         stop = (leader_stop_bound(room[:, :, -1][last], v_other[:, :, -1][last],
                                   m.max_braking_mps2) if last.any() else None)
-        sol = mpc.solve(ego.x0, m.desired_speed_mps, upper, upper, lower, leader_stop_m=stop,
+        # the MPC calls a plan feasible within feasibility_tolerance_m: that much comes
+        # off the bounds, so the radii hold for a plan it calls feasible
+        tol_m = m.feasibility_tolerance_m
+        sol = mpc.solve(ego.x0, m.desired_speed_mps, upper - tol_m, upper, lower + tol_m,
+                        leader_stop_m=None if stop is None else stop - tol_m,
                         best_effort=self.best_effort)
         if not sol.feasible and sol.has_plan:
             # no contact with any constrained mode's mean motion: only the headway and

@@ -38,8 +38,10 @@ class Neighbour:
 
 @dataclass(frozen=True)
 class NeighbourSet:
-    """P, PL, PR (leaders in the ego / left / right lane) and FL, FR
-    (followers in the left / right lane); None when that lane does not exist."""
+    """P, PL, PR (leaders in the ego / left / right lane) and F, FL, FR
+    (followers in the ego / left / right lane); None when that lane does not exist.
+    F is not one of the paper's factor inputs: it is the follower of the lane the ego
+    is entering once its centre has crossed the line."""
 
     ego_speed_mps: float
     P: Neighbour
@@ -47,6 +49,7 @@ class NeighbourSet:
     PR: Neighbour | None
     FL: Neighbour | None
     FR: Neighbour | None
+    F: Neighbour | None = None
 
 
 def find_neighbours(
@@ -84,7 +87,7 @@ def find_neighbours(
     assert P is not None  # the ego's lane exists (checked by Observation)
     return NeighbourSet(ego_speed_mps, P, pick(ego_lane_id - 1, True),
                         pick(ego_lane_id + 1, True), pick(ego_lane_id - 1, False),
-                        pick(ego_lane_id + 1, False))
+                        pick(ego_lane_id + 1, False), pick(ego_lane_id, False))
 
 
 def incentive(v_E: float, P: Neighbour, P_side: Neighbour | None, speed_scale_mps: float,

@@ -301,8 +301,9 @@ class _Others:
 
 def recent_acceleration(track: Track, window_s: float = 0.3) -> float:
     """The least-squares slope of the track's speed over the last ``window_s`` of its
-    history [m/s^2] (``acceleration_mps2`` with fewer than two rows): as
-    ``planner.hybrid.recent_acceleration``, here so this module stands alone."""
+    history [m/s^2] (``acceleration_mps2`` with fewer than two rows). ``acceleration_mps2``
+    is 0 on truth tracks and the tracker's is a 2 s fit, too slow for a car that has
+    just started braking."""
     history = track.history
     t = history[:, 0]
     start = int(np.searchsorted(t, t[-1] - window_s - 1e-9, side="left"))

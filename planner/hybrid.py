@@ -35,7 +35,13 @@ from planner.fallback import minimal_risk_braking, recent_acceleration
 from planner.intents import IntentSource, begun_moves, mode_weights, reweight_prior
 from planner.lateral import LateralMPC, LateralSolution
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
-from planner.motion import ModePredictions, lane_change_duration, predict_modes, quintic_profile
+from planner.motion import (
+    ModePredictions,
+    lane_change_duration,
+    position_std,
+    predict_modes,
+    quintic_profile,
+)
 from planner.mpc import LongitudinalMPC
 from planner.ranking import candidate_scores, choose
 from planner.risk import can_reach_ego
@@ -51,6 +57,7 @@ EGO_TRACK_ID = -1
 """Track id of the ego in the scene handed to the intent model (tracks have ids >= 0)."""
 EGO_POSITION_STD_M = 0.1  # [m] the ego's own state is known; the Track needs a covariance
 EGO_SPEED_STD_MPS = 0.1  # [m/s]
+MAX_WARM_START_AGE_S = 0.5  # [s] a lateral plan or heading older than this is not used
 FALLBACK_GAP_M = 0.5  # [m] bumper gap the fallback keeps: an emergency stop, not a plan
 FALLBACK_CALM = frozenset({"clear", "follower"})
 """Fallback verdicts (planner.fallback) in which no car ahead needs more than comfort
@@ -92,9 +99,11 @@ class HybridPlanner(Planner):
                                            require_observation_intents=require_observation_intents,
                                            owner=f"{type(self).__name__} ({self.name})")
         self._mpcs = {m: LongitudinalMPC(self.settings.mpc) for m in MANEUVERS}
-        self._laterals = ({m: LateralMPC(self.settings.lateral) for m in ("left", "right")}
+        self._laterals = ({m: LateralMPC(self.settings.lateral) for m in MANEUVERS}
                           if self.settings.lateral.enabled else {})
-        self._lateral_last: dict[str, tuple[int, LateralSolution]] = {}
+        # per manoeuvre: the target and time of its last lateral plan (its warm start)
+        self._lateral_last: dict[str, tuple[int, float, LateralSolution]] = {}
+        self._last_heading: tuple[float, float] | None = None  # (time, heading) of the ego
         self._speed_plans: dict[str, np.ndarray] = {}
         mpc = self.settings.mpc
         self._t = mpc.dt_s * np.arange(mpc.horizon_steps + 1)
@@ -122,6 +131,7 @@ class HybridPlanner(Planner):
         for lateral in self._laterals.values():
             lateral.reset()
         self._lateral_last = {}
+        self._last_heading = None
         self._speed_plans = {}
         self._committed_lane = None
         self._origin_lane = None
@@ -219,12 +229,17 @@ class HybridPlanner(Planner):
                                cfg.motion.free_gap_m)
 
         # constrain and solve, one candidate per manoeuvre
-        followers = {"left": neighbours.FL, "keep": None, "right": neighbours.FR}
+        # the follower whose response the game models: the target lane's nearest car
+        # behind; for "keep" only while the ego is entering its lane (centre across)
+        entering = self._origin_lane is not None and self._origin_lane != lane_now
+        followers = {"left": neighbours.FL, "keep": neighbours.F if entering else None,
+                     "right": neighbours.FR}
         plans = {m: self._candidate(m, observation, start, preds, probs, alpha, reachable,
                                     in_lane, _id_of(followers[m])) for m in MANEUVERS}
         self.last_candidates = plans
         self._speed_plans = {m: p.solution.speed_mps for m, p in plans.items()
                              if p.solution is not None and p.feasible}
+        self._last_heading = (observation.time_s, ego.heading_rad)
 
         # rank
         scores = candidate_scores(plans, factors, lane_now, self._committed_lane, d)
@@ -328,16 +343,20 @@ class HybridPlanner(Planner):
         """With nothing verified, which candidate's plan drives (None: the fallback).
         The minimal-risk fallback judges the emergency from the others' current braking;
         only when no car ahead needs more than its comfort braking does a plan drive:
-        the one with the least risk bound when every manoeuvre meets modes no plan can
-        avoid (a car beside that may cut in: braking would not avoid them either), else
+        the one with the least risk bound (then MPC cost) when every manoeuvre offered
+        meets modes no plan can avoid (a car beside that may cut in: braking would not
+        avoid them either), else
         the lane's least-violation plan if it keeps clear of every constrained mode's
         mean motion (only the headway and the spreads' margins are short). ``plans`` is
         updated with the best-effort candidate it asks for."""
         if fallback.solver_status.get("fallback") not in FALLBACK_CALM:
             return None
-        over = [m for m, p in plans.items() if p.over_budget]
-        if over:
-            return min(over, key=lambda m: (plans[m].risk_bound, scores[m]))
+        offered = [m for m, p in plans.items() if p.allocation is not None]
+        if offered and all(plans[m].over_budget for m in offered):
+            def risk_then_cost(m: str) -> tuple[float, float]:
+                sol = plans[m].solution
+                return plans[m].risk_bound, sol.cost if sol is not None else math.inf
+            return min(offered, key=risk_then_cost)
         keep = next((m for m, p in plans.items() if p.target_lane_id == lane_now), None)
         if keep is None or plans[keep].allocation is None:
             return None
@@ -378,9 +397,10 @@ class HybridPlanner(Planner):
         speed this candidate planned last step, so it respects the ego's speed; keeping
         or centring in the lane, and a lateral MPC that failed, use the quintic."""
         centre = float(lanes.lane_center_m(target))
-        lateral = self._laterals.get(maneuver) if target != ego.lane_id else None
+        changing = target != (self._origin_lane if self._origin_lane is not None else ego.lane_id)
+        lateral = self._laterals.get(maneuver) if changing else None
         if lateral is not None:
-            solution = self._lateral_mpc(maneuver, lateral, ego, lanes, target, centre)
+            solution = self._lateral_mpc(maneuver, lateral, ego, lanes, target, centre, time_s)
             if solution is not None:
                 arrival = solution.arrival_time_s
                 return solution.d_m, float(arrival if math.isfinite(arrival) else self._t[-1])
@@ -395,17 +415,18 @@ class HybridPlanner(Planner):
         return quintic_profile(ego.d_m, ego.lateral_speed_mps, centre, duration, self._t), duration
 
     def _lateral_mpc(self, maneuver: str, lateral: LateralMPC, ego: EgoState,
-                     lanes: LaneLayout, target: int, centre: float) -> LateralSolution | None:
+                     lanes: LaneLayout, target: int, centre: float, time_s: float
+                     ) -> LateralSolution | None:
         """One real-time iteration of the lateral MPC towards ``centre``: linearised
         around its last plan moved on by the replan period, along the speed plan this
         candidate made last step (the current speed held, the first time)."""
         period = self.settings.decision.replan_period_s
         last = self._lateral_last.get(maneuver)
-        if last is None or last[0] != target:
-            lateral.reset()  # a new target: no warm start from the old one
-            curvature = 0.0
-        else:
-            curvature = float(np.interp(period, self._t, last[1].curvature_1pm))
+        elapsed = time_s - last[1] if last is not None else math.inf
+        if last is None or last[0] != target or not 0.0 < elapsed <= MAX_WARM_START_AGE_S:
+            lateral.reset()  # a new target, or no plan from the last step or so
+            elapsed = period
+        curvature = self._ego_curvature(ego, time_s)
         speed_plan = self._speed_plans.get(maneuver)
         speed = (np.interp(self._t + period, self._t, speed_plan) if speed_plan is not None
                  else np.full(self._t.size, ego.speed_mps))
@@ -416,12 +437,24 @@ class HybridPlanner(Planner):
         heading = float(np.clip(ego.heading_rad, -1.5, 1.5))
         solution = lateral.solve(ego.d_m, heading, curvature, centre, speed,
                                  d_range_m=(float(edges[0]) + half_w, float(edges[-1]) - half_w),
-                                 elapsed_s=period)
+                                 elapsed_s=elapsed)
         if not solution.ok:
             self._lateral_last.pop(maneuver, None)
             return None
-        self._lateral_last[maneuver] = (target, solution)
+        self._lateral_last[maneuver] = (target, time_s, solution)
         return solution
+
+    def _ego_curvature(self, ego: EgoState, time_s: float) -> float:
+        """The ego's path curvature now [1/m], from its heading change since the last
+        step (the lateral MPC plans from the car's actual curvature, not from an
+        undriven plan's); 0 without a recent heading or below 1 m/s."""
+        last = self._last_heading
+        elapsed = time_s - last[0] if last is not None else math.inf
+        if last is None or not 0.0 < elapsed <= MAX_WARM_START_AGE_S or ego.speed_mps < 1.0:
+            return 0.0
+        limit = self.settings.lateral.max_lateral_acceleration_mps2 / ego.speed_mps**2
+        return float(np.clip((ego.heading_rad - last[1]) / (ego.speed_mps * elapsed),
+                             -limit, limit))
 
     def _reachable(self, start: EgoStart, preds: ModePredictions) -> np.ndarray:
         """(n,) whether each predicted vehicle can reach the ego within the horizon
@@ -432,13 +465,17 @@ class HybridPlanner(Planner):
         m, ic = self.settings.mpc, self.settings.interaction
         keep = 1  # every mode has the same longitudinal motion
         rel_s = preds.s_m[:, keep, 1:] - start.s_m
+        follower_sigma = position_std(preds.state_covariance, self._t[1:],
+                                      preds.acceleration_std_mps2,
+                                      headway_s=m.follower_time_headway_s)
         return can_reach_ego(
             rel_s, preds.speed_mps[:, keep, 1:], preds.sigma_s_m[:, keep, 1:],
             0.5 * (preds.length_m + start.length_m), preds.s_m[:, keep, 0] > start.s_m,
             (start.s_lo_m, start.s_hi_m), start.v_hi_mps, self._t[1:], min_gap_m=m.min_gap_m,
             leader_headway_s=max(m.min_time_headway_s, m.comfort_time_headway_s),
             follower_headway_s=m.follower_time_headway_s,
-            follower_acceleration_mps2=max(ic.aggressive_acceleration_mps2, 0.0))
+            follower_acceleration_mps2=max(ic.aggressive_acceleration_mps2, 0.0),
+            follower_sigma_m=follower_sigma)
 
     def _fallback(self, ego: EgoState, tracks: tuple[Track, ...], lanes: LaneLayout,
                   costs: dict[str, float], factors: dict[str, dict[str, float]],

@@ -171,11 +171,11 @@ def consistent_response(
     the plan does not move the merge point), bisection on F(a) - a once they leave
     the bracket. When it does not converge within ``max_solves``, the upper end of the
     bracket is returned: a plan made for a follower no slower than its response (a
-    follower that brakes harder than assumed only opens the gap further).
+    follower that brakes harder than assumed only opens the gap further); with no such
+    plan yet, one more solve at ``highest`` gives it (F(highest) <= highest).
     """
     lo, hi = lowest, highest
     a = float(np.clip(first_guess, lo, hi))
-    best: GameOutcome | None = None
     upper: GameOutcome | None = None  # the latest plan whose response <= its assumption
     for solves in range(1, max_solves + 1):
         plan = plan_for(a)
@@ -187,8 +187,6 @@ def consistent_response(
         outcome = GameOutcome(a, response, solves, abs(response - a) <= tolerance)
         if outcome.converged:
             return outcome
-        if best is None or abs(response - a) < abs(best.response - best.assumed):
-            best = outcome
         if response > a:
             lo = a
         else:
@@ -200,5 +198,10 @@ def consistent_response(
         a = nxt
     if upper is not None:
         return upper
-    assert best is not None
-    return best
+    # every response so far exceeded its assumption: the plan for the most aggressive
+    # response the follower can make is the one that is safe whatever it does
+    plan = plan_for(highest)
+    if plan is None:
+        return GameOutcome(highest, math.nan, max_solves + 1, False)
+    response = float(respond(plan))
+    return GameOutcome(highest, response, max_solves + 1, abs(response - highest) <= tolerance)

@@ -88,9 +88,11 @@ class Decision:
         hard as allowed.
     aborted: a lane change in progress was given up this step because it
         became unsafe.
-    best_effort: no manoeuvre was feasible, but staying in the lane only shortens
-        the headway: the plan is that candidate's least-violation plan (it keeps no
-        risk bound), not the fallback's braking.
+    best_effort: no manoeuvre was feasible, and no car ahead needed more than comfort
+        braking: the plan is either the lane's least-violation plan (only the headway
+        and the spreads' margins short; no risk bound kept) or, when every manoeuvre
+        met modes no plan can avoid, the one with the least risk bound (above the
+        budget), not the fallback's braking.
     error: why the planner could not plan ("" when it did): an observation it
         cannot act on or a failure inside it. The decision is then a fallback
         (``fallback`` True): keep the lane and brake.

@@ -26,7 +26,14 @@ variable per step and no such bound: per-step tightening gave 5 % per step and
 
 **The budget.** Boole's inequality over pairs:
 
-    P(any violation over the plan) <= sum_im p_im P(violation | i, m) <= epsilon.
+    P(any gap promise broken over the plan) <= sum_im p_im P(violation | i, m) <= epsilon.
+
+The promises: to stay behind every vehicle ahead of the ego now while the two can
+overlap laterally, and ahead of every vehicle behind it outside the lane its lane
+change started from while its footprint is outside that lane. Not promised (neither
+constrained nor charged): keeping ahead of a car that follows the ego in its origin
+lane, whatever that car does (its headway is its own). The target-lane follower's
+response to the plan shifts its mean motion (a deterministic part of the model).
 
 Each pair is either constrained at conditional risk delta_im (radius
 ``joint_radius(delta_im)``), charged in full (p_im: no constraint), or screened
@@ -49,8 +56,11 @@ RANDOM_DIMENSIONS = 3
 
 LATERAL_BOUND_STD = 2.0
 """[std] the lateral factor's bound: with the 0.5 m saturation of the lateral spread
-a car wanders at most 1 m off its mode's path (a 3.7 m lane leaves 0.85 m either
-side of a 2 m car: more is a lane change, another mode)."""
+a car wanders at most 1 m off its mode's path (a 4 m lane, highway-env's, leaves 1 m
+either side of a 2 m car: more is a lane change, another mode)."""
+
+MIN_CONDITIONAL_RISK = 1e-9
+"""[-] the smallest conditional risk a constrained pair gets (radius ~ 6.6)."""
 
 SCREEN_RISK = 1e-6
 """[-] P(violation | mode) of a pair that cannot reach the ego even at SCREEN_RADIUS."""
@@ -68,7 +78,7 @@ def joint_radius(risk: np.ndarray | float) -> np.ndarray:
 
 
 SCREEN_RADIUS = float(joint_radius(SCREEN_RISK))
-"""[std] spread of the screening test (about 5.9 for 1e-6)."""
+"""[std] spread of the screening test (about 5.5 for 1e-6)."""
 
 
 @dataclass(frozen=True)
@@ -163,9 +173,10 @@ def allocate_risk(
     risk = np.full(p.shape, np.nan)
     n = int(constrained.sum())
     if n:
-        share = (budget - spent) / n
-        risk[constrained] = share / p[constrained]
-        spent += share * n
+        share = max(budget - spent, 0.0) / n
+        # nothing left (the unavoidable modes used it all): the tightest radius allowed
+        risk[constrained] = np.maximum(share / p[constrained], MIN_CONDITIONAL_RISK)
+        spent += float(np.sum(p[constrained] * risk[constrained]))
     return RiskAllocation(risk, constrained, charged, float(p[charged].sum()), screened_mass,
                           min(spent + (unavoidable_mass if over else 0.0), 1.0), budget, not over)
 
@@ -185,6 +196,7 @@ def can_reach_ego(
     follower_headway_s: float,
     follower_acceleration_mps2: float,
     radius: float = SCREEN_RADIUS,
+    follower_sigma_m: np.ndarray | None = None,
 ) -> np.ndarray:
     """(n,) whether a vehicle's gap constraint could bind on some ego plan within
     the horizon at ``radius`` spreads; one that cannot is screened out (charged
@@ -198,7 +210,8 @@ def can_reach_ego(
     the fastest ego plan comes within its gap (at the leader headway), a
     follower if the slowest ego plan lets it come within its gap while it
     accelerates at ``follower_acceleration_mps2`` (its best response never exceeds
-    that).
+    that). follower_sigma_m: (n, N) std of the follower's constraint form, s + headway
+    * s_dot (planner.motion.position_std with the headway); default sigma_s_m.
     """
     s_lo, s_hi = ego_s_range_m
     half = np.asarray(half_lengths_m, dtype=float)[:, None]
@@ -206,7 +219,8 @@ def can_reach_ego(
     leader_room = rel_s_m - half - min_gap_m - spread
     leader = (s_hi[None, :] + leader_headway_s * ego_speed_max_mps[None, :] >= leader_room)
     boost = 0.5 * follower_acceleration_mps2 * np.asarray(t_s, dtype=float)[None, :] ** 2
-    follower_need = (rel_s_m + boost + half + min_gap_m + spread
+    follower_spread = spread if follower_sigma_m is None else radius * follower_sigma_m
+    follower_need = (rel_s_m + boost + half + min_gap_m + follower_spread
                      + follower_headway_s * (speed_mps + follower_acceleration_mps2 * t_s))
     follower = s_lo[None, :] <= follower_need
     return np.where(np.asarray(ahead, dtype=bool), leader.any(axis=1), follower.any(axis=1))
@@ -257,8 +271,8 @@ def monte_carlo_violation(model: PlanRiskModel, samples: int,
     """Fraction of ``samples`` draws of everyone's (mode, w) in which the plan breaks a
     gap promise at some step 1..N: a leader within min_gap + leader_headway * v_ego
     ahead while the two overlap laterally, or a follower within min_gap +
-    follower_headway * v_follower behind. Steps only (between grid points the
-    check is not made)."""
+    follower_headway * v_follower behind while they overlap at a step of
+    ``follower_steps``. Steps only (between grid points the check is not made)."""
     n = model.probabilities.shape[0]
     if n == 0:
         return 0.0

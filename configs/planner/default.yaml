@@ -70,7 +70,7 @@ intent:
   # SA-LSTM never saw a padded window) gets this prior: no evidence yet.
   keep_prior: 0.97
   # Only vehicles that can reach the ego within the horizon (their gap constraint
-  # could bind on some ego plan, at 6.1-sigma spreads) are predicted and share the risk
+  # could bind on some ego plan, at 5.5-sigma spreads) are predicted and share the risk
   # budget; the others get the prior above and are charged 1e-6 each.
   reachable_only: true
   # A car already moving sideways faster than this, towards the next lane or from a ramp
@@ -78,3 +78,9 @@ intent:
   # begun_probability for that lane change, whatever the model and the prior say.
   begun_lateral_speed_mps: 0.5
   begun_probability: 0.5
+lateral:
+  # The ego's lane changes are planned by the lateral MPC (planner/lateral.py) along the
+  # candidate's speed plan; false: a fixed-duration quintic (motion.lane_change_duration_s).
+  # Its grid follows mpc.dt_s / mpc.horizon_steps; see planner.settings.LateralSettings
+  # for its limits and weights.
+  enabled: true

@@ -172,3 +172,19 @@ def test_a_game_with_no_feasible_plan_is_infeasible():
     out = consistent_response(lambda a: None, lambda plan: 0.0, 0.0, lowest=-2.0, highest=1.0,
                               tolerance=0.05, max_solves=6)
     assert np.isnan(out.response) and out.solves == 1
+
+
+def test_a_game_whose_responses_all_exceed_their_assumption_plans_for_the_most_aggressive():
+    from planner.interaction import consistent_response
+
+    solved: list[float] = []
+
+    def plan_for(a: float) -> np.ndarray:
+        solved.append(a)
+        return np.array([a])
+
+    # the follower always answers 0.5 m/s^2 above what was assumed (capped at 1)
+    out = consistent_response(plan_for, lambda plan: float(min(plan[0] + 0.5, 1.0)), -2.0,
+                              lowest=-2.0, highest=1.0, tolerance=0.05, max_solves=2)
+    assert out.assumed == 1.0 and solved[-1] == 1.0
+    assert out.response <= out.assumed  # the plan is safe whatever the follower does
