@@ -34,6 +34,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mc-seed", type=int, default=0, help="seed of the Monte Carlo draws")
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    if args.samples < 100 or args.every < 1:
+        raise ValueError(f"--samples must be >= 100 and --every >= 1, got {args.samples} "
+                         f"and {args.every}")
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import numpy as np
     from tqdm import tqdm
@@ -43,9 +49,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from planner.risk import monte_carlo_violation
     from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M, LaneLayout
 
-    if args.samples < 100 or args.every < 1:
-        raise ValueError(f"--samples must be >= 100 and --every >= 1, got {args.samples} "
-                         f"and {args.every}")
+    check_arguments(args)
     settings = (PlannerSettings.from_yaml(args.config) if args.config
                 else PlannerSettings.from_yaml())
     lanes = LaneLayout.uniform(4, HIGHWAY_ENV_LANE_WIDTH_M)

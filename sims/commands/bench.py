@@ -1,7 +1,8 @@
 """``lanechange bench NAME``: the speed and accuracy benchmarks under benchmarks/.
 
-Each benchmark module exposes ``add_arguments(parser)`` and ``run(args) -> dict``;
-the dict is printed as JSON with ``--json`` and as an aligned table otherwise.
+Each benchmark module exposes ``add_arguments(parser)`` and ``run(args) -> dict``
+(and may expose ``check_arguments(args)``, raising ValueError on a bad flag before any
+work); the dict is printed as JSON with ``--json`` and as an aligned table otherwise.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ BENCHMARKS: dict[str, str] = {
     "closed-loop": "benchmarks.closed_loop",
     "planner": "benchmarks.planner",
     "risk": "benchmarks.risk",
+    "intent-cost": "benchmarks.intent_cost",
     "tracker": "benchmarks.tracker",
     "native-reference": "benchmarks.native_reference",
     "lateral": "benchmarks.lateral",
@@ -41,8 +43,16 @@ def _handler(module_name: str) -> Any:
         from sims.cli import begin_work
 
         check_numbers(args)
+        module = importlib.import_module(module_name)
+        if hasattr(module, "check_arguments"):  # a benchmark's own checks, before any work
+            from sims.cli import CommandError
+
+            try:
+                module.check_arguments(args)
+            except ValueError as error:
+                raise CommandError(str(error)) from None
         begin_work()
-        figures = importlib.import_module(module_name).run(args)
+        figures = module.run(args)
         print_figures(figures, as_json=args.json)
         return 0
 
