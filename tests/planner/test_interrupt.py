@@ -19,6 +19,9 @@ from planner.settings import MPCSettings
 
 
 def test_a_sigint_during_a_solve_raises_keyboard_interrupt() -> None:
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        pytest.skip("SIGINT is ignored in this process (a shell's background job): "
+                    "no Ctrl-C to hand on")
     # tolerances no solve reaches: the solve runs until the signal ends it
     mpc = LongitudinalMPC(MPCSettings(horizon_steps=150, osqp_max_iter=2_000_000,
                                       osqp_eps=1e-300))
