@@ -69,6 +69,11 @@ class CandidatePlan:
     """The follower's best response to the returned plan is within
     interaction.consistency_mps2 of the response it assumed (True without a follower);
     when not, the plan assumed a follower no more yielding than its best response."""
+    merge_behind_id: int | None = None
+    """The gap chosen behind this target-lane car, which leads the ego once it is in (it
+    is alongside or behind now); None: the gap where the ego is."""
+    lateral_delay_s: float = 0.0
+    """[s] when the lateral move starts (0: now; later to drop back behind the gap's leader)."""
     over_budget: bool = False
     """Infeasible only because modes no plan can avoid exceed the budget: its plan keeps
     every other constraint, and its ``risk_bound`` (above the budget) says how far."""
@@ -131,6 +136,7 @@ def plan_candidate(
     settings: PlannerSettings,
     *,
     best_effort: bool = False,
+    merge_behind_id: int | None = None,
 ) -> CandidatePlan:
     """The candidate for moving to ``target_lane`` along the lateral profile ``d_e``
     (N+1,). ``outside_origin`` (N+1,): whether the ego's footprint leaves its origin
@@ -151,7 +157,7 @@ def plan_candidate(
     if cfg.interaction.enabled and target_lane != origin_lane and follower_id is not None:
         follower_k = preds.track_ids.index(follower_id)
     problem = _GapProblem(ego, d_e, outside_origin, origin_lane, preds, probs, reachable,
-                          settings, best_effort)
+                          settings, best_effort, merge_behind_id)
     if follower_k is None:
         sol, allocation, model = problem.solve(mpc, None, 0.0)
         return _candidate(maneuver, target_lane, d_e, lateral_duration_s, sol, allocation,
@@ -213,7 +219,8 @@ class _GapProblem:
 
     def __init__(self, ego: EgoStart, d_e: np.ndarray, outside_origin: np.ndarray,
                  origin_lane: int, preds: ModePredictions, probs: np.ndarray,
-                 reachable: np.ndarray, settings: PlannerSettings, best_effort: bool) -> None:
+                 reachable: np.ndarray, settings: PlannerSettings, best_effort: bool,
+                 merge_behind_id: int | None = None) -> None:
         self.ego, self.d_e, self.preds, self.probs = ego, d_e, preds, probs
         self.best_effort = best_effort
         self.contact_free = False
@@ -222,6 +229,8 @@ class _GapProblem:
         t = preds.t_s
         rel_s0 = preds.s_m[:, 1, 0] - ego.s_m
         self.ahead = rel_s0 > 0.0
+        if merge_behind_id is not None:
+            self.ahead[preds.track_ids.index(merge_behind_id)] = True  # the gap's leader
         self.reach = 0.5 * (ego.width_m + preds.width_m) + chance.lateral_margin_m  # (n,)
         self.lateral_gap = np.abs(d_e[None, None, :] - preds.d_m) - self.reach[:, None, None]
         self.follower_rows = (~self.ahead) & (preds.lane_id != origin_lane)

@@ -57,6 +57,9 @@ EGO_TRACK_ID = -1
 """Track id of the ego in the scene handed to the intent model (tracks have ids >= 0)."""
 EGO_POSITION_STD_M = 0.1  # [m] the ego's own state is known; the Track needs a covariance
 EGO_SPEED_STD_MPS = 0.1  # [m/s]
+GAP_WINDOW_M = 30.0  # [m] a target-lane car farther behind than this leaves no gap worth
+# waiting for behind it: the ego would drop back for seconds
+GAP_DELAYS_S = (1.0, 2.0)  # [s] lateral starts tried for a gap behind a car alongside
 MAX_WARM_START_AGE_S = 0.5  # [s] a lateral plan or heading older than this is not used
 FALLBACK_GAP_M = 0.5  # [m] bumper gap the fallback keeps: an emergency stop, not a plan
 FALLBACK_CALM = frozenset({"clear", "follower"})
@@ -99,6 +102,10 @@ class HybridPlanner(Planner):
                                            require_observation_intents=require_observation_intents,
                                            owner=f"{type(self).__name__} ({self.name})")
         self._mpcs = {m: LongitudinalMPC(self.settings.mpc) for m in MANEUVERS}
+        self._gap_mpcs = {m: LongitudinalMPC(self.settings.mpc) for m in ("left", "right")}
+        # the gap chosen behind a target-lane car: (target lane, its track id, when the
+        # lateral move starts [s]); None: the gap where the ego is
+        self._gap: tuple[int, int, float] | None = None
         self._laterals = ({m: LateralMPC(self.settings.lateral) for m in MANEUVERS}
                           if self.settings.lateral.enabled else {})
         # per manoeuvre: the target and time of its last lateral plan (its warm start)
@@ -126,8 +133,9 @@ class HybridPlanner(Planner):
 
     # -- state ---------------------------------------------------------------
     def _reset(self, lanes: LaneLayout) -> None:
-        for mpc in self._mpcs.values():
+        for mpc in (*self._mpcs.values(), *self._gap_mpcs.values()):
             mpc.reset()
+        self._gap = None
         for lateral in self._laterals.values():
             lateral.reset()
         self._lateral_last = {}
@@ -268,6 +276,7 @@ class HybridPlanner(Planner):
                 self._committed_lane = lane_now
                 self._changing = False
                 self._lateral_end_s = None
+                self._gap = None
                 return fallback
         plan = plans[chosen]
         aborted = was_changing and plan.target_lane_id != self._committed_lane and (
@@ -277,6 +286,9 @@ class HybridPlanner(Planner):
             self._changing = True
         if plan.target_lane_id != self._committed_lane or self._lateral_end_s is None:
             self._lateral_end_s = observation.time_s + plan.lateral_duration_s
+        self._gap = (None if plan.merge_behind_id is None else
+                     (plan.target_lane_id, plan.merge_behind_id,
+                      observation.time_s + plan.lateral_delay_s))
         self._committed_lane = plan.target_lane_id
         sol = plan.solution
         trajectory = PlannedTrajectory(
@@ -332,6 +344,7 @@ class HybridPlanner(Planner):
             self._changing = False
             self._last_change_end_s = observation.time_s
             self._lateral_end_s = None
+            self._gap = None
         if self._origin_lane is None or (in_lane and not self._changing):
             self._origin_lane = lane_now
         return in_lane
@@ -383,12 +396,66 @@ class HybridPlanner(Planner):
                 return unplannable(maneuver, target, ego.d_m, t.size, "dwell after lane change")
         d_e, duration = self._lateral_profile(maneuver, ego, lanes, target, observation.time_s)
         origin = self._origin_lane if self._origin_lane is not None else lane_now
+        plan = plan_candidate(maneuver, target, origin, start, d_e, duration,
+                              self._outside(lanes, origin, d_e, ego.width_m), preds, probs,
+                              alpha, reachable, follower_id, self._mpcs[maneuver], cfg,
+                              best_effort=best_effort)
+        if target == lane_now or best_effort or not self.settings.decision.gap_candidates:
+            return plan
+        behind = self._gap_behind(maneuver, observation, start, preds, probs, alpha,
+                                  reachable, in_lane, follower_id, target, origin)
+        if behind is not None and behind.feasible and (not plan.feasible
+                                                        or behind.cost < plan.cost):
+            return behind
+        return plan
+
+    def _gap_behind(self, maneuver: str, observation: Observation, start: EgoStart,
+                    preds: ModePredictions, probs: np.ndarray, alpha: np.ndarray,
+                    reachable: np.ndarray, in_lane: bool, follower_id: int | None,
+                    target: int, origin: int) -> CandidatePlan | None:
+        """The other gap of a lane change: behind the target lane's nearest car behind
+        (or alongside), which then leads the ego. The ego holds its lane while it drops
+        back and starts its lateral move after a delay (tried: GAP_DELAYS_S; a gap chosen
+        earlier keeps its start time). No game: the car behind that gap is taken at
+        constant speed. None when there is no such car near enough."""
+        ego, lanes, now = observation.ego, observation.lanes, observation.time_s
+        remembered = self._gap if self._gap is not None and self._gap[0] == target else None
+        leader_id = remembered[1] if remembered is not None else follower_id
+        if leader_id is None or leader_id not in preds.track_ids:
+            return None
+        k = preds.track_ids.index(leader_id)
+        if remembered is None and (not in_lane
+                                   or preds.s_m[k, 1, 0] - ego.s_m < -GAP_WINDOW_M):
+            return None
+        delays = ((max(remembered[2] - now, 0.0),) if remembered is not None
+                  else GAP_DELAYS_S)
+        centre = float(lanes.lane_center_m(target))
+        duration = float(lane_change_duration(centre - ego.d_m, float(lanes.lane_width_m(target)),
+                                              self.settings.motion.lane_change_duration_s))
+        if remembered is not None and delays[0] == 0.0 and self._lateral_end_s is not None:
+            # the move has begun: keep its timing (re-timing it each step would creep)
+            duration = max(self._lateral_end_s - now, MIN_LATERAL_TIME_S)
+        best: CandidatePlan | None = None
+        for delay in delays:
+            t = np.maximum(self._t - delay, 0.0)
+            d_e = quintic_profile(ego.d_m, 0.0 if delay > 0 else ego.lateral_speed_mps, centre,
+                                  duration, t)
+            plan = plan_candidate(maneuver, target, origin, start, d_e, delay + duration,
+                                  self._outside(lanes, origin, d_e, ego.width_m), preds, probs,
+                                  alpha, reachable, None, self._gap_mpcs[maneuver],
+                                  self.settings, merge_behind_id=leader_id)
+            plan = dataclasses.replace(plan, merge_behind_id=leader_id, lateral_delay_s=delay)
+            if plan.feasible and (best is None or plan.cost < best.cost):
+                best = plan
+        return best
+
+    @staticmethod
+    def _outside(lanes: LaneLayout, origin: int, d_e: np.ndarray, width_m: float
+                 ) -> np.ndarray:
+        """(N+1,) whether the ego's footprint on ``d_e`` leaves its origin lane."""
         edges = np.asarray(lanes.boundaries_m)
-        half_w = 0.5 * ego.width_m
-        outside_origin = ((d_e - half_w < edges[origin - 1]) | (d_e + half_w > edges[origin]))
-        return plan_candidate(maneuver, target, origin, start, d_e, duration, outside_origin,
-                              preds, probs, alpha, reachable, follower_id,
-                              self._mpcs[maneuver], cfg, best_effort=best_effort)
+        half_w = 0.5 * width_m
+        return (d_e - half_w < edges[origin - 1]) | (d_e + half_w > edges[origin])
 
     def _lateral_profile(self, maneuver: str, ego: EgoState, lanes: LaneLayout, target: int,
                          time_s: float) -> tuple[np.ndarray, float]:

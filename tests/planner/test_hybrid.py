@@ -333,3 +333,25 @@ def test_a_follower_in_the_lane_being_entered_counts_once_the_centre_has_crossed
     if decision.target_lane_id == 1:  # going on: only as a plan that keeps clear of it
         assert decision.best_effort and entering.contact_free
         assert decision.acceleration_mps2 > 0.0
+
+
+def test_a_gap_behind_the_car_alongside_lets_the_lane_change_start_sooner():
+    # Stuck behind a slow car; the left lane's car is alongside (2 m behind), as fast as
+    # the ego: merging ahead of it is impossible, behind it means dropping back first.
+    lanes = TWO_LANES
+    tracks = [car(1, 30.0, 2, 15.0, lanes), car(2, -2.0, 1, 25.0, lanes)]
+
+    def first_left(gaps: bool) -> tuple[int, list]:
+        settings = PlannerSettings.from_dict({"decision": {"gap_candidates": gaps}})
+        decisions, egos = simulate(HybridPlanner(settings), lanes, ego_in_lane(lanes, 2),
+                                   tracks, steps=40)
+        return next(k for k, d in enumerate(decisions) if d.action == "left"), egos
+
+    with_gaps, egos = first_left(True)
+    without, _ = first_left(False)
+    assert with_gaps < without  # it commits to the gap behind instead of waiting
+    for k, ego in enumerate(egos):  # and stays behind that car while it moves over
+        other_s = -2.0 + 25.0 * 0.2 * k
+        overlapping = abs(ego.d_m - float(lanes.lane_center_m(1))) < 0.5 * (ego.width_m + 2.0)
+        if overlapping and other_s > ego.s_m - 5.0:
+            assert other_s - ego.s_m > 5.0 + 2.0  # bumper gap above the minimum
