@@ -59,7 +59,8 @@ EGO_POSITION_STD_M = 0.1  # [m] the ego's own state is known; the Track needs a 
 EGO_SPEED_STD_MPS = 0.1  # [m/s]
 GAP_WINDOW_M = 30.0  # [m] a target-lane car farther behind than this leaves no gap worth
 # waiting for behind it: the ego would drop back for seconds
-GAP_DELAYS_S = (1.0, 2.0)  # [s] lateral starts tried for a gap behind a car alongside
+GAP_DELAYS_S = (1.5,)  # [s] lateral start tried for a gap behind a car alongside: each
+# start costs a QP (bench planner p50: one start +0.7 ms, 1 s and 2 s both +1.4 ms)
 MAX_WARM_START_AGE_S = 0.5  # [s] a lateral plan or heading older than this is not used
 FALLBACK_GAP_M = 0.5  # [m] bumper gap the fallback keeps: an emergency stop, not a plan
 FALLBACK_CALM = frozenset({"clear", "follower"})
