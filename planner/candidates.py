@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from planner.interaction import apply_acceleration, consistent_response, follower_response
-from planner.motion import ModePredictions, position_std
+from planner.motion import ModePredictions
 from planner.mpc import (
     LongitudinalMPC,
     MPCSolution,
@@ -140,7 +140,9 @@ def plan_candidate(
 ) -> CandidatePlan:
     """The candidate for moving to ``target_lane`` along the lateral profile ``d_e``
     (N+1,). ``outside_origin`` (N+1,): whether the ego's footprint leaves its origin
-    lane at each step; ``probs`` (n, 3) mode probabilities, ``alpha`` (n,) styles,
+    lane at each step; ``preds`` predicted with ``follower_headway_s`` =
+    ``mpc.follower_time_headway_s`` (its follower spreads are the constraint's);
+    ``probs`` (n, 3) mode probabilities, ``alpha`` (n,) styles,
     ``reachable`` (n,) the vehicles that can reach the ego at all; ``follower_id``
     the nearest vehicle behind in the target lane (the neighbour set's FL / FR), the
     one whose response the game models."""
@@ -225,7 +227,7 @@ class _GapProblem:
         self.best_effort = best_effort
         self.contact_free = False
         self.settings = settings
-        m, chance = settings.mpc, settings.chance
+        chance = settings.chance
         t = preds.t_s
         rel_s0 = preds.s_m[:, 1, 0] - ego.s_m
         self.ahead = rel_s0 > 0.0
@@ -237,7 +239,7 @@ class _GapProblem:
         self.follower_steps = outside_origin  # (N+1,)
         self.half_len = 0.5 * (preds.length_m + ego.length_m)  # (n,)
         self.sigma_lead = preds.sigma_s_m[:, 1, :]  # position_std of s: the same in every mode
-        self.sigma_follow = _follower_std(preds, m.follower_time_headway_s)
+        self.sigma_follow = preds.sigma_follow_m  # predicted at the follower headway
         self.reachable = reachable
         # a vehicle's distance to the ego breaks ties in the allocation, never track order
         self.order_key = np.abs(rel_s0) + 1e-3 * np.abs(preds.d_m[:, 1, 0] - d_e[0])
@@ -335,19 +337,3 @@ class _GapProblem:
             leader_headway_s=m.min_time_headway_s, follower_headway_s=m.follower_time_headway_s,
             bound=allocation.bound)
         return sol, allocation, model
-
-
-_FOLLOWER_STD: dict[int, tuple[ModePredictions, float, np.ndarray]] = {}
-
-
-def _follower_std(preds: ModePredictions, headway_s: float) -> np.ndarray:
-    """position_std of s + headway * s_dot (n, N+1), once per prediction (all three
-    candidates of a decision share it)."""
-    cached = _FOLLOWER_STD.get(id(preds))
-    if cached is not None and cached[0] is preds and cached[1] == headway_s:
-        return cached[2]
-    sigma = position_std(preds.state_covariance, preds.t_s, preds.acceleration_std_mps2,
-                         headway_s=headway_s)
-    _FOLLOWER_STD.clear()
-    _FOLLOWER_STD[id(preds)] = (preds, headway_s, sigma)
-    return sigma

@@ -38,7 +38,6 @@ from planner.messages import MANEUVERS, Decision, EgoState, Observation, Planned
 from planner.motion import (
     ModePredictions,
     lane_change_duration,
-    position_std,
     predict_modes,
     quintic_profile,
 )
@@ -215,7 +214,8 @@ class HybridPlanner(Planner):
         mo = cfg.motion
         preds = predict_modes(tracks, lanes, self._t, mo.lane_change_duration_s,
                               mo.acceleration_std_mps2, mo.lateral_noise_mps,
-                              mo.max_lateral_std_m, mo.max_lane_change_heading_rad)
+                              mo.max_lateral_std_m, mo.max_lane_change_heading_rad,
+                              follower_headway_s=cfg.mpc.follower_time_headway_s)
         start = ego_start(ego.s_m, ego.speed_mps, ego.acceleration_mps2, ego.length_m,
                           ego.width_m, cfg)
         reachable = (self._reachable(start, preds) if cfg.intent.reachable_only
@@ -533,9 +533,6 @@ class HybridPlanner(Planner):
         m, ic = self.settings.mpc, self.settings.interaction
         keep = 1  # every mode has the same longitudinal motion
         rel_s = preds.s_m[:, keep, 1:] - start.s_m
-        follower_sigma = position_std(preds.state_covariance, self._t[1:],
-                                      preds.acceleration_std_mps2,
-                                      headway_s=m.follower_time_headway_s)
         return can_reach_ego(
             rel_s, preds.speed_mps[:, keep, 1:], preds.sigma_s_m[:, keep, 1:],
             0.5 * (preds.length_m + start.length_m), preds.s_m[:, keep, 0] > start.s_m,
@@ -543,7 +540,7 @@ class HybridPlanner(Planner):
             leader_headway_s=max(m.min_time_headway_s, m.comfort_time_headway_s),
             follower_headway_s=m.follower_time_headway_s,
             follower_acceleration_mps2=max(ic.aggressive_acceleration_mps2, 0.0),
-            follower_sigma_m=follower_sigma)
+            follower_sigma_m=preds.sigma_follow_m[:, 1:])
 
     def _fallback(self, ego: EgoState, tracks: tuple[Track, ...], lanes: LaneLayout,
                   costs: dict[str, float], factors: dict[str, dict[str, float]],

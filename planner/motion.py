@@ -101,6 +101,8 @@ class ModePredictions:
     mode towards the road enters that lane and the mode away from it does not exist.
     ``state_covariance``: (n, 2, 2) of (s, s_dot) and ``acceleration_std_mps2`` the
     unknown acceleration: with ``sigma_d_m`` they are the model of planner.risk.
+    ``sigma_follow_m``: (n, N) std of s + follower_headway_s * s_dot, the form of a
+    follower's gap constraint (every mode moves alike along s).
     """
 
     track_ids: tuple[int, ...]
@@ -117,6 +119,7 @@ class ModePredictions:
     off_road: np.ndarray
     state_covariance: np.ndarray
     acceleration_std_mps2: float
+    sigma_follow_m: np.ndarray
 
     def __len__(self) -> int:
         return len(self.track_ids)
@@ -164,6 +167,7 @@ def predict_modes(
     lateral_noise_mps: float,
     max_lateral_std_m: float = np.inf,
     max_heading_rad: float | None = None,
+    follower_headway_s: float = 0.0,
 ) -> ModePredictions:
     """Per-mode motion of every track over ``t_s`` (see :class:`ModePredictions`).
 
@@ -171,7 +175,8 @@ def predict_modes(
     keeps to its lane (or its lane change); leaving it is another mode. A lane
     change takes at least what the car's speed allows at ``max_heading_rad``
     (:func:`kinematic_lane_change_duration`; None: no bound), so a stopped car's
-    lane-change modes do not move it within the horizon.
+    lane-change modes do not move it within the horizon. ``follower_headway_s``: the
+    headway of the follower constraint whose spread ``sigma_follow_m`` holds.
     """
     t = np.asarray(t_s, dtype=float)
     n = len(tracks)
@@ -179,13 +184,16 @@ def predict_modes(
         empty = np.zeros((0, 3, t.size))
         return ModePredictions((), t, empty, empty, empty, empty, empty,
                                np.zeros((0, 3), bool), np.zeros(0, int), np.zeros(0), np.zeros(0),
-                               np.zeros(0, bool), np.zeros((0, 2, 2)), acceleration_std_mps2)
+                               np.zeros(0, bool), np.zeros((0, 2, 2)), acceleration_std_mps2,
+                               np.zeros((0, t.size)))
     mean = np.stack([np.asarray(tr.mean, dtype=float) for tr in tracks])
     cov = np.stack([np.asarray(tr.covariance, dtype=float) for tr in tracks])
     lane = lanes.lane_at(mean[:, 1])
     s = mean[:, 0, None] + mean[:, 2, None] * t[None, :]  # (n, N)
     state_cov = cov[:, [0, 2]][:, :, [0, 2]]  # (s, s_dot)
     sigma_s = position_std(state_cov, t, acceleration_std_mps2)
+    sigma_follow = position_std(state_cov, t, acceleration_std_mps2,
+                                headway_s=follower_headway_s)
     sigma_d = np.minimum(lateral_spread(cov, t, lateral_noise_mps), max_lateral_std_m)
 
     offsets = np.asarray(MODE_OFFSETS)
@@ -219,6 +227,7 @@ def predict_modes(
         off_road=right_of_road | left_of_road,
         state_covariance=state_cov,
         acceleration_std_mps2=float(acceleration_std_mps2),
+        sigma_follow_m=sigma_follow,
     )
 
 
