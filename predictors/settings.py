@@ -4,6 +4,7 @@ error that names it, so a misspelt key is never silently ignored."""
 from __future__ import annotations
 
 import dataclasses
+import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
@@ -25,5 +26,12 @@ def reject_unknown_keys(cls: type, data: object, where: str) -> Mapping[str, Any
 
 
 def settings_from_dict(cls: type[SettingsT], data: object, where: str) -> SettingsT:
-    """Build the settings dataclass ``cls`` from the mapping ``data``."""
-    return cls(**dict(reject_unknown_keys(cls, data, where)))
+    """Build the settings dataclass ``cls`` from the mapping ``data``. YAML has no
+    tuples: a list given for a tuple-typed field becomes a tuple (frozen settings
+    stay hashable and compare equal to their defaults)."""
+    values = dict(reject_unknown_keys(cls, data, where))
+    hints = typing.get_type_hints(cls)
+    for name, value in values.items():
+        if isinstance(value, list) and typing.get_origin(hints[name]) is tuple:
+            values[name] = tuple(value)
+    return cls(**values)

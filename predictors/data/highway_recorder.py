@@ -140,10 +140,6 @@ class RecorderSettings:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any] | None) -> RecorderSettings:
-        values = dict(values or {})
-        for key in ("desired_speed_range_mps", "lane_change_time_range_s"):
-            if key in values:
-                values[key] = tuple(values[key])
         return settings_from_dict(cls, values, "traffic")
 
     def parameters_of(self, style: str) -> dict[str, float]:

@@ -135,11 +135,6 @@ class SumoSettings:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any] | None) -> SumoSettings:
-        values = dict(values or {})
-        for key, value in values.items():
-            if key.endswith(("_range", "_range_mps", "_range_m", "_range_s")) or (
-                    key == "car_following_models"):
-                values[key] = tuple(value)
         settings: SumoSettings = settings_from_dict(cls, values, "sumo")
         return settings
 
