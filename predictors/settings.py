@@ -27,8 +27,8 @@ def reject_unknown_keys(cls: type, data: object, where: str) -> Mapping[str, Any
 
 def settings_from_dict(cls: type[SettingsT], data: object, where: str) -> SettingsT:
     """Build the settings dataclass ``cls`` from the mapping ``data``. YAML has no
-    tuples: a list given for a tuple-typed field becomes a tuple (frozen settings
-    stay hashable and compare equal to their defaults)."""
+    tuples: a list given for a tuple-typed field becomes a tuple (the field stays
+    immutable and compares equal to its default)."""
     values = dict(reject_unknown_keys(cls, data, where))
     hints = typing.get_type_hints(cls)
     for name, value in values.items():
