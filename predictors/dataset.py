@@ -336,9 +336,13 @@ def row_features(
         "lane_width_m": width,
         "lateral_offset_lanes": offset / width,
     }
-    # (slot, row) matrices, slots in NEIGHBOUR_SLOTS order.
+    # (slot, row) matrices of the slots the layouts read, in NEIGHBOUR_SLOTS order.
+    slots = _ALL_SLOT_INDICES if wanted is None else _slots_read(wanted)
+    if not slots:
+        return out
+    names = [NEIGHBOUR_SLOTS[k] for k in slots]
     neighbours = neighbour_row_matrix(rows.frame, rows.lane_id, rows.s_m, lanes.lane_count, at,
-                                      visible)
+                                      visible, slots)
     present = neighbours >= 0
     safe = np.maximum(neighbours, 0)
     raw_gap = np.abs(rows.s_m[safe] - s)
@@ -346,12 +350,13 @@ def row_features(
     gap = np.minimum(np.where(present, raw_gap, NO_VEHICLE_GAP_M), NO_VEHICLE_GAP_M)
     neutral_gap = np.where(within, raw_gap, NEUTRAL_GAP_M)
     for side, exists in (("left", has_left), ("right", has_right)):
-        slots = _SIDE_SLOTS[side]
-        gap[slots] = np.where(exists, gap[slots], NO_LANE_GAP_M)
-        neutral_gap[slots] = np.where(exists, neutral_gap[slots], NO_LANE_GAP_M)
+        sided = [i for i, slot in enumerate(names) if slot.startswith(side + "_")]
+        if sided:
+            gap[sided] = np.where(exists, gap[sided], NO_LANE_GAP_M)
+            neutral_gap[sided] = np.where(exists, neutral_gap[sided], NO_LANE_GAP_M)
     neighbour_speed = every_speed[safe]
     rel_speed = np.where(present, neighbour_speed - speed, 0.0)
-    for k, slot in enumerate(NEIGHBOUR_SLOTS):
+    for k, slot in enumerate(names):
         out[f"gap_{slot}_m"] = gap[k]
         out[f"rel_speed_{slot}_mps"] = rel_speed[k]
         out[f"present_{slot}"] = within[k].astype(float)
@@ -359,7 +364,7 @@ def row_features(
     if not extended:
         return out
     slot_speed = np.where(present, neighbour_speed, speed)
-    for k, slot in enumerate(NEIGHBOUR_SLOTS):
+    for k, slot in enumerate(names):
         out[f"{slot}_speed_mps"] = slot_speed[k]
         # Neighbour-DOP channels.
         out[f"gap_m_{slot}"] = gap[k]
@@ -367,13 +372,16 @@ def row_features(
     if neighbour_slopes:
         slot_acceleration = np.where(present, every_acceleration[safe], 0.0)
         slot_lateral_speed = np.where(present, every_lateral_speed[safe], 0.0)
-        for k, slot in enumerate(NEIGHBOUR_SLOTS):
+        for k, slot in enumerate(names):
             out[f"acceleration_mps2_{slot}"] = slot_acceleration[k]
             out[f"lateral_speed_mps_{slot}"] = slot_lateral_speed[k]
-    front_present = present[NEIGHBOUR_SLOTS.index("front")]
-    out["headway_s"] = np.where(
-        front_present, np.minimum(out["gap_front_m"] / np.maximum(speed, 1.0), MAX_HEADWAY_S),
-        MAX_HEADWAY_S)
+    if "front" in names:
+        front_present = present[names.index("front")]
+        out["headway_s"] = np.where(
+            front_present, np.minimum(out["gap_front_m"] / np.maximum(speed, 1.0),
+                                      MAX_HEADWAY_S), MAX_HEADWAY_S)
+    if len(slots) < len(NEIGHBOUR_SLOTS):  # no factor asked for (they read every slot)
+        return out
     v_p = out["front_speed_mps"]
     d_p = out["gap_front_m"]
     out["factor_vE_minus_vP"] = speed - v_p
@@ -389,10 +397,25 @@ def row_features(
     return out
 
 
-_SIDE_SLOTS: dict[str, list[int]] = {
-    side: [k for k, slot in enumerate(NEIGHBOUR_SLOTS) if slot.startswith(side + "_")]
-    for side in ("left", "right")}
-"""Indices of NEIGHBOUR_SLOTS in the left and the right lane."""
+_ALL_SLOT_INDICES: tuple[int, ...] = tuple(range(len(NEIGHBOUR_SLOTS)))
+
+
+def _slots_read(wanted: set[str]) -> tuple[int, ...]:
+    """Indices of the NEIGHBOUR_SLOTS whose neighbours the ``wanted`` features read."""
+    if not wanted.isdisjoint(FACTOR_FEATURES):
+        return _ALL_SLOT_INDICES
+    read = {k for k, slot in enumerate(NEIGHBOUR_SLOTS)
+            if not wanted.isdisjoint(_SLOT_FEATURES[slot])}
+    if "headway_s" in wanted:
+        read.add(NEIGHBOUR_SLOTS.index("front"))
+    return tuple(sorted(read))
+
+
+_SLOT_FEATURES: dict[str, frozenset[str]] = {slot: frozenset((
+    f"gap_{slot}_m", f"rel_speed_{slot}_mps", f"present_{slot}", f"gap_or_neutral_{slot}_m",
+    f"{slot}_speed_mps", f"gap_m_{slot}", f"rel_speed_mps_{slot}", f"acceleration_mps2_{slot}",
+    f"lateral_speed_mps_{slot}")) for slot in NEIGHBOUR_SLOTS}
+"""The features of each neighbour slot (headway_s reads the front one, the factors all)."""
 
 
 _EXTENDED_FEATURES: frozenset[str] = frozenset(

@@ -8,6 +8,7 @@ the adjacent lanes: no per-row Python loop.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,11 +99,14 @@ def neighbour_rows_of(
 def neighbour_row_matrix(
     frame: np.ndarray, lane: np.ndarray, s: np.ndarray, lane_count: int,
     at: np.ndarray | None = None, visible: np.ndarray | None = None,
+    slots: Sequence[int] | None = None,
 ) -> np.ndarray:
     """:func:`neighbour_rows_of` as one (len(NEIGHBOUR_SLOTS), m) int64 matrix, rows
     in NEIGHBOUR_SLOTS order (m = n without ``at``): all slots in one search.
     With ``visible`` ((n,) bool), only those rows can be neighbours (the others are
-    still asked about): neighbours missed by a sensor, or left out of a recording."""
+    still asked about): neighbours missed by a sensor, or left out of a recording.
+    With ``slots`` (indices into NEIGHBOUR_SLOTS), only those rows of the matrix, in
+    that order: the same searches, for the slots asked for only."""
     lane_slots = lane_count + 2  # room for lane 0 and lane_count + 1
     group = (frame - frame.min()) * lane_slots + lane
     offset = s - s.min()
@@ -117,6 +121,18 @@ def neighbour_row_matrix(
     sorted_key, sorted_group = key[order], group[order]
     if at is not None:
         group, offset = group[at], offset[at]
+    if slots is not None and tuple(slots) != _ALL_SLOTS:
+        # Slot k is lane step k // 2, front (the first vehicle ahead) for even k.
+        wanted = np.asarray(slots, dtype=np.int64)
+        target = group[None, :] + _LANE_STEPS[wanted // 2, None]
+        query = target.astype(float) * span + offset
+        position = np.empty(target.shape, dtype=np.int64)
+        front = wanted % 2 == 0
+        if front.any():
+            position[front] = np.searchsorted(sorted_key, query[front], side="right")
+        if not front.all():
+            position[~front] = np.searchsorted(sorted_key, query[~front], side="left") - 1
+        return _row_in_group(position, order, sorted_group, target)
     # Own, left and right lane; each gives NEIGHBOUR_SLOTS' front then rear.
     target = group[None, :] + _LANE_STEPS[:, None]
     query = (target.astype(float) * span + offset).ravel()
@@ -125,6 +141,8 @@ def neighbour_row_matrix(
     position = np.stack([ahead, behind], axis=1).reshape(2 * target.shape[0], -1)
     return _row_in_group(position, order, sorted_group, np.repeat(target, 2, axis=0))
 
+
+_ALL_SLOTS = tuple(range(len(NEIGHBOUR_SLOTS)))
 
 _LANE_STEPS = np.array([0, -1, 1])
 """Lane id steps of the own, left and right lane, the order of NEIGHBOUR_SLOTS' pairs."""
