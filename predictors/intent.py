@@ -15,7 +15,8 @@ calibration; then ``calibrated`` is True and the planner uses them as they are.
 
 from __future__ import annotations
 
-from collections.abc import Collection, Sequence
+import importlib.util
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
@@ -107,10 +108,13 @@ class LearnedIntentModel:
         baseline checkpoint works), through its calibration when it has one;
         dsa_dlc: checkpoint whose style head gives the aggressiveness, or None
         (aggressiveness 0.5 = unknown).
+    fast_path: run the SA-LSTM through its inference copy (onnxruntime, normalisation
+        folded in); False runs the torch modules themselves: the reference the fast path
+        is tested against (the same probabilities within 1e-5), slower.
     """
 
     def __init__(self, sa_lstm: Checkpoint, dsa_dlc: Checkpoint | None = None,
-                 style_refresh_steps: int = 5) -> None:
+                 style_refresh_steps: int = 5, fast_path: bool = True) -> None:
         from predictors.checkpoints import Checkpoint
 
         if not isinstance(sa_lstm, Checkpoint):
@@ -130,13 +134,9 @@ class LearnedIntentModel:
         self.style_refresh_steps = style_refresh_steps
         """Driving style changes slowly: DSA-DLC's style of a known track is
         recomputed every this many predict() calls (new tracks at once)."""
-        from predictors.models.sa_lstm import SALSTM, FrozenSALSTM
-
-        self._sa_lstm_pass = (
-            FrozenSALSTM(sa_lstm.model, sa_lstm.normalisation.mean, sa_lstm.normalisation.std)
-            if isinstance(sa_lstm.model, SALSTM) else None)
-        """SA-LSTM on raw features (normalisation folded in): the module's logits to float32
-        round-off, faster; other model kinds run through their module."""
+        self._sa_lstm_pass = _fast_sa_lstm(sa_lstm) if fast_path else None
+        """SA-LSTM on raw float32 features (normalisation folded in) -> numpy logits: the
+        module's to float32 round-off, faster; other model kinds run through their module."""
         from predictors.dataset import FeatureLayout, Normalisation
 
         self._style_layout: FeatureLayout | None = None
@@ -211,14 +211,14 @@ class LearnedIntentModel:
         values = row_features(rows, lanes, self.sa_lstm.time_headway_s, layouts, at=at)
         x = _windows_of(select_features(values, self.sa_lstm.layout), sa_windows.shape)
         if self._sa_lstm_pass is not None:
-            logits = self._sa_lstm_pass(torch.from_numpy(x.astype(np.float32, copy=False)))
+            logits = self._sa_lstm_pass(x.astype(np.float32, copy=False))
         else:
-            logits = self._forward(self.sa_lstm, x)
+            logits = self._forward(self.sa_lstm, x).numpy()
         calibration = self.sa_lstm.calibration
         if calibration is not None:  # in float64, as eval-predictor scores it
-            probabilities = calibration.apply(logits.numpy())
+            probabilities = calibration.apply(logits)
         else:
-            probabilities = torch.softmax(logits, dim=-1).numpy().astype(float)
+            probabilities = torch.softmax(torch.from_numpy(logits), dim=-1).numpy().astype(float)
         if self.dsa_dlc is not None:
             if (dsa is not None and style_layout is not None
                     and self._style_normalisation is not None):
@@ -253,6 +253,27 @@ class LearnedIntentModel:
         with torch.inference_mode():
             out = checkpoint.model(torch.from_numpy(x))
         return out[0] if isinstance(out, tuple) else out
+
+
+def _fast_sa_lstm(checkpoint: Checkpoint) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The fast inference pass of an SA-LSTM checkpoint on raw float32 windows: one
+    onnxruntime session (OnnxSALSTM) when onnxruntime is installed (requirements.txt
+    pins it), else FrozenSALSTM's torch loop; None for another model kind."""
+    import torch
+
+    from predictors.models.sa_lstm import SALSTM, FrozenSALSTM, OnnxSALSTM
+
+    if not isinstance(checkpoint.model, SALSTM):
+        return None
+    frozen = FrozenSALSTM(checkpoint.model, checkpoint.normalisation.mean,
+                          checkpoint.normalisation.std)
+    if importlib.util.find_spec("onnxruntime") is not None:
+        return OnnxSALSTM(frozen)
+
+    def torch_pass(x: np.ndarray) -> np.ndarray:
+        return frozen(torch.from_numpy(x)).numpy()
+
+    return torch_pass
 
 
 def _windows_of(matrix: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:

@@ -144,3 +144,88 @@ class FrozenSALSTM:
 
 def _param(module: nn.Module, name: str) -> torch.Tensor:
     return module.get_parameter(name).detach()
+
+
+class OnnxSALSTM:
+    """:class:`FrozenSALSTM`'s weights run as one onnxruntime session on one thread:
+    the embedding, ONNX's fused LSTM operator and the head in one call from Python,
+    instead of some 45 torch operations of a few microseconds each (for a planner's
+    batch of 16 windows that overhead is half the forward pass). Logits equal
+    FrozenSALSTM's to float32 round-off (within 1e-5, tests/predictors/test_models.py).
+
+    The ONNX graph is built in memory from the folded weights (nothing is written or
+    read from disk); the checkpoint stays a torch one.
+    """
+
+    def __init__(self, frozen: FrozenSALSTM) -> None:
+        import onnxruntime as ort
+
+        self.n_features = frozen.n_features
+        self.hidden = frozen.hidden
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 1
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        options.log_severity_level = 3  # warnings and below are noise here
+        self._session = ort.InferenceSession(_onnx_graph(frozen), options,
+                                             providers=["CPUExecutionProvider"])
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """x: (batch, history, n_features) raw float32 features -> (batch, 3) float32 logits."""
+        x = np.ascontiguousarray(x[..., : self.n_features], dtype=np.float32)
+        out: np.ndarray = self._session.run(None, {"x": x})[0]
+        return out
+
+
+_ONNX_IR_VERSION = 9  # onnxruntime 1.31 reads IR versions up to 13; 9 is opset 17's
+_ONNX_OPSET = 17
+
+
+def _onnx_graph(frozen: FrozenSALSTM) -> bytes:
+    """The serialised ONNX model of ``frozen``: x (batch, history, n_features) ->
+    logits (batch, 3). ONNX's LSTM wants time-major input (onnxruntime has no
+    batch-major kernel) and the gate order (i, o, f, c)."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    hidden = frozen.hidden
+    # FrozenSALSTM keeps (in, 4 hidden) matrices in gate order (i, f, o, g).
+    i, f, o, g = (slice(k * hidden, (k + 1) * hidden) for k in range(4))
+
+    def iofc(w: np.ndarray) -> np.ndarray:
+        return np.concatenate([w[..., i], w[..., o], w[..., f], w[..., g]], axis=-1)
+
+    weights = {
+        "embedding_weight": frozen._embedding_weight.numpy(),
+        "embedding_bias": frozen._embedding_bias.numpy(),
+        "W": iofc(frozen._ih.numpy()).T[None],  # (1, 4 hidden, width)
+        "R": iofc(frozen._hh.numpy()).T[None],  # (1, 4 hidden, hidden)
+        # ONNX adds an input and a recurrent bias; FrozenSALSTM already summed them.
+        "B": np.concatenate([iofc(frozen._gate_bias.numpy()), np.zeros(4 * hidden)])[None],
+        "head_weight": frozen._head_weight.numpy(),
+        "head_bias": frozen._head_bias.numpy(),
+        "axis0": np.array([0], dtype=np.int64),
+    }
+    initialisers = [numpy_helper.from_array(np.ascontiguousarray(
+        value if value.dtype == np.int64 else value.astype(np.float32)), name)
+        for name, value in weights.items()]
+    nodes = [
+        helper.make_node("Transpose", ["x"], ["x_time_major"], perm=[1, 0, 2]),
+        helper.make_node("MatMul", ["x_time_major", "embedding_weight"], ["projected"]),
+        helper.make_node("Add", ["projected", "embedding_bias"], ["pre_embedded"]),
+        helper.make_node("Relu", ["pre_embedded"], ["embedded"]),
+        helper.make_node("LSTM", ["embedded", "W", "R", "B"], ["", "h_last"],
+                         hidden_size=hidden),
+        helper.make_node("Squeeze", ["h_last", "axis0"], ["h"]),
+        helper.make_node("Gemm", ["h", "head_weight", "head_bias"], ["logits"]),
+    ]
+    graph = helper.make_graph(
+        nodes, "sa_lstm",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["batch", "history",
+                                                               frozen.n_features])],
+        [helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["batch", 3])],
+        initialisers)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", _ONNX_OPSET)],
+                              ir_version=_ONNX_IR_VERSION)
+    onnx.checker.check_model(model)
+    return model.SerializeToString()

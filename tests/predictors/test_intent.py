@@ -139,3 +139,50 @@ def test_the_checkpoint_calibration_is_applied_to_the_logits() -> None:
         expected = fitted.apply(np.log(raw[track_id].probabilities))
         np.testing.assert_allclose(intent.probabilities, expected, rtol=1e-5, atol=1e-7)
         assert intent.probability("keep") > raw[track_id].probability("keep")
+
+
+def _noisy_scene(count: int, seed: int) -> tuple[list[Track], LaneLayout]:
+    """A 4-lane scene of ``count`` tracks with 3 s of noisy history, some changing lanes."""
+    lanes = LaneLayout.uniform(4, 3.7)
+    rng = np.random.default_rng(seed)
+    t = np.arange(30) * 0.1
+    tracks = []
+    for k in range(count):
+        drift = float(rng.choice([0.0, 0.0, -1.2, 1.2]))
+        speed = rng.uniform(20.0, 30.0)
+        d = float(lanes.lane_center_m(int(rng.integers(1, 5)))) + drift * t
+        history = np.column_stack([t, rng.uniform(0, 300) + speed * t,
+                                   d + rng.normal(0, 0.05, t.size),
+                                   speed + rng.normal(0, 0.3, t.size), np.full(t.size, drift)])
+        tracks.append(Track(k + 1, history[-1, 1:], np.eye(4) * 0.1, history))
+    return tracks, lanes
+
+
+@pytest.mark.parametrize("shipped", [True, False])
+def test_the_fast_path_gives_the_reference_probabilities_and_styles(shipped: bool) -> None:
+    """The fast inference path (onnxruntime SA-LSTM, lean features) against the torch
+    modules on the same features, over calls that refresh the styles and calls that
+    do not, with and without targets: within 1e-5 everywhere."""
+    if shipped:
+        if not (DEFAULT_SA_LSTM.exists() and DEFAULT_DSA_DLC.exists()):
+            pytest.skip("shipped weights predictors/weights/*.pt are absent")
+        from predictors.checkpoints import load_checkpoint
+
+        sa, dsa = load_checkpoint(DEFAULT_SA_LSTM), load_checkpoint(DEFAULT_DSA_DLC)
+    else:
+        sa, _ = tiny_checkpoint("sa-lstm", epochs=1)
+        dsa, _ = tiny_checkpoint("dsa-dlc", history=8, epochs=1)
+    tracks, lanes = _noisy_scene(40, seed=7)
+    ego = tracks.pop()
+    fast = LearnedIntentModel(sa, dsa, style_refresh_steps=2)
+    reference = LearnedIntentModel(sa, dsa, style_refresh_steps=2, fast_path=False)
+    for step in range(4):
+        targets = None if step % 2 == 0 else {t.track_id for t in tracks[::3]}
+        got = fast.predict(tracks, lanes, ego=ego, targets=targets)
+        expected = reference.predict(tracks, lanes, ego=ego, targets=targets)
+        assert sorted(got) == sorted(expected)
+        for track_id, intent in got.items():
+            np.testing.assert_allclose(intent.probabilities, expected[track_id].probabilities,
+                                       rtol=0.0, atol=1e-5)
+            assert intent.aggressiveness == pytest.approx(expected[track_id].aggressiveness,
+                                                          rel=0.0, abs=1e-5)

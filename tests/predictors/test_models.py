@@ -118,6 +118,39 @@ def test_frozen_sa_lstm_on_raw_features_equals_the_module_on_normalised_ones(kin
         FrozenSALSTM(model, mean[:3], std[:3])
 
 
+@pytest.mark.parametrize("kind", ["sa-lstm", "lstm"])
+def test_onnx_sa_lstm_on_raw_features_equals_the_module_on_normalised_ones(kind: str) -> None:
+    """The planner's fast path must not drift from torch's module: random weights and
+    inputs, the batch sizes a planner and the benchmark use, one window of one step."""
+    pytest.importorskip("onnxruntime", reason="onnxruntime is not installed")
+    from predictors.models.sa_lstm import FrozenSALSTM, OnnxSALSTM
+
+    layout = get_layout("lane_relative")
+    torch.manual_seed(1)
+    model = build_model(kind, 6, group_sizes(layout)).eval()
+    rng = np.random.default_rng(1)
+    n = len(layout.features)
+    mean = rng.normal(0.0, 20.0, n).astype(np.float32)
+    std = rng.uniform(0.1, 10.0, n).astype(np.float32)
+    fast = OnnxSALSTM(FrozenSALSTM(model, mean, std))
+    for batch, steps in ((1, 6), (16, 6), (50, 6), (7, 20), (3, 1)):
+        raw = (mean + std * rng.standard_normal((batch, steps, n))).astype(np.float32)
+        with torch.inference_mode():
+            expected = model(torch.from_numpy((raw - mean) / std)).numpy()
+        got = fast(raw)
+        assert got.shape == (batch, 3)
+        np.testing.assert_allclose(got, expected, rtol=0.0, atol=1e-5)
+    # Ten times the trained weights' scale: gates saturate, the sums still agree.
+    with torch.no_grad():
+        for parameter in model.lstm.parameters():
+            parameter.mul_(10.0)
+    fast = OnnxSALSTM(FrozenSALSTM(model, mean, std))
+    raw = (mean + std * rng.standard_normal((20, 6, n))).astype(np.float32)
+    with torch.inference_mode():
+        expected = model(torch.from_numpy((raw - mean) / std)).numpy()
+    np.testing.assert_allclose(fast(raw), expected, rtol=0.0, atol=1e-5)
+
+
 def test_the_forget_gate_bias_option_sets_only_the_forget_gate() -> None:
     layout = get_layout("lane_relative")
     torch.manual_seed(2)
