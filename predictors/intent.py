@@ -15,7 +15,6 @@ calibration; then ``calibrated`` is True and the planner uses them as they are.
 
 from __future__ import annotations
 
-import importlib.util
 from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
@@ -148,6 +147,16 @@ class LearnedIntentModel:
                 ("own_dop", dsa_dlc.layout.group("own_dop")),))
             self._style_normalisation = Normalisation(dsa_dlc.normalisation.mean[own],
                                                       dsa_dlc.normalisation.std[own])
+        self._style_pass: Callable[[np.ndarray], np.ndarray] | None = None
+        """DSA-DLC's style path on raw own-DOP windows (normalisation included), one
+        onnxruntime session; None: the module (fast_path False or no onnxruntime)."""
+        if dsa_dlc is not None and fast_path and self._style_normalisation is not None:
+            from predictors.models.dsa_dlc import DSADLC
+            from predictors.models.onnx_passes import OnnxStyleHead, onnx_available
+
+            if onnx_available() and isinstance(dsa_dlc.model, DSADLC):
+                self._style_pass = OnnxStyleHead(dsa_dlc.model, self._style_normalisation.mean,
+                                                 self._style_normalisation.std)
         self._style: dict[int, tuple[float, int]] = {}
         """Track id -> (aggressiveness, the call that computed it)."""
         self._calls = 0
@@ -228,11 +237,15 @@ class LearnedIntentModel:
                     matrix = select_features(row_features(
                         rows, lanes, dsa.time_headway_s, [style_layout], at=dsa_windows.ravel()),
                         style_layout)
-                own = self._style_normalisation.apply(_windows_of(matrix, dsa_windows.shape))
-                with torch.inference_mode():
-                    style = dsa.model.style_of_own_dop(  # type: ignore[operator]
-                        torch.from_numpy(own))
-                fresh = np.clip(style.numpy().astype(float), 0.0, 1.0)
+                own_raw = _windows_of(matrix, dsa_windows.shape)
+                if self._style_pass is not None:
+                    style = self._style_pass(own_raw)
+                else:
+                    own = self._style_normalisation.apply(own_raw)
+                    with torch.inference_mode():
+                        style = dsa.model.style_of_own_dop(  # type: ignore[operator]
+                            torch.from_numpy(own)).numpy()
+                fresh = np.clip(style.astype(float), 0.0, 1.0)
                 self._style.update((i, (a, self._calls))
                                    for i, a in zip(due.tolist(), fresh.tolist(), strict=True))
             in_scene = set(scene_ids)  # forget tracks that left; keep the others' styles
@@ -258,16 +271,17 @@ class LearnedIntentModel:
 def _fast_sa_lstm(checkpoint: Checkpoint) -> Callable[[np.ndarray], np.ndarray] | None:
     """The fast inference pass of an SA-LSTM checkpoint on raw float32 windows: one
     onnxruntime session (OnnxSALSTM) when onnxruntime is installed (requirements.txt
-    pins it), else FrozenSALSTM's torch loop; None for another model kind."""
+    pins it, with onnx), else FrozenSALSTM's torch loop; None for another model kind."""
     import torch
 
-    from predictors.models.sa_lstm import SALSTM, FrozenSALSTM, OnnxSALSTM
+    from predictors.models.onnx_passes import OnnxSALSTM, onnx_available
+    from predictors.models.sa_lstm import SALSTM, FrozenSALSTM
 
     if not isinstance(checkpoint.model, SALSTM):
         return None
     frozen = FrozenSALSTM(checkpoint.model, checkpoint.normalisation.mean,
                           checkpoint.normalisation.std)
-    if importlib.util.find_spec("onnxruntime") is not None:
+    if onnx_available():
         return OnnxSALSTM(frozen)
 
     def torch_pass(x: np.ndarray) -> np.ndarray:

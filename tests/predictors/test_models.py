@@ -123,7 +123,8 @@ def test_onnx_sa_lstm_on_raw_features_equals_the_module_on_normalised_ones(kind:
     """The planner's fast path must not drift from torch's module: random weights and
     inputs, the batch sizes a planner and the benchmark use, one window of one step."""
     pytest.importorskip("onnxruntime", reason="onnxruntime is not installed")
-    from predictors.models.sa_lstm import FrozenSALSTM, OnnxSALSTM
+    from predictors.models.onnx_passes import OnnxSALSTM
+    from predictors.models.sa_lstm import FrozenSALSTM
 
     layout = get_layout("lane_relative")
     torch.manual_seed(1)
@@ -149,6 +150,28 @@ def test_onnx_sa_lstm_on_raw_features_equals_the_module_on_normalised_ones(kind:
     with torch.inference_mode():
         expected = model(torch.from_numpy((raw - mean) / std)).numpy()
     np.testing.assert_allclose(fast(raw), expected, rtol=0.0, atol=1e-5)
+
+
+def test_onnx_style_head_on_raw_own_dop_equals_the_module_on_normalised_ones() -> None:
+    pytest.importorskip("onnxruntime", reason="onnxruntime is not installed")
+    from predictors.models.dsa_dlc import DSADLC
+    from predictors.models.onnx_passes import OnnxStyleHead
+
+    torch.manual_seed(3)
+    model = DSADLC(10, 6, 24).eval()
+    rng = np.random.default_rng(3)
+    mean = rng.normal(0.0, 5.0, 6).astype(np.float32)
+    std = rng.uniform(0.2, 4.0, 6).astype(np.float32)
+    fast = OnnxStyleHead(model, mean, std)
+    for batch, steps in ((1, 20), (49, 20), (5, 8), (2, 1)):
+        raw = (mean + std * rng.standard_normal((batch, steps, 6))).astype(np.float32)
+        with torch.inference_mode():
+            expected = model.style_of_own_dop(torch.from_numpy((raw - mean) / std)).numpy()
+        got = fast(raw)
+        assert got.shape == (batch,)
+        np.testing.assert_allclose(got, expected, rtol=0.0, atol=1e-5)
+    with pytest.raises(ValueError, match="normalisation of"):
+        OnnxStyleHead(model, mean[:3], std[:3])
 
 
 def test_the_forget_gate_bias_option_sets_only_the_forget_gate() -> None:
