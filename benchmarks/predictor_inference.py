@@ -3,8 +3,15 @@
 Builds a scene of ``--vehicles`` tracks (30 rows of 10 Hz history each, some
 changing lanes) on a 4-lane road and times LearnedIntentModel.predict (feature
 building from the histories plus one batched SA-LSTM and one DSA-DLC forward
-pass; DSA-DLC's style refreshed every ``style_refresh_steps`` calls) with torch
-limited to one thread. Target: <= 2 ms a step for 50 vehicles.
+pass; DSA-DLC's style refreshed every ``style_refresh_steps`` calls) on one
+thread. Target (issue 15): median <= 1 ms for 50 vehicles.
+
+``*_max_abs_diff`` compare the fast inference path (onnxruntime sessions) with
+the torch modules (``LearnedIntentModel(fast_path=False)``) on the same calls.
+With ``--planner-episodes N`` it also records N dense episodes as ``bench
+planner`` does, runs the hybrid planner over them with the shipped model and
+replays the model's calls as the planner made them (its targets, the ego as a
+neighbour, style caching across an episode): ``planner_call_*`` time those.
 """
 
 from __future__ import annotations
@@ -20,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sa-lstm", default=None, help="checkpoint (default: shipped)")
     parser.add_argument("--dsa-dlc", default=None, help="checkpoint (default: shipped)")
+    parser.add_argument("--planner-episodes", type=int, default=0,
+                        help="also replay the intent calls of the hybrid planner over this "
+                        "many dense `bench planner` episodes (0: skip)")
 
 
 def _scene(vehicles: int, seed: int) -> tuple[list[Any], Any]:
@@ -76,12 +86,114 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     sa_only = median_ms(LearnedIntentModel(model.sa_lstm, None))
     every_step = median_ms(LearnedIntentModel(model.sa_lstm, model.dsa_dlc, style_refresh_steps=1))
-    return {
+    fast = LearnedIntentModel(model.sa_lstm, model.dsa_dlc)
+    reference = LearnedIntentModel(model.sa_lstm, model.dsa_dlc, fast_path=False)
+    scene_diff = _max_abs_diff([[(tracks, lanes, ego, None)] * 10], fast, reference)
+    figures: dict[str, Any] = {
         "vehicles": args.vehicles, "steps": args.steps, "threads": 1,
         "median_ms": round(float(np.median(ms)), 3),
+        "mean_ms": round(float(np.mean(ms)), 3),
         "p90_ms": round(float(np.percentile(ms, 90)), 3),
         "style_refresh_steps": model.style_refresh_steps,
         "style_every_step_median_ms": every_step,
         "sa_lstm_only_median_ms": sa_only,
-        "target_ms": 2.0,
+        "target_ms": 1.0,
+        "probability_max_abs_diff": scene_diff[0],
+        "aggressiveness_max_abs_diff": scene_diff[1],
     }
+    if args.planner_episodes:
+        figures.update(_planner_call_figures(args, model))
+    return figures
+
+
+Call = tuple[Any, Any, Any, Any]  # (tracks, lanes, ego, targets) of one predict call
+
+
+def _planner_calls(args: argparse.Namespace, model: Any) -> list[list[Call]]:
+    """Per episode, the predict calls the hybrid planner makes on the dense scenes that
+    ``bench planner`` records (same flags' defaults, ``--seed`` the first episode)."""
+    from benchmarks import planner as planner_bench
+    from planner import HybridPlanner, Observation, PlannerSettings
+    from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M, LaneLayout
+
+    parser = argparse.ArgumentParser()
+    planner_bench.add_arguments(parser)
+    planner_args = parser.parse_args(["--seed", str(args.seed)])
+    lanes = LaneLayout.uniform(4, HIGHWAY_ENV_LANE_WIDTH_M)
+    calls: list[list[Call]] = []
+
+    class Recording:
+        """The model, keeping each call's arguments."""
+
+        calibrated = model.calibrated
+        history_rows = model.history_rows
+
+        def predict(self, tracks: Any, lanes: Any, ego: Any = None,
+                    targets: Any = None) -> Any:
+            calls[-1].append((tuple(tracks), lanes, ego,
+                              None if targets is None else frozenset(targets)))
+            return model.predict(tracks, lanes, ego=ego, targets=targets)
+
+    planner = HybridPlanner(PlannerSettings.from_yaml(), intent_model=Recording())
+    for k in range(args.planner_episodes):
+        scenes = planner_bench.record_dense_episode(planner_args, args.seed + k, lanes)
+        planner.reset(lanes)
+        model.reset()
+        calls.append([])
+        for step, (ego, tracks) in enumerate(scenes):
+            planner.plan(Observation(ego, tracks, lanes, step * planner_bench.DT_S))
+    return calls
+
+
+def _planner_call_figures(args: argparse.Namespace, model: Any) -> dict[str, Any]:
+    import time
+
+    import numpy as np
+
+    from predictors.intent import LearnedIntentModel
+
+    episodes = _planner_calls(args, model)
+    fast = LearnedIntentModel(model.sa_lstm, model.dsa_dlc)
+    spent = []
+    for _ in range(3):  # the median of three replays: the machine is shared
+        times = []
+        for calls in episodes:
+            fast.reset()
+            for tracks, lanes, ego, targets in calls:
+                start = time.perf_counter()
+                fast.predict(tracks, lanes, ego=ego, targets=targets)
+                times.append(time.perf_counter() - start)
+        spent.append(np.asarray(times) * 1000.0)
+    ms = np.median(np.stack(spent), axis=0)
+    reference = LearnedIntentModel(model.sa_lstm, model.dsa_dlc, fast_path=False)
+    diff = _max_abs_diff(episodes, LearnedIntentModel(model.sa_lstm, model.dsa_dlc), reference)
+    return {
+        "planner_calls": int(ms.size),
+        "planner_call_targets_mean": float(np.mean(
+            [len(c[3]) if c[3] is not None else len(c[0]) for e in episodes for c in e])),
+        "planner_call_median_ms": round(float(np.median(ms)), 3),
+        "planner_call_mean_ms": round(float(np.mean(ms)), 3),
+        "planner_call_p99_ms": round(float(np.percentile(ms, 99)), 3),
+        "planner_call_probability_max_abs_diff": diff[0],
+        "planner_call_aggressiveness_max_abs_diff": diff[1],
+    }
+
+
+def _max_abs_diff(episodes: list[list[Call]], fast: Any, reference: Any) -> tuple[float, float]:
+    """Largest |fast - reference| of the probabilities and of the styles over the calls
+    (each model reset at the start of an episode)."""
+    import numpy as np
+
+    probability = aggressiveness = 0.0
+    for calls in episodes:
+        fast.reset()
+        reference.reset()
+        for tracks, lanes, ego, targets in calls:
+            got = fast.predict(tracks, lanes, ego=ego, targets=targets)
+            expected = reference.predict(tracks, lanes, ego=ego, targets=targets)
+            for track_id, intent in expected.items():
+                probability = max(probability, float(np.abs(
+                    got[track_id].probabilities - intent.probabilities).max()))
+                aggressiveness = max(aggressiveness, abs(got[track_id].aggressiveness
+                                                         - intent.aggressiveness))
+    return float(f"{probability:.3g}"), float(f"{aggressiveness:.3g}")
