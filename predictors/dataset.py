@@ -214,6 +214,13 @@ def rows_from_tracks(tracks: Sequence[Track], lanes: LaneLayout) -> RowArrays:
     (NGSIM ``v_Vel``, highway-env ``vehicle.speed``): ``s_dot`` alone dips by
     ``1 - cos(heading)`` during a lane change, which the acceleration slope reads as
     braking."""
+    return row_arrays_of(*history_rows(tracks), lanes)
+
+
+def history_rows(tracks: Sequence[Track]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vehicle_id (n,), frame (n,), history (n, 5)) of every track's history rows,
+    sorted by (vehicle, frame) without repeated frames: :func:`rows_from_tracks`
+    before its per-row quantities (a caller may drop rows first)."""
     if not tracks:
         raise ValueError("rows_from_tracks needs at least one track")
     tracks = sorted(tracks, key=_track_id)  # stable: as the (id, frame) sort below
@@ -230,9 +237,15 @@ def rows_from_tracks(tracks: Sequence[Track], lanes: LaneLayout) -> RowArrays:
         keep = np.ones(ids.size, dtype=bool)
         keep[1:] = (ids[1:] != ids[:-1]) | (frame[1:] != frame[:-1])
         stacked, ids, frame = stacked[keep], ids[keep], frame[keep]
-    return RowArrays(ids, frame, stacked[:, 1], stacked[:, 2],
-                     np.hypot(stacked[:, 3], stacked[:, 4]),
-                     lanes.lane_at(stacked[:, 2]).astype(np.int64))
+    return ids, frame, stacked
+
+
+def row_arrays_of(vehicle_id: np.ndarray, frame: np.ndarray, history: np.ndarray,
+                  lanes: LaneLayout) -> RowArrays:
+    """RowArrays of sorted history rows (:func:`history_rows`): speed and lane per row."""
+    return RowArrays(vehicle_id, frame, history[:, 1], history[:, 2],
+                     np.hypot(history[:, 3], history[:, 4]),
+                     lanes.lane_at(history[:, 2]).astype(np.int64))
 
 
 def _track_id(track: Track) -> int:
@@ -279,6 +292,34 @@ def trailing_slope(values: np.ndarray, runs: Runs, window: int, dt_s: float,
     return np.where(denominator > 0, slope, 0.0) / dt_s
 
 
+def trailing_slopes_at(series: Sequence[tuple[np.ndarray, int]], runs: Runs, dt_s: float,
+                       at: np.ndarray) -> list[np.ndarray]:
+    """:func:`trailing_slope` of several (values, window) pairs at the same rows ``at``:
+    the same numbers (the same sums in the same order), the row offsets and the rows
+    they read found once for all of them."""
+    position = runs.position[at]
+    reach = max(window for _, window in series)
+    back = np.arange(reach)[:, None]
+    inside = position >= back  # (reach, m): row k back of each asked row is in its run
+    rows = np.where(inside, at - back, 0)
+    out = []
+    for values, window in series:
+        if not values.size:
+            out.append(trailing_slope(values, runs, window, dt_s, at))
+            continue
+        count = np.minimum(position + 1, window).astype(float)
+        sx = -0.5 * count * (count - 1.0)
+        sxx = (count - 1.0) * count * (2.0 * count - 1.0) / 6.0
+        y = np.where(inside[:window], values[rows[:window]], 0.0)
+        sy = y.sum(axis=0)
+        sxy = -(back[:window] * y).sum(axis=0)
+        denominator = count * sxx - sx * sx
+        with np.errstate(invalid="ignore", divide="ignore"):
+            slope = (count * sxy - sx * sy) / denominator
+        out.append(np.where(denominator > 0, slope, 0.0) / dt_s)
+    return out
+
+
 def neighbour_rows(rows: RowArrays, lane_count: int) -> dict[str, np.ndarray]:
     """Row of each NEIGHBOUR_SLOTS neighbour at the same frame, -1 if none
     (the search of :func:`predictors.features.find_neighbours`, on bare arrays)."""
@@ -313,8 +354,9 @@ def row_features(
         lateral_speed = every_lateral_speed if at is None else every_lateral_speed[at]
         acceleration = every_acceleration if at is None else every_acceleration[at]
     else:
-        lateral_speed = trailing_slope(rows.d_m, runs, LATERAL_SPEED_WINDOW, FRAME_DT_S, at)
-        acceleration = trailing_slope(every_speed, runs, ACCELERATION_WINDOW, FRAME_DT_S, at)
+        lateral_speed, acceleration = trailing_slopes_at(
+            ((rows.d_m, LATERAL_SPEED_WINDOW), (every_speed, ACCELERATION_WINDOW)), runs,
+            FRAME_DT_S, at)
     if at is None:
         s, d, speed, lane_id = rows.s_m, rows.d_m, every_speed, rows.lane_id
     else:

@@ -81,23 +81,31 @@ def _window_rows(vehicle_id: np.ndarray, ids: np.ndarray, history: int) -> np.nd
     return np.maximum(rows, first[:, None])
 
 
-def _recent_rows(rows: RowArrays, ids: np.ndarray, window: int) -> RowArrays:
-    """The rows the features of the last ``window`` rows of each of ``ids`` depend
-    on: every row from the slope windows' reach before the oldest window row on.
+def _recent_rows(tracks: Sequence[Track], lanes: LaneLayout, ids: np.ndarray,
+                 window: int) -> RowArrays:
+    """The rows of the tracks' histories that the features of the last ``window``
+    rows of each of ``ids`` depend on: every row from the slope windows' reach
+    before the oldest window row on (the rows before are dropped before their
+    speeds and lanes are computed).
 
     Features are causal: a row's trailing slopes reach LATERAL_SPEED_WINDOW - 1
     rows back in its own run, its neighbour features only the rows of its frame,
     so the result is exactly that of the whole histories at a fraction of the
     cost (a 3 s history is 30 rows; the SA-LSTM window needs 6 + 9)."""
-    from predictors.dataset import ACCELERATION_WINDOW, LATERAL_SPEED_WINDOW, RowArrays
+    from predictors.dataset import (
+        ACCELERATION_WINDOW,
+        LATERAL_SPEED_WINDOW,
+        history_rows,
+        row_arrays_of,
+    )
 
+    vehicle_id, frame, history = history_rows(tracks)
     lookback = max(LATERAL_SPEED_WINDOW, ACCELERATION_WINDOW) - 1
-    oldest = _window_rows(rows.vehicle_id, ids, window)[:, 0]
-    keep = rows.frame >= int(rows.frame[oldest].min()) - lookback
-    if keep.all():
-        return rows
-    return RowArrays(rows.vehicle_id[keep], rows.frame[keep], rows.s_m[keep], rows.d_m[keep],
-                     rows.speed_mps[keep], rows.lane_id[keep])
+    oldest = _window_rows(vehicle_id, ids, window)[:, 0]
+    keep = frame >= int(frame[oldest].min()) - lookback
+    if not keep.all():
+        vehicle_id, frame, history = vehicle_id[keep], frame[keep], history[keep]
+    return row_arrays_of(vehicle_id, frame, history, lanes)
 
 
 class LearnedIntentModel:
@@ -178,7 +186,7 @@ class LearnedIntentModel:
         other tracks and ``ego`` are there as the neighbours the targets see."""
         import torch
 
-        from predictors.dataset import row_features, rows_from_tracks, select_features
+        from predictors.dataset import row_features, select_features
 
         if not tracks:
             return {}
@@ -204,7 +212,7 @@ class LearnedIntentModel:
         window = self.sa_lstm.history
         if self.dsa_dlc is not None and due.size:
             window = max(window, self.dsa_dlc.history)
-        rows = _recent_rows(rows_from_tracks(scene, lanes), ids, window)
+        rows = _recent_rows(scene, lanes, ids, window)
         dsa = self.dsa_dlc if due.size else None  # the style head runs this call
         same_headway = dsa is not None and dsa.time_headway_s == self.sa_lstm.time_headway_s
         style_layout = self._style_layout

@@ -16,6 +16,7 @@ from predictors.dataset import (
     rows_from_tracks,
     rows_from_trajectories,
     trailing_slope,
+    trailing_slopes_at,
 )
 from predictors.features import compute_features
 from predictors.labelling import Runs, find_runs_of
@@ -187,6 +188,11 @@ def test_trailing_slope_at_some_rows_equals_the_full_slopes_at_those_rows() -> N
     at = np.arange(0, len(rows), 7)
     np.testing.assert_array_equal(trailing_slope(rows.d_m, runs, 10, 0.1, at),
                                   trailing_slope(rows.d_m, runs, 10, 0.1)[at])
+    together = trailing_slopes_at(((rows.d_m, 10), (rows.speed_mps, 5), (rows.s_m, 1)), runs,
+                                  0.1, at)
+    for got, values, window in zip(together, (rows.d_m, rows.speed_mps, rows.s_m), (10, 5, 1),
+                                   strict=True):
+        np.testing.assert_array_equal(got, trailing_slope(values, runs, window, 0.1)[at])
 
 
 def _three_car_rows() -> tuple[RowArrays, LaneLayout]:

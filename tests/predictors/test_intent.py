@@ -97,7 +97,10 @@ def test_predicting_from_the_recent_rows_equals_predicting_from_whole_histories(
     ego = noisy(_track(0, 2, 90.0, lanes))
     model = LearnedIntentModel(sa, dsa, style_refresh_steps=2)  # steps 1, 3 refresh, 2 not
     recent = [model.predict(tracks, lanes, ego=ego) for _ in range(3)]
-    monkeypatch.setattr(intent, "_recent_rows", lambda rows, ids, window: rows)
+    from predictors.dataset import rows_from_tracks
+
+    monkeypatch.setattr(intent, "_recent_rows",
+                        lambda tracks, lanes, ids, window: rows_from_tracks(tracks, lanes))
     model = LearnedIntentModel(sa, dsa, style_refresh_steps=2)
     whole = [model.predict(tracks, lanes, ego=ego) for _ in range(3)]
     for got, expected in zip(recent, whole, strict=True):
