@@ -95,7 +95,8 @@ def predict(
     to P (e.g. (modes, dim_x, dim_x) against P of (tracks, modes, dim_x, dim_x)).
     Returns x' = F x and P' = F P F^T + Q.
     """
-    x_prior = np.einsum("...ij,...j->...i", F, x)
+    # matmul, not einsum: the same sums at a third of the call overhead for small batches.
+    x_prior = (F @ x[..., None])[..., 0]
     P_prior = F @ P @ np.swapaxes(F, -1, -2) + Q
     return x_prior, P_prior
 
@@ -130,11 +131,11 @@ def update(
     y, S = innovation(x, P, z, R, H)
     S_inv = np.linalg.inv(S)
     K = (P[..., :, : z.shape[-1]] if H is None else P @ H.T) @ S_inv
-    x_post = x + np.einsum("...ij,...j->...i", K, y)
+    x_post = x + (K @ y[..., None])[..., 0]
     # P - K S K^T equals filterpy's Joseph form for the optimal gain and costs half.
     P_post = P - K @ S @ np.swapaxes(K, -1, -2)
     P_post = 0.5 * (P_post + np.swapaxes(P_post, -1, -2))
-    maha = np.einsum("...i,...ij,...j->...", y, S_inv, y)
+    maha = ((y[..., None, :] @ S_inv)[..., 0, :] * y).sum(axis=-1)
     _, logdet = np.linalg.slogdet(S)
     log_likelihood = -0.5 * (maha + logdet + y.shape[-1] * _LOG_2PI)
     return x_post, P_post, log_likelihood
@@ -175,10 +176,10 @@ def imm_mix(
     """
     cbar = mu @ M  # (n, k)
     omega = M[None, :, :] * mu[:, :, None] / cbar[:, None, :]  # (n, i, j)
-    x0 = np.einsum("nij,nid->njd", omega, x)
+    x0 = np.swapaxes(omega, 1, 2) @ x  # sum over i of omega[n, i, j] x[n, i]
     dev = x[:, :, None, :] - x0[:, None, :, :]  # (n, i, j, d)
     spread = P[:, :, None, :, :] + dev[..., :, None] * dev[..., None, :]
-    P0 = np.einsum("nij,nijab->njab", omega, spread)
+    P0 = (omega[..., None, None] * spread).sum(axis=1)
     return x0, P0, cbar
 
 
@@ -197,10 +198,10 @@ def imm_combine(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Moment-matched estimate (n, dim_x), (n, dim_x, dim_x) of the per-mode
     Gaussians x (n, k, dim_x), P (n, k, dim_x, dim_x) weighted by mu (n, k)."""
-    x_c = np.einsum("nk,nkd->nd", mu, x)
+    x_c = (mu[:, None, :] @ x)[:, 0]
     dev = x - x_c[:, None, :]
     spread = P + dev[..., :, None] * dev[..., None, :]
-    return x_c, np.einsum("nk,nkab->nab", mu, spread)
+    return x_c, (mu[:, :, None, None] * spread).sum(axis=1)
 
 
 def regressed_acceleration(window: np.ndarray, length: np.ndarray) -> np.ndarray:
