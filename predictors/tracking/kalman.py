@@ -132,8 +132,9 @@ def update(
     S_inv = np.linalg.inv(S)
     K = (P[..., :, : z.shape[-1]] if H is None else P @ H.T) @ S_inv
     x_post = x + (K @ y[..., None])[..., 0]
-    # P - K S K^T equals filterpy's Joseph form for the optimal gain and costs half.
-    P_post = P - K @ S @ np.swapaxes(K, -1, -2)
+    # P - K S K^T equals filterpy's Joseph form for the optimal gain and costs half;
+    # K S K^T = K H P (K S = P H^T and P is symmetric): one product instead of two.
+    P_post = P - K @ (P[..., : z.shape[-1], :] if H is None else H @ P)
     P_post = 0.5 * (P_post + np.swapaxes(P_post, -1, -2))
     maha = ((y[..., None, :] @ S_inv)[..., 0, :] * y).sum(axis=-1)
     _, logdet = np.linalg.slogdet(S)
