@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     reference = LearnedIntentModel(model.sa_lstm, model.dsa_dlc, fast_path=False)
     scene_diff = _max_abs_diff([[(tracks, lanes, ego, None)] * 10], fast, reference)
     figures: dict[str, Any] = {
-        "vehicles": args.vehicles, "steps": args.steps, "threads": 1,
+        "vehicles": args.vehicles, "steps": args.steps, "threads": 1, "backend": model.backend,
         "median_ms": round(float(np.median(ms)), 3),
         "mean_ms": round(float(np.mean(ms)), 3),
         "p90_ms": round(float(np.percentile(ms, 90)), 3),

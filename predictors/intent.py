@@ -170,6 +170,16 @@ class LearnedIntentModel:
         self._calls = 0
 
     @property
+    def backend(self) -> str:
+        """What runs the SA-LSTM: "onnxruntime" (the fast path), "torch-frozen"
+        (the fast path without onnxruntime) or "torch" (the module itself)."""
+        from predictors.models.onnx_passes import OnnxSALSTM
+
+        if self._sa_lstm_pass is None:
+            return "torch"
+        return "onnxruntime" if isinstance(self._sa_lstm_pass, OnnxSALSTM) else "torch-frozen"
+
+    @property
     def history_rows(self) -> int:
         """10 Hz rows the intent window needs; a shorter history is padded with its
         first row, a window the model never saw in training."""

@@ -161,11 +161,19 @@ def _noisy_scene(count: int, seed: int) -> tuple[list[Track], LaneLayout]:
     return tracks, lanes
 
 
-@pytest.mark.parametrize("shipped", [True, False])
-def test_the_fast_path_gives_the_reference_probabilities_and_styles(shipped: bool) -> None:
-    """The fast inference path (onnxruntime SA-LSTM, lean features) against the torch
-    modules on the same features, over calls that refresh the styles and calls that
-    do not, with and without targets: within 1e-5 everywhere."""
+@pytest.mark.parametrize(("shipped", "onnx"), [(True, True), (False, True), (True, False)])
+def test_the_fast_path_gives_the_reference_probabilities_and_styles(
+        shipped: bool, onnx: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fast inference path (onnxruntime sessions; without onnxruntime FrozenSALSTM
+    and the style module) against the torch modules on the same features, over calls
+    that refresh the styles and calls that do not, with and without targets: within
+    1e-5 everywhere."""
+    from predictors.models import onnx_passes
+
+    if not onnx:
+        monkeypatch.setattr(onnx_passes, "onnx_available", lambda: False)
+    elif not onnx_passes.onnx_available():
+        pytest.skip("onnxruntime is not installed")
     if shipped:
         if not (DEFAULT_SA_LSTM.exists() and DEFAULT_DSA_DLC.exists()):
             pytest.skip("shipped weights predictors/weights/*.pt are absent")
@@ -179,6 +187,8 @@ def test_the_fast_path_gives_the_reference_probabilities_and_styles(shipped: boo
     ego = tracks.pop()
     fast = LearnedIntentModel(sa, dsa, style_refresh_steps=2)
     reference = LearnedIntentModel(sa, dsa, style_refresh_steps=2, fast_path=False)
+    assert fast.backend == ("onnxruntime" if onnx else "torch-frozen")
+    assert reference.backend == "torch"
     for step in range(4):
         targets = None if step % 2 == 0 else {t.track_id for t in tracks[::3]}
         got = fast.predict(tracks, lanes, ego=ego, targets=targets)
