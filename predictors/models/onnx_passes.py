@@ -38,6 +38,7 @@ class OnnxPass:
     def __init__(self, model_bytes: bytes) -> None:
         import onnxruntime as ort
 
+        self._model_bytes = model_bytes
         options = ort.SessionOptions()
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1
@@ -45,6 +46,10 @@ class OnnxPass:
         options.log_severity_level = 3  # errors only
         self._session = ort.InferenceSession(model_bytes, options,
                                              providers=["CPUExecutionProvider"])
+
+    def __reduce__(self) -> tuple[type, tuple[bytes]]:
+        # A session does not pickle; the graph does (a model sent to another process).
+        return (OnnxPass, (self._model_bytes,))
 
     def run(self, x: np.ndarray) -> np.ndarray:
         out: np.ndarray = self._session.run(

@@ -199,3 +199,19 @@ def test_the_fast_path_gives_the_reference_probabilities_and_styles(
                                        rtol=0.0, atol=1e-5)
             assert intent.aggressiveness == pytest.approx(expected[track_id].aggressiveness,
                                                           rel=0.0, abs=1e-5)
+
+
+def test_a_model_on_the_fast_path_pickles_and_predicts_the_same() -> None:
+    """Its onnxruntime sessions are rebuilt from their graphs (a model sent to a worker)."""
+    import pickle
+
+    sa, _ = tiny_checkpoint("sa-lstm", epochs=1)
+    dsa, _ = tiny_checkpoint("dsa-dlc", history=8, epochs=1)
+    tracks, lanes = _noisy_scene(10, seed=2)
+    model = LearnedIntentModel(sa, dsa)
+    copy = pickle.loads(pickle.dumps(model))
+    assert copy.backend == model.backend
+    got, expected = copy.predict(tracks, lanes), model.predict(tracks, lanes)
+    for track_id, intent in expected.items():
+        np.testing.assert_array_equal(got[track_id].probabilities, intent.probabilities)
+        assert got[track_id].aggressiveness == intent.aggressiveness
