@@ -361,7 +361,8 @@ def row_features(
         s, d, speed, lane_id = rows.s_m, rows.d_m, every_speed, rows.lane_id
     else:
         s, d, speed, lane_id = rows.s_m[at], rows.d_m[at], every_speed[at], rows.lane_id[at]
-    lane = np.clip(lane_id, 1, lanes.lane_count)
+    # minimum/maximum, not np.clip: the same integers without clip's ~10 us of Python.
+    lane = np.minimum(np.maximum(lane_id, 1), lanes.lane_count)
     width = lanes.lane_width_m(lane)
     offset = d - lanes.lane_center_m(lane)
     has_left = lanes.has_left(lane)

@@ -154,7 +154,7 @@ def _row_in_group(
     if order.size == 0:  # nothing visible: no neighbours at all
         return np.full(position.shape, -1, dtype=np.int64)
     valid = (position >= 0) & (position < order.size)
-    clipped = np.clip(position, 0, order.size - 1)
+    clipped = np.minimum(np.maximum(position, 0), order.size - 1)  # np.clip costs ~10 us more
     valid &= sorted_group[clipped] == wanted
     return np.where(valid, order[clipped], -1)
 

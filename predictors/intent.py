@@ -263,7 +263,7 @@ class LearnedIntentModel:
                     with torch.inference_mode():
                         style = dsa.model.style_of_own_dop(  # type: ignore[operator]
                             torch.from_numpy(own)).numpy()
-                fresh = np.clip(style.astype(float), 0.0, 1.0)
+                fresh = np.minimum(np.maximum(style.astype(float), 0.0), 1.0)
                 self._style.update((i, (a, self._calls))
                                    for i, a in zip(due.tolist(), fresh.tolist(), strict=True))
             in_scene = set(scene_ids)  # forget tracks that left; keep the others' styles

@@ -88,7 +88,7 @@ class LaneLayout:
         outermost lane."""
         edges = np.asarray(self.boundaries_m, dtype=float)
         idx = np.searchsorted(edges, np.asarray(d_m, dtype=float), side="right")
-        return np.clip(idx, 1, self.lane_count).astype(int)
+        return np.minimum(np.maximum(idx, 1), self.lane_count).astype(int)  # = np.clip, faster
 
     def has_left(self, lane_id: int | np.ndarray) -> np.ndarray:
         """Whether a lane exists to the left of ``lane_id``."""
