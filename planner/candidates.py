@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from planner.contingency import NOT_CONTINGENT, braking_branch, branch_keeps_gap, detection_steps
 from planner.interaction import apply_acceleration, consistent_response, follower_response
 from planner.motion import ModePredictions
 from planner.mpc import (
@@ -39,6 +40,8 @@ from planner.risk import (
 from planner.settings import PlannerSettings
 
 FEASIBILITY_TOLERANCE_M = 0.2  # [m] a mean constraint missed by less is left to the QP
+MAX_BRANCH_SOLVES = 3  # [-] solves that may leave unlikely cut-ins to a braking branch; a
+# mode whose branch fails is respected by the plan in the next, and after this many all are
 
 
 @dataclass(frozen=True)
@@ -74,6 +77,9 @@ class CandidatePlan:
     is alongside or behind now); None: the gap where the ego is."""
     lateral_delay_s: float = 0.0
     """[s] when the lateral move starts (0: now; later to drop back behind the gap's leader)."""
+    contingent_pairs: int = 0
+    """Constrained (vehicle, mode) pairs the plan leaves to a braking branch
+    (planner.contingency); they are among ``constrained_pairs``."""
     over_budget: bool = False
     """Infeasible only because modes no plan can avoid exceed the budget: its plan keeps
     every other constraint, and its ``risk_bound`` (above the budget) says how far."""
@@ -158,8 +164,12 @@ def plan_candidate(
     follower_k: int | None = None
     if cfg.interaction.enabled and target_lane != origin_lane and follower_id is not None:
         follower_k = preds.track_ids.index(follower_id)
+    # unlikely cut-ins may be left to a braking branch only while the ego keeps its
+    # lane: braking then only opens the gaps to everyone else it must respect
+    may_branch = (cfg.contingency.enabled and target_lane == origin_lane
+                  and not bool(outside_origin.any()))
     problem = _GapProblem(ego, d_e, outside_origin, origin_lane, preds, probs, reachable,
-                          settings, best_effort, merge_behind_id)
+                          settings, best_effort, merge_behind_id, may_branch=may_branch)
     if follower_k is None:
         sol, allocation, model = problem.solve(mpc, None, 0.0)
         return _candidate(maneuver, target_lane, d_e, lateral_duration_s, sol, allocation,
@@ -213,6 +223,8 @@ def _candidate(maneuver: str, target: int, d_e: np.ndarray, duration: float,
                          d_e, sol, follower_id, assumed, response,
                          int(allocation.constrained.sum()), duration, allocation, model,
                          contact_free and allocation.feasible and not feasible,
+                         contingent_pairs=(0 if model is None
+                                           else int((model.branch_step >= 0).sum())),
                          over_budget=sol.feasible and not allocation.feasible)
 
 
@@ -222,7 +234,7 @@ class _GapProblem:
     def __init__(self, ego: EgoStart, d_e: np.ndarray, outside_origin: np.ndarray,
                  origin_lane: int, preds: ModePredictions, probs: np.ndarray,
                  reachable: np.ndarray, settings: PlannerSettings, best_effort: bool,
-                 merge_behind_id: int | None = None) -> None:
+                 merge_behind_id: int | None = None, *, may_branch: bool = False) -> None:
         self.ego, self.d_e, self.preds, self.probs = ego, d_e, preds, probs
         self.best_effort = best_effort
         self.contact_free = False
@@ -244,6 +256,19 @@ class _GapProblem:
         # a vehicle's distance to the ego breaks ties in the allocation, never track order
         self.order_key = np.abs(rel_s0) + 1e-3 * np.abs(preds.d_m[:, 1, 0] - d_e[0])
         self.t = t
+        self.detection = np.full(probs.shape, NOT_CONTINGENT)
+        if may_branch:
+            # cut-ins into the ego's lane, unlikely enough, that show before they can
+            # come near (planner.contingency)
+            lead_role, _ = self._roles()
+            detection = detection_steps(preds.d_m, t, settings.intent.begun_lateral_speed_mps,
+                                        settings.contingency.detection_delay_s)
+            steps = np.arange(1, t.size)
+            early = (lead_role & (steps <= detection[:, :, None])).any(axis=2)
+            eligible = ((detection != NOT_CONTINGENT) & ~early & lead_role.any(axis=2)
+                        & self.ahead[:, None] & (probs < min(settings.contingency.max_probability,
+                                                             settings.intent.begun_probability)))
+            self.detection = np.where(eligible, detection, NOT_CONTINGENT)
 
     def _roles(self) -> tuple[np.ndarray, np.ndarray]:
         """(n, 3, N) leader and follower masks on steps 1..N: where the two can overlap
@@ -299,12 +324,64 @@ class _GapProblem:
         kept = allocation.constrained
         radius = np.zeros(self.probs.shape)
         radius[kept] = joint_radius(allocation.conditional_risk[kept])
-        leader = lead_role & kept[:, :, None]
-        follower = follow_role & kept[:, :, None]
         r = radius[:, :, None]
         room = room0 - r * sig_l
+        need = need0 + r * sig_f
+        tol_m = m.feasibility_tolerance_m
+        # unlikely cut-ins left to a braking branch; a mode whose branch breaks its gap
+        # is respected by the plan itself in the next solve
+        contingent = kept & (self.detection != NOT_CONTINGENT)
+        solves = 0
+        while True:
+            nominal = kept & ~contingent
+            sol = self._solve_bounds(mpc, lead_role & nominal[:, :, None],
+                                     follow_role & kept[:, :, None], room, need, v_other)
+            solves += 1
+            if not contingent.any() or not sol.feasible:
+                break
+            failing = self._failing_branches(sol, contingent, room, lead_role, v_other, tol_m)
+            if not failing.any():
+                break
+            contingent &= ~failing
+            if solves >= MAX_BRANCH_SOLVES:
+                contingent[:] = False
+        branch_step = np.where(contingent, self.detection, NOT_CONTINGENT)
+        leader = lead_role & kept[:, :, None]
+        follower = follow_role & kept[:, :, None]
+        if not sol.feasible and sol.has_plan:
+            # no contact with any constrained mode's mean motion (contingent ones too,
+            # along the plan): only the headway and the spreads' margins are short
+            ego_s = sol.s_m[1:][None, None, :]
+            ahead_gap = np.where(leader, contact_ahead - ego_s, math.inf)
+            behind_gap = np.where(follower, ego_s - contact_behind, math.inf)
+            self.contact_free = bool(min(ahead_gap.min(initial=math.inf),
+                                         behind_gap.min(initial=math.inf)) > 0.0)
+        branches = np.full((t.size, t.size), math.nan)
+        branch_speeds = np.full((t.size, t.size), math.nan)
+        for step in np.unique(branch_step[branch_step != NOT_CONTINGENT]):
+            bs, bv = braking_branch(sol, int(step), m)
+            branches[step], branch_speeds[step] = ego.s_m + bs, bv
+        model = PlanRiskModel(
+            track_ids=preds.track_ids, t_s=t, ego_s_m=ego.s_m + sol.s_m, ego_d_m=self.d_e,
+            ego_speed_mps=sol.speed_mps,
+            mean_s_m=s_other + ego.s_m, mean_d_m=preds.d_m, mean_speed_mps=v_other,
+            sigma_d_m=preds.sigma_d_m[:, 1, :], covariance=preds.state_covariance,
+            acceleration_std_mps2=preds.acceleration_std_mps2, probabilities=self.probs,
+            leader=self.ahead, follower=self.follower_rows,
+            follower_steps=self.follower_steps,
+            branch_step=branch_step, branch_s_m=branches, branch_speed_mps=branch_speeds,
+            reach_m=self.reach, half_length_m=self.half_len, min_gap_m=m.min_gap_m,
+            leader_headway_s=m.min_time_headway_s, follower_headway_s=m.follower_time_headway_s,
+            bound=allocation.bound)
+        return sol, allocation, model
+
+    def _solve_bounds(self, mpc: LongitudinalMPC, leader: np.ndarray, follower: np.ndarray,
+                      room: np.ndarray, need: np.ndarray, v_other: np.ndarray) -> MPCSolution:
+        """The MPC with the (n, 3, N) ``leader`` / ``follower`` pairs' tightened rooms
+        as its bounds, and the terminal condition behind the leaders at step N."""
+        m = self.settings.mpc
         upper = np.where(leader, room, math.inf).min(axis=(0, 1))
-        lower = np.where(follower, need0 + r * sig_f, -math.inf).max(axis=(0, 1))
+        lower = np.where(follower, need, -math.inf).max(axis=(0, 1))
         # the terminal condition: at the end of the plan the ego can still stop behind
         # every leader it may then overlap, should that leader (at its tightened mean)
         # brake at the ego's own max_braking (planner.mpc.leader_stop_bound)
@@ -314,26 +391,20 @@ class _GapProblem:
         # the MPC calls a plan feasible within feasibility_tolerance_m: that much comes
         # off the bounds, so the radii hold for a plan it calls feasible
         tol_m = m.feasibility_tolerance_m
-        sol = mpc.solve(ego.x0, m.desired_speed_mps, upper - tol_m, upper, lower + tol_m,
-                        leader_stop_m=None if stop is None else stop - tol_m,
-                        best_effort=self.best_effort)
-        if not sol.feasible and sol.has_plan:
-            # no contact with any constrained mode's mean motion: only the headway and
-            # the spreads' margins are short
-            ego_s = sol.s_m[1:][None, None, :]
-            ahead_gap = np.where(leader, contact_ahead - ego_s, math.inf)
-            behind_gap = np.where(follower, ego_s - contact_behind, math.inf)
-            self.contact_free = bool(min(ahead_gap.min(initial=math.inf),
-                                         behind_gap.min(initial=math.inf)) > 0.0)
-        model = PlanRiskModel(
-            track_ids=preds.track_ids, t_s=t, ego_s_m=ego.s_m + sol.s_m, ego_d_m=self.d_e,
-            ego_speed_mps=sol.speed_mps,
-            mean_s_m=s_other + ego.s_m, mean_d_m=preds.d_m, mean_speed_mps=v_other,
-            sigma_d_m=preds.sigma_d_m[:, 1, :], covariance=preds.state_covariance,
-            acceleration_std_mps2=preds.acceleration_std_mps2, probabilities=self.probs,
-            leader=self.ahead, follower=self.follower_rows,
-            follower_steps=self.follower_steps,
-            reach_m=self.reach, half_length_m=self.half_len, min_gap_m=m.min_gap_m,
-            leader_headway_s=m.min_time_headway_s, follower_headway_s=m.follower_time_headway_s,
-            bound=allocation.bound)
-        return sol, allocation, model
+        return mpc.solve(self.ego.x0, m.desired_speed_mps, upper - tol_m, upper, lower + tol_m,
+                         leader_stop_m=None if stop is None else stop - tol_m,
+                         best_effort=self.best_effort)
+
+    def _failing_branches(self, sol: MPCSolution, contingent: np.ndarray, room: np.ndarray,
+                          lead_role: np.ndarray, v_other: np.ndarray, tol_m: float
+                          ) -> np.ndarray:
+        """(n, 3) the contingent pairs whose braking branch breaks their gap promise."""
+        m = self.settings.mpc
+        failing = np.zeros_like(contingent)
+        for i, mode in zip(*np.nonzero(contingent), strict=True):
+            step = int(self.detection[i, mode])
+            bs, bv = braking_branch(sol, step, m)
+            failing[i, mode] = not branch_keeps_gap(
+                bs, bv, step, room[i, mode], lead_role[i, mode],
+                float(v_other[i, mode, -1]), m, tol_m)
+        return failing

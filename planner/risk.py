@@ -239,6 +239,10 @@ class PlanRiskModel:
     leader (n,) ahead of the ego at t = 0; follower (n,) behind and outside the
     ego's origin lane, the ones the plan must stay ahead of while it overlaps them at
     the steps of follower_steps (N+1,), where the ego's footprint is outside that lane;
+    branch_step (n, 3): for a mode the plan leaves to a braking branch
+    (planner.contingency), the step from which the ego brakes when that mode comes
+    (-1: the ego follows the plan); branch_s_m, branch_speed_mps (N+1, N+1): row b is
+    the ego braking from step b (NaN for rows no mode uses);
     reach_m (n,) lateral distance below which the two overlap (half widths + margin);
     half_length_m (n,); min_gap_m, leader_headway_s, follower_headway_s: the gap rule.
     """
@@ -258,6 +262,9 @@ class PlanRiskModel:
     leader: np.ndarray
     follower: np.ndarray
     follower_steps: np.ndarray
+    branch_step: np.ndarray
+    branch_s_m: np.ndarray
+    branch_speed_mps: np.ndarray
     reach_m: np.ndarray
     half_length_m: np.ndarray
     min_gap_m: float
@@ -268,16 +275,24 @@ class PlanRiskModel:
 
 def monte_carlo_violation(model: PlanRiskModel, samples: int,
                           rng: np.random.Generator, chunk: int = 2000) -> float:
-    """Fraction of ``samples`` draws of everyone's (mode, w) in which the plan breaks a
+    """Fraction of ``samples`` draws of everyone's (mode, w) in which the ego breaks a
     gap promise at some step 1..N: a leader within min_gap + leader_headway * v_ego
     ahead while the two overlap laterally, or a follower within min_gap +
     follower_headway * v_follower behind while they overlap at a step of
-    ``follower_steps``. Steps only (between grid points the check is not made)."""
+    ``follower_steps``. The ego follows the plan, or, when a draw has a mode with a
+    braking branch, the branch of the earliest such mode (the policy the planner
+    promises: it brakes once the cut-in shows). Steps only (between grid points the
+    check is not made)."""
     n = model.probabilities.shape[0]
     if n == 0:
         return 0.0
     t = model.t_s[1:]
-    ego_s, ego_d, ego_v = model.ego_s_m[1:], model.ego_d_m[1:], model.ego_speed_mps[1:]
+    ego_d = model.ego_d_m[1:]
+    # the ego's motion per branch step: row N+1 (never a branch step) is the plan itself
+    ego_s_rows = np.vstack([model.branch_s_m, model.ego_s_m[None, :]])[:, 1:]
+    ego_v_rows = np.vstack([model.branch_speed_mps, model.ego_speed_mps[None, :]])[:, 1:]
+    plan_row = ego_s_rows.shape[0] - 1
+    branch_step = np.where(model.branch_step < 0, plan_row, model.branch_step)  # (n, 3)
     cum = np.cumsum(model.probabilities, axis=1)
     cum[:, -1] = 1.0
     chol = np.linalg.cholesky(model.covariance + 1e-12 * np.eye(2))  # (n, 2, 2)
@@ -292,6 +307,8 @@ def monte_carlo_violation(model: PlanRiskModel, samples: int,
         acc = model.acceleration_std_mps2 * z[..., 2]
         xi = truncated_normal(rng, (m, n), LATERAL_BOUND_STD)
         idx_n = np.arange(n)[None, :]
+        row = branch_step[idx_n, mode].min(axis=1)  # (m,) the earliest branch drawn
+        ego_s, ego_v = ego_s_rows[row][:, None, :], ego_v_rows[row][:, None, :]  # (m, 1, N)
         mean_s = model.mean_s_m[idx_n, mode][..., 1:]  # (m, n, N)
         mean_v = model.mean_speed_mps[idx_n, mode][..., 1:]
         mean_d = model.mean_d_m[idx_n, mode][..., 1:]

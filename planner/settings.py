@@ -27,7 +27,7 @@ MAX_OSQP_ITER = 10_000_000  # [-] an iteration cap beyond this is a typo, not a 
 SECTIONS: dict[str, str] = {
     "MPCSettings": "mpc", "MotionSettings": "motion", "ChanceSettings": "chance",
     "InteractionSettings": "interaction", "DecisionSettings": "decision",
-    "IntentSettings": "intent"}
+    "IntentSettings": "intent", "ContingencySettings": "contingency"}
 """YAML section of each settings class, for error messages."""
 
 
@@ -383,6 +383,32 @@ class LateralSettings:
 
 
 @dataclass(frozen=True)
+class ContingencySettings:
+    """Unlikely cut-ins handled by a braking branch instead of the plan itself
+    (planner.contingency): the plan of the ego's own lane need not respect a car's
+    lane change into that lane from now on when it can still brake behind it once the
+    move shows."""
+
+    enabled: bool = True
+    max_probability: float = 0.2  # [-] cut-in modes less likely than this and than
+    # intent.begun_probability are candidates (a move that shows gets that probability, so
+    # the plan itself respects it; begun_probability 0 turns the branches off)
+    detection_delay_s: float = 0.3  # [s] from the mode's lateral speed passing
+    # intent.begun_lateral_speed_mps to the ego's first braking command: one replan period
+    # (0.1 s) and the tracker's lag on the lateral speed
+
+    def __post_init__(self) -> None:
+        check_numbers(self)
+        if not 0.0 <= self.max_probability < 1.0:
+            raise ValueError("contingency.max_probability must lie in [0, 1), got "
+                             f"{self.max_probability}")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> ContingencySettings:
+        return _from_dict(cls, data, "contingency")
+
+
+@dataclass(frozen=True)
 class PlannerSettings:
     """Everything the hybrid planner needs, grouped by component."""
 
@@ -393,6 +419,7 @@ class PlannerSettings:
     decision: DecisionSettings = field(default_factory=DecisionSettings)
     intent: IntentSettings = field(default_factory=IntentSettings)
     lateral: LateralSettings = field(default_factory=LateralSettings)
+    contingency: ContingencySettings = field(default_factory=ContingencySettings)
 
     def __post_init__(self) -> None:
         grid = (self.lateral.dt_s, self.lateral.horizon_steps)

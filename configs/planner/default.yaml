@@ -87,3 +87,13 @@ lateral:
   # Its grid follows mpc.dt_s / mpc.horizon_steps; see planner.settings.LateralSettings
   # for its limits and weights.
   enabled: true
+contingency:
+  # A cut-in into the ego's lane less likely than max_probability (the lane-change modes
+  # the intent model gives a few per cent, most of which never happen) does not shape the
+  # keep plan from now on: the plan only has to keep a braking branch, its hardest braking
+  # from the moment the move would show (its lateral speed past
+  # intent.begun_lateral_speed_mps, plus detection_delay_s), that keeps the gap promise.
+  # A move that shows gets intent.begun_probability and the plan itself respects it.
+  enabled: true
+  max_probability: 0.2
+  detection_delay_s: 0.3
