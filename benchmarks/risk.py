@@ -63,6 +63,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     rng = np.random.default_rng(args.mc_seed)
     rates: list[float] = []
     bounds: list[float] = []
+    branched: list[float] = []  # rates of plans that leave a cut-in to a braking branch
     response_errors: list[float] = []
     fallbacks = planned = best_efforts = unconverged = 0
     over_budget_bounds: list[float] = []
@@ -95,6 +96,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     continue
                 rates.append(monte_carlo_violation(model, args.samples, rng))
                 bounds.append(model.bound)
+                if (model.branch_step >= 0).any():
+                    branched.append(rates[-1])
     if not rates:
         raise ValueError("no scene had a feasible plan: nothing to check")
     budget = settings.chance.risk_budget
@@ -106,6 +109,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "max_violation_probability": float(r.max()),
         "mean_violation_probability": float(r.mean()),
         "scenes_over_budget": int((r > budget).sum()),
+        # plans that leave an unlikely cut-in to a braking branch (planner.contingency):
+        # their draws follow the branch when that cut-in comes
+        "scenes_with_branches": len(branched),
+        "max_violation_probability_with_branches": max(branched) if branched else None,
         "max_bound": float(max(bounds)),
         "follower_response_error_mps2_max": (float(max(response_errors))
                                              if response_errors else 0.0),

@@ -10,6 +10,8 @@ Who constrains the ego at step k, for every (vehicle, mode):
   lane change), whenever the ego's footprint is outside that origin lane at k and
   the two can overlap (the ego stays ahead of it at the follower headway); a car
   that follows the ego in its own lane keeps its distance itself.
+An unlikely cut-in of a vehicle ahead may instead be kept by a braking branch after
+the step it would show (planner.contingency).
 """
 
 from __future__ import annotations
@@ -164,12 +166,9 @@ def plan_candidate(
     follower_k: int | None = None
     if cfg.interaction.enabled and target_lane != origin_lane and follower_id is not None:
         follower_k = preds.track_ids.index(follower_id)
-    # unlikely cut-ins may be left to a braking branch only while the ego keeps its
-    # lane: braking then only opens the gaps to everyone else it must respect
-    may_branch = (cfg.contingency.enabled and target_lane == origin_lane
-                  and not bool(outside_origin.any()))
     problem = _GapProblem(ego, d_e, outside_origin, origin_lane, preds, probs, reachable,
-                          settings, best_effort, merge_behind_id, may_branch=may_branch)
+                          settings, best_effort, merge_behind_id,
+                          may_branch=cfg.contingency.enabled)
     if follower_k is None:
         sol, allocation, model = problem.solve(mpc, None, 0.0)
         return _candidate(maneuver, target_lane, d_e, lateral_duration_s, sol, allocation,
@@ -258,16 +257,16 @@ class _GapProblem:
         self.t = t
         self.detection = np.full(probs.shape, NOT_CONTINGENT)
         if may_branch:
-            # cut-ins into the ego's lane, unlikely enough, that show before they can
-            # come near (planner.contingency)
+            # cut-ins into the ego's path, unlikely enough, that show within the horizon
+            # (planner.contingency); before they show the plan itself keeps them
             lead_role, _ = self._roles()
             detection = detection_steps(preds.d_m, t, settings.intent.begun_lateral_speed_mps,
                                         settings.contingency.detection_delay_s)
             steps = np.arange(1, t.size)
-            early = (lead_role & (steps <= detection[:, :, None])).any(axis=2)
-            eligible = ((detection != NOT_CONTINGENT) & ~early & lead_role.any(axis=2)
-                        & self.ahead[:, None] & (probs < min(settings.contingency.max_probability,
-                                                             settings.intent.begun_probability)))
+            late = (lead_role & (steps > detection[:, :, None])).any(axis=2)
+            limit = min(settings.contingency.max_probability, settings.intent.begun_probability)
+            eligible = ((detection != NOT_CONTINGENT) & late & self.ahead[:, None]
+                        & (probs < limit))
             self.detection = np.where(eligible, detection, NOT_CONTINGENT)
 
     def _roles(self) -> tuple[np.ndarray, np.ndarray]:
@@ -331,15 +330,20 @@ class _GapProblem:
         # unlikely cut-ins left to a braking branch; a mode whose branch breaks its gap
         # is respected by the plan itself in the next solve
         contingent = kept & (self.detection != NOT_CONTINGENT)
+        follower = follow_role & kept[:, :, None]
+        lower = np.where(follower, need, -math.inf).max(axis=(0, 1))
+        before_shown = np.arange(1, t.size) <= self.detection[:, :, None]  # (n, 3, N)
         solves = 0
         while True:
             nominal = kept & ~contingent
-            sol = self._solve_bounds(mpc, lead_role & nominal[:, :, None],
-                                     follow_role & kept[:, :, None], room, need, v_other)
+            sol = self._solve_bounds(
+                mpc, lead_role & (nominal[:, :, None] | (contingent[:, :, None] & before_shown)),
+                follower, room, need, v_other)
             solves += 1
             if not contingent.any() or not sol.feasible:
                 break
-            failing = self._failing_branches(sol, contingent, room, lead_role, v_other, tol_m)
+            failing = self._failing_branches(sol, contingent, room, lead_role, v_other, lower,
+                                             tol_m)
             if not failing.any():
                 break
             contingent &= ~failing
@@ -347,7 +351,6 @@ class _GapProblem:
                 contingent[:] = False
         branch_step = np.where(contingent, self.detection, NOT_CONTINGENT)
         leader = lead_role & kept[:, :, None]
-        follower = follow_role & kept[:, :, None]
         if not sol.feasible and sol.has_plan:
             # no contact with any constrained mode's mean motion (contingent ones too,
             # along the plan): only the headway and the spreads' margins are short
@@ -396,15 +399,19 @@ class _GapProblem:
                          best_effort=self.best_effort)
 
     def _failing_branches(self, sol: MPCSolution, contingent: np.ndarray, room: np.ndarray,
-                          lead_role: np.ndarray, v_other: np.ndarray, tol_m: float
-                          ) -> np.ndarray:
-        """(n, 3) the contingent pairs whose braking branch breaks their gap promise."""
+                          lead_role: np.ndarray, v_other: np.ndarray, lower: np.ndarray,
+                          tol_m: float) -> np.ndarray:
+        """(n, 3) the contingent pairs whose braking branch breaks their gap promise or
+        falls behind a follower the plan must stay ahead of (``lower`` (N,), the
+        plan's follower bounds; the leaders' gaps only grow when the ego brakes)."""
         m = self.settings.mpc
         failing = np.zeros_like(contingent)
         for i, mode in zip(*np.nonzero(contingent), strict=True):
             step = int(self.detection[i, mode])
             bs, bv = braking_branch(sol, step, m)
-            failing[i, mode] = not branch_keeps_gap(
+            after = np.arange(1, bs.size) > step
+            ahead_of_followers = bool(np.all(bs[1:][after] >= lower[after] + tol_m))
+            failing[i, mode] = not (ahead_of_followers and branch_keeps_gap(
                 bs, bv, step, room[i, mode], lead_role[i, mode],
-                float(v_other[i, mode, -1]), m, tol_m)
+                float(v_other[i, mode, -1]), m, tol_m))
         return failing

@@ -1,24 +1,25 @@
 """Unlikely cut-ins handled by a braking branch instead of the plan itself (pure
 functions).
 
-The intent model gives many cars next to the ego a few per cent of cutting in, and
-most of them never do. Respecting each such mode in the keep plan from now on makes
-the ego hang back behind cars that stay in their lane. But a cut-in shows before it
-comes near: the car moves sideways first. So a plan may ignore an unlikely cut-in
-(a *contingent* mode) as long as it keeps a *branch*: the ego follows the plan until
-the move would show and then brakes as hard as the MPC's limits allow (towards
-max_braking at max_jerk, :func:`planner.mpc.extreme_rollout`); that branch must keep
-the mode's gap promise (min gap plus the hard headway at the mode's tightened motion,
-and a stop behind it after the horizon) at every step after it starts. Once the move
-shows, the mode gets ``intent.begun_probability`` (planner.intents.begun_moves), it
-is no longer contingent, and the plan itself respects it; the branch proves such a
-plan exists.
+The intent model gives many cars near the ego a few per cent of changing lanes into
+its path, and most of them never do. Respecting each such mode in every plan makes
+the ego hang back behind cars that stay in their lane, and turns lane changes down.
+But a cut-in shows before it comes near: the car moves sideways first. So a plan may
+leave an unlikely cut-in (a *contingent* mode) after the moment it would show, as
+long as it keeps a *branch*: the ego follows the plan until then and brakes as hard
+as the MPC's limits allow (towards max_braking at max_jerk,
+:func:`planner.mpc.extreme_rollout`). The branch must keep the mode's gap promise
+(min gap plus the hard headway behind the mode's tightened motion, and a stop behind
+it after the horizon) at every step after it starts, and stay ahead of every
+follower the plan must stay ahead of (braking only opens the gaps to the cars
+ahead). Before the move shows, the plan itself keeps the mode. Once it shows, the
+mode gets ``intent.begun_probability`` (planner.intents.begun_moves), it is no longer
+contingent, and the plan itself respects it: the branch proves such a plan exists.
 
 When a mode shows: the first grid step at which its predicted lateral speed reaches
 ``intent.begun_lateral_speed_mps`` (the planner's own test of a begun lane change),
 plus ``contingency.detection_delay_s`` (the replan period and the tracker's lag),
-rounded up to the grid. A mode that may overlap the ego's path before then is not
-contingent: the plan respects it.
+rounded up to the grid.
 """
 
 from __future__ import annotations

@@ -385,9 +385,8 @@ class LateralSettings:
 @dataclass(frozen=True)
 class ContingencySettings:
     """Unlikely cut-ins handled by a braking branch instead of the plan itself
-    (planner.contingency): the plan of the ego's own lane need not respect a car's
-    lane change into that lane from now on when it can still brake behind it once the
-    move shows."""
+    (planner.contingency): a plan need not respect a car's lane change into its path
+    beyond the moment the move would show when it can still brake behind it then."""
 
     enabled: bool = True
     max_probability: float = 0.2  # [-] cut-in modes less likely than this and than

@@ -88,11 +88,11 @@ lateral:
   # for its limits and weights.
   enabled: true
 contingency:
-  # A cut-in into the ego's lane less likely than max_probability (the lane-change modes
+  # A cut-in into the ego's path less likely than max_probability (the lane-change modes
   # the intent model gives a few per cent, most of which never happen) does not shape the
-  # keep plan from now on: the plan only has to keep a braking branch, its hardest braking
-  # from the moment the move would show (its lateral speed past
-  # intent.begun_lateral_speed_mps, plus detection_delay_s), that keeps the gap promise.
+  # plan beyond the moment the move would show (its lateral speed past
+  # intent.begun_lateral_speed_mps, plus detection_delay_s): from then on the plan only has
+  # to keep a braking branch, its hardest braking, that keeps the gap promise.
   # A move that shows gets intent.begun_probability and the plan itself respects it.
   enabled: true
   max_probability: 0.2
