@@ -21,7 +21,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from planner.contingency import NOT_CONTINGENT, braking_branch, branch_keeps_gap, detection_steps
+from planner.contingency import (
+    NOT_CONTINGENT,
+    braking_branch,
+    branch_keeps_gap,
+    detection_steps,
+    most_forward_branch,
+)
 from planner.interaction import apply_acceleration, consistent_response, follower_response
 from planner.motion import ModePredictions
 from planner.mpc import (
@@ -256,6 +262,7 @@ class _GapProblem:
         self.order_key = np.abs(rel_s0) + 1e-3 * np.abs(preds.d_m[:, 1, 0] - d_e[0])
         self.t = t
         self.detection = np.full(probs.shape, NOT_CONTINGENT)
+        self.droppable = np.ones(probs.shape, dtype=bool)
         if may_branch:
             # cut-ins into the ego's path, unlikely enough, that show within the horizon
             # (planner.contingency); before they show the plan itself keeps them
@@ -268,6 +275,20 @@ class _GapProblem:
             eligible = ((detection != NOT_CONTINGENT) & late & self.ahead[:, None]
                         & (probs < limit))
             self.detection = np.where(eligible, detection, NOT_CONTINGENT)
+            # an unlikely cut-in may go unconstrained (charged) only if every plan could
+            # still brake behind its mean motion once it shows: one a branch cannot
+            # handle is a hazard however unlikely (a slower car beside, closing fast)
+            room_mean = preds.s_m[:, :, 1:] - ego.s_m - self.half_len[:, None, None] \
+                - settings.mpc.min_gap_m
+            for i, mode in zip(*np.nonzero(detection != NOT_CONTINGENT), strict=True):
+                if not (self.ahead[i] and late[i, mode] and mode != 1):
+                    continue
+                step = int(detection[i, mode])
+                bs, bv = most_forward_branch(ego.x0, step, settings.mpc)
+                if not branch_keeps_gap(bs, bv, step, room_mean[i, mode],
+                                        np.ones(t.size - 1, dtype=bool),
+                                        float(preds.speed_mps[i, mode, -1]), settings.mpc):
+                    self.droppable[i, mode] = False
 
     def _roles(self) -> tuple[np.ndarray, np.ndarray]:
         """(n, 3, N) leader and follower masks on steps 1..N: where the two can overlap
@@ -319,7 +340,7 @@ class _GapProblem:
         allocation = allocate_risk(self.probs, active, chance.risk_budget,
                                    probability_floor=chance.mode_probability_floor,
                                    drop_share=chance.drop_share, unavoidable=unavoidable,
-                                   order_key=self.order_key)
+                                   order_key=self.order_key, droppable=self.droppable)
         kept = allocation.constrained
         radius = np.zeros(self.probs.shape)
         radius[kept] = joint_radius(allocation.conditional_risk[kept])
@@ -342,8 +363,7 @@ class _GapProblem:
             solves += 1
             if not contingent.any() or not sol.feasible:
                 break
-            failing = self._failing_branches(sol, contingent, room, lead_role, v_other, lower,
-                                             tol_m)
+            failing = self._failing_branches(sol, contingent, room, v_other, lower, tol_m)
             if not failing.any():
                 break
             contingent &= ~failing
@@ -399,8 +419,7 @@ class _GapProblem:
                          best_effort=self.best_effort)
 
     def _failing_branches(self, sol: MPCSolution, contingent: np.ndarray, room: np.ndarray,
-                          lead_role: np.ndarray, v_other: np.ndarray, lower: np.ndarray,
-                          tol_m: float) -> np.ndarray:
+                          v_other: np.ndarray, lower: np.ndarray, tol_m: float) -> np.ndarray:
         """(n, 3) the contingent pairs whose braking branch breaks their gap promise or
         falls behind a follower the plan must stay ahead of (``lower`` (N,), the
         plan's follower bounds; the leaders' gaps only grow when the ego brakes)."""
@@ -411,7 +430,9 @@ class _GapProblem:
             bs, bv = braking_branch(sol, step, m)
             after = np.arange(1, bs.size) > step
             ahead_of_followers = bool(np.all(bs[1:][after] >= lower[after] + tol_m))
+            # from the step it shows, the car may be in the ego's path at once: a cut-in
+            # can be quicker than its mode's profile
             failing[i, mode] = not (ahead_of_followers and branch_keeps_gap(
-                bs, bv, step, room[i, mode], lead_role[i, mode],
+                bs, bv, step, room[i, mode], np.ones(bs.size - 1, dtype=bool),
                 float(v_other[i, mode, -1]), m, tol_m))
         return failing

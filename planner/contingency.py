@@ -10,9 +10,12 @@ long as it keeps a *branch*: the ego follows the plan until then and brakes as h
 as the MPC's limits allow (towards max_braking at max_jerk,
 :func:`planner.mpc.extreme_rollout`). The branch must keep the mode's gap promise
 (min gap plus the hard headway behind the mode's tightened motion, and a stop behind
-it after the horizon) at every step after it starts, and stay ahead of every
-follower the plan must stay ahead of (braking only opens the gaps to the cars
-ahead). Before the move shows, the plan itself keeps the mode. Once it shows, the
+it after the horizon) at every step after it starts, as if the car were in the
+ego's path from then on (a cut-in may be quicker than its mode's lateral profile),
+and stay ahead of every follower the plan must stay ahead of (braking only opens the
+gaps to the cars ahead). An unlikely cut-in whose branch not even the most forward
+plan could keep goes into the budget as a constraint, however unlikely (it is never
+dropped and charged). Before the move shows, the plan itself keeps the mode. Once it shows, the
 mode gets ``intent.begun_probability`` (planner.intents.begun_moves), it is no longer
 contingent, and the plan itself respects it: the branch proves such a plan exists.
 
@@ -62,6 +65,27 @@ def braking_branch(plan: MPCSolution, step: int, settings: MPCSettings
         return s, v
     x_b = np.array([plan.s_m[step], plan.speed_mps[step], plan.acceleration_mps2[step]])
     s_tail, v_tail = extreme_rollout(x_b, rest, settings.dt_s, -settings.max_braking_mps2,
+                                     settings.max_jerk_mps3, settings.max_speed_mps)
+    s[step + 1:], v[step + 1:] = s_tail, v_tail
+    return s, v
+
+
+def most_forward_branch(x0: np.ndarray, step: int, settings: MPCSettings
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """s, v (N+1,) of the branch from grid ``step`` of the most forward plan: full
+    acceleration (jerk-limited) from ``x0`` to ``step``, then the hardest braking from
+    there with the acceleration at its upper limit. Its positions and speeds bound those
+    of every plan's braking branch from ``step`` from above, so a mode it keeps its gap
+    to is kept by every plan's branch."""
+    n = settings.horizon_steps
+    s_hi, v_hi = extreme_rollout(x0, n, settings.dt_s, settings.max_acceleration_mps2,
+                                 settings.max_jerk_mps3, settings.max_speed_mps)
+    s = np.concatenate(([x0[0]], s_hi))
+    v = np.concatenate(([x0[1]], v_hi))
+    if step >= n:
+        return s, v
+    x_b = np.array([s[step], v[step], settings.max_acceleration_mps2])
+    s_tail, v_tail = extreme_rollout(x_b, n - step, settings.dt_s, -settings.max_braking_mps2,
                                      settings.max_jerk_mps3, settings.max_speed_mps)
     s[step + 1:], v[step + 1:] = s_tail, v_tail
     return s, v
