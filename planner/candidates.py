@@ -270,7 +270,7 @@ class _GapProblem:
             detection = detection_steps(preds.d_m, t, settings.intent.begun_lateral_speed_mps,
                                         settings.contingency.detection_delay_s)
             steps = np.arange(1, t.size)
-            late: np.ndarray = (lead_role & (steps > detection[:, :, None])).any(axis=2)
+            late = np.asarray((lead_role & (steps > detection[:, :, None])).any(axis=2))
             limit = min(settings.contingency.max_probability, settings.intent.begun_probability)
             eligible = ((detection != NOT_CONTINGENT) & late & self.ahead[:, None]
                         & (probs < limit))
