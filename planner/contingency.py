@@ -13,9 +13,9 @@ as the MPC's limits allow (towards max_braking at max_jerk,
 it after the horizon) at every step after it starts, as if the car were in the
 ego's path from then on (a cut-in may be quicker than its mode's lateral profile),
 and stay ahead of every follower the plan must stay ahead of (braking only opens the
-gaps to the cars ahead). An unlikely cut-in whose branch not even the most forward
-plan could keep goes into the budget as a constraint, however unlikely (it is never
-dropped and charged). Before the move shows, the plan itself keeps the mode. Once it shows, the
+gaps to the cars ahead). The same test guards the budget's drops: an unlikely cut-in
+whose branch the plan cannot keep is constrained, however unlikely, instead of being
+dropped and charged. Before the move shows, the plan itself keeps the mode. Once it shows, the
 mode gets ``intent.begun_probability`` (planner.intents.begun_moves), it is no longer
 contingent, and the plan itself respects it: the branch proves such a plan exists.
 
@@ -70,39 +70,21 @@ def braking_branch(plan: MPCSolution, step: int, settings: MPCSettings
     return s, v
 
 
-def most_forward_branch(x0: np.ndarray, step: int, settings: MPCSettings
-                        ) -> tuple[np.ndarray, np.ndarray]:
-    """s, v (N+1,) of the branch from grid ``step`` of the most forward plan: full
-    acceleration (jerk-limited) from ``x0`` to ``step``, then the hardest braking from
-    there with the acceleration at its upper limit. Its positions and speeds bound those
-    of every plan's braking branch from ``step`` from above, so a mode it keeps its gap
-    to is kept by every plan's branch."""
-    n = settings.horizon_steps
-    s_hi, v_hi = extreme_rollout(x0, n, settings.dt_s, settings.max_acceleration_mps2,
-                                 settings.max_jerk_mps3, settings.max_speed_mps)
-    s = np.concatenate(([x0[0]], s_hi))
-    v = np.concatenate(([x0[1]], v_hi))
-    if step >= n:
-        return s, v
-    x_b = np.array([s[step], v[step], settings.max_acceleration_mps2])
-    s_tail, v_tail = extreme_rollout(x_b, n - step, settings.dt_s, -settings.max_braking_mps2,
-                                     settings.max_jerk_mps3, settings.max_speed_mps)
-    s[step + 1:], v[step + 1:] = s_tail, v_tail
-    return s, v
-
-
 def branch_keeps_gap(branch_s_m: np.ndarray, branch_speed_mps: np.ndarray, step: int,
                      room_m: np.ndarray, leads: np.ndarray, leader_speed_end_mps: float,
-                     settings: MPCSettings, tolerance_m: float = 0.0) -> bool:
+                     settings: MPCSettings, tolerance_m: float = 0.0,
+                     headway_s: float | None = None) -> bool:
     """Whether the braking branch (N+1,) from grid ``step`` keeps one mode's gap
-    promise: s + min_time_headway v <= room - tolerance at every step after ``step``
+    promise: s + headway v <= room - tolerance at every step after ``step``
     where the mode leads (``room_m``, ``leads`` (N,) on steps 1..N, room as in the
     plan's leader rows: the mode's tightened position less the half lengths and the
     min gap), and, if it leads at step N, the ego can still stop behind where it would
-    stop braking at max_braking from there (the plan's terminal condition)."""
+    stop braking at max_braking from there (the plan's terminal condition).
+    ``headway_s``: the plan's hard headway (min_time_headway_s) unless given."""
+    headway = settings.min_time_headway_s if headway_s is None else headway_s
     s, v = branch_s_m[1:], branch_speed_mps[1:]
     rows = (np.arange(1, s.size + 1) > step) & leads
-    if not bool(np.all(s[rows] + settings.min_time_headway_s * v[rows]
+    if not bool(np.all(s[rows] + headway * v[rows]
                        <= room_m[rows] - tolerance_m)):
         return False
     if not leads[-1]:
