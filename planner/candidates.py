@@ -422,10 +422,13 @@ class _GapProblem:
         overlap the ego's) and stay ahead of every follower the plan must stay ahead of
         (``lower`` (N,), the plan's follower bounds; braking only opens the gaps to the
         cars ahead). A ``dropped`` pair's branch must keep clear of its mean motion (the
-        min gap) as if the car were in the ego's path from the step it shows: an
-        emergency the ego can still brake out of, however quick the cut-in."""
+        min gap) as if the car were in the ego's path from the step it shows (an
+        emergency the ego can still brake out of, however quick the cut-in), when the
+        hardest braking from now would: one no plan avoids stays charged."""
         m = self.settings.mpc
         lead_role = self._roles()[0]
+        hardest_s = np.concatenate(([0.0], self.ego.s_lo_m))
+        hardest_v = np.concatenate(([self.ego.x0[1]], self.ego.v_lo_mps))
         failing = np.zeros_like(contingent)
         for i, mode in zip(*np.nonzero(contingent | dropped), strict=True):
             step = int(self.detection[i, mode])
@@ -436,8 +439,12 @@ class _GapProblem:
                     bs, bv, step, room[i, mode], lead_role[i, mode],
                     float(v_other[i, mode, -1]), m, tol_m)
             else:
-                kept = branch_keeps_gap(bs, bv, step, room[i, mode],
-                                        np.ones(bs.size - 1, dtype=bool),
-                                        float(v_other[i, mode, -1]), m, tol_m, headway_s=0.0)
+                everywhere = np.ones(bs.size - 1, dtype=bool)
+                leader_end = float(v_other[i, mode, -1])
+                clear = [branch_keeps_gap(s_m, v_mps, step, room[i, mode], everywhere,
+                                          leader_end, m, tol_m, headway_s=0.0)
+                         for s_m, v_mps in ((bs, bv), (hardest_s, hardest_v))]
+                # a hazard only if some plan avoids it: the hardest braking from now
+                kept = clear[0] or not clear[1]
             failing[i, mode] = not kept
         return failing
