@@ -21,12 +21,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from planner.contingency import (
-    NOT_CONTINGENT,
-    braking_branch,
-    branch_keeps_gap,
-    detection_steps,
-)
+from planner.contingency import NOT_CONTINGENT, braking_branch, branch_keeps_gap, detection_steps
 from planner.interaction import apply_acceleration, consistent_response, follower_response
 from planner.motion import ModePredictions
 from planner.mpc import (
@@ -47,9 +42,8 @@ from planner.risk import (
 from planner.settings import PlannerSettings
 
 FEASIBILITY_TOLERANCE_M = 0.2  # [m] a mean constraint missed by less is left to the QP
-MAX_BRANCH_SOLVES = 3  # [-] solves that may leave unlikely cut-ins to a braking branch or
-# drop them; a mode whose branch fails is constrained in the next, and after this many
-# every contingent mode is respected by the plan itself
+MAX_BRANCH_SOLVES = 3  # [-] solves that may leave unlikely cut-ins to a braking branch; a
+# mode whose branch fails is respected by the plan in the next, and after this many all are
 
 
 @dataclass(frozen=True)
@@ -269,7 +263,7 @@ class _GapProblem:
             detection = detection_steps(preds.d_m, t, settings.intent.begun_lateral_speed_mps,
                                         settings.contingency.detection_delay_s)
             steps = np.arange(1, t.size)
-            late = np.asarray((lead_role & (steps > detection[:, :, None])).any(axis=2))
+            late = (lead_role & (steps > detection[:, :, None])).any(axis=2)
             limit = min(settings.contingency.max_probability, settings.intent.begun_probability)
             eligible = ((detection != NOT_CONTINGENT) & late & self.ahead[:, None]
                         & (probs < limit))
@@ -322,49 +316,39 @@ class _GapProblem:
         unavoidable = active & (
             (lead_role & (contact_ahead < s_lo - tol)).any(axis=2)
             | (follow_role & (contact_behind > s_hi + tol)).any(axis=2))
-        # An unlikely cut-in may be dropped (charged) only if the plan could still brake
-        # behind its mean motion once it shows: one whose branch breaks its gap is a
-        # hazard however unlikely (a slower car beside, closing fast) and is constrained
-        # in the next solve. Contingent modes whose branch breaks are respected by the
-        # plan itself in the next solve. Both only tighten: at most MAX_BRANCH_SOLVES.
-        droppable = np.ones(self.probs.shape, dtype=bool)
-        has_branch = self.detection != NOT_CONTINGENT
-        contingent_allowed = has_branch.copy()
+        allocation = allocate_risk(self.probs, active, chance.risk_budget,
+                                   probability_floor=chance.mode_probability_floor,
+                                   drop_share=chance.drop_share, unavoidable=unavoidable,
+                                   order_key=self.order_key)
+        kept = allocation.constrained
+        radius = np.zeros(self.probs.shape)
+        radius[kept] = joint_radius(allocation.conditional_risk[kept])
+        r = radius[:, :, None]
+        room = room0 - r * sig_l
+        need = need0 + r * sig_f
         tol_m = m.feasibility_tolerance_m
+        # unlikely cut-ins left to a braking branch; a mode whose branch breaks its gap
+        # is respected by the plan itself in the next solve
+        contingent = kept & (self.detection != NOT_CONTINGENT)
+        follower = follow_role & kept[:, :, None]
+        lower = np.where(follower, need, -math.inf).max(axis=(0, 1))
+        before_shown = np.arange(1, t.size) <= self.detection[:, :, None]  # (n, 3, N)
         solves = 0
         while True:
-            allocation = allocate_risk(self.probs, active, chance.risk_budget,
-                                       probability_floor=chance.mode_probability_floor,
-                                       drop_share=chance.drop_share, unavoidable=unavoidable,
-                                       order_key=self.order_key, droppable=droppable)
-            kept = allocation.constrained
-            radius = np.zeros(self.probs.shape)
-            radius[kept] = joint_radius(allocation.conditional_risk[kept])
-            r = radius[:, :, None]
-            room = room0 - r * sig_l
-            need = need0 + r * sig_f
-            contingent = kept & contingent_allowed
-            follower = follow_role & kept[:, :, None]
-            lower = np.where(follower, need, -math.inf).max(axis=(0, 1))
-            before_shown = np.arange(1, t.size) <= self.detection[:, :, None]  # (n, 3, N)
             nominal = kept & ~contingent
             sol = self._solve_bounds(
                 mpc, lead_role & (nominal[:, :, None] | (contingent[:, :, None] & before_shown)),
                 follower, room, need, v_other)
             solves += 1
-            if not sol.feasible or solves >= MAX_BRANCH_SOLVES:
-                if solves >= MAX_BRANCH_SOLVES and sol.feasible and contingent.any():
-                    # out of solves: no branch is trusted unchecked
-                    contingent_allowed[:] = False
-                    continue
+            if not contingent.any() or not sol.feasible:
                 break
-            dropped = allocation.charged & ~unavoidable & has_branch & droppable
-            failing = self._failing_branches(sol, contingent, dropped, room, v_other,
-                                             lower, tol_m)
+            failing = self._failing_branches(sol, contingent, room, lead_role, v_other, lower,
+                                             tol_m)
             if not failing.any():
                 break
-            contingent_allowed &= ~(failing & contingent)
-            droppable &= ~(failing & dropped)
+            contingent &= ~failing
+            if solves >= MAX_BRANCH_SOLVES:
+                contingent[:] = False
         branch_step = np.where(contingent, self.detection, NOT_CONTINGENT)
         leader = lead_role & kept[:, :, None]
         if not sol.feasible and sol.has_plan:
@@ -414,37 +398,20 @@ class _GapProblem:
                          leader_stop_m=None if stop is None else stop - tol_m,
                          best_effort=self.best_effort)
 
-    def _failing_branches(self, sol: MPCSolution, contingent: np.ndarray,
-                          dropped: np.ndarray, room: np.ndarray, v_other: np.ndarray,
-                          lower: np.ndarray, tol_m: float) -> np.ndarray:
-        """(n, 3) the pairs whose braking branch fails. A ``contingent`` pair's branch
-        must keep its gap promise (the hard headway, where its mode's lateral path may
-        overlap the ego's) and stay ahead of every follower the plan must stay ahead of
-        (``lower`` (N,), the plan's follower bounds; braking only opens the gaps to the
-        cars ahead). A ``dropped`` pair's branch must keep clear of its mean motion (the
-        min gap) as if the car were in the ego's path from the step it shows (an
-        emergency the ego can still brake out of, however quick the cut-in), when the
-        hardest braking from now would: one no plan avoids stays charged."""
+    def _failing_branches(self, sol: MPCSolution, contingent: np.ndarray, room: np.ndarray,
+                          lead_role: np.ndarray, v_other: np.ndarray, lower: np.ndarray,
+                          tol_m: float) -> np.ndarray:
+        """(n, 3) the contingent pairs whose braking branch breaks their gap promise or
+        falls behind a follower the plan must stay ahead of (``lower`` (N,), the
+        plan's follower bounds; the leaders' gaps only grow when the ego brakes)."""
         m = self.settings.mpc
-        lead_role = self._roles()[0]
-        hardest_s = np.concatenate(([0.0], self.ego.s_lo_m))
-        hardest_v = np.concatenate(([self.ego.x0[1]], self.ego.v_lo_mps))
         failing = np.zeros_like(contingent)
-        for i, mode in zip(*np.nonzero(contingent | dropped), strict=True):
+        for i, mode in zip(*np.nonzero(contingent), strict=True):
             step = int(self.detection[i, mode])
             bs, bv = braking_branch(sol, step, m)
-            if contingent[i, mode]:
-                after = np.arange(1, bs.size) > step
-                kept = bool(np.all(bs[1:][after] >= lower[after] + tol_m)) and branch_keeps_gap(
-                    bs, bv, step, room[i, mode], lead_role[i, mode],
-                    float(v_other[i, mode, -1]), m, tol_m)
-            else:
-                everywhere = np.ones(bs.size - 1, dtype=bool)
-                leader_end = float(v_other[i, mode, -1])
-                clear = [branch_keeps_gap(s_m, v_mps, step, room[i, mode], everywhere,
-                                          leader_end, m, tol_m, headway_s=0.0)
-                         for s_m, v_mps in ((bs, bv), (hardest_s, hardest_v))]
-                # a hazard only if some plan avoids it: the hardest braking from now
-                kept = clear[0] or not clear[1]
-            failing[i, mode] = not kept
+            after = np.arange(1, bs.size) > step
+            ahead_of_followers = bool(np.all(bs[1:][after] >= lower[after] + tol_m))
+            failing[i, mode] = not (ahead_of_followers and branch_keeps_gap(
+                bs, bv, step, room[i, mode], lead_role[i, mode],
+                float(v_other[i, mode, -1]), m, tol_m))
         return failing

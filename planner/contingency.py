@@ -10,12 +10,9 @@ long as it keeps a *branch*: the ego follows the plan until then and brakes as h
 as the MPC's limits allow (towards max_braking at max_jerk,
 :func:`planner.mpc.extreme_rollout`). The branch must keep the mode's gap promise
 (min gap plus the hard headway behind the mode's tightened motion, and a stop behind
-it after the horizon) at every step after it starts, as if the car were in the
-ego's path from then on (a cut-in may be quicker than its mode's lateral profile),
-and stay ahead of every follower the plan must stay ahead of (braking only opens the
-gaps to the cars ahead). The same test guards the budget's drops: an unlikely cut-in
-whose branch the plan cannot keep is constrained, however unlikely, instead of being
-dropped and charged. Before the move shows, the plan itself keeps the mode. Once it shows, the
+it after the horizon) at every step after it starts, and stay ahead of every
+follower the plan must stay ahead of (braking only opens the gaps to the cars
+ahead). Before the move shows, the plan itself keeps the mode. Once it shows, the
 mode gets ``intent.begun_probability`` (planner.intents.begun_moves), it is no longer
 contingent, and the plan itself respects it: the branch proves such a plan exists.
 
@@ -72,19 +69,16 @@ def braking_branch(plan: MPCSolution, step: int, settings: MPCSettings
 
 def branch_keeps_gap(branch_s_m: np.ndarray, branch_speed_mps: np.ndarray, step: int,
                      room_m: np.ndarray, leads: np.ndarray, leader_speed_end_mps: float,
-                     settings: MPCSettings, tolerance_m: float = 0.0,
-                     headway_s: float | None = None) -> bool:
+                     settings: MPCSettings, tolerance_m: float = 0.0) -> bool:
     """Whether the braking branch (N+1,) from grid ``step`` keeps one mode's gap
-    promise: s + headway v <= room - tolerance at every step after ``step``
+    promise: s + min_time_headway v <= room - tolerance at every step after ``step``
     where the mode leads (``room_m``, ``leads`` (N,) on steps 1..N, room as in the
     plan's leader rows: the mode's tightened position less the half lengths and the
     min gap), and, if it leads at step N, the ego can still stop behind where it would
-    stop braking at max_braking from there (the plan's terminal condition).
-    ``headway_s``: the plan's hard headway (min_time_headway_s) unless given."""
-    headway = settings.min_time_headway_s if headway_s is None else headway_s
+    stop braking at max_braking from there (the plan's terminal condition)."""
     s, v = branch_s_m[1:], branch_speed_mps[1:]
     rows = (np.arange(1, s.size + 1) > step) & leads
-    if not bool(np.all(s[rows] + headway * v[rows]
+    if not bool(np.all(s[rows] + settings.min_time_headway_s * v[rows]
                        <= room_m[rows] - tolerance_m)):
         return False
     if not leads[-1]:

@@ -113,7 +113,6 @@ def allocate_risk(
     drop_share: float,
     unavoidable: np.ndarray | None = None,
     order_key: np.ndarray | None = None,
-    droppable: np.ndarray | None = None,
 ) -> RiskAllocation:
     """Split ``budget`` over the (vehicle, mode) pairs.
 
@@ -126,8 +125,6 @@ def allocate_risk(
     equally (a pair whose share would be >= its probability is charged instead).
     order_key: (n,) ties between equally likely pairs are broken by this
     (a property of the vehicle, e.g. its distance to the ego: never by track order).
-    droppable: (n, 3) the pairs that may be charged instead of constrained (default
-    all); the others are constrained however unlikely (unless unavoidable).
     """
     p = np.asarray(mode_probabilities, dtype=float)
     act = np.asarray(active, dtype=bool) & (p > 0.0)
@@ -150,9 +147,7 @@ def allocate_risk(
         spent -= unavoidable_mass
     key = (np.zeros(p.shape[0]) if order_key is None
            else np.asarray(order_key, dtype=float))
-    may_drop = (np.ones(p.shape, dtype=bool) if droppable is None
-                else np.asarray(droppable, dtype=bool))
-    flat = np.flatnonzero((act & ~must & may_drop & (p < probability_floor)).ravel())
+    flat = np.flatnonzero((act & ~must & (p < probability_floor)).ravel())
     rows = flat // 3
     # least likely first; equal probabilities by the vehicle's key, then the mode
     order = np.lexsort((flat % 3, key[rows], p.ravel()[flat]))
@@ -169,7 +164,7 @@ def allocate_risk(
         if n == 0:
             break
         share = (budget - spent) / n
-        cheap = constrained & may_drop & (p <= share)
+        cheap = constrained & (p <= share)
         if not cheap.any():
             break
         charged |= cheap

@@ -135,22 +135,3 @@ def test_when_the_unlikely_cut_in_comes_the_ego_brakes_and_keeps_its_gap():
     assert gaps, "the car never entered the ego's lane"
     assert min(gaps) > PlannerSettings().mpc.min_gap_m
     assert any(braked)
-
-
-def test_an_unlikely_cut_in_that_no_branch_could_brake_for_is_never_dropped():
-    """A slower car 14 m ahead in the next lane, closing at 6 m/s, given 1 %: once its
-    cut-in shows, braking comes too late (a cut_in-scenario crash on seed 5). Without
-    the branch test the mode is dropped and charged; with it, it is constrained."""
-    def keep(enabled):
-        planner = HybridPlanner(_settings(enabled), FixedModel((0.0, 0.99, 0.01)))
-        planner.reset(LANES)
-        ego = ego_in_lane(LANES, 2, speed_mps=23.7)
-        other = track_from_state(1, 14.0, float(LANES.lane_center_m(1)), 17.5)
-        planner.plan(Observation(ego, (other,), LANES, 0.0))
-        return planner.last_candidates["keep"]
-
-    guarded, unguarded = keep(True), keep(False)
-    right = 2  # the mode into the ego's lane (lane 2, to the right of lane 1)
-    assert unguarded.allocation.charged[0, right]
-    assert guarded.allocation.constrained[0, right]
-    assert guarded.solution.s_m[-1] < unguarded.solution.s_m[-1] - 5.0
