@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from planner import HybridPlanner, Observation, track_from_state
-from planner.baselines import constant_velocity_mpc, oracle_intent_mpc
+from planner.baselines import IDMPlanner, constant_velocity_mpc, oracle_intent_mpc
 from planner.messages import MANEUVERS, EgoState
 from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
@@ -85,7 +85,7 @@ def random_scene(rng: np.random.Generator) -> tuple[Observation, bool]:
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 def test_plan_never_raises_and_every_control_is_finite() -> None:
     rng = np.random.default_rng(20261216)
-    planners = [HybridPlanner(), constant_velocity_mpc(), oracle_intent_mpc()]
+    planners = [HybridPlanner(), constant_velocity_mpc(), oracle_intent_mpc(), IDMPlanner()]
     started = time.perf_counter()
     refused = errors = 0
     for k in range(SCENES):
