@@ -4,7 +4,8 @@ The hybrid planner drives ``--episodes`` of ``--scenario`` with the shipped inte
 model while its observations carry the true intents (the oracle's), which it
 ignores. At every decision, for the keep candidate, each lane-change mode of a
 nearby car that reached the risk budget is counted: constrained (the plan must
-respect it) or charged (left unconstrained, paid from the budget), and whether the
+respect it; "branched" when only until it would show, then by a braking branch,
+planner.contingency) or charged (left unconstrained, paid from the budget), and whether the
 car's true intent is that lane change (a hit) or not (a false alarm). A false
 alarm that is constrained is a constraint mpc-oracle does not have: where the
 hybrid trails the oracle, these are what its prediction misses.
@@ -46,8 +47,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     scenario = load_scenario(args.scenario)
     planner = HybridPlanner(PlannerSettings.from_yaml(), default_intent_model(),
                             use_observation_intents=False)
+    # branched: constrained, but left to a braking branch after the move would show
+    # (planner.contingency): the plan respects it only until then
     counts = {"constrained_hit": 0, "constrained_false_alarm": 0, "charged_hit": 0,
-              "charged_false_alarm": 0}
+              "charged_false_alarm": 0, "branched_hit": 0, "branched_false_alarm": 0}
     decisions = 0
 
     def count(world: Any, observation: Any, decision: Any) -> None:
@@ -65,8 +68,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             for mode in (0, 2):  # left, right
                 kind = ("constrained" if allocation.constrained[i, mode]
                         else "charged" if allocation.charged[i, mode] else None)
+                outcome = "hit" if true_mode == mode else "false_alarm"
                 if kind is not None:
-                    counts[f"{kind}_{'hit' if true_mode == mode else 'false_alarm'}"] += 1
+                    counts[f"{kind}_{outcome}"] += 1
+                if kind == "constrained" and keep.risk_model.branch_step[i, mode] >= 0:
+                    counts[f"branched_{outcome}"] += 1
 
     for k in tqdm(range(args.episodes), desc="intent-cost", unit="episode", disable=None):
         run_episode(planner, scenario, args.seed + k, episode=k, oracle=True, on_step=count)
