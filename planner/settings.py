@@ -388,7 +388,8 @@ class ContingencySettings:
     (planner.contingency): a plan need not respect a car's lane change into its path
     beyond the moment the move would show when it can still brake behind it then."""
 
-    enabled: bool = True
+    enabled: bool = False  # off by default: on 100 DiLu density-3 episodes it bought no
+    # speed (-0.5 %, 95 % CI [-3.8, +2.2]) and raised the applied jerk's p99 (BENCHMARKS.md)
     max_probability: float = 0.2  # [-] cut-in modes less likely than this and than
     # intent.begun_probability are candidates (a move that shows gets that probability, so
     # the plan itself respects it; begun_probability 0 turns the branches off)

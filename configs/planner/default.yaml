@@ -94,6 +94,8 @@ contingency:
   # intent.begun_lateral_speed_mps, plus detection_delay_s): from then on the plan only has
   # to keep a braking branch, its hardest braking, that keeps the gap promise.
   # A move that shows gets intent.begun_probability and the plan itself respects it.
-  enabled: true
+  # Off: on 100 DiLu density-3 episodes it bought no speed (-0.5 %, CI [-3.8, +2.2] %)
+  # and took the applied jerk's p99 from 5.0 to 6.2 m/s^3 (more emergency braking).
+  enabled: false
   max_probability: 0.2
   detection_delay_s: 0.3
