@@ -33,6 +33,7 @@ from planner.mpc import (
 )
 from planner.risk import (
     LATERAL_BOUND_STD,
+    MIN_CONDITIONAL_RISK,
     SCREEN_RADIUS,
     PlanRiskModel,
     RiskAllocation,
@@ -333,6 +334,15 @@ class _GapProblem:
         follower = follow_role & kept[:, :, None]
         lower = np.where(follower, need, -math.inf).max(axis=(0, 1))
         before_shown = np.arange(1, t.size) <= self.detection[:, :, None]  # (n, 3, N)
+        # once the move shows, its mode gets the begun probability, hence a smaller share
+        # of risk per unit of probability and a wider radius: the branch must hold at that
+        # radius, or the plan that respects the mode then is not there
+        shown = max(self.settings.intent.begun_probability, 1e-9)
+        after_risk = np.where(kept, allocation.conditional_risk * self.probs / shown, 1.0)
+        branch_radius = np.where(kept & (self.detection != NOT_CONTINGENT),
+                                 joint_radius(np.clip(after_risk, MIN_CONDITIONAL_RISK, 1.0)),
+                                 radius)
+        branch_room = room0 - branch_radius[:, :, None] * sig_l
         solves = 0
         while True:
             nominal = kept & ~contingent
@@ -342,8 +352,8 @@ class _GapProblem:
             solves += 1
             if not contingent.any() or not sol.feasible:
                 break
-            failing = self._failing_branches(sol, contingent, room, lead_role, v_other, lower,
-                                             tol_m)
+            failing = self._failing_branches(sol, contingent, branch_room, lead_role, v_other,
+                                             lower, tol_m)
             if not failing.any():
                 break
             contingent &= ~failing
