@@ -14,7 +14,10 @@ it after the horizon) at every step after it starts, and stay ahead of every
 follower the plan must stay ahead of (braking only opens the gaps to the cars
 ahead). Before the move shows, the plan itself keeps the mode. Once it shows, the
 mode gets ``intent.begun_probability`` (planner.intents.begun_moves), it is no longer
-contingent, and the plan itself respects it: the branch proves such a plan exists.
+contingent, and the plan itself respects it: the branch proves such a plan exists. So
+the branch is checked at the radius the mode gets then (its share of the budget per
+unit of probability at the begun probability: a wider radius than now), not at its
+radius now.
 
 When a mode shows: the first grid step at which its predicted lateral speed reaches
 ``intent.begun_lateral_speed_mps`` (the planner's own test of a begun lane change),
