@@ -17,6 +17,7 @@ the step it would show (planner.contingency).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -256,11 +257,13 @@ class _GapProblem:
         # a vehicle's distance to the ego breaks ties in the allocation, never track order
         self.order_key = np.abs(rel_s0) + 1e-3 * np.abs(preds.d_m[:, 1, 0] - d_e[0])
         self.t = t
+        # who leads and who follows depends on nothing a solve changes: once per candidate
+        self.lead_role, self.follow_role = self._roles()
         self.detection = np.full(probs.shape, NOT_CONTINGENT)
         if may_branch:
             # cut-ins into the ego's path, unlikely enough, that show within the horizon
             # (planner.contingency); before they show the plan itself keeps them
-            lead_role, _ = self._roles()
+            lead_role = self.lead_role
             detection = detection_steps(preds.d_m, t, settings.intent.begun_lateral_speed_mps,
                                         settings.contingency.detection_delay_s)
             steps = np.arange(1, t.size)
@@ -299,7 +302,7 @@ class _GapProblem:
         sig_l = self.sigma_lead[:, None, 1:]
         sig_f = self.sigma_follow[:, None, 1:]
 
-        lead_role, follow_role = self._roles()
+        lead_role, follow_role = self.lead_role, self.follow_role
         headway = m.min_time_headway_s
         s_lo, s_hi = ego.s_lo_m, ego.s_hi_m
         # could bind on some plan within the screening spread: otherwise screened out
@@ -334,15 +337,16 @@ class _GapProblem:
         follower = follow_role & kept[:, :, None]
         lower = np.where(follower, need, -math.inf).max(axis=(0, 1))
         before_shown = np.arange(1, t.size) <= self.detection[:, :, None]  # (n, 3, N)
-        # once the move shows, its mode gets the begun probability, hence a smaller share
-        # of risk per unit of probability and a wider radius: the branch must hold at that
-        # radius, or the plan that respects the mode then is not there
-        shown = max(self.settings.intent.begun_probability, 1e-9)
-        after_risk = np.where(kept, allocation.conditional_risk * self.probs / shown, 1.0)
-        branch_radius = np.where(kept & (self.detection != NOT_CONTINGENT),
-                                 joint_radius(np.clip(after_risk, MIN_CONDITIONAL_RISK, 1.0)),
-                                 radius)
-        branch_room = room0 - branch_radius[:, :, None] * sig_l
+        branch_room = (self._branch_room(allocation, kept, radius, room0, sig_l)
+                       if contingent.any() else room)
+        branches: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+        def branch_of(step: int) -> tuple[np.ndarray, np.ndarray]:
+            """The braking branch of the current plan from ``step`` (one rollout a step)."""
+            if step not in branches:
+                branches[step] = braking_branch(sol, step, m)
+            return branches[step]
+
         solves = 0
         while True:
             nominal = kept & ~contingent
@@ -350,10 +354,11 @@ class _GapProblem:
                 mpc, lead_role & (nominal[:, :, None] | (contingent[:, :, None] & before_shown)),
                 follower, room, need, v_other)
             solves += 1
+            branches.clear()  # a new plan
             if not contingent.any() or not sol.feasible:
                 break
-            failing = self._failing_branches(sol, contingent, branch_room, lead_role, v_other,
-                                             lower, tol_m)
+            failing = self._failing_branches(branch_of, contingent, branch_room, lead_role,
+                                             v_other, lower, tol_m)
             if not failing.any():
                 break
             contingent &= ~failing
@@ -369,11 +374,11 @@ class _GapProblem:
             behind_gap = np.where(follower, ego_s - contact_behind, math.inf)
             self.contact_free = bool(min(ahead_gap.min(initial=math.inf),
                                          behind_gap.min(initial=math.inf)) > 0.0)
-        branches = np.full((t.size, t.size), math.nan)
+        branch_s = np.full((t.size, t.size), math.nan)
         branch_speeds = np.full((t.size, t.size), math.nan)
         for step in np.unique(branch_step[branch_step != NOT_CONTINGENT]):
-            bs, bv = braking_branch(sol, int(step), m)
-            branches[step], branch_speeds[step] = ego.s_m + bs, bv
+            bs, bv = branch_of(int(step))
+            branch_s[step], branch_speeds[step] = ego.s_m + bs, bv
         model = PlanRiskModel(
             track_ids=preds.track_ids, t_s=t, ego_s_m=ego.s_m + sol.s_m, ego_d_m=self.d_e,
             ego_speed_mps=sol.speed_mps,
@@ -382,7 +387,7 @@ class _GapProblem:
             acceleration_std_mps2=preds.acceleration_std_mps2, probabilities=self.probs,
             leader=self.ahead, follower=self.follower_rows,
             follower_steps=self.follower_steps,
-            branch_step=branch_step, branch_s_m=branches, branch_speed_mps=branch_speeds,
+            branch_step=branch_step, branch_s_m=branch_s, branch_speed_mps=branch_speeds,
             reach_m=self.reach, half_length_m=self.half_len, min_gap_m=m.min_gap_m,
             leader_headway_s=m.min_time_headway_s, follower_headway_s=m.follower_time_headway_s,
             bound=allocation.bound)
@@ -408,17 +413,31 @@ class _GapProblem:
                          leader_stop_m=None if stop is None else stop - tol_m,
                          best_effort=self.best_effort)
 
-    def _failing_branches(self, sol: MPCSolution, contingent: np.ndarray, room: np.ndarray,
-                          lead_role: np.ndarray, v_other: np.ndarray, lower: np.ndarray,
-                          tol_m: float) -> np.ndarray:
-        """(n, 3) the contingent pairs whose braking branch breaks their gap promise or
-        falls behind a follower the plan must stay ahead of (``lower`` (N,), the
-        plan's follower bounds; the leaders' gaps only grow when the ego brakes)."""
+    def _branch_room(self, allocation: RiskAllocation, kept: np.ndarray, radius: np.ndarray,
+                     room0: np.ndarray, sig_l: np.ndarray) -> np.ndarray:
+        """(n, 3, N) the leader rooms a braking branch is checked against. Once a move
+        shows, its mode gets the begun probability, hence a smaller share of risk per
+        unit of probability and a wider radius: the branch must hold at that radius, or
+        the plan that respects the mode then is not there."""
+        shown = max(self.settings.intent.begun_probability, 1e-9)
+        after_risk = np.where(kept, allocation.conditional_risk * self.probs / shown, 1.0)
+        branch_radius = np.where(kept & (self.detection != NOT_CONTINGENT),
+                                 joint_radius(np.clip(after_risk, MIN_CONDITIONAL_RISK, 1.0)),
+                                 radius)
+        return room0 - branch_radius[:, :, None] * sig_l
+
+    def _failing_branches(self, branch_of: Callable[[int], tuple[np.ndarray, np.ndarray]],
+                          contingent: np.ndarray, room: np.ndarray, lead_role: np.ndarray,
+                          v_other: np.ndarray, lower: np.ndarray, tol_m: float) -> np.ndarray:
+        """(n, 3) the contingent pairs whose braking branch (``branch_of(step)``) breaks
+        their gap promise or falls behind a follower the plan must stay ahead of
+        (``lower`` (N,), the plan's follower bounds; the leaders' gaps only grow when
+        the ego brakes)."""
         m = self.settings.mpc
         failing = np.zeros_like(contingent)
         for i, mode in zip(*np.nonzero(contingent), strict=True):
             step = int(self.detection[i, mode])
-            bs, bv = braking_branch(sol, step, m)
+            bs, bv = branch_of(step)
             after = np.arange(1, bs.size) > step
             ahead_of_followers = bool(np.all(bs[1:][after] >= lower[after] + tol_m))
             failing[i, mode] = not (ahead_of_followers and branch_keeps_gap(
