@@ -97,17 +97,26 @@ def test_noise_augmentation_changes_features_not_labels() -> None:
     assert 0.02 < spread < 0.2  # up to 0.5 m on 3.66 m lanes, per-vehicle std U(0, 0.5)
 
 
+def _random_sa_lstm(kind: str, seed: int
+                    ) -> tuple[torch.nn.Module, np.ndarray, np.ndarray, np.random.Generator]:
+    """An untrained history-6 model of ``kind`` on the lane_relative layout, a random
+    normalisation (mean, std) of its features, and the generator that drew it."""
+    layout = get_layout("lane_relative")
+    torch.manual_seed(seed)
+    model = build_model(kind, 6, group_sizes(layout)).eval()
+    rng = np.random.default_rng(seed)
+    n = len(layout.features)
+    mean = rng.normal(0.0, 20.0, n).astype(np.float32)
+    std = rng.uniform(0.1, 10.0, n).astype(np.float32)
+    return model, mean, std, rng
+
+
 @pytest.mark.parametrize("kind", ["sa-lstm", "lstm"])
 def test_frozen_sa_lstm_on_raw_features_equals_the_module_on_normalised_ones(kind: str) -> None:
     from predictors.models.sa_lstm import FrozenSALSTM
 
-    layout = get_layout("lane_relative")
-    torch.manual_seed(0)
-    model = build_model(kind, 6, group_sizes(layout)).eval()
-    rng = np.random.default_rng(0)
-    n = len(layout.features)
-    mean = rng.normal(0.0, 20.0, n).astype(np.float32)
-    std = rng.uniform(0.1, 10.0, n).astype(np.float32)
+    model, mean, std, rng = _random_sa_lstm(kind, seed=0)
+    n = mean.size
     raw = (mean + std * rng.standard_normal((50, 6, n))).astype(np.float32)
     with torch.inference_mode():
         expected = model(torch.from_numpy((raw - mean) / std))
@@ -126,13 +135,8 @@ def test_onnx_sa_lstm_on_raw_features_equals_the_module_on_normalised_ones(kind:
     from predictors.models.onnx_passes import OnnxSALSTM
     from predictors.models.sa_lstm import FrozenSALSTM
 
-    layout = get_layout("lane_relative")
-    torch.manual_seed(1)
-    model = build_model(kind, 6, group_sizes(layout)).eval()
-    rng = np.random.default_rng(1)
-    n = len(layout.features)
-    mean = rng.normal(0.0, 20.0, n).astype(np.float32)
-    std = rng.uniform(0.1, 10.0, n).astype(np.float32)
+    model, mean, std, rng = _random_sa_lstm(kind, seed=1)
+    n = mean.size
     fast = OnnxSALSTM(FrozenSALSTM(model, mean, std))
     for batch, steps in ((1, 6), (16, 6), (50, 6), (7, 20), (3, 1)):
         raw = (mean + std * rng.standard_normal((batch, steps, n))).astype(np.float32)
