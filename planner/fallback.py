@@ -3,7 +3,10 @@ lane the ego keeps, chosen against the cars ahead *and* behind it.
 
 Every vehicle whose footprint shares a lane with the ego's footprint (a straddling ego
 occupies two lanes), or comes laterally closer than ``lateral_margin_m``, counts: ahead
-of the ego it is a leader, behind it a follower. Leaders go on braking as they do now
+of the ego it is a leader, behind it a follower. So does a vehicle moving sideways
+towards the ego faster than ``entering_speed_mps`` whose footprint, at that lateral
+speed, would share a lane with the ego's within ``entering_within_s``: a cut-in under
+way is a leader before its wheels cross the line. Leaders go on braking as they do now
 until they stop; followers go on as now for a human reaction time and then brake at a
 bounded deceleration. One constant braking level (reached from the ego's current
 acceleration at the jerk limit, if one is given) is chosen on a grid:
@@ -30,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.intents import SETTLING_DEAD_BAND_M
 from planner.messages import EgoState
 from predictors.messages import Track
 from predictors.road import LaneLayout
@@ -39,6 +43,8 @@ SAMPLE_DT_S = 0.1  # [s] gaps are sampled while someone's acceleration still cha
 # |relative acceleration| * dt^2 / 8 < 2 cm. Afterwards all decelerate constantly: exact.
 GAP_TOLERANCE_M = 1e-6  # [m] rounding slack on the gap tests
 EDGE_EPS_M = 1e-6  # [m] a footprint edge exactly on a lane line does not enter the next lane
+ENTERING_WITHIN_S = 1.0  # [s] a cut-in whose footprint reaches the ego's lane this soon
+# is a leader now: the ego's braking takes about this long to build up and bite
 
 
 @dataclass(frozen=True)
@@ -124,6 +130,8 @@ def minimal_risk_braking(
     braking_step_mps2: float = 0.25,
     command_period_s: float | None = None,
     acceleration_window_s: float = 0.3,
+    entering_speed_mps: float | None = 0.5,
+    entering_within_s: float = ENTERING_WITHIN_S,
 ) -> FallbackPlan:
     """The fallback's braking plan (see the module docstring for the rule).
 
@@ -133,6 +141,9 @@ def minimal_risk_braking(
     ``emergency_braking_mps2`` every ``braking_step_mps2``, plus the min, comfort, max and
     emergency levels exactly. Levels above ``max_braking_mps2`` are used only for a
     leader. command_period_s: how long the command is held (None: ``t_s[1]``).
+    entering_speed_mps: the lateral speed above which a vehicle moving towards the ego
+    is entering its lane (None: none is; the planner passes its begun-lane-change
+    threshold, intent.begun_lateral_speed_mps).
     Raises ValueError naming the track with a NaN or infinite state, or the bad setting.
     """
     t_s = np.asarray(t_s, dtype=float)
@@ -141,7 +152,8 @@ def minimal_risk_braking(
                   follower_reaction_s, follower_braking_mps2, braking_step_mps2,
                   command_period_s)
     others = _Others.from_tracks(ego, tracks, lanes, lateral_margin_m, acceleration_window_s,
-                                 follower_reaction_s, follower_braking_mps2)
+                                 follower_reaction_s, follower_braking_mps2,
+                                 entering_speed_mps, entering_within_s)
     levels = _levels(min_braking_mps2, comfort_braking_mps2, max_braking_mps2,
                      emergency_braking_mps2, braking_step_mps2)
     v0 = max(ego.speed_mps, 0.0)
@@ -251,7 +263,8 @@ class _Others:
     @classmethod
     def from_tracks(cls, ego: EgoState, tracks: Sequence[Track], lanes: LaneLayout,
                     lateral_margin_m: float, window_s: float, reaction_s: float,
-                    follower_braking_mps2: float) -> _Others:
+                    follower_braking_mps2: float, entering_speed_mps: float | None = None,
+                    entering_within_s: float = ENTERING_WITHIN_S) -> _Others:
         tracks = sorted(tracks, key=lambda track: track.track_id)
         n = len(tracks)
         state = np.array([track.mean for track in tracks], dtype=float).reshape(n, 4)
@@ -270,6 +283,9 @@ class _Others:
         lo, hi = _footprint_lanes(lanes, d, width)
         ego_lo, ego_hi = _footprint_lanes(lanes, np.array([ego.d_m]), np.array([ego.width_m]))
         shares_lane = (lo <= ego_hi[0]) & (ego_lo[0] <= hi)
+        if entering_speed_mps is not None:
+            shares_lane |= _entering(lanes, d, state[:, 3], width, ego, ego_lo[0], ego_hi[0],
+                                     entering_speed_mps, entering_within_s)
         touches = np.abs(d - ego.d_m) < 0.5 * (width + ego.width_m) + lateral_margin_m
         alongside = np.abs(s - ego.s_m) < 0.5 * (length + ego.length_m)
         beside = shares_lane & ~touches & alongside
@@ -297,6 +313,18 @@ class _Others:
         a2 = np.where(self.leader, self.accel, -self.braking_mps2)[:, None]
         s, v = _two_phase(self.s[:, None], self.v[:, None], a1, t1, a2, t[None, :])
         return s, v, -a2[:, 0]
+
+
+def _entering(lanes: LaneLayout, d: np.ndarray, d_dot: np.ndarray, width: np.ndarray,
+              ego: EgoState, ego_lo: int, ego_hi: int, speed_mps: float, within_s: float
+              ) -> np.ndarray:
+    """(n,) vehicles moving towards the ego faster than ``speed_mps`` whose footprint,
+    at that lateral speed, shares a lane with the ego's (lanes ``ego_lo..ego_hi``)
+    within ``within_s``; not one settling back to its own lane's centre."""
+    towards = (np.abs(d_dot) > speed_mps) & (np.sign(ego.d_m - d) == np.sign(d_dot))
+    settling = (d - lanes.lane_center_m(lanes.lane_at(d))) * np.sign(d_dot) < -SETTLING_DEAD_BAND_M
+    lo, hi = _footprint_lanes(lanes, d + d_dot * within_s, width)
+    return towards & ~settling & (lo <= ego_hi) & (ego_lo <= hi)
 
 
 def recent_acceleration(track: Track, window_s: float = 0.3) -> float:

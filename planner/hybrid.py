@@ -555,7 +555,8 @@ class HybridPlanner(Planner):
             ego, tracks, lanes, self._t, max_braking_mps2=m.max_braking_mps2,
             emergency_braking_mps2=m.emergency_braking_mps2, max_jerk_mps3=None,
             min_gap_m=FALLBACK_GAP_M, lateral_margin_m=chance.lateral_margin_m,
-            command_period_s=self.settings.decision.replan_period_s)
+            command_period_s=self.settings.decision.replan_period_s,
+            entering_speed_mps=self.settings.intent.begun_lateral_speed_mps)
         trajectory = PlannedTrajectory(self._t.copy(), plan.s_m,
                                        np.full(self._t.size, plan.target_d_m), plan.speed_mps,
                                        plan.acceleration_mps2)

@@ -196,6 +196,30 @@ def test_straddling_ego_steers_away_from_the_lane_where_the_plan_collides():
     assert blocked.lane_id == 2
 
 
+def test_a_cut_in_under_way_is_a_leader_before_it_crosses_the_line():
+    """The scene of a cut_in crash (episode 17): a car 8.4 m ahead, 6 m/s slower, in the
+    next lane, moving towards the ego at 1.3 m/s with its footprint still 0.8 m clear of
+    the line. It reaches the ego's lane within 1 s, so it is a leader now, and the
+    fallback brakes hard enough to stay behind it. Standing still sideways, or moving
+    away, or settling back to its own lane's centre, it does not count."""
+    ego = EgoState(0.0, 2.0, 21.6, 1)
+    cutting_in = track_from_state(5, 8.4, 5.8, 15.7, -1.3)
+    fallback = plan(ego, [cutting_in])
+    assert fallback.diagnostics.leader_ids == (5,)
+    assert fallback.diagnostics.reason in ("leader", "leader unavoidable")
+    assert fallback.braking_mps2 > 4.0
+    assert front_gap(ego, ego_path(ego, fallback.braking_mps2), cutting_in) >= 0.0
+    assert front_gap(ego, ego_path(ego, 2.0), cutting_in) < 0.0  # comfort braking hits it
+    for lateral_speed_mps in (0.0, 1.3):  # still, or moving away
+        other = track_from_state(5, 8.4, 5.8, 15.7, lateral_speed_mps)
+        assert plan(ego, [other]).diagnostics.leader_ids == ()
+    settling = track_from_state(5, 8.4, 6.5, 15.7, -1.3)  # 0.5 m right of its centre
+    assert plan(ego, [settling]).diagnostics.leader_ids == ()
+    far = track_from_state(5, 8.4, 6.0, 15.7, -0.6)  # its footprint reaches the line after 1.7 s
+    assert plan(ego, [far]).diagnostics.leader_ids == ()
+    assert plan(ego, [cutting_in], entering_speed_mps=None).diagnostics.leader_ids == ()
+
+
 def test_no_vehicles_gives_the_comfort_braking_to_a_stop():
     ego = EgoState(10.0, 6.0, 25.0, 2)
     fallback = plan(ego, [])
