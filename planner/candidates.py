@@ -10,6 +10,10 @@ Who constrains the ego at step k, for every (vehicle, mode):
   lane change), whenever the ego's footprint is outside that origin lane at k and
   the two can overlap (the ego stays ahead of it at the follower headway); a car
   that follows the ego in its own lane keeps its distance itself.
+A gap candidate changes one vehicle's role: the gap behind a target-lane car makes it
+a leader; the gap ahead of a target-lane car ahead makes it a follower in its modes
+that stay out of the ego's origin lane (the ego passes it first), while its cut-in into
+that lane still leads the ego.
 An unlikely cut-in of a vehicle ahead may instead be kept by a braking branch after
 the step it would show (planner.contingency).
 """
@@ -43,6 +47,7 @@ from planner.risk import (
 )
 from planner.settings import PlannerSettings
 
+MODE_LANE_OFFSETS = np.array([-1, 0, 1])  # lane change of each mode (left, keep, right)
 FEASIBILITY_TOLERANCE_M = 0.2  # [m] a mean constraint missed by less is left to the QP
 MAX_BRANCH_SOLVES = 3  # [-] solves that may leave unlikely cut-ins to a braking branch; a
 # mode whose branch fails is respected by the plan in the next, and after this many all are
@@ -79,6 +84,9 @@ class CandidatePlan:
     merge_behind_id: int | None = None
     """The gap chosen behind this target-lane car, which leads the ego once it is in (it
     is alongside or behind now); None: the gap where the ego is."""
+    merge_ahead_id: int | None = None
+    """The gap chosen ahead of this target-lane car, which follows the ego once it is in
+    (it is ahead now: the ego passes it before it leaves its lane)."""
     lateral_delay_s: float = 0.0
     """[s] when the lateral move starts (0: now; later to drop back behind the gap's leader)."""
     contingent_pairs: int = 0
@@ -147,6 +155,7 @@ def plan_candidate(
     *,
     best_effort: bool = False,
     merge_behind_id: int | None = None,
+    merge_ahead_id: int | None = None,
 ) -> CandidatePlan:
     """The candidate for moving to ``target_lane`` along the lateral profile ``d_e``
     (N+1,). ``outside_origin`` (N+1,): whether the ego's footprint leaves its origin
@@ -155,7 +164,9 @@ def plan_candidate(
     ``probs`` (n, 3) mode probabilities, ``alpha`` (n,) styles,
     ``reachable`` (n,) the vehicles that can reach the ego at all; ``follower_id``
     the nearest vehicle behind in the target lane (the neighbour set's FL / FR), the
-    one whose response the game models."""
+    one whose response the game models (for the gap ahead of a car, that car).
+    ``merge_behind_id`` / ``merge_ahead_id``: the target-lane car the gap is behind /
+    ahead of (None: the gap where the ego is)."""
     cfg = settings
     m = cfg.mpc
     t = preds.t_s
@@ -169,7 +180,7 @@ def plan_candidate(
     if cfg.interaction.enabled and target_lane != origin_lane and follower_id is not None:
         follower_k = preds.track_ids.index(follower_id)
     problem = _GapProblem(ego, d_e, outside_origin, origin_lane, preds, probs, reachable,
-                          settings, best_effort, merge_behind_id,
+                          settings, best_effort, merge_behind_id, merge_ahead_id,
                           may_branch=cfg.contingency.enabled)
     if follower_k is None:
         sol, allocation, model = problem.solve(mpc, None, 0.0)
@@ -235,7 +246,8 @@ class _GapProblem:
     def __init__(self, ego: EgoStart, d_e: np.ndarray, outside_origin: np.ndarray,
                  origin_lane: int, preds: ModePredictions, probs: np.ndarray,
                  reachable: np.ndarray, settings: PlannerSettings, best_effort: bool,
-                 merge_behind_id: int | None = None, *, may_branch: bool = False) -> None:
+                 merge_behind_id: int | None = None, merge_ahead_id: int | None = None, *,
+                 may_branch: bool = False) -> None:
         self.ego, self.d_e, self.preds, self.probs = ego, d_e, preds, probs
         self.best_effort = best_effort
         self.contact_free = False
@@ -243,12 +255,17 @@ class _GapProblem:
         chance = settings.chance
         t = preds.t_s
         rel_s0 = preds.s_m[:, 1, 0] - ego.s_m
-        self.ahead = rel_s0 > 0.0
+        # (n, 3) who leads the ego (else follows it), per mode
+        self.ahead = np.repeat((rel_s0 > 0.0)[:, None], 3, axis=1)
         if merge_behind_id is not None:
             self.ahead[preds.track_ids.index(merge_behind_id)] = True  # the gap's leader
+        if merge_ahead_id is not None:
+            # the gap's follower, unless it cuts into the origin lane: then it leads there
+            k = preds.track_ids.index(merge_ahead_id)
+            self.ahead[k] = preds.lane_id[k] + MODE_LANE_OFFSETS == origin_lane
         self.reach = 0.5 * (ego.width_m + preds.width_m) + chance.lateral_margin_m  # (n,)
         self.lateral_gap = np.abs(d_e[None, None, :] - preds.d_m) - self.reach[:, None, None]
-        self.follower_rows = (~self.ahead) & (preds.lane_id != origin_lane)
+        self.follower_rows = (~self.ahead) & (preds.lane_id != origin_lane)[:, None]
         self.follower_steps = outside_origin  # (N+1,)
         self.half_len = 0.5 * (preds.length_m + ego.length_m)  # (n,)
         self.sigma_lead = preds.sigma_s_m[:, 1, :]  # position_std of s: the same in every mode
@@ -269,7 +286,7 @@ class _GapProblem:
             steps = np.arange(1, t.size)
             late = (lead_role & (steps > detection[:, :, None])).any(axis=2)
             limit = min(settings.contingency.max_probability, settings.intent.begun_probability)
-            eligible = ((detection != NOT_CONTINGENT) & late & self.ahead[:, None]
+            eligible = ((detection != NOT_CONTINGENT) & late & self.ahead
                         & (probs < limit))
             self.detection = np.where(eligible, detection, NOT_CONTINGENT)
 
@@ -278,8 +295,8 @@ class _GapProblem:
         laterally for some admissible lateral deviation of the other."""
         overlap = ((self.lateral_gap < LATERAL_BOUND_STD * self.preds.sigma_d_m)
                    & self.preds.possible[:, :, None])
-        leader = self.ahead[:, None, None] & overlap
-        follower = (self.follower_rows[:, None, None] & overlap
+        leader = self.ahead[:, :, None] & overlap
+        follower = (self.follower_rows[:, :, None] & overlap
                     & self.follower_steps[None, None, :])
         return leader[:, :, 1:], follower[:, :, 1:]
 

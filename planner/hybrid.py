@@ -60,6 +60,9 @@ GAP_WINDOW_M = 30.0  # [m] a target-lane car farther behind than this leaves no 
 # waiting for behind it: the ego would drop back for seconds
 GAP_DELAYS_S = (1.5,)  # [s] lateral start tried for a gap behind a car alongside: each
 # start costs a QP (bench planner p50: one start +0.7 ms, 1 s and 2 s both +1.4 ms)
+GAP_AHEAD_WINDOW_M = 20.0  # [m] a target-lane car farther ahead than this is not passed
+# to merge in front of it: at 0.4 s headway that takes a speed gap the horizon lacks
+GAP_AHEAD_DELAY_S = 2.0  # [s] the ego passes the car in its own lane for this long first
 MAX_WARM_START_AGE_S = 0.5  # [s] a lateral plan or heading older than this is not used
 FALLBACK_GAP_M = 0.5  # [m] bumper gap the fallback keeps: an emergency stop, not a plan
 FALLBACK_CALM = frozenset({"clear", "follower"})
@@ -102,10 +105,12 @@ class HybridPlanner(Planner):
                                            require_observation_intents=require_observation_intents,
                                            owner=f"{type(self).__name__} ({self.name})")
         self._mpcs = {m: LongitudinalMPC(self.settings.mpc) for m in MANEUVERS}
-        self._gap_mpcs = {m: LongitudinalMPC(self.settings.mpc) for m in ("left", "right")}
-        # the gap chosen behind a target-lane car: (target lane, its track id, when the
-        # lateral move starts [s]); None: the gap where the ego is
-        self._gap: tuple[int, int, float] | None = None
+        self._gap_mpcs = {(m, side): LongitudinalMPC(self.settings.mpc)
+                          for m in ("left", "right") for side in ("behind", "ahead")}
+        # the gap chosen behind or ahead of a target-lane car: (target lane, its track
+        # id, when the lateral move starts [s], "behind" | "ahead"); None: the gap where
+        # the ego is
+        self._gap: tuple[int, int, float, str] | None = None
         self._laterals = ({m: LateralMPC(self.settings.lateral) for m in MANEUVERS}
                           if self.settings.lateral.enabled else {})
         # per manoeuvre: the target and time of its last lateral plan (its warm start)
@@ -246,6 +251,9 @@ class HybridPlanner(Planner):
         plans = {m: self._candidate(m, observation, start, preds, probs, alpha, reachable,
                                     in_lane, _id_of(followers[m])) for m in MANEUVERS}
         self.last_candidates = plans
+        for m, p in plans.items():
+            if p.feasible and (p.merge_behind_id is not None or p.merge_ahead_id is not None):
+                factors[m] = {**factors[m], **self._gap_factors(p, start, preds, lanes, ego)}
         self._speed_plans = {m: p.solution.speed_mps for m, p in plans.items()
                              if p.solution is not None and p.feasible}
         self._last_heading = (observation.time_s, ego.heading_rad)
@@ -287,9 +295,11 @@ class HybridPlanner(Planner):
             self._changing = True
         if plan.target_lane_id != self._committed_lane or self._lateral_end_s is None:
             self._lateral_end_s = observation.time_s + plan.lateral_duration_s
-        self._gap = (None if plan.merge_behind_id is None else
-                     (plan.target_lane_id, plan.merge_behind_id,
-                      observation.time_s + plan.lateral_delay_s))
+        start_s = observation.time_s + plan.lateral_delay_s
+        self._gap = ((plan.target_lane_id, plan.merge_behind_id, start_s, "behind")
+                     if plan.merge_behind_id is not None else
+                     (plan.target_lane_id, plan.merge_ahead_id, start_s, "ahead")
+                     if plan.merge_ahead_id is not None else None)
         self._committed_lane = plan.target_lane_id
         sol = plan.solution
         trajectory = PlannedTrajectory(
@@ -403,11 +413,12 @@ class HybridPlanner(Planner):
                               best_effort=best_effort)
         if target == lane_now or best_effort or not self.settings.decision.gap_candidates:
             return plan
-        behind = self._gap_behind(maneuver, observation, start, preds, probs, alpha,
-                                  reachable, in_lane, follower_id, target, origin)
-        if behind is not None and behind.feasible and (not plan.feasible
-                                                        or behind.cost < plan.cost):
-            return behind
+        for gap in (self._gap_behind(maneuver, observation, start, preds, probs, alpha,
+                                     reachable, in_lane, follower_id, target, origin),
+                    self._gap_ahead(maneuver, observation, start, preds, probs, alpha,
+                                    reachable, in_lane, target, origin)):
+            if gap is not None and gap.feasible and (not plan.feasible or gap.cost < plan.cost):
+                plan = gap
         return plan
 
     def _gap_behind(self, maneuver: str, observation: Observation, start: EgoStart,
@@ -419,8 +430,8 @@ class HybridPlanner(Planner):
         back and starts its lateral move after a delay (tried: GAP_DELAYS_S; a gap chosen
         earlier keeps its start time). No game: the car behind that gap is taken at
         constant speed. None when there is no such car near enough."""
-        ego, lanes, now = observation.ego, observation.lanes, observation.time_s
-        remembered = self._gap if self._gap is not None and self._gap[0] == target else None
+        ego, now = observation.ego, observation.time_s
+        remembered = self._remembered_gap(target, "behind")
         leader_id = remembered[1] if remembered is not None else follower_id
         if leader_id is None or leader_id not in preds.track_ids:
             return None
@@ -430,25 +441,99 @@ class HybridPlanner(Planner):
             return None
         delays = ((max(remembered[2] - now, 0.0),) if remembered is not None
                   else GAP_DELAYS_S)
-        centre = float(lanes.lane_center_m(target))
-        duration = float(lane_change_duration(centre - ego.d_m, float(lanes.lane_width_m(target)),
-                                              self.settings.motion.lane_change_duration_s))
-        if remembered is not None and delays[0] == 0.0 and self._lateral_end_s is not None:
-            # the move has begun: keep its timing (re-timing it each step would creep)
-            duration = max(self._lateral_end_s - now, MIN_LATERAL_TIME_S)
         best: CandidatePlan | None = None
         for delay in delays:
-            t = np.maximum(self._t - delay, 0.0)
-            d_e = quintic_profile(ego.d_m, 0.0 if delay > 0 else ego.lateral_speed_mps, centre,
-                                  duration, t)
-            plan = plan_candidate(maneuver, target, origin, start, d_e, delay + duration,
-                                  self._outside(lanes, origin, d_e, ego.width_m), preds, probs,
-                                  alpha, reachable, None, self._gap_mpcs[maneuver],
-                                  self.settings, merge_behind_id=leader_id)
-            plan = dataclasses.replace(plan, merge_behind_id=leader_id, lateral_delay_s=delay)
+            plan = self._delayed_gap(maneuver, observation, start, preds, probs, alpha,
+                                     reachable, target, origin, delay, leader_id, "behind",
+                                     remembered is not None)
             if plan.feasible and (best is None or plan.cost < best.cost):
                 best = plan
         return best
+
+    def _gap_ahead(self, maneuver: str, observation: Observation, start: EgoStart,
+                   preds: ModePredictions, probs: np.ndarray, alpha: np.ndarray,
+                   reachable: np.ndarray, in_lane: bool, target: int, origin: int
+                   ) -> CandidatePlan | None:
+        """The gap ahead of the target lane's nearest car ahead (within GAP_AHEAD_WINDOW_M
+        and no faster than the ego), which then follows the ego: the ego passes it in its
+        own lane and starts its lateral move after GAP_AHEAD_DELAY_S (a gap chosen earlier
+        keeps its start time). The game models that car's response. None when there is
+        no such car, or the ego has passed it (then it is the follower of the gap where
+        the ego is)."""
+        ego, now = observation.ego, observation.time_s
+        remembered = self._remembered_gap(target, "ahead")
+        rel_s = preds.s_m[:, 1, 0] - ego.s_m
+        if remembered is not None:
+            if remembered[1] not in preds.track_ids:
+                return None
+            k = preds.track_ids.index(remembered[1])
+        else:
+            in_target = (preds.lane_id == target) & ~preds.off_road & (rel_s > 0.0)
+            if not in_lane or not in_target.any():
+                return None
+            k = int(np.flatnonzero(in_target)[np.argmin(rel_s[in_target])])
+            if (rel_s[k] > GAP_AHEAD_WINDOW_M
+                    or preds.speed_mps[k, 1, 0] > ego.speed_mps):
+                return None
+        if rel_s[k] <= 0.0:
+            return None
+        delay = max(remembered[2] - now, 0.0) if remembered is not None else GAP_AHEAD_DELAY_S
+        return self._delayed_gap(maneuver, observation, start, preds, probs, alpha, reachable,
+                                 target, origin, delay, preds.track_ids[k], "ahead",
+                                 remembered is not None)
+
+    def _delayed_gap(self, maneuver: str, observation: Observation, start: EgoStart,
+                     preds: ModePredictions, probs: np.ndarray, alpha: np.ndarray,
+                     reachable: np.ndarray, target: int, origin: int, delay: float,
+                     car_id: int, side: str, remembered: bool) -> CandidatePlan:
+        """The candidate for the gap on ``side`` ("behind" / "ahead") of target-lane car
+        ``car_id``, the lateral move starting after ``delay`` [s]."""
+        ego, lanes = observation.ego, observation.lanes
+        centre = float(lanes.lane_center_m(target))
+        duration = float(lane_change_duration(centre - ego.d_m, float(lanes.lane_width_m(target)),
+                                              self.settings.motion.lane_change_duration_s))
+        if remembered and delay == 0.0 and self._lateral_end_s is not None:
+            # the move has begun: keep its timing (re-timing it each step would creep)
+            duration = max(self._lateral_end_s - observation.time_s, MIN_LATERAL_TIME_S)
+        t = np.maximum(self._t - delay, 0.0)
+        d_e = quintic_profile(ego.d_m, 0.0 if delay > 0 else ego.lateral_speed_mps, centre,
+                              duration, t)
+        behind = side == "behind"
+        plan = plan_candidate(maneuver, target, origin, start, d_e, delay + duration,
+                              self._outside(lanes, origin, d_e, ego.width_m), preds, probs,
+                              alpha, reachable, None if behind else car_id,
+                              self._gap_mpcs[(maneuver, side)], self.settings,
+                              merge_behind_id=car_id if behind else None,
+                              merge_ahead_id=None if behind else car_id)
+        return dataclasses.replace(plan, merge_behind_id=car_id if behind else None,
+                                   merge_ahead_id=None if behind else car_id,
+                                   lateral_delay_s=delay)
+
+    def _gap_factors(self, plan: CandidatePlan, start: EgoStart, preds: ModePredictions,
+                     lanes: LaneLayout, ego: EgoState) -> dict[str, float]:
+        """The incentive and safety (eq. 3-4) of a gap candidate, from the lane as the
+        ego finds it when its footprint leaves its lane: its planned position and speed
+        then, the others' predicted (lane keeping). Now, the gap's car is still on the
+        wrong side of the ego (beside, or ahead of a gap in front of it)."""
+        assert plan.solution is not None
+        origin = self._origin_lane if self._origin_lane is not None else ego.lane_id
+        outside = np.flatnonzero(self._outside(lanes, origin, plan.d_m, ego.width_m))
+        k = int(outside[0]) if outside.size else self._t.size - 1
+        keep, cfg = 1, self.settings
+        neighbours = find_neighbours(
+            start.s_m + float(plan.solution.s_m[k]), float(plan.solution.speed_mps[k]),
+            ego.lane_id, ego.length_m, preds.s_m[:, keep, k], preds.speed_mps[:, keep, k],
+            np.where(preds.off_road, 0, preds.lane_id), preds.length_m, preds.track_ids,
+            lanes.lane_count, cfg.motion.free_gap_m, cfg.mpc.desired_speed_mps)
+        d = cfg.decision
+        row = factor_table(neighbours, d.speed_scale_mps, d.gap_scale_m, d.time_headway_s,
+                           cfg.motion.free_gap_m)[plan.maneuver]
+        return {"incentive": row["incentive"], "safety": row["safety"]}
+
+    def _remembered_gap(self, target: int, side: str) -> tuple[int, int, float, str] | None:
+        """The gap chosen last step on ``side`` of a car in lane ``target``, if any."""
+        gap = self._gap
+        return gap if gap is not None and gap[0] == target and gap[3] == side else None
 
     @staticmethod
     def _outside(lanes: LaneLayout, origin: int, d_e: np.ndarray, width_m: float

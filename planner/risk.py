@@ -236,9 +236,11 @@ class PlanRiskModel:
     Others, (n, 3, N+1) per mode: mean_s_m, mean_d_m, mean_speed_mps (the follower's
     assumed response included); sigma_d_m (n, N+1) the lateral factor's profile;
     covariance (n, 2, 2) of (s, s_dot); acceleration_std_mps2; probabilities (n, 3);
-    leader (n,) ahead of the ego at t = 0; follower (n,) behind and outside the
-    ego's origin lane, the ones the plan must stay ahead of while it overlaps them at
-    the steps of follower_steps (N+1,), where the ego's footprint is outside that lane;
+    leader (n, 3) per mode, the ones the plan must stay behind (ahead of the ego at
+    t = 0, or the leader of the gap chosen); follower (n, 3) per mode, the ones behind
+    (or the follower of the gap chosen) and outside the ego's origin lane, which the
+    plan must stay ahead of while it overlaps them at the steps of follower_steps
+    (N+1,), where the ego's footprint is outside that lane;
     branch_step (n, 3): for a mode the plan leaves to a braking branch
     (planner.contingency), the step from which the ego brakes when that mode comes
     (-1: the ego follows the plan); branch_s_m, branch_speed_mps (N+1, N+1): row b is
@@ -318,9 +320,10 @@ def monte_carlo_violation(model: PlanRiskModel, samples: int,
         d = mean_d + model.sigma_d_m[None, :, 1:] * xi[..., None]
         overlap = np.abs(d - ego_d) < model.reach_m[None, :, None]
         half = model.half_length_m[None, :, None]
-        lead_break = (model.leader[None, :, None]
+        lead_break = (model.leader[idx_n, mode][..., None]
                       & (s - half - model.min_gap_m < ego_s + model.leader_headway_s * ego_v))
-        follow_break = (model.follower[None, :, None] & model.follower_steps[None, None, 1:]
+        follow_break = (model.follower[idx_n, mode][..., None]
+                        & model.follower_steps[None, None, 1:]
                         & (ego_s - half - model.min_gap_m < s + model.follower_headway_s * v))
         broken = (overlap & (lead_break | follow_break)).any(axis=(1, 2))
         violations += int(broken.sum())

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from planner import EgoState, HybridPlanner, Observation, PlannerSettings, track_from_state
+from planner.risk import monte_carlo_violation
 from predictors.road import LaneLayout
 from tests.planner.conftest import car, ego_in_lane, intent, plan_once, simulate
 
@@ -328,11 +329,50 @@ def test_a_follower_in_the_lane_being_entered_counts_once_the_centre_has_crossed
     entering = planner.last_candidates["keep"]  # lane 1: the lane under the ego's centre
     assert entering.target_lane_id == 1
     model = entering.risk_model
-    assert model is not None and model.follower[model.track_ids.index(2)]
+    assert model is not None and model.follower[model.track_ids.index(2)].all()
     assert not entering.feasible  # 10 m behind, 4 m/s faster: inside the follower headway
     if decision.target_lane_id == 1:  # going on: only as a plan that keeps clear of it
         assert decision.best_effort and entering.contact_free
         assert decision.acceleration_mps2 > 0.0
+
+
+def test_a_gap_ahead_of_a_slower_car_in_the_target_lane_is_a_candidate():
+    """A slow car far ahead in the ego's lane; in the left lane a car 4 m ahead, 7 m/s
+    slower. The left lane change through the gap ahead of that car (the ego passes it,
+    then moves over) is offered at once; that car follows the ego in the modes that
+    keep it out of the ego's lane, and leads in its cut-in. The plan keeps the risk
+    budget (Monte Carlo of its own model) and, driven, stays ahead of the car by the
+    follower headway; without gap candidates the ego waits until it has passed."""
+    lanes = TWO_LANES
+    tracks = [car(1, 80.0, 2, 15.0, lanes), car(2, 4.0, 1, 18.0, lanes)]
+    planner = HybridPlanner()
+    decision = plan_once(planner, lanes, ego_in_lane(lanes, 2), tracks)
+    left = planner.last_candidates["left"]
+    assert decision.action == "left" and left.merge_ahead_id == 2 and left.feasible
+    assert left.lateral_delay_s > 0.0
+    model = left.risk_model
+    assert model is not None
+    k = model.track_ids.index(2)
+    assert model.follower[k].tolist() == [True, True, False]  # (left, keep, right) modes
+    assert model.leader[k].tolist() == [False, False, True]  # its cut-in into lane 2
+    budget = planner.settings.chance.risk_budget
+    assert monte_carlo_violation(model, 20_000, np.random.default_rng(3)) <= budget
+
+    def drive(gaps: bool) -> tuple[int, list]:
+        settings = PlannerSettings.from_dict({"decision": {"gap_candidates": gaps}})
+        decisions, egos = simulate(HybridPlanner(settings), lanes, ego_in_lane(lanes, 2),
+                                   tracks, steps=40)
+        return next(k for k, d in enumerate(decisions) if d.action == "left"), egos
+
+    with_gaps, egos = drive(True)
+    without, _ = drive(False)
+    assert with_gaps < without
+    m = planner.settings.mpc
+    for k, ego in enumerate(egos):
+        other_s = 4.0 + 18.0 * 0.2 * k
+        if abs(ego.d_m - float(lanes.lane_center_m(1))) < 0.5 * (ego.width_m + 2.0):
+            assert ego.s_m - other_s - 5.0 >= m.min_gap_m + m.follower_time_headway_s * 18.0
+    assert egos[-1].lane_id == 1
 
 
 def test_a_gap_behind_the_car_alongside_lets_the_lane_change_start_sooner():
