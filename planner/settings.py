@@ -245,8 +245,8 @@ class DecisionSettings:
     min_dwell_s: float = 2.0  # [s] no new lane change within this time after one ends
     lane_tolerance_m: float = 0.3  # [m] |d - lane centre| below which the ego is "in" a lane
     gap_candidates: bool = True  # a lane change also tries the gap behind the target lane's
-    # nearest car behind or alongside (dropping back first); false: only the gap where the
-    # ego is
+    # nearest car behind or alongside (dropping back first) and the gap ahead of its nearest
+    # slower car ahead (passing it first); false: only the gap where the ego is
     replan_period_s: float = 0.1  # [s] the loop's period (10 Hz): the command is the plan's
     # acceleration this far ahead, so the applied jerk is the plan's (its grid is 0.2 s)
 

@@ -56,7 +56,9 @@ decision:
   hysteresis: 0.2
   min_dwell_s: 2.0
   # A lane change also tries the gap behind the target lane's nearest car behind or
-  # alongside: the ego drops back and starts its lateral move after 1.5 s.
+  # alongside (the ego drops back and starts its lateral move after 1.5 s) and the gap
+  # ahead of its nearest car ahead within 20 m, no faster than the ego (the ego passes it
+  # and starts its lateral move after 2 s).
   gap_candidates: true
 intent:
   # Traffic prior P(keep); the two lane changes share the rest. The shipped SA-LSTM was
