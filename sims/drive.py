@@ -9,6 +9,12 @@ heading error into a steering angle through highway-env's kinematic bicycle
 
 :class:`MetaDriver` maps the same decision onto DiscreteMetaAction's five
 meta-actions, for comparison with the usual highway-env agents.
+
+Both take the decision's age: a loop that plans less often than it steps
+(``SimSettings.planner_hz``) follows the last plan where it is now, ``age_s`` after
+it was made: the plan's acceleration one loop step past that age (the jerk-limited
+profile the planner's own command samples at age 0) and its lateral path previewed
+from that age, not a stale first command.
 """
 
 from __future__ import annotations
@@ -44,6 +50,16 @@ def planned_d_at(decision: Decision, t_s: float) -> float:
     return float(np.interp(t_s, traj.t_s, traj.d_m))
 
 
+def planned_acceleration_at(decision: Decision, t_s: float) -> float:
+    """The decision's planned acceleration [m/s^2] ``t_s`` after it was made (its
+    acceleration_mps2 when the trajectory is empty). The plan's jerk is piecewise
+    constant, so the linear interpolation is its exact acceleration."""
+    traj = decision.trajectory
+    if traj.t_s.size < 2:
+        return float(decision.acceleration_mps2)
+    return float(np.interp(t_s, traj.t_s, traj.acceleration_mps2))
+
+
 def steering_angle(ego: EgoState, target_d_m: float, settings: LateralControllerSettings,
                    preview_s: float | None = None) -> float:
     """Steering angle [rad] bringing the ego from ``ego.d_m`` towards ``target_d_m``
@@ -75,11 +91,15 @@ class ContinuousDriver:
         self.settings = settings or LateralControllerSettings()
         self.dt_s = dt_s
 
-    def act(self, decision: Decision, ego: EgoState) -> np.ndarray:
-        acceleration = float(decision.acceleration_mps2)
+    def act(self, decision: Decision, ego: EgoState, age_s: float = 0.0) -> np.ndarray:
+        """The action for the next loop step, ``age_s`` after ``decision`` was made."""
+        if age_s > 0.0:
+            acceleration = planned_acceleration_at(decision, age_s + self.dt_s)
+        else:
+            acceleration = float(decision.acceleration_mps2)
         # Never brake below standstill within one step (the kinematic model would reverse).
         acceleration = max(acceleration, -ego.speed_mps / self.dt_s)
-        target = planned_d_at(decision, self.settings.preview_s)
+        target = planned_d_at(decision, age_s + self.settings.preview_s)
         steering = steering_angle(ego, target, self.settings)
         return np.array([_normalise(acceleration, self.acceleration_range),
                          _normalise(steering, self.steering_range)])
@@ -107,7 +127,8 @@ class MetaDriver:
         self.lookahead_s = lookahead_s
         self.speed_band_mps = speed_band_mps
 
-    def act(self, decision: Decision, ego: EgoState, vehicle: Any) -> int:
+    def act(self, decision: Decision, ego: EgoState, vehicle: Any, age_s: float = 0.0) -> int:
+        """The meta-action for the next loop step, ``age_s`` after ``decision`` was made."""
         target_index = int(getattr(vehicle, "target_lane_index", (0, 0, ego.lane_id - 1))[2])
         wanted = decision.target_lane_id - 1
         if wanted < target_index:
@@ -115,7 +136,7 @@ class MetaDriver:
         if wanted > target_index:
             return META_ACTIONS["LANE_RIGHT"]
         traj = decision.trajectory
-        planned = (float(np.interp(self.lookahead_s, traj.t_s, traj.speed_mps))
+        planned = (float(np.interp(age_s + self.lookahead_s, traj.t_s, traj.speed_mps))
                    if traj.t_s.size >= 2 else ego.speed_mps + decision.acceleration_mps2)
         set_point = float(getattr(vehicle, "target_speed", ego.speed_mps))
         if planned > set_point + self.speed_band_mps:

@@ -59,7 +59,11 @@ class SimSettings:
     """How the closed loop drives highway-env (SI units)."""
 
     decision_hz: int = 10
-    """Planner calls per second (highway-env ``policy_frequency``)."""
+    """Loop steps per second (highway-env ``policy_frequency``): an action every step."""
+    planner_hz: int = 10
+    """Planner calls per second, a divisor of ``decision_hz``. Between two calls the
+    driver follows the last plan at its own time offset (its acceleration profile and
+    lateral path, :mod:`sims.drive`); perception still runs every loop step."""
     substeps: int = 1
     """Simulation steps per decision (``simulation_frequency = decision_hz * substeps``)."""
     action: str = "continuous"
@@ -76,6 +80,12 @@ class SimSettings:
     def __post_init__(self) -> None:
         if self.decision_hz < 1 or self.substeps < 1:
             raise ValueError("decision_hz and substeps must be positive integers")
+        if (isinstance(self.planner_hz, bool) or not isinstance(self.planner_hz, int)
+                or self.planner_hz < 1 or self.decision_hz % self.planner_hz):
+            divisors = [k for k in range(self.decision_hz, 0, -1) if self.decision_hz % k == 0]
+            raise ValueError(f"planner_hz must be a whole divisor of the loop's "
+                             f"{self.decision_hz} Hz (one of {divisors}), got "
+                             f"{self.planner_hz!r}")
         if not self.ego_target_speed_mps > 0:
             raise ValueError(f"ego_target_speed_mps must be positive, got "
                              f"{self.ego_target_speed_mps}")
@@ -89,6 +99,11 @@ class SimSettings:
     @property
     def dt_s(self) -> float:
         return 1.0 / self.decision_hz
+
+    @property
+    def steps_per_plan(self) -> int:
+        """Loop steps from one planner call to the next."""
+        return self.decision_hz // self.planner_hz
 
 
 def env_config(scenario: Scenario, settings: SimSettings) -> dict[str, Any]:

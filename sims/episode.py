@@ -1,11 +1,18 @@
 """One seeded closed-loop episode -> one row of metrics.
 
-The loop, every decision period (10 Hz by default):
+The loop, every loop step (10 Hz):
 
     tracks   = perception.observe(road, ego, t)
     decision = planner.plan(Observation(ego, tracks, lanes, t[, true intents]))
     action   = driver.act(decision, ego)
     crashed, done = world.step(action)
+
+With ``SimSettings.planner_hz`` below the loop's rate (e.g. 5 Hz, the MPC's own grid)
+the planner is called every ``steps_per_plan`` steps only; the steps between follow
+the last decision at its age (``driver.act(decision, ego, age_s)``: the plan's
+acceleration profile and lateral path, :mod:`sims.drive`), while the sensor and
+tracker keep running every step (``perception.advance``: the same scans, the same
+10 Hz histories) and every step is scored. ``on_step`` is called at planner calls.
 
 Metrics (SI units):
 
@@ -180,6 +187,8 @@ def run_episode(
         driver = MetaDriver()
 
     dt = settings.dt_s
+    steps_per_plan = settings.steps_per_plan
+    decision: Decision | None = None
     ego = world.ego_state()
     start_s = ego.s_m
     speeds, lanes_seen, ttcs = [ego.speed_mps], [ego.lane_id], []
@@ -191,24 +200,30 @@ def run_episode(
     crashed_before = {i for i, v in enumerate(world.road.vehicles) if v.crashed}
     while steps * dt < horizon - 1e-9:
         t = steps * dt
-        tracks = perception.observe(world.road, world.ego_vehicle, t)
+        age = steps % steps_per_plan
+        if age == 0:
+            tracks = perception.observe(world.road, world.ego_vehicle, t)
+        else:
+            perception.advance(world.road, world.ego_vehicle, t)
         truth = perception.last_truth
         if truth is not None and steps:
             ttcs.append(min_ttc(ego, truth.states, truth.length_m, truth.width_m))
-        intents = (perception.true_intents(world.road, tracks, world.styles, world.lanes)
-                   if oracle else None)
-        observation = Observation(ego=ego, tracks=tracks, lanes=world.lanes, time_s=t,
-                                  intents=intents)
-        decision = planner.plan(observation)
-        fallbacks += int(decision.fallback)
-        best_efforts += int(decision.best_effort)
-        planner_errors += int(bool(decision.error))
-        if on_step is not None:
-            on_step(world, observation, decision)
+        if age == 0 or decision is None:
+            intents = (perception.true_intents(world.road, tracks, world.styles, world.lanes)
+                       if oracle else None)
+            observation = Observation(ego=ego, tracks=tracks, lanes=world.lanes, time_s=t,
+                                      intents=intents)
+            decision = planner.plan(observation)
+            fallbacks += int(decision.fallback)
+            best_efforts += int(decision.best_effort)
+            planner_errors += int(bool(decision.error))
+            if on_step is not None:
+                on_step(world, observation, decision)
+        age_s = age * dt
         if settings.action == "continuous":
-            action = driver.act(decision, ego)
+            action = driver.act(decision, ego, age_s)
         else:
-            action = driver.act(decision, ego, world.ego_vehicle)
+            action = driver.act(decision, ego, world.ego_vehicle, age_s)
         crashed_before = {i for i, v in enumerate(world.road.vehicles) if v.crashed}
         crashed, done = world.step(action)
         steps += 1

@@ -115,30 +115,55 @@ class Perception:
         }
         return tracks
 
-    def _truth_tracks(self, truth: TrueStates, ego_s: float, time_s: float
-                      ) -> tuple[Track, ...]:
+    def advance(self, road: Any, ego_vehicle: Any, time_s: float) -> None:
+        """One sensor step without tracks for a planner: what :meth:`observe` does to the
+        histories, the tracker and the sensor's random stream, so the next ``observe``
+        sees the same as if every step had been observed (the loop between two planner
+        calls, ``SimSettings.planner_hz``)."""
+        truth = true_states_from_road(road, ego_vehicle, self.lane_width_m)
+        self.last_truth = truth
+        ego_s = float(ego_vehicle.position[0])
+        if self._tracker is None:
+            self._truth_rows(truth, ego_s, time_s)
+            return
+        scan = sense(truth, ego_s, self._rng, self.settings.sensing)
+        self._tracker.step(scan, time_s)
+
+    def _truth_rows(self, truth: TrueStates, ego_s: float, time_s: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """The visible vehicles' indices in ``truth`` and their rows now (time, state),
+        appended to their histories; the histories of the others are dropped."""
         visible = np.flatnonzero(np.abs(truth.s - ego_s) <= self.settings.sensing.range_m)
         rows_now = np.column_stack([np.full(visible.size, time_s), truth.states[visible]])
         if not np.isfinite(rows_now).all():
             bad = int(truth.ids[visible[~np.isfinite(rows_now).all(axis=1)][0]])
             raise ValueError(f"highway-env vehicle {bad} has a NaN or infinite state")
         rows_now.flags.writeable = False  # the tracks' means and histories share these rows
+        alive = set()
+        for vid, row in zip(truth.ids[visible].tolist(), rows_now, strict=True):
+            vid = int(vid)
+            alive.add(vid)
+            rows = self._history.get(vid)
+            if rows is None:
+                rows = self._history[vid] = deque(maxlen=TRUTH_HISTORY_ROWS)
+            rows.append(row)
+        for vid in set(self._history) - alive:
+            del self._history[vid]
+        return visible, rows_now
+
+    def _truth_tracks(self, truth: TrueStates, ego_s: float, time_s: float
+                      ) -> tuple[Track, ...]:
+        visible, rows_now = self._truth_rows(truth, ego_s, time_s)
         covariance = _TRUTH_COVARIANCE  # read-only, shared: Tracks are never written to
         tracks = []
-        alive = set()
         for k, row in zip(visible.tolist(), rows_now, strict=True):
             vid = int(truth.ids[k])
-            alive.add(vid)
-            rows = self._history.setdefault(vid, deque(maxlen=TRUTH_HISTORY_ROWS))
-            rows.append(row)
             # Checked above in one pass (finite, float64, right shapes): skip the per-Track
             # checks, which cost as much as the rest of a truth step.
             tracks.append(Track.from_validated(
-                vid, row[1:], covariance, np.array(rows), float(truth.length_m[k]),
-                float(truth.width_m[k]), 0.0, None, None))
+                vid, row[1:], covariance, np.array(self._history[vid]),
+                float(truth.length_m[k]), float(truth.width_m[k]), 0.0, None, None))
             self._track_to_truth[vid] = vid
-        for vid in set(self._history) - alive:
-            del self._history[vid]
         return tuple(tracks)
 
     def true_intents(self, road: Any, tracks: tuple[Track, ...],

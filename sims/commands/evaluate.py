@@ -68,6 +68,9 @@ def _common(parser: argparse.ArgumentParser) -> None:
                         help="override the scenario's sensing source")
     parser.add_argument("--action", choices=("continuous", "meta"), default="continuous",
                         help="highway-env action space the decision is mapped onto")
+    parser.add_argument("--planner-hz", type=int, default=10,
+                        help="planner calls per second, a divisor of the loop's 10 Hz; between "
+                        "calls the ego follows the last plan (default: %(default)s)")
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
     parser.add_argument("--planner-config", type=Path, default=None,
                         help="planner settings YAML for hybrid / mpc-cv / mpc-oracle (default: "
@@ -93,7 +96,8 @@ def _job(args: argparse.Namespace, planner: str, scenario_arg: str) -> Any:
             raise CommandError(f"--planner-config: {error}") from error
     return EvaluationJob(planner=planner, scenario=load_scenario(scenario_arg),
                          episodes=args.episodes, seed=args.seed,
-                         settings=SimSettings(action=getattr(args, "action", "continuous")),
+                         settings=SimSettings(action=getattr(args, "action", "continuous"),
+                                              planner_hz=getattr(args, "planner_hz", 10)),
                          sensing_source=getattr(args, "sensing", None),
                          duration_s=args.duration, planner_settings=planner_settings)
 
@@ -124,6 +128,7 @@ def _with_provenance(summary: dict[str, Any], job: Any, args: argparse.Namespace
 def _check_run_flags(args: argparse.Namespace) -> None:
     """The numeric flags every run shares, before anything is built."""
     from sims.cli import CommandError
+    from sims.env import SimSettings
 
     if args.workers < 1:
         raise CommandError(f"--workers: expected a positive number of workers, got "
@@ -136,6 +141,11 @@ def _check_run_flags(args: argparse.Namespace) -> None:
         if importlib.util.find_spec("ray") is None:
             raise CommandError("--backend ray needs Ray: pip install 'lanechange[ray]' (or pip "
                                "install ray), or use --backend local")
+    planner_hz = getattr(args, "planner_hz", 10)
+    try:
+        SimSettings(planner_hz=planner_hz)
+    except ValueError as error:
+        raise CommandError(f"--planner-hz: {error}") from error
     duration = getattr(args, "duration", None)
     if duration is not None and not (duration > 0 and duration < float("inf")):
         raise CommandError(f"--duration: expected a positive, finite number of seconds, "
