@@ -127,7 +127,7 @@ class Perception:
             self._truth_rows(truth, ego_s, time_s)
             return
         scan = sense(truth, ego_s, self._rng, self.settings.sensing)
-        self._tracker.step(scan, time_s)
+        self._tracker.update(scan, time_s)  # the tracks are built when observed
 
     def _truth_rows(self, truth: TrueStates, ego_s: float, time_s: float
                     ) -> tuple[np.ndarray, np.ndarray]:

@@ -280,12 +280,19 @@ class Tracker:
         return self._models[key]
 
     def step(self, detections: Detections | Any, t_s: float) -> tuple[Track, ...]:
-        """Advance to time ``t_s`` [s] and fuse one scan.
+        """Advance to time ``t_s`` [s] and fuse one scan: :meth:`update`, then the
+        confirmed tracks (:meth:`confirmed_tracks`)."""
+        self.update(detections, t_s)
+        return self.confirmed_tracks()
+
+    def update(self, detections: Detections | Any, t_s: float) -> None:
+        """Advance to time ``t_s`` [s] and fuse one scan, without building the tracks (a
+        loop that reads them only every few scans calls :meth:`confirmed_tracks` then).
 
         detections: a :class:`Detections` scan or an (m, 4) array in the MEASUREMENT
         layout (s, d, s_dot, d_dot). Raises ValueError for NaN, wrong shapes or a
         time that does not increase, and, naming the tracks, if the filter maths break
-        down (a state or covariance turns NaN or infinite). Returns the confirmed tracks.
+        down (a state or covariance turns NaN or infinite).
         """
         scan = _validated_measurements(detections)
         if not np.isfinite(t_s):
@@ -298,6 +305,7 @@ class Tracker:
 
         # Predict every track (IMM interaction first).
         cbar = a["mu"]
+        g = self._gate_dims
         if n and self._t is not None:
             F, Q, M = self._mode_models(t_s - self._t)
             if k > 1:
@@ -305,16 +313,20 @@ class Tracker:
             else:
                 x0, P0 = a["x"], a["P"]
             a["x"], a["P"] = kalman.predict(x0, P0, F, Q)
-            self._combine(cbar)
 
         # Associate: globally optimal assignment among gated pairs.
         rows = cols = np.zeros(0, dtype=np.int64)
         gated_by_any: np.ndarray = np.zeros(m, dtype=bool)
         if n and m:
-            g = self._gate_dims
+            # The gate sees only its g entries of the combined prior (the whole estimate
+            # is combined once, after the update).
+            if k > 1:
+                x_gate, P_gate = kalman.imm_combine(a["x"][..., :g], a["P"][..., :g, :g], cbar)
+            else:
+                x_gate, P_gate = a["x"][:, 0, :g], a["P"][:, 0, :g, :g]
             # H = None: the detections measure the first entries of the state
             # (kalman.measurement_matrix), so the maths slices instead of multiplying.
-            d2 = kalman.mahalanobis_sq(a["xc"], a["Pc"], z[:, :g], self._R[:g, :g], None)
+            d2 = kalman.mahalanobis_sq(x_gate, P_gate, z[:, :g], self._R[:g, :g], None)
             inside = d2 <= self._gate
             gated_by_any = np.asarray(inside.any(axis=0))
             r, c = linear_sum_assignment(np.where(inside, d2, _NO_MATCH_COST))
@@ -367,7 +379,6 @@ class Tracker:
                                 strict=True)
             if tid > 0 and det >= 0
         }
-        return self._confirmed_tracks()
 
     def _combine(self, mu: np.ndarray) -> None:
         a = self._a
@@ -433,7 +444,9 @@ class Tracker:
         self._hist_cov.reshape(-1, len(TRACK_STATE), len(TRACK_STATE))[rows] = a["Pc"][:, :4, :4]
         a["end"] += 1
 
-    def _confirmed_tracks(self) -> tuple[Track, ...]:
+    def confirmed_tracks(self) -> tuple[Track, ...]:
+        """The confirmed tracks after the last scan, each with its covariance and 10 Hz
+        history (the messages never alias the tracker's buffers)."""
         a, s = self._a, self.settings
         idx = np.flatnonzero(a["id"] > 0)
         if not idx.size:

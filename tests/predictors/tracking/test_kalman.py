@@ -156,3 +156,31 @@ def test_no_measurement_matrix_slices_the_same_numbers(dim_x: int) -> None:
             kalman.mahalanobis_sq(x[:, 0], P[:, 0], z[:, 0, :dim_z], R[:dim_z, :dim_z], None),
             kalman.mahalanobis_sq(x[:, 0], P[:, 0], z[:, 0, :dim_z], R[:dim_z, :dim_z],
                                   H[:dim_z]), rtol=1e-12)
+
+
+@pytest.mark.parametrize("modes", [2, 3])
+def test_imm_mixing_and_combining_equal_the_mixture_sums(modes: int) -> None:
+    """Mixing and combining give the textbook mixture moments, mode by mode."""
+    rng = np.random.default_rng(modes)
+    n, dim = 5, 4
+    x = rng.normal(size=(n, modes, dim))
+    A = rng.normal(size=(n, modes, dim, dim))
+    P = A @ np.swapaxes(A, -1, -2) + np.eye(dim)
+    mu = rng.dirichlet(np.ones(modes), size=n)
+    M = rng.dirichlet(np.ones(modes), size=modes)
+    x0, P0, cbar = kalman.imm_mix(x, P, mu, M)
+    xc, Pc = kalman.imm_combine(x, P, mu)
+    for t in range(n):
+        for j in range(modes):
+            w = M[:, j] * mu[t] / (mu[t] @ M[:, j])
+            mean = sum(w[i] * x[t, i] for i in range(modes))
+            cov = sum(w[i] * (P[t, i] + np.outer(x[t, i] - mean, x[t, i] - mean))
+                      for i in range(modes))
+            np.testing.assert_allclose(x0[t, j], mean, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(P0[t, j], cov, rtol=0, atol=1e-12)
+            assert cbar[t, j] == pytest.approx(mu[t] @ M[:, j], abs=1e-15)
+        mean = sum(mu[t, i] * x[t, i] for i in range(modes))
+        cov = sum(mu[t, i] * (P[t, i] + np.outer(x[t, i] - mean, x[t, i] - mean))
+                  for i in range(modes))
+        np.testing.assert_allclose(xc[t], mean, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(Pc[t], cov, rtol=0, atol=1e-12)

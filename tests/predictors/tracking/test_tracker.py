@@ -263,3 +263,28 @@ def test_a_filter_breakdown_is_reported_not_handed_out() -> None:
     tracker.step(np.array([[10.0, 6.0, 25.0, 1e300]]), 0.1)
     with pytest.raises(ValueError, match=r"track\(s\) \[0\].*NaN or infinite"):
         tracker.step(np.array([[12.5, 6.0, 25.0, 0.0]]), 0.2)
+
+
+def test_updating_without_tracks_then_reading_them_equals_stepping() -> None:
+    """update() fuses a scan without building the messages; confirmed_tracks() then hands
+    out what step() would have (a loop reading the tracks every other scan)."""
+    sensing = SensingSettings(detection_probability=0.9, false_alarm_rate=1.0, range_m=1e6)
+    every, lazy = Tracker(), Tracker()
+    rng_a, rng_b = np.random.default_rng(4), np.random.default_rng(4)
+    compared = 0
+    for k in range(40):
+        t = 0.1 * (k + 1)
+        truth = TrueStates(np.arange(6), 20.0 * np.arange(6) + 25.0 * t, 2.0 + 4.0 * (
+            np.arange(6) % 3), np.full(6, 25.0), np.zeros(6), np.full(6, 5.0), np.full(6, 2.0))
+        stepped = every.step(sense(truth, 25.0 * t, rng_a, sensing), t)
+        lazy.update(sense(truth, 25.0 * t, rng_b, sensing), t)
+        if k % 2:
+            continue
+        read = lazy.confirmed_tracks()
+        assert [x.track_id for x in read] == [x.track_id for x in stepped]
+        for a, b in zip(read, stepped, strict=True):
+            np.testing.assert_array_equal(a.history, b.history)
+            np.testing.assert_array_equal(a.covariance, b.covariance)
+            assert a.lane_change_probability == b.lane_change_probability
+            compared += 1
+    assert compared > 50
