@@ -4,6 +4,7 @@ two planner calls follow the last plan at its age, and perception keeps its 10 H
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -124,3 +125,26 @@ def test_at_the_loop_s_rate_every_step_is_planned(light: Scenario) -> None:
                     duration_s=2.0)
     assert len(a.decision_ms) == a.steps == 20
     assert a.outcome() == b.outcome()
+
+
+def test_the_planner_rate_reaches_the_run_and_its_summary(tmp_path: Path) -> None:
+    import json
+
+    from sims.cli import main
+
+    out = tmp_path / "summary.json"
+    csv = tmp_path / "episodes.csv"
+    assert main(["evaluate", "--planner", "mpc-cv", "--episodes", "1", "--duration", "1.0",
+                 "--planner-hz", "5", "--json", str(out), "--csv", str(csv)]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["sim"]["planner_hz"] == 5 and summary["sim"]["decision_hz"] == 10
+    assert summary["decision_ms"]["p50"] > 0.0
+
+
+def test_an_evaluation_job_plans_at_its_settings_rate(light: Scenario) -> None:
+    from sims.evaluate import EvaluationJob, evaluate
+
+    job = EvaluationJob("mpc-cv", light, episodes=1, seed=2, duration_s=1.0,
+                        settings=SimSettings(planner_hz=2))
+    (result,) = evaluate(job)
+    assert result.steps == 10 and len(result.decision_ms) == 2
