@@ -117,6 +117,7 @@ class HybridPlanner(Planner):
         self._lateral_last: dict[str, tuple[int, float, LateralSolution]] = {}
         self._last_heading: tuple[float, float] | None = None  # (time, heading) of the ego
         self._speed_plans: dict[str, np.ndarray] = {}
+        self._speed_plans_time_s = -math.inf  # when they were made
         mpc = self.settings.mpc
         self._t = mpc.dt_s * np.arange(mpc.horizon_steps + 1)
         self._committed_lane: int | None = None
@@ -146,6 +147,7 @@ class HybridPlanner(Planner):
         self._lateral_last = {}
         self._last_heading = None
         self._speed_plans = {}
+        self._speed_plans_time_s = -math.inf
         self._committed_lane = None
         self._origin_lane = None
         self._changing = False
@@ -254,6 +256,7 @@ class HybridPlanner(Planner):
         for m, p in plans.items():
             if p.feasible and (p.merge_behind_id is not None or p.merge_ahead_id is not None):
                 factors[m] = {**factors[m], **self._gap_factors(p, start, preds, lanes, ego)}
+        self._speed_plans_time_s = observation.time_s
         self._speed_plans = {m: p.solution.speed_mps for m, p in plans.items()
                              if p.solution is not None and p.feasible}
         self._last_heading = (observation.time_s, ego.heading_rad)
@@ -580,8 +583,14 @@ class HybridPlanner(Planner):
             lateral.reset()  # a new target, or no plan from the last step or so
             elapsed = period
         curvature = self._ego_curvature(ego, time_s)
-        speed_plan = self._speed_plans.get(maneuver)
-        speed = (np.interp(self._t + period, self._t, speed_plan) if speed_plan is not None
+        # last step's speed plan moved on by the time since (a loop may call the planner
+        # less often than its replan period), in whole periods: clock round-off must not
+        # move the plan
+        age = time_s - self._speed_plans_time_s
+        age = period * round(age / period) if math.isfinite(age) else age
+        speed_plan = (self._speed_plans.get(maneuver) if 0.0 < age <= MAX_WARM_START_AGE_S
+                      else None)
+        speed = (np.interp(self._t + age, self._t, speed_plan) if speed_plan is not None
                  else np.full(self._t.size, ego.speed_mps))
         speed = np.maximum(speed, 0.0)
         speed[0] = max(ego.speed_mps, 0.0)
