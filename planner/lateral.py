@@ -59,6 +59,7 @@ import osqp
 import scipy.sparse as sp
 
 from planner.motion import QUINTIC_PEAK_SPEED_FACTOR, quintic_profile
+from planner.mpc import osqp_solve, osqp_update
 from planner.settings import LateralSettings
 
 INF = float(osqp.constant("OSQP_INFTY"))
@@ -413,19 +414,22 @@ class LateralMPC:
             A_x, rhs = self._linearise(z_bar, x0, v, scale)
             self._l[:3 * N] = rhs
             self._u[:3 * N] = rhs
+            # within OSQP's infinity, as its Python wrapper would clip them
+            np.maximum(self._l, -INF, out=self._l)
+            np.minimum(self._u, INF, out=self._u)
             if rounds == 0:  # one update of both matrices: one factorisation
-                self._solver.update(q=q, Px=P_x, Ax=A_x, l=self._l, u=self._u)
+                osqp_update(self._solver, q=q, lower=self._l, upper=self._u, P_x=P_x, A_x=A_x)
             else:
-                self._solver.update(Ax=A_x, l=self._l, u=self._u)
+                osqp_update(self._solver, lower=self._l, upper=self._u, A_x=A_x)
             self._solver.warm_start(x=z_bar, y=y)
-            res = self._solver.solve(raise_error=False)
+            res = osqp_solve(self._solver)
             rounds += 1
-            if res.info.status_val == _INTERRUPTED:
+            if res.status_val == _INTERRUPTED:
                 self._last = None
                 raise KeyboardInterrupt("OSQP solve interrupted (Ctrl-C)")
-            total_iter += int(res.info.iter)
-            status = res.info.status
-            if (res.info.status_val in _NO_SOLUTION or res.x is None
+            total_iter += res.iterations
+            status = res.status
+            if (res.status_val in _NO_SOLUTION or res.x is None
                     or not np.all(np.isfinite(res.x))):
                 self._last = None
                 return self._failed(x0_si, d_target_m, v, scale, status, total_iter)

@@ -86,6 +86,40 @@ _INFEASIBLE = {
 
 
 @dataclass(frozen=True)
+class OSQPResult:
+    """What a caller reads of one OSQP solve."""
+
+    status_val: int
+    status: str
+    iterations: int
+    x: np.ndarray | None
+    y: np.ndarray | None
+
+
+def osqp_update(solver: osqp.OSQP, q: np.ndarray | None = None,
+                lower: np.ndarray | None = None, upper: np.ndarray | None = None,
+                P_x: np.ndarray | None = None, A_x: np.ndarray | None = None) -> None:
+    """``solver.update(q=, l=lower, u=upper, Px=, Ax=)`` on the compiled solver itself: the Python
+    wrapper adds some 10 us a call (a copy of l and u clipped to OSQP's infinity, which
+    the callers' bounds already are; a cache for derivatives, unused here)."""
+    ext = solver._solver
+    if q is not None or lower is not None or upper is not None:
+        ext.update_data_vec(q=q, l=lower, u=upper)
+    if P_x is not None or A_x is not None:
+        ext.update_data_mat(P_x=P_x, P_i=None, A_x=A_x, A_i=None)
+
+
+def osqp_solve(solver: osqp.OSQP) -> OSQPResult:
+    """``solver.solve(raise_error=False)`` on the compiled solver: the wrapper's copy of
+    every info field into a namespace costs some 15 us a solve."""
+    ext = solver._solver
+    ext.solve()
+    info = ext.info
+    return OSQPResult(int(info.status_val), str(info.status), int(info.iter),
+                      ext.solution.x, ext.solution.y)
+
+
+@dataclass(frozen=True)
 class MPCSolution:
     """One solve. Arrays of shape (N+1,) on ``t_s`` = 0, dt, ..., N dt (index 0 is
     the current state, projected onto the limits); ``jerk_mps3`` (N,) the jerk held
@@ -419,7 +453,7 @@ class LongitudinalMPC:
         if surely_infeasible and not best_effort:
             return self._no_plan(x0, "infeasible: the hardest braking or acceleration "
                                      "breaks a gap (no best effort asked)", 0)
-        self._solver.update(q=qp.q_const + qp.q_of_vref * v_ref, l=lower, u=upper)
+        osqp_update(self._solver, q=qp.q_const + qp.q_of_vref * v_ref, lower=lower, upper=upper)
         # A cold start (first solve of an episode) has no warm start: twice the cap.
         cap = (min(BEST_EFFORT_MAX_ITER, self.settings.osqp_max_iter) if surely_infeasible
                else self.settings.osqp_max_iter * (2 if self._last_z is None else 1))
@@ -436,18 +470,18 @@ class LongitudinalMPC:
         else:
             self._solver.warm_start(x=x_start)
         self._restore_y = False
-        res = self._solver.solve(raise_error=False)
-        if res.info.status_val == _INTERRUPTED:
+        res = osqp_solve(self._solver)
+        if res.status_val == _INTERRUPTED:
             # OSQP installs its own SIGINT handler during a solve: a Ctrl-C then only
             # ends the solve ("interrupted") and never reaches Python. Hand it on.
             self._last_z = None
             raise KeyboardInterrupt("OSQP solve interrupted (Ctrl-C)")
-        status = res.info.status
-        if res.info.status_val in _INFEASIBLE or res.x is None or not np.all(np.isfinite(res.x)):
+        status = res.status
+        if res.status_val in _INFEASIBLE or res.x is None or not np.all(np.isfinite(res.x)):
             # only the dynamics and the box limits are hard, and the projected x0 can
             # keep them: this is a numerical failure, not a verdict on the scene
             self._last_z = None
-            return self._no_plan(x0, f"no plan: {status}", int(res.info.iter))
+            return self._no_plan(x0, f"no plan: {status}", res.iterations)
         z = np.asarray(res.x)
         # ADMM needs thousands of iterations to build up multipliers of the size of the
         # penalty, so a few iterations of a best effort may leave a plan that breaks
@@ -459,7 +493,7 @@ class LongitudinalMPC:
                               for target in (-cfg.max_braking_mps2, cfg.max_acceleration_mps2))
                         if surely_infeasible else ())
         sol = self._plan(x0, z[3 * N:4 * N], v_ref, leader_hard, leader_comfort, follower,
-                         stop, status, int(res.info.iter), alternatives)
+                         stop, status, res.iterations, alternatives)
         if sol.feasible:
             self._last_z, self._last_y, self._restore_y = z, np.array(res.y), False
         else:

@@ -49,7 +49,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2, norm
+from scipy.special import chdtri
+from scipy.stats import norm
 
 RANDOM_DIMENSIONS = 3
 """(ds0, dv0, a): the Gaussian vector behind one vehicle's longitudinal motion."""
@@ -72,9 +73,11 @@ def joint_radius(risk: np.ndarray | float) -> np.ndarray:
     every step violates them with probability <= risk over the whole horizon).
     risk >= 1 gives 0 (the mean motion)."""
     p = np.asarray(risk, dtype=float)
-    if np.any(p <= 0.0) or np.any(np.isnan(p)):
+    if not (p > 0.0).all():  # NaN fails this too
         raise ValueError(f"risk must be positive, got {risk}")
-    return np.sqrt(chi2.isf(np.minimum(p, 1.0), RANDOM_DIMENSIONS))
+    # scipy.special's inverse survival function directly: chi2.isf is the same call
+    # (the same bits) behind ~50 us of argument handling, on 3 values a solve
+    return np.sqrt(chdtri(RANDOM_DIMENSIONS, np.minimum(p, 1.0)))
 
 
 SCREEN_RADIUS = float(joint_radius(SCREEN_RISK))
