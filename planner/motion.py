@@ -203,14 +203,19 @@ def predict_modes(
     target_lane[right_of_road, 0] = lanes.lane_count  # merging in from the right
     target_lane[left_of_road, 2] = 1
     possible = (target_lane >= 1) & (target_lane <= lanes.lane_count)
-    centres = lanes.lane_center_m(np.clip(target_lane, 1, lanes.lane_count))
+    # the lane centres as LaneLayout.lane_center_m gives them (the same sums), without
+    # its check: the ids are clipped onto the road
+    lane_edges = np.asarray(edges, dtype=float)
+    on_road = np.minimum(np.maximum(target_lane[:, ::2], 1), lanes.lane_count)  # left, right
+    centres = 0.5 * (lane_edges[on_road - 1] + lane_edges[on_road])
     width = float(np.mean(lanes.lane_widths_m))
     d0 = mean[:, 1, None]
     duration = lane_change_duration(centres - d0, width, lane_change_duration_s)
     if max_heading_rad is not None:
         duration = np.maximum(duration, kinematic_lane_change_duration(
             centres - d0, mean[:, 2, None], max_heading_rad))
-    d = quintic_profile(d0, 0.0, centres, duration, t)  # (n, 3, N)
+    d = np.empty((n, 3, t.size))
+    d[:, ::2] = quintic_profile(d0, 0.0, centres, duration, t)  # the left and right modes
     d[:, 1, :] = d0  # keep: stay where it is
     return ModePredictions(
         track_ids=tuple(tr.track_id for tr in tracks),

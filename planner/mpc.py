@@ -322,7 +322,7 @@ def project_initial_state(x0: np.ndarray, settings: MPCSettings) -> np.ndarray:
     jerk limit can take back before v leaves [0, max_speed]. Releasing a braking a0 < 0
     at full jerk j lowers v by a0^2 / (2 j) (continuous time, so at every step too), so
     a0 >= -sqrt(2 j v0) keeps v >= 0; likewise a0 <= sqrt(2 j (max_speed - v0))."""
-    s0, v0, a0 = (float(x) for x in x0)
+    s0, v0, a0 = np.asarray(x0, dtype=float).tolist()
     v0 = min(max(v0, 0.0), settings.max_speed_mps)
     j = settings.max_jerk_mps3
     a0 = min(max(a0, -settings.max_braking_mps2, -math.sqrt(2.0 * j * v0)),
@@ -390,6 +390,7 @@ class LongitudinalMPC:
             # a looser certificate test fired on slow best-effort solves
             eps_prim_inf=1e-5, eps_dual_inf=1e-3,
         )
+        self._q_of: tuple[float, np.ndarray] = (math.nan, qp.q_const)  # (v_ref, its q)
         self._last_z: np.ndarray | None = None
         self._last_y: np.ndarray | None = None  # duals to restart from after a best effort
         self._restore_y = False
@@ -431,7 +432,7 @@ class LongitudinalMPC:
         follower = np.asarray(follower, dtype=float)
         stop = math.inf if leader_stop_m is None else float(leader_stop_m)
         bounds = np.concatenate((leader_hard, leader_comfort, -follower, [stop]))
-        if not (bool(np.all(bounds > -INF)) and bool(np.all(np.abs(x0) < INF))
+        if not (bool((bounds > -INF).all()) and all(abs(x) < INF for x in x0.tolist())
                 and abs(v_ref) < INF):
             # OSQP would refuse the update (printing "data validation") and solve the
             # previous problem again: e.g. a state beyond its infinity of 1e30; NaNs
@@ -453,7 +454,9 @@ class LongitudinalMPC:
         if surely_infeasible and not best_effort:
             return self._no_plan(x0, "infeasible: the hardest braking or acceleration "
                                      "breaks a gap (no best effort asked)", 0)
-        osqp_update(self._solver, q=qp.q_const + qp.q_of_vref * v_ref, lower=lower, upper=upper)
+        if v_ref != self._q_of[0]:  # the same v_ref every step: q computed once
+            self._q_of = (v_ref, qp.q_const + qp.q_of_vref * v_ref)
+        osqp_update(self._solver, q=self._q_of[1], lower=lower, upper=upper)
         # A cold start (first solve of an episode) has no warm start: twice the cap.
         cap = (min(BEST_EFFORT_MAX_ITER, self.settings.osqp_max_iter) if surely_infeasible
                else self.settings.osqp_max_iter * (2 if self._last_z is None else 1))
@@ -516,9 +519,9 @@ class LongitudinalMPC:
         X = (qp.rollout_x0 @ x0 + qp.rollout_j @ jerk).reshape(self.N, 3)
         s, v, a = X[:, 0], X[:, 1], X[:, 2]
         slack = 0.02  # [m/s, m/s^2] about what OSQP keeps bounds to: not worth the slow path
-        if (np.min(a) < -cfg.max_braking_mps2 - slack
-                or np.max(a) > cfg.max_acceleration_mps2 + slack
-                or np.min(v) < -slack or np.max(v) > cfg.max_speed_mps + slack):
+        if (a.min() < -cfg.max_braking_mps2 - slack
+                or a.max() > cfg.max_acceleration_mps2 + slack
+                or v.min() < -slack or v.max() > cfg.max_speed_mps + slack):
             s, v, a, jerk = saturated_rollout(x0, jerk, cfg)
         violation = self._violation(s, v, leader_hard, follower, stop)
         for plan in alternatives:
@@ -557,11 +560,11 @@ class LongitudinalMPC:
                    follower: np.ndarray, stop: float) -> float:
         """The largest slack [m] the plan needs in the hard constraints (0 if none)."""
         cfg, qp = self.settings, self._qp
-        worst = max(float(np.max(s + cfg.min_time_headway_s * v - leader_hard)),
-                    float(np.max(follower - s)), 0.0)
+        worst = max(float((s + cfg.min_time_headway_s * v - leader_hard).max()),
+                    float((follower - s).max()), 0.0)
         if math.isfinite(stop):
-            worst = max(worst, float(np.max(s[-1] + qp.stop_slope_s * v[-1] - stop
-                                            - qp.stop_offset_m)))
+            worst = max(worst, float((s[-1] + qp.stop_slope_s * v[-1] - stop
+                                      - qp.stop_offset_m).max()))
         return worst
 
     def _surely_infeasible(self, x0: np.ndarray, leader: np.ndarray, follower: np.ndarray,

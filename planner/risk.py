@@ -130,14 +130,15 @@ def allocate_risk(
     (a property of the vehicle, e.g. its distance to the ego: never by track order).
     """
     p = np.asarray(mode_probabilities, dtype=float)
-    act = np.asarray(active, dtype=bool) & (p > 0.0)
+    positive = p > 0.0
+    act = np.asarray(active, dtype=bool) & positive
     if p.shape != act.shape or p.ndim != 2:
         raise ValueError(f"mode_probabilities {p.shape} and active {act.shape} differ in shape")
     if not 0.0 < budget < 1.0:
         raise ValueError(f"risk budget must lie in (0, 1), got {budget}")
     must = (np.zeros(p.shape, dtype=bool) if unavoidable is None
             else np.asarray(unavoidable, dtype=bool) & act)
-    screened_mass = float(p[~act & (p > 0.0)].sum())
+    screened_mass = float(p[~act & positive].sum())
     unavoidable_mass = float(p[must].sum())
     spent = screened_mass * SCREEN_RISK + unavoidable_mass
     charged = must.copy()
@@ -151,19 +152,20 @@ def allocate_risk(
     key = (np.zeros(p.shape[0]) if order_key is None
            else np.asarray(order_key, dtype=float))
     flat = np.flatnonzero((act & ~must & (p < probability_floor)).ravel())
-    rows = flat // 3
-    # least likely first; equal probabilities by the vehicle's key, then the mode
-    order = np.lexsort((flat % 3, key[rows], p.ravel()[flat]))
-    flat = flat[order]
-    room = drop_share * budget - spent
-    fits = np.cumsum(p.ravel()[flat]) <= room + 1e-15
-    charged.ravel()[flat[fits]] = True
-    spent += float(p.ravel()[flat[fits]].sum())
+    if flat.size:  # (none: nothing to drop, and spent + 0.0 is spent)
+        rows = flat // 3
+        # least likely first; equal probabilities by the vehicle's key, then the mode
+        order = np.lexsort((flat % 3, key[rows], p.ravel()[flat]))
+        flat = flat[order]
+        room = drop_share * budget - spent
+        fits = np.cumsum(p.ravel()[flat]) <= room + 1e-15
+        charged.ravel()[flat[fits]] = True
+        spent += float(p.ravel()[flat[fits]].sum())
     constrained = act & ~charged
     # water-filling: an equal share that a pair's probability does not need is
     # better spent on charging that pair in full
     while True:
-        n = int(constrained.sum())
+        n = int(np.count_nonzero(constrained))
         if n == 0:
             break
         share = (budget - spent) / n
@@ -174,12 +176,14 @@ def allocate_risk(
         constrained &= ~cheap
         spent += float(p[cheap].sum())
     risk = np.full(p.shape, np.nan)
-    n = int(constrained.sum())
+    n = int(np.count_nonzero(constrained))
     if n:
         share = max(budget - spent, 0.0) / n
         # nothing left (the unavoidable modes used it all): the tightest radius allowed
-        risk[constrained] = np.maximum(share / p[constrained], MIN_CONDITIONAL_RISK)
-        spent += float(np.sum(p[constrained] * risk[constrained]))
+        p_kept = p[constrained]
+        risk_kept = np.maximum(share / p_kept, MIN_CONDITIONAL_RISK)
+        risk[constrained] = risk_kept
+        spent += float((p_kept * risk_kept).sum())
     return RiskAllocation(risk, constrained, charged, float(p[charged].sum()), screened_mass,
                           min(spent + (unavoidable_mass if over else 0.0), 1.0), budget, not over)
 
