@@ -140,7 +140,7 @@ def curvature_scale(speed_mps: np.ndarray) -> float:
     """[m^2/s^2] the QP holds kappa * this (and u * this): a lateral acceleration at
     the plan's mean speed, of order 1 at every speed (kappa itself spans 1e-3 1/m at
     30 m/s to 0.2 1/m at walking pace, and OSQP's scaling is fixed at setup)."""
-    return max(float(np.mean(speed_mps)), MIN_SCALE_SPEED_MPS) ** 2
+    return max(float(np.asarray(speed_mps).mean()), MIN_SCALE_SPEED_MPS) ** 2
 
 
 HEADING_RECOVERY_MARGIN_RAD = 0.01  # [rad] the relaxed heading cap's room for the
@@ -367,6 +367,7 @@ class LateralMPC:
         self._curvature_rows = ((rows < 3 * N) & (rows % 3 == 2)) | (
             (rows >= 3 * N) & (rows < 5 * N))
         self._last: tuple[np.ndarray, np.ndarray | None, float] | None = None  # z, y, scale
+        self._shifts: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def reset(self) -> None:
         """Forget the warm start (a new episode, or a new target)."""
@@ -397,7 +398,7 @@ class LateralMPC:
         cfg = self.settings
         kappa_now = min(cfg.max_curvature_1pm,
                         cfg.max_lateral_acceleration_mps2 / max(float(v[0]), 1e-9) ** 2)
-        curvature0_1pm = float(np.clip(curvature0_1pm, -kappa_now, kappa_now))
+        curvature0_1pm = min(max(float(curvature0_1pm), -kappa_now), kappa_now)
         x0_si = np.array([d0_m, heading0_rad, curvature0_1pm], dtype=float)
         x0 = x0_si * (1.0, 1.0, scale)
         lo_d, hi_d = (-INF, INF) if d_range_m is None else d_range_m
@@ -429,17 +430,18 @@ class LateralMPC:
                 raise KeyboardInterrupt("OSQP solve interrupted (Ctrl-C)")
             total_iter += res.iterations
             status = res.status
-            if (res.status_val in _NO_SOLUTION or res.x is None
-                    or not np.all(np.isfinite(res.x))):
+            if (res.status_val in _NO_SOLUTION or res.x is None or res.y is None
+                    or not np.isfinite(res.x).all()):
                 self._last = None
                 return self._failed(x0_si, d_target_m, v, scale, status, total_iter)
-            z_bar, y = np.array(res.x), np.array(res.y)
+            z_bar, y = res.x, res.y  # OSQP hands out copies
             # The plan is the inputs (within their limits exactly: an unconverged
             # iterate can be a hair out) and what they do to the nonlinear model
             # (exactly still at v = 0); the QP's linearised d differs by model_error.
-            U_hat = np.clip(z_bar[3 * N:4 * N], self._l[4 * N:5 * N], self._u[4 * N:5 * N])
+            U_hat = np.minimum(np.maximum(z_bar[3 * N:4 * N], self._l[4 * N:5 * N]),
+                               self._u[4 * N:5 * N])  # = np.clip, without its overhead
             X_hat = self._rollout(x0, U_hat, v, scale)[0].reshape(N, 3)
-            model_error = float(np.max(np.abs(X_hat[:, 0] - z_bar[0:3 * N:3])))
+            model_error = float(np.abs(X_hat[:, 0] - z_bar[0:3 * N:3]).max())
             if rounds >= limit or (iterations is None
                                    and model_error <= cfg.rti_tolerance_m):
                 break
@@ -473,7 +475,7 @@ class LateralMPC:
             rti_iterations=rounds,
             qp_d_m=d_qp,
             model_error_m=model_error,
-            max_slack=float(max(np.max(z[4 * N:]), 0.0)),
+            max_slack=max(float(z[4 * N:].max()), 0.0),
         )
 
     def _check_inputs(self, d0: float, psi0: float, kappa0: float, d_target: float,
@@ -546,28 +548,42 @@ class LateralMPC:
         """The previous solution ``elapsed_s`` on (interpolated between its grid
         points, the last state held and no input beyond it), its curvatures
         re-scaled to this solve's scale; the duals moved by whole steps."""
-        N, dt = self.N, self.settings.dt_s
+        N = self.N
         t_old = self.t_s[1:]
         t_new = t_old + elapsed_s
         X = z[:3 * N].reshape(N, 3)
         X = np.column_stack([np.interp(t_new, t_old, X[:, c]) for c in range(3)])
         X[:, 2] *= scale / old_scale
         # inputs and slacks hold over [t_k, t_k+1): take the one in force then
-        index = np.floor((self.t_s[:-1] + elapsed_s) / dt + 1e-9).astype(int)
-        inside = index < N
-        index = np.minimum(index, N - 1)
+        index, inside, rows = self._shift_of(elapsed_s)
         U = np.where(inside, z[3 * N:4 * N][index], 0.0) * (scale / old_scale)
         S = np.where(inside, z[4 * N:5 * N][index], 0.0)
         R = np.where(inside, z[5 * N:][index], 0.0)
         z_new = np.concatenate([X.ravel(), U, S, R])
         if y is None:
             return z_new, None
-        shift = round(elapsed_s / dt)
-        steps = self._qp.row_step
-        rows = np.arange(steps.size) + (np.minimum(steps + shift, N - 1) - steps) * self._stride
         y_new = y[rows]
         y_new[self._curvature_rows] *= old_scale / scale
         return z_new, y_new
+
+    def _shift_of(self, elapsed_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For a shift by ``elapsed_s``: the input index (N,) in force at each new step,
+        whether it lies inside the old horizon (N,), and the row of the old duals each new
+        row takes (n_rows,). The planner replans at one period: computed once each."""
+        cached = self._shifts.get(elapsed_s)
+        if cached is None:
+            N, dt = self.N, self.settings.dt_s
+            index = np.floor((self.t_s[:-1] + elapsed_s) / dt + 1e-9).astype(int)
+            inside = index < N
+            index = np.minimum(index, N - 1)
+            shift = round(elapsed_s / dt)
+            steps = self._qp.row_step
+            rows = (np.arange(steps.size)
+                    + (np.minimum(steps + shift, N - 1) - steps) * self._stride)
+            cached = self._shifts[elapsed_s] = (index, inside, rows)
+            if len(self._shifts) > 16:  # elapsed times vary only off the replan period
+                self._shifts.pop(next(iter(self._shifts)))
+        return cached
 
     def _guess(self, x0: np.ndarray, d_target: float, v: np.ndarray, scale: float
                ) -> np.ndarray:
