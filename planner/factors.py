@@ -69,18 +69,21 @@ def find_neighbours(
     """The neighbour set from current states (arrays of shape (n,))."""
     s = np.asarray(s_m, dtype=float)
     rel = s - ego_s_m
-    gap = np.abs(rel) - 0.5 * (np.asarray(length_m, dtype=float) + ego_length_m)
+    distance = np.abs(rel)
+    gap = distance - 0.5 * (np.asarray(length_m, dtype=float) + ego_length_m)
+    in_front = rel > 0
+    behind = rel <= 0
 
     def pick(lane: int, ahead: bool) -> Neighbour | None:
         if lane < 1 or lane > lane_count:
             return None
-        mask = (lane_id == lane) & ((rel > 0) if ahead else (rel <= 0))
-        if not np.any(mask):
+        mask = (lane_id == lane) & (in_front if ahead else behind)
+        if not mask.any():
             if ahead:
                 return Neighbour(free_gap_m, free_speed_mps)
             return Neighbour(free_gap_m, ego_speed_mps)
         idx = np.flatnonzero(mask)
-        k = idx[np.argmin(np.abs(rel[idx]))]
+        k = idx[np.argmin(distance[idx])]
         return Neighbour(float(gap[k]), float(speed_mps[k]), int(track_ids[k]))
 
     P = pick(ego_lane_id, True)

@@ -112,6 +112,12 @@ class IntentSource:
         scored = [t for t in tracks if t.track_id in predicted]  # a gap is reported by _intents
         if not scored:
             return {}
+        if (self.model_is_calibrated
+                and all(t.history.shape[0] >= min_rows
+                        and type(predicted[t.track_id]) is IntentDistribution for t in scored)):
+            # nothing to change: the model's own (checked) distributions; a batch rebuilt
+            # from them would hold the same numbers
+            return {t.track_id: predicted[t.track_id] for t in scored}
         p = np.array([predicted[t.track_id].probabilities for t in scored])
         style = np.array([predicted[t.track_id].aggressiveness for t in scored])
         short = np.array([t.history.shape[0] < min_rows for t in scored])
