@@ -12,6 +12,7 @@ slow one changes lanes slowly, a stopped one (a crashed car) not at all.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -158,6 +159,12 @@ def lateral_spread(covariance: np.ndarray, t_s: np.ndarray, noise_mps: float) ->
     return np.sqrt(np.maximum(var, 0.0))
 
 
+@functools.lru_cache(maxsize=8)
+def _mean_lane_width(lanes: LaneLayout) -> float:
+    """[m] the lanes' mean width (a road's layout is the same every step: once per road)."""
+    return float(np.mean(lanes.lane_widths_m))
+
+
 def predict_modes(
     tracks: tuple[Track, ...] | list[Track],
     lanes: LaneLayout,
@@ -186,11 +193,11 @@ def predict_modes(
                                np.zeros((0, 3), bool), np.zeros(0, int), np.zeros(0), np.zeros(0),
                                np.zeros(0, bool), np.zeros((0, 2, 2)), acceleration_std_mps2,
                                np.zeros((0, t.size)))
-    mean = np.stack([np.asarray(tr.mean, dtype=float) for tr in tracks])
-    cov = np.stack([np.asarray(tr.covariance, dtype=float) for tr in tracks])
+    mean = np.array([tr.mean for tr in tracks], dtype=float)  # (n, 4)
+    cov = np.array([tr.covariance for tr in tracks], dtype=float)  # (n, 4, 4)
     lane = lanes.lane_at(mean[:, 1])
     s = mean[:, 0, None] + mean[:, 2, None] * t[None, :]  # (n, N)
-    state_cov = cov[:, [0, 2]][:, :, [0, 2]]  # (s, s_dot)
+    state_cov = np.ascontiguousarray(cov[:, ::2, ::2])  # (s, s_dot)
     sigma_s = position_std(state_cov, t, acceleration_std_mps2)
     sigma_follow = position_std(state_cov, t, acceleration_std_mps2,
                                 headway_s=follower_headway_s)
@@ -208,7 +215,7 @@ def predict_modes(
     lane_edges = np.asarray(edges, dtype=float)
     on_road = np.minimum(np.maximum(target_lane[:, ::2], 1), lanes.lane_count)  # left, right
     centres = 0.5 * (lane_edges[on_road - 1] + lane_edges[on_road])
-    width = float(np.mean(lanes.lane_widths_m))
+    width = _mean_lane_width(lanes)
     d0 = mean[:, 1, None]
     duration = lane_change_duration(centres - d0, width, lane_change_duration_s)
     if max_heading_rad is not None:
