@@ -15,6 +15,7 @@ role (``ego`` / ``neighbour`` for the LSTMs, ``factors`` / ``own_dop`` /
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -343,9 +344,11 @@ def row_features(
     a missing neighbour drives at our speed (relative speed 0). With ``visible``
     ((n_rows,) bool), only those rows count as neighbours (neighbour dropout).
     """
-    wanted = None if layouts is None else {f for layout in layouts for f in layout.features}
-    extended = wanted is None or not _EXTENDED_FEATURES.isdisjoint(wanted)
-    neighbour_slopes = wanted is None or not _NEIGHBOUR_SLOPE_FEATURES.isdisjoint(wanted)
+    if layouts is None:
+        extended = neighbour_slopes = True
+        slots = _ALL_SLOT_INDICES
+    else:
+        extended, neighbour_slopes, slots = _what_layouts_read(tuple(layouts))
     runs = find_runs_of(rows.vehicle_id, rows.frame)
     every_speed = rows.speed_mps
     if neighbour_slopes or at is None:  # the neighbour DOPs read the neighbours' slopes
@@ -380,7 +383,6 @@ def row_features(
         "lateral_offset_lanes": offset / width,
     }
     # (slot, row) matrices of the slots the layouts read, in NEIGHBOUR_SLOTS order.
-    slots = _ALL_SLOT_INDICES if wanted is None else _slots_read(wanted)
     if not slots:
         return out
     names = [NEIGHBOUR_SLOTS[k] for k in slots]
@@ -441,6 +443,15 @@ def row_features(
 
 
 _ALL_SLOT_INDICES: tuple[int, ...] = tuple(range(len(NEIGHBOUR_SLOTS)))
+
+
+@functools.lru_cache(maxsize=32)
+def _what_layouts_read(layouts: tuple[FeatureLayout, ...]) -> tuple[bool, bool, tuple[int, ...]]:
+    """(the extended features?, the neighbours' slopes?, the slots read) of the layouts:
+    the same few layouts every call of the planner, so worked out once each."""
+    wanted = {f for layout in layouts for f in layout.features}
+    return (not _EXTENDED_FEATURES.isdisjoint(wanted),
+            not _NEIGHBOUR_SLOPE_FEATURES.isdisjoint(wanted), _slots_read(wanted))
 
 
 def _slots_read(wanted: set[str]) -> tuple[int, ...]:
