@@ -64,6 +64,8 @@ class LaneLayout:
 
     def check_lane(self, lane_id: int | np.ndarray) -> None:
         """Raise ValueError naming the lane ids that are not on this road."""
+        if type(lane_id) is int and 1 <= lane_id <= self.lane_count:
+            return  # the planner asks about one lane id a dozen times a step
         ids = np.atleast_1d(np.asarray(lane_id))
         bad = ids[(ids < 1) | (ids > self.lane_count)]
         if bad.size:
@@ -75,6 +77,10 @@ class LaneLayout:
     def lane_center_m(self, lane_id: int | np.ndarray) -> np.ndarray:
         """Lateral centre [m] of the given lane id(s)."""
         self.check_lane(lane_id)
+        if type(lane_id) is int:  # the same sum, without the arrays
+            edges_m = self.boundaries_m
+            return np.float64(0.5 * (float(edges_m[lane_id - 1])  # type: ignore[return-value]
+                                     + float(edges_m[lane_id])))
         edges = np.asarray(self.boundaries_m, dtype=float)
         ids = np.asarray(lane_id, dtype=int)
         return 0.5 * (edges[ids - 1] + edges[ids])
