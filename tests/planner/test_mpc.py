@@ -328,3 +328,37 @@ def test_without_best_effort_a_surely_infeasible_problem_returns_at_once(mpc):
     # a feasible problem is solved as ever
     sol = mpc.solve(np.array([0.0, 20.0, 0.0]), 30.0, FREE, FREE, -FREE, best_effort=False)
     assert sol.feasible and sol.has_plan
+
+
+def test_direct_osqp_calls_equal_the_python_wrapper():
+    """planner.mpc's osqp_update / osqp_solve skip the Python wrapper of OSQP: the same
+    problem, updated and warm-started alike, must give the same iterate bit for bit."""
+    import osqp
+    import scipy.sparse as sp
+
+    from planner.mpc import osqp_solve, osqp_update
+
+    rng = np.random.default_rng(3)
+    n, m = 8, 12
+    root = rng.normal(size=(n, n))
+    P = sp.csc_matrix(np.triu(root @ root.T + n * np.eye(n)))
+    A = sp.csc_matrix(rng.normal(size=(m, n)))
+    q, lo, hi = rng.normal(size=n), -rng.uniform(1, 2, m), rng.uniform(1, 2, m)
+    solvers = []
+    for _ in range(2):
+        s = osqp.OSQP()
+        s.setup(P, q, A, lo, hi, verbose=False, warm_starting=True, polishing=False,
+                adaptive_rho_interval=25)
+        solvers.append(s)
+    wrapped, direct = solvers
+    for step in range(3):
+        q2, lo2 = rng.normal(size=n), lo * (1.0 + 0.1 * step)
+        P_x = P.data * (1.0 + 0.05 * step)
+        wrapped.update(q=q2, l=lo2, u=hi, Px=P_x)
+        osqp_update(direct, q=q2, lower=lo2, upper=hi, P_x=P_x)
+        expected = wrapped.solve(raise_error=False)
+        got = osqp_solve(direct)
+        assert got.status == expected.info.status and got.status_val == expected.info.status_val
+        assert got.iterations == expected.info.iter
+        assert got.x is not None and got.y is not None
+        assert np.array_equal(got.x, expected.x) and np.array_equal(got.y, expected.y)

@@ -81,3 +81,17 @@ def test_intent_batch_equals_one_by_one_and_names_a_bad_row() -> None:
         IntentDistribution.batch([4], [[np.nan, 0.5, 0.5]], [0.5])
     with pytest.raises(ValueError, match="aggressiveness must lie"):
         IntentDistribution.batch([4], [[0.0, 1.0, 0.0]], [1.5])
+
+
+def test_lane_centre_of_a_plain_int_equals_the_array_path():
+    """LaneLayout answers a plain int lane id without arrays: the same value and type as
+    for an array id, and the same error for an id off the road."""
+    for lanes in (LaneLayout.uniform(4, 4.0), LaneLayout.uniform(3), LaneLayout((0.0, 3.1, 6.5))):
+        ids = np.arange(1, lanes.lane_count + 1)
+        by_array = lanes.lane_center_m(ids)
+        for k in ids.tolist():
+            centre = lanes.lane_center_m(k)
+            assert isinstance(centre, np.float64) and centre == by_array[k - 1]
+        for bad in (0, lanes.lane_count + 1):
+            with pytest.raises(ValueError, match=f"unknown lane id.*{bad}"):
+                lanes.lane_center_m(bad)
