@@ -390,7 +390,7 @@ class LongitudinalMPC:
             # a looser certificate test fired on slow best-effort solves
             eps_prim_inf=1e-5, eps_dual_inf=1e-3,
         )
-        self._q_of: tuple[float, np.ndarray] = (math.nan, qp.q_const)  # (v_ref, its q)
+        self._q_v_ref = math.nan  # the v_ref of the q OSQP holds (setup: none)
         self._last_z: np.ndarray | None = None
         self._last_y: np.ndarray | None = None  # duals to restart from after a best effort
         self._restore_y = False
@@ -454,9 +454,10 @@ class LongitudinalMPC:
         if surely_infeasible and not best_effort:
             return self._no_plan(x0, "infeasible: the hardest braking or acceleration "
                                      "breaks a gap (no best effort asked)", 0)
-        if v_ref != self._q_of[0]:  # the same v_ref every step: q computed once
-            self._q_of = (v_ref, qp.q_const + qp.q_of_vref * v_ref)
-        osqp_update(self._solver, q=self._q_of[1], lower=lower, upper=upper)
+        # the same v_ref every step: OSQP already holds its q (update only what changed)
+        q = qp.q_const + qp.q_of_vref * v_ref if v_ref != self._q_v_ref else None
+        osqp_update(self._solver, q=q, lower=lower, upper=upper)
+        self._q_v_ref = v_ref
         # A cold start (first solve of an episode) has no warm start: twice the cap.
         cap = (min(BEST_EFFORT_MAX_ITER, self.settings.osqp_max_iter) if surely_infeasible
                else self.settings.osqp_max_iter * (2 if self._last_z is None else 1))

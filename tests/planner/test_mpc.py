@@ -362,3 +362,16 @@ def test_direct_osqp_calls_equal_the_python_wrapper():
         assert got.iterations == expected.info.iter
         assert got.x is not None and got.y is not None
         assert np.array_equal(got.x, expected.x) and np.array_equal(got.y, expected.y)
+
+
+def test_a_new_reference_speed_reaches_the_solver():
+    """q is handed to OSQP only when v_ref changes: a change must still steer the plan."""
+    mpc = LongitudinalMPC(SETTINGS)
+    x0 = np.array([0.0, 25.0, 0.0])
+    finals = []
+    for v_ref in (30.0, 30.0, 20.0, 20.0, 30.0):
+        mpc.reset()
+        finals.append(mpc.solve(x0, v_ref, FREE, FREE, -FREE).speed_mps[-1])
+    assert finals[0] == pytest.approx(finals[1], abs=1e-2)  # OSQP keeps its duals
+    assert finals[0] > 27.0 and finals[4] > 27.0
+    assert finals[2] < 22.0 and finals[3] < 22.0
