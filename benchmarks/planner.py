@@ -10,6 +10,14 @@ scenes with at least ``--min-vehicles`` vehicles in range are kept. Then
 unless ``--intent keep``, every candidate MPC, ranking) is timed on each scene
 in recorded order, one thread, pinned to one core; wall-clock percentiles
 plus the planning thread's CPU time.
+
+``decision_digest``: SHA-256 (first 16 hex digits) of every decision (action,
+command, lateral target) and every candidate (feasibility, status, cost, risk bound,
+constrained pairs, planned s and d), hashed outside the timed call: two trees that
+give the same digest made the same decisions, to the last bit shown. With
+``--passes K`` the scenes are planned K times (the planner reset before each pass)
+and the figures are of each scene's smallest time over the passes: on a shared
+machine that drops most of the time spent waiting for the core.
 """
 
 from __future__ import annotations
@@ -38,9 +46,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="planner YAML (default configs/planner/default.yaml)")
     parser.add_argument("--intent", choices=("learned", "keep"), default="learned",
                         help="the shipped learned intent model, or everyone keeps their lane")
+    parser.add_argument("--passes", type=int, default=1,
+                        help="plan every scene this many times; figures of each scene's "
+                        "smallest time (a noise filter on a shared machine)")
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    passes = getattr(args, "passes", 1)
+    if passes < 1:
+        raise ValueError(f"--passes must be >= 1, got {passes}")
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    import hashlib
     import os
     import time
 
@@ -50,6 +68,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from planner import HybridPlanner, Observation, PlannerSettings
     from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M, LaneLayout
 
+    check_arguments(args)
     torch.set_num_threads(1)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -69,24 +88,32 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
         intent_model = load_default_intent_model()
     planner = HybridPlanner(settings, intent_model=intent_model)
-    times_s: list[float] = []
-    cpu_s: list[float] = []
+    wall_passes: list[list[float]] = []
+    cpu_passes: list[list[float]] = []
     actions: dict[str, int] = {"left": 0, "keep": 0, "right": 0}
     fallbacks = 0
-    for episode in episodes:
-        planner.reset(lanes)
-        if hasattr(intent_model, "reset"):
-            intent_model.reset()
-        for k, (ego, tracks) in enumerate(episode):
-            observation = Observation(ego, tracks, lanes, k * DT_S)
-            start, cpu_start = time.perf_counter(), time.thread_time()
-            decision = planner.plan(observation)
-            times_s.append(time.perf_counter() - start)
-            cpu_s.append(time.thread_time() - cpu_start)
-            actions[decision.action] += 1
-            fallbacks += int(decision.fallback)
-    ms = np.asarray(times_s) * 1e3
-    cpu_ms = np.asarray(cpu_s) * 1e3
+    digest = hashlib.sha256()
+    for pass_index in range(getattr(args, "passes", 1)):
+        times_s: list[float] = []
+        cpu_s: list[float] = []
+        for episode in episodes:
+            planner.reset(lanes)
+            if hasattr(intent_model, "reset"):
+                intent_model.reset()
+            for k, (ego, tracks) in enumerate(episode):
+                observation = Observation(ego, tracks, lanes, k * DT_S)
+                start, cpu_start = time.perf_counter(), time.thread_time()
+                decision = planner.plan(observation)
+                times_s.append(time.perf_counter() - start)
+                cpu_s.append(time.thread_time() - cpu_start)
+                if pass_index == 0:  # every pass plans the same (the planner is reset)
+                    actions[decision.action] += 1
+                    fallbacks += int(decision.fallback)
+                    _digest_decision(digest, decision, planner.last_candidates)
+        wall_passes.append(times_s)
+        cpu_passes.append(cpu_s)
+    ms = np.min(np.asarray(wall_passes), axis=0) * 1e3
+    cpu_ms = np.min(np.asarray(cpu_passes), axis=0) * 1e3
     counts = np.array([len(tracks) for _, tracks in scenes])
     return {
         "p50_ms": float(np.percentile(ms, 50)),
@@ -105,7 +132,23 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "fallbacks": fallbacks,
         "episodes": len(episodes),
         "intent": args.intent,
+        "passes": len(wall_passes),
+        "decision_digest": digest.hexdigest()[:16],
     }
+
+
+def _digest_decision(digest: Any, decision: Any, candidates: dict[str, Any]) -> None:
+    """Feed one decision and its candidates into ``digest`` (hashlib)."""
+    import numpy as np
+
+    digest.update(f"{decision.action}{decision.acceleration_mps2:.12f}"
+                  f"{decision.target_d_m:.12f}".encode())
+    for maneuver, c in candidates.items():
+        digest.update(f"{maneuver}{c.feasible}{c.status}{c.cost:.9g}{c.risk_bound:.9g}"
+                      f"{c.constrained_pairs}".encode())
+        if c.solution is not None:
+            digest.update(np.round(c.solution.s_m, 9).tobytes())
+        digest.update(np.round(c.d_m, 9).tobytes())
 
 
 def record_dense_episode(args: argparse.Namespace, seed: int, lanes: Any) -> list[tuple[Any, Any]]:
