@@ -86,6 +86,40 @@ _INFEASIBLE = {
 
 
 @dataclass(frozen=True)
+class OSQPResult:
+    """What a caller reads of one OSQP solve."""
+
+    status_val: int
+    status: str
+    iterations: int
+    x: np.ndarray | None
+    y: np.ndarray | None
+
+
+def osqp_update(solver: osqp.OSQP, q: np.ndarray | None = None,
+                lower: np.ndarray | None = None, upper: np.ndarray | None = None,
+                P_x: np.ndarray | None = None, A_x: np.ndarray | None = None) -> None:
+    """``solver.update(q=, l=lower, u=upper, Px=, Ax=)`` on the compiled solver itself: the Python
+    wrapper adds some 10 us a call (a copy of l and u clipped to OSQP's infinity, which
+    the callers' bounds already are; a cache for derivatives, unused here)."""
+    ext = solver._solver
+    if q is not None or lower is not None or upper is not None:
+        ext.update_data_vec(q=q, l=lower, u=upper)
+    if P_x is not None or A_x is not None:
+        ext.update_data_mat(P_x=P_x, P_i=None, A_x=A_x, A_i=None)
+
+
+def osqp_solve(solver: osqp.OSQP) -> OSQPResult:
+    """``solver.solve(raise_error=False)`` on the compiled solver: the wrapper's copy of
+    every info field into a namespace costs some 15 us a solve."""
+    ext = solver._solver
+    ext.solve()
+    info = ext.info
+    return OSQPResult(int(info.status_val), str(info.status), int(info.iter),
+                      ext.solution.x, ext.solution.y)
+
+
+@dataclass(frozen=True)
 class MPCSolution:
     """One solve. Arrays of shape (N+1,) on ``t_s`` = 0, dt, ..., N dt (index 0 is
     the current state, projected onto the limits); ``jerk_mps3`` (N,) the jerk held
@@ -288,7 +322,7 @@ def project_initial_state(x0: np.ndarray, settings: MPCSettings) -> np.ndarray:
     jerk limit can take back before v leaves [0, max_speed]. Releasing a braking a0 < 0
     at full jerk j lowers v by a0^2 / (2 j) (continuous time, so at every step too), so
     a0 >= -sqrt(2 j v0) keeps v >= 0; likewise a0 <= sqrt(2 j (max_speed - v0))."""
-    s0, v0, a0 = (float(x) for x in x0)
+    s0, v0, a0 = np.asarray(x0, dtype=float).tolist()
     v0 = min(max(v0, 0.0), settings.max_speed_mps)
     j = settings.max_jerk_mps3
     a0 = min(max(a0, -settings.max_braking_mps2, -math.sqrt(2.0 * j * v0)),
@@ -356,6 +390,7 @@ class LongitudinalMPC:
             # a looser certificate test fired on slow best-effort solves
             eps_prim_inf=1e-5, eps_dual_inf=1e-3,
         )
+        self._q_v_ref = math.nan  # the v_ref of the q OSQP holds (setup: none)
         self._last_z: np.ndarray | None = None
         self._last_y: np.ndarray | None = None  # duals to restart from after a best effort
         self._restore_y = False
@@ -397,7 +432,7 @@ class LongitudinalMPC:
         follower = np.asarray(follower, dtype=float)
         stop = math.inf if leader_stop_m is None else float(leader_stop_m)
         bounds = np.concatenate((leader_hard, leader_comfort, -follower, [stop]))
-        if not (bool(np.all(bounds > -INF)) and bool(np.all(np.abs(x0) < INF))
+        if not (bool((bounds > -INF).all()) and all(abs(x) < INF for x in x0.tolist())
                 and abs(v_ref) < INF):
             # OSQP would refuse the update (printing "data validation") and solve the
             # previous problem again: e.g. a state beyond its infinity of 1e30; NaNs
@@ -419,7 +454,10 @@ class LongitudinalMPC:
         if surely_infeasible and not best_effort:
             return self._no_plan(x0, "infeasible: the hardest braking or acceleration "
                                      "breaks a gap (no best effort asked)", 0)
-        self._solver.update(q=qp.q_const + qp.q_of_vref * v_ref, l=lower, u=upper)
+        # the same v_ref every step: OSQP already holds its q (update only what changed)
+        q = qp.q_const + qp.q_of_vref * v_ref if v_ref != self._q_v_ref else None
+        osqp_update(self._solver, q=q, lower=lower, upper=upper)
+        self._q_v_ref = v_ref
         # A cold start (first solve of an episode) has no warm start: twice the cap.
         cap = (min(BEST_EFFORT_MAX_ITER, self.settings.osqp_max_iter) if surely_infeasible
                else self.settings.osqp_max_iter * (2 if self._last_z is None else 1))
@@ -436,18 +474,18 @@ class LongitudinalMPC:
         else:
             self._solver.warm_start(x=x_start)
         self._restore_y = False
-        res = self._solver.solve(raise_error=False)
-        if res.info.status_val == _INTERRUPTED:
+        res = osqp_solve(self._solver)
+        if res.status_val == _INTERRUPTED:
             # OSQP installs its own SIGINT handler during a solve: a Ctrl-C then only
             # ends the solve ("interrupted") and never reaches Python. Hand it on.
             self._last_z = None
             raise KeyboardInterrupt("OSQP solve interrupted (Ctrl-C)")
-        status = res.info.status
-        if res.info.status_val in _INFEASIBLE or res.x is None or not np.all(np.isfinite(res.x)):
+        status = res.status
+        if res.status_val in _INFEASIBLE or res.x is None or not np.all(np.isfinite(res.x)):
             # only the dynamics and the box limits are hard, and the projected x0 can
             # keep them: this is a numerical failure, not a verdict on the scene
             self._last_z = None
-            return self._no_plan(x0, f"no plan: {status}", int(res.info.iter))
+            return self._no_plan(x0, f"no plan: {status}", res.iterations)
         z = np.asarray(res.x)
         # ADMM needs thousands of iterations to build up multipliers of the size of the
         # penalty, so a few iterations of a best effort may leave a plan that breaks
@@ -459,7 +497,7 @@ class LongitudinalMPC:
                               for target in (-cfg.max_braking_mps2, cfg.max_acceleration_mps2))
                         if surely_infeasible else ())
         sol = self._plan(x0, z[3 * N:4 * N], v_ref, leader_hard, leader_comfort, follower,
-                         stop, status, int(res.info.iter), alternatives)
+                         stop, status, res.iterations, alternatives)
         if sol.feasible:
             self._last_z, self._last_y, self._restore_y = z, np.array(res.y), False
         else:
@@ -482,9 +520,9 @@ class LongitudinalMPC:
         X = (qp.rollout_x0 @ x0 + qp.rollout_j @ jerk).reshape(self.N, 3)
         s, v, a = X[:, 0], X[:, 1], X[:, 2]
         slack = 0.02  # [m/s, m/s^2] about what OSQP keeps bounds to: not worth the slow path
-        if (np.min(a) < -cfg.max_braking_mps2 - slack
-                or np.max(a) > cfg.max_acceleration_mps2 + slack
-                or np.min(v) < -slack or np.max(v) > cfg.max_speed_mps + slack):
+        if (a.min() < -cfg.max_braking_mps2 - slack
+                or a.max() > cfg.max_acceleration_mps2 + slack
+                or v.min() < -slack or v.max() > cfg.max_speed_mps + slack):
             s, v, a, jerk = saturated_rollout(x0, jerk, cfg)
         violation = self._violation(s, v, leader_hard, follower, stop)
         for plan in alternatives:
@@ -523,11 +561,11 @@ class LongitudinalMPC:
                    follower: np.ndarray, stop: float) -> float:
         """The largest slack [m] the plan needs in the hard constraints (0 if none)."""
         cfg, qp = self.settings, self._qp
-        worst = max(float(np.max(s + cfg.min_time_headway_s * v - leader_hard)),
-                    float(np.max(follower - s)), 0.0)
+        worst = max(float((s + cfg.min_time_headway_s * v - leader_hard).max()),
+                    float((follower - s).max()), 0.0)
         if math.isfinite(stop):
-            worst = max(worst, float(np.max(s[-1] + qp.stop_slope_s * v[-1] - stop
-                                            - qp.stop_offset_m)))
+            worst = max(worst, float((s[-1] + qp.stop_slope_s * v[-1] - stop
+                                      - qp.stop_offset_m).max()))
         return worst
 
     def _surely_infeasible(self, x0: np.ndarray, leader: np.ndarray, follower: np.ndarray,
