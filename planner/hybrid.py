@@ -31,7 +31,7 @@ from planner.candidates import (
     unplannable,
 )
 from planner.factors import Neighbour, factor_table, find_neighbours
-from planner.fallback import FallbackPlan, minimal_risk_braking, recent_acceleration
+from planner.fallback import minimal_risk_braking, recent_acceleration
 from planner.intents import IntentSource, begun_moves, mode_weights, reweight_prior
 from planner.lateral import LateralMPC, LateralSolution
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
@@ -65,8 +65,6 @@ GAP_AHEAD_WINDOW_M = 20.0  # [m] a target-lane car farther ahead than this is no
 GAP_AHEAD_DELAY_S = 2.0  # [s] the ego passes the car in its own lane for this long first
 MAX_WARM_START_AGE_S = 0.5  # [s] a lateral plan or heading older than this is not used
 FALLBACK_GAP_M = 0.5  # [m] bumper gap the fallback keeps: an emergency stop, not a plan
-FALLBACK_SAFE = frozenset({"clear", "leader", "follower"})
-"""Fallback verdicts in which one braking level keeps every car ahead and behind clear."""
 FALLBACK_CALM = frozenset({"clear", "follower"})
 """Fallback verdicts (planner.fallback) in which no car ahead needs more than comfort
 braking: then a least-violation plan may drive instead."""
@@ -644,22 +642,15 @@ class HybridPlanner(Planner):
                   modes: dict[int, tuple[float, float, float]], status: dict[str, str],
                   aborted: bool) -> Decision:
         """Nothing verified: the minimal-risk braking of planner.fallback, against the
-        cars ahead and behind in every lane the ego's footprint overlaps. Its braking
-        builds up at the MPC's jerk limit while that keeps everyone clear; when the ramp
-        would cost a collision it is immediate (the emergency answer)."""
+        cars ahead and behind in every lane the ego's footprint overlaps (immediate, no
+        jerk ramp: it is the emergency answer)."""
         m, chance = self.settings.mpc, self.settings.chance
-
-        def braking(max_jerk_mps3: float | None) -> FallbackPlan:
-            return minimal_risk_braking(
-                ego, tracks, lanes, self._t, max_braking_mps2=m.max_braking_mps2,
-                emergency_braking_mps2=m.emergency_braking_mps2, max_jerk_mps3=max_jerk_mps3,
-                min_gap_m=FALLBACK_GAP_M, lateral_margin_m=chance.lateral_margin_m,
-                command_period_s=self.settings.decision.replan_period_s,
-                entering_speed_mps=self.settings.intent.begun_lateral_speed_mps)
-
-        plan = braking(m.max_jerk_mps3)
-        if plan.diagnostics.reason not in FALLBACK_SAFE:
-            plan = braking(None)
+        plan = minimal_risk_braking(
+            ego, tracks, lanes, self._t, max_braking_mps2=m.max_braking_mps2,
+            emergency_braking_mps2=m.emergency_braking_mps2, max_jerk_mps3=None,
+            min_gap_m=FALLBACK_GAP_M, lateral_margin_m=chance.lateral_margin_m,
+            command_period_s=self.settings.decision.replan_period_s,
+            entering_speed_mps=self.settings.intent.begun_lateral_speed_mps)
         trajectory = PlannedTrajectory(self._t.copy(), plan.s_m,
                                        np.full(self._t.size, plan.target_d_m), plan.speed_mps,
                                        plan.acceleration_mps2)
