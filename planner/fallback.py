@@ -4,11 +4,11 @@ lane the ego keeps, chosen against the cars ahead *and* behind it.
 Every vehicle whose footprint shares a lane with the ego's footprint (a straddling ego
 occupies two lanes), or comes laterally closer than ``lateral_margin_m``, counts: ahead
 of the ego it is a leader, behind it a follower. So does a vehicle moving sideways
-towards the ego faster than ``entering_speed_mps`` whose footprint, at that lateral
-speed, would share a lane with the ego's within ``entering_within_s``: a cut-in under
-way is a leader before its wheels cross the line. Leaders go on braking as they do now
-until they stop; followers go on as now for a human reaction time and then brake at a
-bounded deceleration. One constant braking level (reached from the ego's current
+towards the ego from the next lane faster than ``entering_speed_mps`` whose footprint,
+at that lateral speed, would share a lane with the ego's within ``entering_within_s``:
+a cut-in under way is a leader before its wheels cross the line. Leaders go on braking
+as they do now until they stop; followers go on as now for a human reaction time and
+then brake at a bounded deceleration. One constant braking level (reached from the ego's current
 acceleration at the jerk limit, if one is given) is chosen on a grid:
 
 1. no collision with any leader (bumper gap >= ``min_gap_m``, or no less than now);
@@ -318,13 +318,17 @@ class _Others:
 def _entering(lanes: LaneLayout, d: np.ndarray, d_dot: np.ndarray, width: np.ndarray,
               ego: EgoState, ego_lo: int, ego_hi: int, speed_mps: float, within_s: float
               ) -> np.ndarray:
-    """(n,) vehicles moving towards the ego faster than ``speed_mps`` whose footprint,
-    at that lateral speed, shares a lane with the ego's (lanes ``ego_lo..ego_hi``)
-    within ``within_s``; not one settling back to its own lane's centre."""
+    """(n,) vehicles in a lane next to the ego's, moving towards the ego faster than
+    ``speed_mps``, whose footprint at that lateral speed shares a lane with the ego's
+    (lanes ``ego_lo..ego_hi``) within ``within_s``; not one settling back to its own
+    lane's centre. A car two lanes away crossing a whole lane within that time is
+    sliding (a crash), not changing lanes: it counts once it is in the next lane."""
     towards = (np.abs(d_dot) > speed_mps) & (np.sign(ego.d_m - d) == np.sign(d_dot))
     settling = (d - lanes.lane_center_m(lanes.lane_at(d))) * np.sign(d_dot) < -SETTLING_DEAD_BAND_M
+    now_lo, now_hi = _footprint_lanes(lanes, d, width)
+    next_lane = (now_lo <= ego_hi + 1) & (ego_lo - 1 <= now_hi)
     lo, hi = _footprint_lanes(lanes, d + d_dot * within_s, width)
-    return towards & ~settling & (lo <= ego_hi) & (ego_lo <= hi)
+    return towards & ~settling & next_lane & (lo <= ego_hi) & (ego_lo <= hi)
 
 
 def recent_acceleration(track: Track, window_s: float = 0.3) -> float:

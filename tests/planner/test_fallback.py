@@ -218,6 +218,11 @@ def test_a_cut_in_under_way_is_a_leader_before_it_crosses_the_line():
     far = track_from_state(5, 8.4, 6.0, 15.7, -0.6)  # its footprint reaches the line after 1.7 s
     assert plan(ego, [far]).diagnostics.leader_ids == ()
     assert plan(ego, [cutting_in], entering_speed_mps=None).diagnostics.leader_ids == ()
+    # two lanes away, sliding across a whole lane within the second: counted once it is
+    # in the next lane
+    sliding = track_from_state(5, 8.4, 10.0, 15.7, -4.5)
+    assert plan(ego, [sliding], THREE_LANES).diagnostics.leader_ids == ()
+    assert plan(ego, [cutting_in], THREE_LANES).diagnostics.leader_ids == (5,)
 
 
 def test_no_vehicles_gives_the_comfort_braking_to_a_stop():
