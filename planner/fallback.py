@@ -284,8 +284,8 @@ class _Others:
         ego_lo, ego_hi = _footprint_lanes(lanes, np.array([ego.d_m]), np.array([ego.width_m]))
         shares_lane = (lo <= ego_hi[0]) & (ego_lo[0] <= hi)
         if entering_speed_mps is not None:
-            shares_lane |= _entering(lanes, d, state[:, 3], width, ego, ego_lo[0], ego_hi[0],
-                                     entering_speed_mps, entering_within_s)
+            shares_lane |= _entering(lanes, d, state[:, 3], width, lo, hi, ego, ego_lo[0],
+                                     ego_hi[0], entering_speed_mps, entering_within_s)
         touches = np.abs(d - ego.d_m) < 0.5 * (width + ego.width_m) + lateral_margin_m
         alongside = np.abs(s - ego.s_m) < 0.5 * (length + ego.length_m)
         beside = shares_lane & ~touches & alongside
@@ -316,17 +316,17 @@ class _Others:
 
 
 def _entering(lanes: LaneLayout, d: np.ndarray, d_dot: np.ndarray, width: np.ndarray,
-              ego: EgoState, ego_lo: int, ego_hi: int, speed_mps: float, within_s: float
-              ) -> np.ndarray:
+              lanes_lo: np.ndarray, lanes_hi: np.ndarray, ego: EgoState, ego_lo: int,
+              ego_hi: int, speed_mps: float, within_s: float) -> np.ndarray:
     """(n,) vehicles in a lane next to the ego's, moving towards the ego faster than
     ``speed_mps``, whose footprint at that lateral speed shares a lane with the ego's
     (lanes ``ego_lo..ego_hi``) within ``within_s``; not one settling back to its own
-    lane's centre. A car two lanes away crossing a whole lane within that time is
+    lane's centre. ``lanes_lo`` / ``lanes_hi``: the lanes their footprints overlap now.
+    A car two lanes away crossing a whole lane within that time is
     sliding (a crash), not changing lanes: it counts once it is in the next lane."""
     towards = (np.abs(d_dot) > speed_mps) & (np.sign(ego.d_m - d) == np.sign(d_dot))
     settling = (d - lanes.lane_center_m(lanes.lane_at(d))) * np.sign(d_dot) < -SETTLING_DEAD_BAND_M
-    now_lo, now_hi = _footprint_lanes(lanes, d, width)
-    next_lane = (now_lo <= ego_hi + 1) & (ego_lo - 1 <= now_hi)
+    next_lane = (lanes_lo <= ego_hi + 1) & (ego_lo - 1 <= lanes_hi)
     lo, hi = _footprint_lanes(lanes, d + d_dot * within_s, width)
     return towards & ~settling & next_lane & (lo <= ego_hi) & (ego_lo <= hi)
 

@@ -501,15 +501,14 @@ class HybridPlanner(Planner):
         t = np.maximum(self._t - delay, 0.0)
         d_e = quintic_profile(ego.d_m, 0.0 if delay > 0 else ego.lateral_speed_mps, centre,
                               duration, t)
-        behind = side == "behind"
+        behind_id, ahead_id = (car_id, None) if side == "behind" else (None, car_id)
+        # the game models the car the ego merges ahead of; behind a car, nobody's
         plan = plan_candidate(maneuver, target, origin, start, d_e, delay + duration,
                               self._outside(lanes, origin, d_e, ego.width_m), preds, probs,
-                              alpha, reachable, None if behind else car_id,
-                              self._gap_mpcs[(maneuver, side)], self.settings,
-                              merge_behind_id=car_id if behind else None,
-                              merge_ahead_id=None if behind else car_id)
-        return dataclasses.replace(plan, merge_behind_id=car_id if behind else None,
-                                   merge_ahead_id=None if behind else car_id,
+                              alpha, reachable, ahead_id, self._gap_mpcs[(maneuver, side)],
+                              self.settings, merge_behind_id=behind_id,
+                              merge_ahead_id=ahead_id)
+        return dataclasses.replace(plan, merge_behind_id=behind_id, merge_ahead_id=ahead_id,
                                    lateral_delay_s=delay)
 
     def _gap_factors(self, plan: CandidatePlan, start: EgoStart, preds: ModePredictions,

@@ -336,6 +336,15 @@ def test_a_follower_in_the_lane_being_entered_counts_once_the_centre_has_crossed
         assert decision.acceleration_mps2 > 0.0
 
 
+def first_left_change(lanes: LaneLayout, tracks, *, gap_candidates: bool) -> tuple[int, list]:
+    """The step of the first "left" decision over 40 closed-loop steps from lane 2,
+    and the ego states."""
+    settings = PlannerSettings.from_dict({"decision": {"gap_candidates": gap_candidates}})
+    decisions, egos = simulate(HybridPlanner(settings), lanes, ego_in_lane(lanes, 2), tracks,
+                               steps=40)
+    return next(k for k, d in enumerate(decisions) if d.action == "left"), egos
+
+
 def test_a_gap_ahead_of_a_slower_car_in_the_target_lane_is_a_candidate():
     """A slow car far ahead in the ego's lane; in the left lane a car 4 m ahead, 7 m/s
     slower. The left lane change through the gap ahead of that car (the ego passes it,
@@ -358,14 +367,8 @@ def test_a_gap_ahead_of_a_slower_car_in_the_target_lane_is_a_candidate():
     budget = planner.settings.chance.risk_budget
     assert monte_carlo_violation(model, 20_000, np.random.default_rng(3)) <= budget
 
-    def drive(gaps: bool) -> tuple[int, list]:
-        settings = PlannerSettings.from_dict({"decision": {"gap_candidates": gaps}})
-        decisions, egos = simulate(HybridPlanner(settings), lanes, ego_in_lane(lanes, 2),
-                                   tracks, steps=40)
-        return next(k for k, d in enumerate(decisions) if d.action == "left"), egos
-
-    with_gaps, egos = drive(True)
-    without, _ = drive(False)
+    with_gaps, egos = first_left_change(lanes, tracks, gap_candidates=True)
+    without, _ = first_left_change(lanes, tracks, gap_candidates=False)
     assert with_gaps < without
     m = planner.settings.mpc
     for k, ego in enumerate(egos):
@@ -380,15 +383,8 @@ def test_a_gap_behind_the_car_alongside_lets_the_lane_change_start_sooner():
     # the ego: merging ahead of it is impossible, behind it means dropping back first.
     lanes = TWO_LANES
     tracks = [car(1, 30.0, 2, 15.0, lanes), car(2, -2.0, 1, 25.0, lanes)]
-
-    def first_left(gaps: bool) -> tuple[int, list]:
-        settings = PlannerSettings.from_dict({"decision": {"gap_candidates": gaps}})
-        decisions, egos = simulate(HybridPlanner(settings), lanes, ego_in_lane(lanes, 2),
-                                   tracks, steps=40)
-        return next(k for k, d in enumerate(decisions) if d.action == "left"), egos
-
-    with_gaps, egos = first_left(True)
-    without, _ = first_left(False)
+    with_gaps, egos = first_left_change(lanes, tracks, gap_candidates=True)
+    without, _ = first_left_change(lanes, tracks, gap_candidates=False)
     assert with_gaps < without  # it commits to the gap behind instead of waiting
     for k, ego in enumerate(egos):  # and stays behind that car while it moves over
         other_s = -2.0 + 25.0 * 0.2 * k
