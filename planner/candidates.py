@@ -20,6 +20,7 @@ the step it would show (planner.contingency).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -240,6 +241,91 @@ def _candidate(maneuver: str, target: int, d_e: np.ndarray, duration: float,
                          over_budget=sol.feasible and not allocation.feasible)
 
 
+@dataclass(frozen=True)
+class _PairFrame:
+    """The others' predicted motion against the ego's reach, which every gap problem of
+    one decision shares (they differ in the roles): (n, 3, N+1) positions relative to
+    the ego now and speeds; (n, 3, N) on steps 1..N the untightened leader room and
+    follower need, the contact limits, whether a bound could bind on some plan within
+    the limits at the screening spread, and whether every plan meets the mode's mean
+    motion (ahead / behind)."""
+
+    s_other: np.ndarray
+    v_other: np.ndarray
+    mean_s_m: np.ndarray
+    room0: np.ndarray
+    need0: np.ndarray
+    contact_ahead: np.ndarray
+    contact_behind: np.ndarray
+    lead_reach: np.ndarray
+    follow_reach: np.ndarray
+    ahead_of_every_plan: np.ndarray
+    behind_every_plan: np.ndarray
+
+    @staticmethod
+    def of(s_other: np.ndarray, v_other: np.ndarray, half_len: np.ndarray,
+           sigma_lead: np.ndarray, sigma_follow: np.ndarray, ego: EgoStart,
+           settings: PlannerSettings) -> _PairFrame:
+        """The frame of the vehicles (rows) of ``s_other`` / ``v_other`` (k, 3, N+1),
+        with their (k,) half lengths (theirs and the ego's) and (k, N+1) spreads."""
+        m = settings.mpc
+        half = half_len[:, None, None]
+        room0 = (s_other - half - m.min_gap_m)[:, :, 1:]  # leader: ego front + headway below
+        need0 = (s_other + half + m.min_gap_m + m.follower_time_headway_s * v_other)[:, :, 1:]
+        contact_ahead = (s_other - half)[:, :, 1:]
+        contact_behind = (s_other + half)[:, :, 1:]
+        tol = FEASIBILITY_TOLERANCE_M
+        s_lo, s_hi = ego.s_lo_m, ego.s_hi_m
+        return _PairFrame(
+            s_other, v_other, s_other + ego.s_m, room0, need0, contact_ahead, contact_behind,
+            lead_reach=(s_hi + m.min_time_headway_s * ego.v_hi_mps
+                        >= room0 - SCREEN_RADIUS * sigma_lead[:, None, 1:]),
+            follow_reach=s_lo <= need0 + SCREEN_RADIUS * sigma_follow[:, None, 1:],
+            ahead_of_every_plan=contact_ahead < s_lo - tol,
+            behind_every_plan=contact_behind > s_hi + tol)
+
+    def with_row(self, k: int, s_row: np.ndarray, v_row: np.ndarray, preds: ModePredictions,
+                 ego: EgoStart, settings: PlannerSettings) -> _PairFrame:
+        """This frame with vehicle ``k`` moving as (3, N+1) ``s_row`` / ``v_row`` (the
+        game's follower response): the same arithmetic on its row alone."""
+        row = _PairFrame.of(s_row[None], v_row[None],
+                            0.5 * (preds.length_m[k:k + 1] + ego.length_m),
+                            preds.sigma_s_m[k:k + 1, 1, :], preds.sigma_follow_m[k:k + 1],
+                            ego, settings)
+        fields = {}
+        for name in _PairFrame.__dataclass_fields__:
+            whole = getattr(self, name).copy()
+            whole[k] = getattr(row, name)[0]
+            fields[name] = whole
+        return _PairFrame(**fields)
+
+
+# the frame of the last decision: (preds, ego, settings, frame); identity-checked, and it
+# holds them, so an id is never reused while it is kept
+_last_frame: tuple[ModePredictions, EgoStart, PlannerSettings, _PairFrame] | None = None
+
+
+def _pair_frame(preds: ModePredictions, ego: EgoStart, settings: PlannerSettings) -> _PairFrame:
+    """The decision's pair frame, computed by its first gap problem."""
+    global _last_frame
+    last = _last_frame
+    if last is not None and last[0] is preds and last[1] is ego and last[2] is settings:
+        return last[3]
+    frame = _PairFrame.of(preds.s_m - ego.s_m, preds.speed_mps,
+                          0.5 * (preds.length_m + ego.length_m), preds.sigma_s_m[:, 1, :],
+                          preds.sigma_follow_m, ego, settings)
+    _last_frame = (preds, ego, settings, frame)
+    return frame
+
+
+@functools.lru_cache(maxsize=4)
+def _no_branches(size: int) -> np.ndarray:
+    """(size, size) NaN, read-only: the branch rows of a plan without braking branches."""
+    out = np.full((size, size), math.nan)
+    out.flags.writeable = False
+    return out
+
+
 class _GapProblem:
     """The gap constraints of one candidate for any assumed follower response."""
 
@@ -305,38 +391,28 @@ class _GapProblem:
         m, chance, ic = self.settings.mpc, self.settings.chance, self.settings.interaction
         preds, ego, t = self.preds, self.ego, self.t
         self.contact_free = False
-        s_other = preds.s_m - ego.s_m  # (n, 3, N+1) relative to the ego now
-        v_other = preds.speed_mps
+        frame = _pair_frame(preds, ego, self.settings)
         if follower_k is not None:
-            s_other = s_other.copy()
-            v_other = v_other.copy()
-            s_other[follower_k], v_other[follower_k] = apply_acceleration(
-                s_other[follower_k], preds.speed_mps[follower_k], t, follower_acceleration,
-                ic.reaction_time_s)
-        half = self.half_len[:, None, None]
-        room0 = (s_other - half - m.min_gap_m)[:, :, 1:]  # leader: ego front + headway below
-        need0 = (s_other + half + m.min_gap_m + m.follower_time_headway_s * v_other)[:, :, 1:]
+            s_row, v_row = apply_acceleration(
+                frame.s_other[follower_k], preds.speed_mps[follower_k], t,
+                follower_acceleration, ic.reaction_time_s)
+            frame = frame.with_row(follower_k, s_row, v_row, preds, ego, self.settings)
+        v_other = frame.v_other
+        room0, need0 = frame.room0, frame.need0
         sig_l = self.sigma_lead[:, None, 1:]
         sig_f = self.sigma_follow[:, None, 1:]
 
         lead_role, follow_role = self.lead_role, self.follow_role
-        headway = m.min_time_headway_s
-        s_lo, s_hi = ego.s_lo_m, ego.s_hi_m
         # could bind on some plan within the screening spread: otherwise screened out
-        can_lead = lead_role & (s_hi + headway * ego.v_hi_mps >= room0 - SCREEN_RADIUS * sig_l)
-        can_follow = follow_role & (s_lo <= need0 + SCREEN_RADIUS * sig_f)
-        active = ((can_lead | can_follow).any(axis=2) & (self.probs > 0)
-                  & self.reachable[:, None])
+        active = (((lead_role & frame.lead_reach) | (follow_role & frame.follow_reach))
+                  .any(axis=2) & (self.probs > 0) & self.reachable[:, None])
         # modes that collide with every plan within the limits even at their mean motion
         # (a car cutting in right beside the ego): charged in full, or the manoeuvre is
         # infeasible when they are likely. A headway that cannot be kept at once is not
         # among them: the MPC recovers it.
-        tol = FEASIBILITY_TOLERANCE_M
-        contact_ahead = (s_other - half)[:, :, 1:]
-        contact_behind = (s_other + half)[:, :, 1:]
-        unavoidable = active & (
-            (lead_role & (contact_ahead < s_lo - tol)).any(axis=2)
-            | (follow_role & (contact_behind > s_hi + tol)).any(axis=2))
+        contact_ahead, contact_behind = frame.contact_ahead, frame.contact_behind
+        unavoidable = active & ((lead_role & frame.ahead_of_every_plan).any(axis=2)
+                                | (follow_role & frame.behind_every_plan).any(axis=2))
         allocation = allocate_risk(self.probs, active, chance.risk_budget,
                                    probability_floor=chance.mode_probability_floor,
                                    drop_share=chance.drop_share, unavoidable=unavoidable,
@@ -353,9 +429,9 @@ class _GapProblem:
         contingent = kept & (self.detection != NOT_CONTINGENT)
         follower = follow_role & kept[:, :, None]
         lower = np.where(follower, need, -math.inf).max(axis=(0, 1))
-        before_shown = np.arange(1, t.size) <= self.detection[:, :, None]  # (n, 3, N)
+        branching = bool(contingent.any())
         branch_room = (self._branch_room(allocation, kept, radius, room0, sig_l)
-                       if contingent.any() else room)
+                       if branching else room)
         branches: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
         def branch_of(step: int) -> tuple[np.ndarray, np.ndarray]:
@@ -367,9 +443,13 @@ class _GapProblem:
         solves = 0
         while True:
             nominal = kept & ~contingent
-            sol = self._solve_bounds(
-                mpc, lead_role & (nominal[:, :, None] | (contingent[:, :, None] & before_shown)),
-                follower, room, need, v_other)
+            if branching:  # a contingent mode constrains the plan until it would show
+                before_shown = np.arange(1, t.size) <= self.detection[:, :, None]  # (n, 3, N)
+                leader = lead_role & (nominal[:, :, None]
+                                      | (contingent[:, :, None] & before_shown))
+            else:
+                leader = lead_role & nominal[:, :, None]
+            sol = self._solve_bounds(mpc, leader, follower, room, need, v_other)
             solves += 1
             branches.clear()  # a new plan
             if not contingent.any() or not sol.feasible:
@@ -391,15 +471,18 @@ class _GapProblem:
             behind_gap = np.where(follower, ego_s - contact_behind, math.inf)
             self.contact_free = bool(min(ahead_gap.min(initial=math.inf),
                                          behind_gap.min(initial=math.inf)) > 0.0)
-        branch_s = np.full((t.size, t.size), math.nan)
-        branch_speeds = np.full((t.size, t.size), math.nan)
-        for step in np.unique(branch_step[branch_step != NOT_CONTINGENT]):
-            bs, bv = branch_of(int(step))
-            branch_s[step], branch_speeds[step] = ego.s_m + bs, bv
+        if (branch_step != NOT_CONTINGENT).any():
+            branch_s = np.full((t.size, t.size), math.nan)
+            branch_speeds = np.full((t.size, t.size), math.nan)
+            for step in np.unique(branch_step[branch_step != NOT_CONTINGENT]):
+                bs, bv = branch_of(int(step))
+                branch_s[step], branch_speeds[step] = ego.s_m + bs, bv
+        else:
+            branch_s = branch_speeds = _no_branches(t.size)
         model = PlanRiskModel(
             track_ids=preds.track_ids, t_s=t, ego_s_m=ego.s_m + sol.s_m, ego_d_m=self.d_e,
             ego_speed_mps=sol.speed_mps,
-            mean_s_m=s_other + ego.s_m, mean_d_m=preds.d_m, mean_speed_mps=v_other,
+            mean_s_m=frame.mean_s_m, mean_d_m=preds.d_m, mean_speed_mps=v_other,
             sigma_d_m=preds.sigma_d_m[:, 1, :], covariance=preds.state_covariance,
             acceleration_std_mps2=preds.acceleration_std_mps2, probabilities=self.probs,
             leader=self.ahead, follower=self.follower_rows,
