@@ -670,20 +670,12 @@ def _id_of(neighbour: Neighbour | None) -> int | None:
 
 
 def _validate(observation: Observation) -> None:
-    """Reject states a planner cannot act on, naming the culprit."""
+    """Reject a lane layout the ego's lane does not fit, naming it. The planner's door
+    (``check_observation``, before every ``_plan``) has already turned away NaN or
+    infinite states and covariances."""
     ego, lanes = observation.ego, observation.lanes
     lanes.check_lane(ego.lane_id)
-    ego_values = np.array([ego.s_m, ego.d_m, ego.speed_mps, ego.acceleration_mps2,
-                           ego.lateral_speed_mps])
-    if not np.all(np.isfinite(ego_values)):
-        raise ValueError(f"ego state contains NaN or infinite values: {ego}")
     under = int(lanes.lane_at(ego.d_m))
     if abs(under - ego.lane_id) > 1:
         raise ValueError(f"ego lane_id {ego.lane_id} does not match its lateral position "
                          f"d = {ego.d_m:.2f} m (lane {under})")
-    tracks = observation.tracks
-    values = [t.mean for t in tracks] + [t.covariance.ravel() for t in tracks]
-    if values and not np.isfinite(np.concatenate(values)).all():
-        for track in tracks:  # name the culprit
-            if not (np.all(np.isfinite(track.mean)) and np.all(np.isfinite(track.covariance))):
-                raise ValueError(f"track {track.track_id} has NaN or infinite state/covariance")
