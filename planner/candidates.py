@@ -157,6 +157,7 @@ def plan_candidate(
     best_effort: bool = False,
     merge_behind_id: int | None = None,
     merge_ahead_id: int | None = None,
+    feasible_only: bool = False,
 ) -> CandidatePlan:
     """The candidate for moving to ``target_lane`` along the lateral profile ``d_e``
     (N+1,). ``outside_origin`` (N+1,): whether the ego's footprint leaves its origin
@@ -167,7 +168,9 @@ def plan_candidate(
     the nearest vehicle behind in the target lane (the neighbour set's FL / FR), the
     one whose response the game models (for the gap ahead of a car, that car).
     ``merge_behind_id`` / ``merge_ahead_id``: the target-lane car the gap is behind /
-    ahead of (None: the gap where the ego is)."""
+    ahead of (None: the gap where the ego is). ``feasible_only``: for a caller that
+    drops an infeasible candidate (a gap candidate): modes no plan avoids over the
+    budget make it infeasible at once, without the MPC's plan."""
     cfg = settings
     m = cfg.mpc
     t = preds.t_s
@@ -182,7 +185,7 @@ def plan_candidate(
         follower_k = preds.track_ids.index(follower_id)
     problem = _GapProblem(ego, d_e, outside_origin, origin_lane, preds, probs, reachable,
                           settings, best_effort, merge_behind_id, merge_ahead_id,
-                          may_branch=cfg.contingency.enabled)
+                          may_branch=cfg.contingency.enabled, feasible_only=feasible_only)
     if follower_k is None:
         sol, allocation, model = problem.solve(mpc, None, 0.0)
         return _candidate(maneuver, target_lane, d_e, lateral_duration_s, sol, allocation,
@@ -333,9 +336,10 @@ class _GapProblem:
                  origin_lane: int, preds: ModePredictions, probs: np.ndarray,
                  reachable: np.ndarray, settings: PlannerSettings, best_effort: bool,
                  merge_behind_id: int | None = None, merge_ahead_id: int | None = None, *,
-                 may_branch: bool = False) -> None:
+                 may_branch: bool = False, feasible_only: bool = False) -> None:
         self.ego, self.d_e, self.preds, self.probs = ego, d_e, preds, probs
         self.best_effort = best_effort
+        self.feasible_only = feasible_only
         self.contact_free = False
         self.settings = settings
         chance = settings.chance
@@ -417,6 +421,8 @@ class _GapProblem:
                                    probability_floor=chance.mode_probability_floor,
                                    drop_share=chance.drop_share, unavoidable=unavoidable,
                                    order_key=self.order_key)
+        if self.feasible_only and not allocation.feasible:
+            return mpc.no_plan(ego.x0, "infeasible: likely modes no plan avoids"), allocation, None
         kept = allocation.constrained
         radius = np.zeros(self.probs.shape)
         radius[kept] = joint_radius(allocation.conditional_risk[kept])

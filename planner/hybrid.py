@@ -507,7 +507,7 @@ class HybridPlanner(Planner):
                               self._outside(lanes, origin, d_e, ego.width_m), preds, probs,
                               alpha, reachable, ahead_id, self._gap_mpcs[(maneuver, side)],
                               self.settings, merge_behind_id=behind_id,
-                              merge_ahead_id=ahead_id)
+                              merge_ahead_id=ahead_id, feasible_only=True)
         return dataclasses.replace(plan, merge_behind_id=behind_id, merge_ahead_id=ahead_id,
                                    lateral_delay_s=delay)
 

@@ -619,6 +619,11 @@ class LongitudinalMPC:
         self._last_z = None
         return self._no_plan(np.asarray(x0, dtype=float), status, 0)
 
+    def no_plan(self, x0: np.ndarray, status: str) -> MPCSolution:
+        """The answer for a problem a caller has ruled out before solving (the
+        maximum-braking profile, no plan, cost inf); the warm start is kept."""
+        return self._no_plan(np.asarray(x0, dtype=float), status, 0)
+
     def _no_plan(self, x0: np.ndarray, status: str, iterations: int) -> MPCSolution:
         s, v, a = braking_profile(x0, self.t_s, self.settings.max_braking_mps2)
         return MPCSolution(False, status, math.inf, s, v, a, np.zeros(self.N), iterations,
