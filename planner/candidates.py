@@ -467,6 +467,8 @@ class _GapProblem:
             contingent &= ~failing
             if solves >= MAX_BRANCH_SOLVES:
                 contingent[:] = False
+        if self.feasible_only and not sol.feasible:
+            return sol, allocation, None  # dropped by the caller: no model to check it by
         branch_step = np.where(contingent, self.detection, NOT_CONTINGENT)
         leader = lead_role & kept[:, :, None]
         if not sol.feasible and sol.has_plan:
