@@ -13,6 +13,7 @@ slow one changes lanes slowly, a stopped one (a crashed car) not at all.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,10 @@ def quintic_profile(
     each other; ``t_s`` is the last axis: returns shape ``broadcast + (len(t_s),)``.
     An infinite duration is a move that never happens: d0 + lateral_speed0 * t.
     """
+    if all(isinstance(x, (int, float)) for x in (d0_m, lateral_speed0_mps, d_target_m,
+                                                  duration_s)):
+        return _scalar_quintic(float(d0_m), float(lateral_speed0_mps), float(d_target_m),
+                               float(duration_s), t_s)
     d0 = np.asarray(d0_m, dtype=float)[..., None]
     v0 = np.asarray(lateral_speed0_mps, dtype=float)[..., None]
     d1 = np.asarray(d_target_m, dtype=float)[..., None]
@@ -59,6 +64,25 @@ def quintic_profile(
     c5 = 6.0 * delta + 3.0 * w
     d = d0 + v0 * T * x + c3 * x**3 + c4 * x**4 + c5 * x**5
     return np.where(never, d0 + v0 * t_all, d) if never.any() else d
+
+
+def _scalar_quintic(d0: float, v0: float, d1: float, duration_s: float, t_s: np.ndarray
+                    ) -> np.ndarray:
+    """quintic_profile of one move (the ego's candidates): the same arithmetic, the
+    coefficients in floats rather than 0-d arrays."""
+    if math.isnan(duration_s):
+        raise ValueError("quintic_profile: duration_s contains NaN")
+    t_all = np.asarray(t_s, dtype=float)
+    T_given = max(duration_s, 1e-3)
+    if T_given == math.inf:
+        return d0 + v0 * t_all
+    x = np.minimum(t_all, T_given) / T_given
+    delta = d1 - d0 - v0 * T_given
+    w = v0 * T_given
+    c3 = 10.0 * delta + 4.0 * w
+    c4 = -15.0 * delta - 7.0 * w
+    c5 = 6.0 * delta + 3.0 * w
+    return d0 + v0 * T_given * x + c3 * x**3 + c4 * x**4 + c5 * x**5
 
 
 QUINTIC_PEAK_SPEED_FACTOR = 1.875

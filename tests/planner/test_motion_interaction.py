@@ -21,6 +21,24 @@ def test_quintic_lane_change_meets_its_end_conditions():
     assert np.all(np.diff(d) <= 1e-12)  # monotone: no overshoot
 
 
+def test_one_move_gives_the_same_profile_as_the_batched_arithmetic():
+    # the ego's candidates take a float path; it must be the batched one bit for bit
+    # (the planner's decisions are compared by digest), including a move that never
+    # happens and the shortest duration
+    t = np.arange(41) * 0.2
+    rng = np.random.default_rng(0)
+    for k in range(2000):
+        d0, v0, d1 = rng.normal(0, 5), rng.normal(0, 1) * (k % 3 != 0), rng.normal(0, 5)
+        duration = (rng.uniform(0.0, 9.0), np.inf, 1e-5, 0.0)[k % 4]
+        one = quintic_profile(d0, v0, d1, duration, t)
+        batched = quintic_profile(np.array([d0]), np.array([v0]), np.array([d1]),
+                                  np.array([duration]), t)[0]
+        assert one.shape == t.shape
+        assert np.array_equal(one, batched), (d0, v0, d1, duration)
+    with pytest.raises(ValueError, match="NaN"):
+        quintic_profile(0.0, 0.0, 3.5, float("nan"), t)
+
+
 def test_spread_grows_with_time_from_the_tracker_covariance():
     track = track_from_state(1, 0.0, 6.0, 25.0, position_std_m=0.5, speed_std_mps=0.4)
     sigma = position_std(track.covariance[None], T, acceleration_std_mps2=0.3)[0]
