@@ -42,6 +42,13 @@ IMM_MODES: tuple[str, str] = ("lane_keep", "lane_change")
 LANE_KEEP, LANE_CHANGE = 0, 1
 _NO_MATCH_COST = 1e12  # assignment cost of a gated-out pair; never accepted
 NOMINAL_DT_S = 0.1  # [s] the scan period the per-step probabilities are given for
+_COUNTS: tuple[str, ...] = ("hits", "misses", "id", "slot", "born")
+"""Columns of a track's integer bookkeeping: hits, consecutive misses, public id (0 while
+tentative), history slot, history columns written before its first."""
+_HITS, _MISSES, _ID, _SLOT, _BORN = range(len(_COUNTS))
+_INITIAL_SLOTS = 64  # history slots; doubled when more tracks are alive
+_SPARE_SPANS = 10  # history columns beyond the span, in spans: the arrays are renewed once
+# every _SPARE_SPANS * span scans (copying span - 1 columns)
 
 
 @dataclass(frozen=True)
@@ -229,6 +236,12 @@ class Tracker:
         self._models: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         p_lc = s.initial_lane_change_probability
         self._mu0 = np.array([1.0 - p_lc, p_lc]) if s.imm else np.ones(1)
+        self._P_birth = np.zeros((s.dim_x, s.dim_x))
+        self._P_birth[:4, :4] = self._R
+        if s.dim_x == 6:
+            self._P_birth[4, 4] = self._P_birth[5, 5] = s.initial_accel_std_mps2**2
+        # History columns a message or the acceleration regression reads back.
+        self._span = max(s.history_length, s.acceleration_window)
         self.reset()
 
     @property
@@ -239,37 +252,56 @@ class Tracker:
     def reset(self) -> None:
         """Forget every track and the clock; the next id is 1 again."""
         s = self.settings
-        k, dx, cap = s.mode_count, s.dim_x, s.history_length
+        k, dx = s.mode_count, s.dim_x
         self._t: float | None = None
         self._next_id = 1
+        # Seven arrays, one row per track (tentative and confirmed), so that a birth or a
+        # death is seven concatenations or gathers.
         self._a: dict[str, np.ndarray] = {
             "x": np.zeros((0, k, dx)),
             "P": np.zeros((0, k, dx, dx)),
             "mu": np.zeros((0, k)),
             "xc": np.zeros((0, dx)),
             "Pc": np.zeros((0, dx, dx)),
-            "hits": np.zeros(0, dtype=np.int64),
-            "misses": np.zeros(0, dtype=np.int64),
-            "id": np.zeros(0, dtype=np.int64),  # 0 while tentative
-            "length": np.zeros(0),
-            "width": np.zeros(0),
-            "slot": np.zeros(0, dtype=np.int64),  # row of the history pool
-            "end": np.zeros(0, dtype=np.int64),  # history rows ever written
+            "size": np.zeros((0, 2)),  # reported length, width [m]
+            "count": np.zeros((0, len(_COUNTS)), dtype=np.int64),  # _COUNTS columns
         }
-        # Histories live in a pool of slots so that a birth or a death does not copy
-        # every other track's history; each slot is a ring of history_length rows
-        # (row end % history_length is written next).
-        slots = 64
-        self._hist = np.zeros((slots, cap, len(TRACK_HISTORY)))
-        self._hist_cov = np.zeros((slots, cap, len(TRACK_STATE), len(TRACK_STATE)))
-        self._free_slots = list(range(slots - 1, -1, -1))
+        self._written = 0  # history columns ever written (scans fused since the reset)
+        self._hist: np.ndarray = np.zeros((0, 0, len(TRACK_HISTORY)))
+        self._hist_cov: np.ndarray = np.zeros((0, 0, len(TRACK_STATE), len(TRACK_STATE)))
+        self._col = -1
+        self._new_pool(_INITIAL_SLOTS)
+        self._free_slots = list(range(_INITIAL_SLOTS - 1, -1, -1))
         self.last_assignment: dict[int, int] = {}
         """Confirmed track id -> index of the detection it was updated with, last step."""
+
+    def _new_pool(self, slots: int) -> None:
+        """Fresh history arrays of ``slots`` slots, the last ``span - 1`` columns of the
+        old ones (if any) copied to the front.
+
+        Every track owns a slot (a row); all tracks write their estimate of a scan into
+        the same column, the one after the last. Columns are only ever appended, never
+        rewritten, so the messages are read-only views of these arrays (no copies);
+        when the columns run out, new arrays take over and the old ones stay, unchanged,
+        for as long as a message refers to them."""
+        span = self._span
+        columns = span * (1 + _SPARE_SPANS)
+        hist = np.zeros((slots, columns, len(TRACK_HISTORY)))
+        hist_cov = np.zeros((slots, columns, len(TRACK_STATE), len(TRACK_STATE)))
+        keep = span - 1
+        if self._hist.size:
+            old, last = self._hist.shape[0], self._col + 1
+            hist[:old, :keep] = self._hist[:, last - keep:last]
+            hist_cov[:old, :keep] = self._hist_cov[:, last - keep:last]
+        self._hist, self._hist_cov = hist, hist_cov
+        self._hist_ro, self._hist_cov_ro = hist.view(), hist_cov.view()
+        self._hist_ro.flags.writeable = self._hist_cov_ro.flags.writeable = False
+        self._col = keep - 1  # the column written last (a reset's first write: span - 1)
 
     @property
     def track_count(self) -> int:
         """Tentative and confirmed tracks alive."""
-        return int(self._a["hits"].shape[0])
+        return int(self._a["count"].shape[0])
 
     def _mode_models(self, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """F, Q (k, dim_x, dim_x) and the Markov matrix (k, k) over ``dt_s``, cached."""
@@ -327,44 +359,46 @@ class Tracker:
             # H = None: the detections measure the first entries of the state
             # (kalman.measurement_matrix), so the maths slices instead of multiplying.
             d2 = kalman.mahalanobis_sq(x_gate, P_gate, z[:, :g], self._R[:g, :g], None)
-            inside = d2 <= self._gate
-            gated_by_any = np.asarray(inside.any(axis=0))
-            r, c = linear_sum_assignment(np.where(inside, d2, _NO_MATCH_COST))
-            ok = inside[r, c]
-            rows, cols = r[ok], c[ok]
+            rows, cols, gated_by_any = _assign(d2, self._gate)
 
         # Update the assigned tracks; the others coast on their prior.
-        mu = cbar.copy()
+        mu = cbar  # cbar is not read after its rows are gathered below
+        count = a["count"]
         if rows.size:
             x_post, P_post, log_lik = kalman.update(a["x"][rows], a["P"][rows],
                                                     z[cols][:, None, :], self._R, None)
             a["x"][rows], a["P"][rows] = x_post, P_post
             if k > 1:
                 mu[rows] = kalman.imm_mode_probabilities(cbar[rows], log_lik)
-            a["length"][rows], a["width"][rows] = scan.length_m[cols], scan.width_m[cols]
+            a["size"][rows] = np.column_stack([scan.length_m[cols], scan.width_m[cols]])
+            count[rows, _HITS] += 1
         if n:
             self._combine(mu)
-        hit = np.zeros(n, dtype=bool)
-        hit[rows] = True
-        a["hits"] += hit
-        a["misses"] = np.where(hit, 0, a["misses"] + 1)
+            count[:, _MISSES] += 1
+            count[rows, _MISSES] = 0
 
-        # Confirm, then delete.
-        newly = (a["id"] == 0) & (a["hits"] >= s.confirm_hits)
-        count = int(newly.sum())
-        a["id"][newly] = np.arange(self._next_id, self._next_id + count)
-        self._next_id += count
-        confirmed = a["id"] > 0
-        dead = np.where(confirmed, a["misses"] >= s.delete_misses,
-                        a["misses"] >= s.tentative_delete_misses)
-        track_of_row = np.full(n, -1, dtype=np.int64)
-        track_of_row[rows] = cols
-        if dead.any():
-            self._free_slots.extend(a["slot"][dead].tolist())
-            keep = ~dead
-            for key in a:
-                a[key] = a[key][keep]
-            track_of_row = track_of_row[keep]
+            # Confirm, then delete.
+            ids = count[:, _ID]
+            newly = np.flatnonzero((ids == 0) & (count[:, _HITS] >= s.confirm_hits))
+            if newly.size:
+                ids[newly] = np.arange(self._next_id, self._next_id + newly.size)
+                self._next_id += newly.size
+            assigned = ids[rows]
+            confirmed_rows = assigned > 0
+            self.last_assignment = dict(zip(assigned[confirmed_rows].tolist(),
+                                            cols[confirmed_rows].tolist(), strict=True))
+            misses = count[:, _MISSES]
+            # Misses grow by one a step: the full test only once one can be due.
+            if int(misses.max()) >= min(s.delete_misses, s.tentative_delete_misses):
+                dead = np.where(ids > 0, misses >= s.delete_misses,
+                                misses >= s.tentative_delete_misses)
+                if dead.any():
+                    self._free_slots.extend(count[dead, _SLOT].tolist())
+                    keep = ~dead
+                    for key in a:
+                        a[key] = a[key][keep]
+        else:
+            self.last_assignment = {}
 
         # Birth: detections that no existing track gates (assigned ones are all gated).
         births = np.flatnonzero(~gated_by_any)
@@ -373,12 +407,6 @@ class Tracker:
 
         self._t = float(t_s)
         self._append_history(self._t)
-        self.last_assignment = {
-            tid: det
-            for tid, det in zip(a["id"][: track_of_row.size].tolist(), track_of_row.tolist(),
-                                strict=True)
-            if tid > 0 and det >= 0
-        }
 
     def _combine(self, mu: np.ndarray) -> None:
         a = self._a
@@ -391,25 +419,24 @@ class Tracker:
     def _birth(self, scan: Detections, idx: np.ndarray) -> None:
         s, a = self.settings, self._a
         b, k, dx = idx.size, s.mode_count, s.dim_x
-        x = np.zeros((b, dx))
-        x[:, :4] = scan.z[idx]
-        P = np.zeros((dx, dx))
-        P[:4, :4] = self._R
-        if dx == 6:
-            P[4, 4] = P[5, 5] = s.initial_accel_std_mps2**2
+        if dx == 4:
+            x = scan.z[idx]
+        else:
+            x = np.zeros((b, dx))
+            x[:, :4] = scan.z[idx]
+        count = np.zeros((b, len(_COUNTS)), dtype=np.int64)
+        count[:, _HITS] = 1
+        count[:, _SLOT] = self._take_slots(b)
+        count[:, _BORN] = self._written
+        # concatenate copies: the broadcast views are never written through.
         new: dict[str, np.ndarray] = {
-            "x": np.repeat(x[:, None, :], k, axis=1),
-            "P": np.broadcast_to(P, (b, k, dx, dx)).copy(),
-            "mu": np.broadcast_to(self._mu0, (b, k)).copy(),
+            "x": np.broadcast_to(x[:, None, :], (b, k, dx)),
+            "P": np.broadcast_to(self._P_birth, (b, k, dx, dx)),
+            "mu": np.broadcast_to(self._mu0, (b, k)),
             "xc": x,
-            "Pc": np.broadcast_to(P, (b, dx, dx)).copy(),
-            "hits": np.ones(b, dtype=np.int64),
-            "misses": np.zeros(b, dtype=np.int64),
-            "id": np.zeros(b, dtype=np.int64),
-            "length": scan.length_m[idx].copy(),
-            "width": scan.width_m[idx].copy(),
-            "slot": self._take_slots(b),
-            "end": np.zeros(b, dtype=np.int64),
+            "Pc": np.broadcast_to(self._P_birth, (b, dx, dx)),
+            "size": np.column_stack([scan.length_m[idx], scan.width_m[idx]]),
+            "count": count,
         }
         for key in a:
             a[key] = np.concatenate([a[key], new[key]])
@@ -417,13 +444,12 @@ class Tracker:
     def _take_slots(self, count: int) -> np.ndarray:
         while len(self._free_slots) < count:  # grow the pool (doubling: rare)
             old = self._hist.shape[0]
-            self._hist = np.concatenate([self._hist, np.zeros_like(self._hist)])
-            self._hist_cov = np.concatenate([self._hist_cov, np.zeros_like(self._hist_cov)])
+            self._new_pool(2 * old)
             self._free_slots = list(range(2 * old - 1, old - 1, -1)) + self._free_slots
         return np.array([self._free_slots.pop() for _ in range(count)], dtype=np.int64)
 
     def _append_history(self, t_s: float) -> None:
-        a, cap = self._a, self.settings.history_length
+        a = self._a
         if not self.track_count:
             return
         # The one finiteness check of what the tracks are built from (the messages skip
@@ -433,54 +459,73 @@ class Tracker:
             bad = ~(np.isfinite(a["xc"]).all(axis=1) & np.isfinite(a["Pc"]).all(axis=(1, 2))
                     & np.isfinite(a["mu"]).all(axis=1))
             raise ValueError(
-                f"tracker state of track(s) {a['id'][bad].tolist()} (0 = tentative) became "
-                f"NaN or infinite at t_s={t_s}"
+                f"tracker state of track(s) {a['count'][bad, _ID].tolist()} (0 = tentative) "
+                f"became NaN or infinite at t_s={t_s}"
             )
-        # Flat row numbers of the (slots * cap) pool rows: one index array, not two.
-        rows = a["slot"] * cap + a["end"] % cap
-        hist = self._hist.reshape(-1, len(TRACK_HISTORY))
-        hist[rows, 0] = t_s
-        hist[rows, 1:] = a["xc"][:, :4]
-        self._hist_cov.reshape(-1, len(TRACK_STATE), len(TRACK_STATE))[rows] = a["Pc"][:, :4, :4]
-        a["end"] += 1
+        col = self._col + 1
+        if col == self._hist.shape[1]:
+            self._new_pool(self._hist.shape[0])
+            col = self._col + 1
+        slots = a["count"][:, _SLOT]
+        self._hist[:, col, 0] = t_s  # every slot: one write without an index array
+        self._hist[slots, col, 1:] = a["xc"][:, :4]
+        self._hist_cov[slots, col] = a["Pc"][:, :4, :4]
+        self._col = col
+        self._written += 1
 
     def confirmed_tracks(self) -> tuple[Track, ...]:
         """The confirmed tracks after the last scan, each with its covariance and 10 Hz
-        history (the messages never alias the tracker's buffers)."""
+        history: read-only views of history columns that are never written again."""
         a, s = self._a, self.settings
-        idx = np.flatnonzero(a["id"] > 0)
+        idx = np.flatnonzero(a["count"][:, _ID] > 0)
         if not idx.size:
             return ()
-        # One gather of every confirmed history (the messages must not alias the pool,
-        # which later steps overwrite), handed out as read-only views. A young track's
-        # gathered rows begin with ring rows not (yet) its history, never handed out;
-        # at least the acceleration window is gathered (the regression masks them).
-        cap = s.history_length
-        end = a["end"][idx]
-        length = np.minimum(end, cap)
-        n, columns = idx.size, max(int(length.max()), s.acceleration_window)
-        rows = (end[:, None] - columns + np.arange(columns)) % cap
-        # Flat row numbers and take(): a third of the time of a two-array fancy index.
-        flat = (rows + a["slot"][idx][:, None] * cap).ravel()
-        hist = self._hist.reshape(-1, len(TRACK_HISTORY)).take(flat, axis=0)
-        hist = hist.reshape(n, columns, len(TRACK_HISTORY))
-        hist_cov = self._hist_cov.reshape(-1, len(TRACK_STATE), len(TRACK_STATE))
-        hist_cov = hist_cov.take(flat, axis=0).reshape(n, columns, *hist_cov.shape[1:])
-        hist.flags.writeable = hist_cov.flags.writeable = False
+        count = a["count"][idx]
+        slots = count[:, _SLOT]
+        cap, col = s.history_length, self._col
+        length = np.minimum(self._written - count[:, _BORN], cap)
         if s.motion_model == "ca":
             accel = a["xc"][idx, 4]
         else:
-            accel = kalman.regressed_acceleration(hist[:, -s.acceleration_window:], length)
-        lane_change = a["mu"][idx, LANE_CHANGE].tolist() if s.imm else [None] * n
+            w = s.acceleration_window
+            # Columns before a young track's birth are another track's or zeros (finite):
+            # the regression masks them.
+            window = self._hist[slots, col + 1 - w:col + 1]
+            accel = kalman.regressed_acceleration(window, length)
+        lane_change = a["mu"][idx, LANE_CHANGE].tolist() if s.imm else [None] * idx.size
+        # Per-slot views of the last cap columns (list() makes them in C); a young track's
+        # history is the end of its slot's.
+        top = int(slots.max()) + 1
+        histories = list(self._hist_ro[:top, col + 1 - cap:col + 1])
+        covariances = list(self._hist_cov_ro[:top, col + 1 - cap:col + 1])
+        means = list(self._hist_ro[:top, col, 1:])  # the last history row: this scan's
+        current = list(self._hist_cov_ro[:top, col])
         make = Track.from_validated  # finite and of the right shapes: see _append_history
-        # The last history row is the current estimate (appended this step). Whole
-        # gathered rows (first = 0, the usual case) are handed out without another view.
-        return tuple(
-            make(track_id, mean, covariance, h[first:] if first else h, track_length, width,
-                 acceleration, c[first:] if first else c, p_change)
-            for track_id, mean, covariance, h, c, first, track_length, width, acceleration,
-            p_change in zip(a["id"][idx].tolist(), list(hist[:, -1, 1:]),
-                            list(hist_cov[:, -1]), list(hist), list(hist_cov),
-                            (columns - length).tolist(), a["length"][idx].tolist(),
-                            a["width"][idx].tolist(), accel.tolist(), lane_change, strict=True)
-        )
+        tracks = []
+        for track_id, slot, short, (track_length, width), acceleration, p_change in zip(
+                count[:, _ID].tolist(), slots.tolist(), (cap - length).tolist(),
+                a["size"][idx].tolist(), accel.tolist(), lane_change, strict=True):
+            h, c = histories[slot], covariances[slot]
+            if short:
+                h, c = h[short:], c[short:]
+            tracks.append(make(track_id, means[slot], current[slot], h, track_length, width,
+                               acceleration, c, p_change))
+        return tuple(tracks)
+
+
+def _assign(d2: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Globally optimal assignment of tracks (rows of ``d2`` (n, m), squared Mahalanobis
+    distances) to detections (columns) among the pairs inside ``gate``. Returns the
+    assigned (rows, cols), rows ascending, and which detections any track gates (m,).
+
+    When no track gates two detections and no detection is gated by two tracks (the
+    usual highway scan), the gated pairs are the optimal assignment (each one taken
+    saves a _NO_MATCH_COST): scipy's solver runs only when there is a choice."""
+    inside = d2 <= gate
+    per_detection = inside.sum(axis=0)
+    if per_detection.max() <= 1 and inside.sum(axis=1).max() <= 1:
+        rows, cols = np.nonzero(inside)
+        return rows, cols, per_detection > 0
+    r, c = linear_sum_assignment(np.where(inside, d2, _NO_MATCH_COST))
+    ok = inside[r, c]
+    return r[ok], c[ok], per_detection > 0

@@ -236,20 +236,29 @@ def test_other_scan_periods_rescale_the_mode_switches() -> None:
 
 
 def test_tracks_are_read_only_snapshots_of_their_step() -> None:
-    # The messages are views of one gather per step: later steps (pool compaction
-    # every history_length steps, slot reuse) must not change what was handed out.
+    # The messages are views of the history columns: later steps (new columns, the
+    # arrays renewed every 10 spans of history_length scans, slot reuse) must not change
+    # what was handed out.
     sensing = SensingSettings(false_alarm_rate=0.0, detection_probability=1.0, range_m=1e4)
     tracker = Tracker(TrackerSettings(history_length=5, acceleration_window=3))
-    steps = _run(tracker, _straight, 30, np.random.default_rng(9), sensing)
-    (track,) = steps[9]
-    kept = {name: np.array(getattr(track, name)) for name in
-            ("mean", "covariance", "history", "history_covariance")}
-    for name, value in kept.items():
-        with pytest.raises(ValueError, match="read-only"):
-            getattr(track, name)[...] = 0.0
-        np.testing.assert_array_equal(getattr(steps[9][0], name), value)
-    assert track.history.shape == (5, 5) and track.history[-1, 0] == pytest.approx(1.0)
-    np.testing.assert_array_equal(track.history[-1, 1:], track.mean)
+    rng = np.random.default_rng(9)
+    names = ("mean", "covariance", "history", "history_covariance")
+    steps, kept = [], {}
+    for k in range(1, 131):  # two renewals of the history arrays (every 50 scans here)
+        steps.append(tracker.step(sense(_straight(k * DT_S), 0.0, rng, sensing), k * DT_S))
+        if k in (10, 49, 50, 51, 100, 101):
+            kept[k] = {name: np.array(getattr(steps[-1][0], name)) for name in names}
+    for k, values in kept.items():
+        (track,) = steps[k - 1]
+        for name, value in values.items():
+            with pytest.raises(ValueError, match="read-only"):
+                getattr(track, name)[...] = 0.0
+            np.testing.assert_array_equal(getattr(track, name), value)
+        assert track.history.shape == (5, 5)
+        assert track.history[-1, 0] == pytest.approx(k * DT_S)
+        np.testing.assert_allclose(np.diff(track.history[:, 0]), DT_S)
+        np.testing.assert_array_equal(track.history[-1, 1:], track.mean)
+        np.testing.assert_array_equal(track.history_covariance[-1], track.covariance)
     assert steps[2][0].history.shape == (3, 5)  # confirmed at the third hit
     assert steps[2][0].history_covariance is not None
     assert steps[2][0].history_covariance.shape == (3, 4, 4)
