@@ -23,9 +23,11 @@ the predictors as ``Track.lane_change_probability``.
 
 from __future__ import annotations
 
+import importlib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -227,12 +229,17 @@ class Tracker:
     confirmed tracks, each with its covariance and 10 Hz history.
     """
 
-    def __init__(self, settings: TrackerSettings | None = None) -> None:
+    def __init__(self, settings: TrackerSettings | None = None, *, compiled: bool = True
+                 ) -> None:
+        """compiled: fuse scans with the kernels of :mod:`predictors.tracking.compiled`
+        (numba), else with the batched numpy maths of :mod:`kalman` they are tested
+        against (the two agree to round-off, ~1e-15 relative)."""
         self.settings = settings or TrackerSettings()
         s = self.settings
         self._R = s.measurement_covariance
         self._gate_dims = len(kalman.MEASUREMENT) if s.gate_on_velocity else 2
         self._gate = float(chi2.ppf(s.gate_probability, self._gate_dims))
+        self._R_gate = np.ascontiguousarray(self._R[:self._gate_dims, :self._gate_dims])
         self._models: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         p_lc = s.initial_lane_change_probability
         self._mu0 = np.array([1.0 - p_lc, p_lc]) if s.imm else np.ones(1)
@@ -242,6 +249,10 @@ class Tracker:
             self._P_birth[4, 4] = self._P_birth[5, 5] = s.initial_accel_std_mps2**2
         # History columns a message or the acceleration regression reads back.
         self._span = max(s.history_length, s.acceleration_window)
+        # Imported here, not with this module: numba (its import and its cache load) only
+        # for a process that tracks.
+        self._kernels: ModuleType | None = (
+            importlib.import_module("predictors.tracking.compiled") if compiled else None)
         self.reset()
 
     @property
@@ -331,72 +342,13 @@ class Tracker:
             raise ValueError(f"tracker time t_s must be finite, got {t_s}")
         if self._t is not None and not t_s > self._t:
             raise ValueError(f"tracker time must increase: got t_s={t_s} after {self._t}")
-        a, s = self._a, self.settings
-        z, n, m = scan.z, self.track_count, len(scan)
-        k = s.mode_count
-
-        # Predict every track (IMM interaction first).
-        cbar = a["mu"]
-        g = self._gate_dims
-        if n and self._t is not None:
-            F, Q, M = self._mode_models(t_s - self._t)
-            if k > 1:
-                x0, P0, cbar = kalman.imm_mix(a["x"], a["P"], a["mu"], M)
-            else:
-                x0, P0 = a["x"], a["P"]
-            a["x"], a["P"] = kalman.predict(x0, P0, F, Q)
-
-        # Associate: globally optimal assignment among gated pairs.
-        rows = cols = np.zeros(0, dtype=np.int64)
+        n, m = self.track_count, len(scan)
         gated_by_any: np.ndarray = np.zeros(m, dtype=bool)
-        if n and m:
-            # The gate sees only its g entries of the combined prior (the whole estimate
-            # is combined once, after the update).
-            if k > 1:
-                x_gate, P_gate = kalman.imm_combine(a["x"][..., :g], a["P"][..., :g, :g], cbar)
+        if n and self._t is not None:  # tracks alive: there was a scan before
+            if self._kernels is not None:
+                gated_by_any = self._fuse_compiled(scan, t_s - self._t, self._kernels)
             else:
-                x_gate, P_gate = a["x"][:, 0, :g], a["P"][:, 0, :g, :g]
-            # H = None: the detections measure the first entries of the state
-            # (kalman.measurement_matrix), so the maths slices instead of multiplying.
-            d2 = kalman.mahalanobis_sq(x_gate, P_gate, z[:, :g], self._R[:g, :g], None)
-            rows, cols, gated_by_any = _assign(d2, self._gate)
-
-        # Update the assigned tracks; the others coast on their prior.
-        mu = cbar  # cbar is not read after its rows are gathered below
-        count = a["count"]
-        if rows.size:
-            x_post, P_post, log_lik = kalman.update(a["x"][rows], a["P"][rows],
-                                                    z[cols][:, None, :], self._R, None)
-            a["x"][rows], a["P"][rows] = x_post, P_post
-            if k > 1:
-                mu[rows] = kalman.imm_mode_probabilities(cbar[rows], log_lik)
-            a["size"][rows] = np.column_stack([scan.length_m[cols], scan.width_m[cols]])
-            count[rows, _HITS] += 1
-        if n:
-            self._combine(mu)
-            count[:, _MISSES] += 1
-            count[rows, _MISSES] = 0
-
-            # Confirm, then delete.
-            ids = count[:, _ID]
-            newly = np.flatnonzero((ids == 0) & (count[:, _HITS] >= s.confirm_hits))
-            if newly.size:
-                ids[newly] = np.arange(self._next_id, self._next_id + newly.size)
-                self._next_id += newly.size
-            assigned = ids[rows]
-            confirmed_rows = assigned > 0
-            self.last_assignment = dict(zip(assigned[confirmed_rows].tolist(),
-                                            cols[confirmed_rows].tolist(), strict=True))
-            misses = count[:, _MISSES]
-            # Misses grow by one a step: the full test only once one can be due.
-            if int(misses.max()) >= min(s.delete_misses, s.tentative_delete_misses):
-                dead = np.where(ids > 0, misses >= s.delete_misses,
-                                misses >= s.tentative_delete_misses)
-                if dead.any():
-                    self._free_slots.extend(count[dead, _SLOT].tolist())
-                    keep = ~dead
-                    for key in a:
-                        a[key] = a[key][keep]
+                gated_by_any = self._fuse_numpy(scan, t_s - self._t)
         else:
             self.last_assignment = {}
 
@@ -407,6 +359,105 @@ class Tracker:
 
         self._t = float(t_s)
         self._append_history(self._t)
+
+    def _fuse_compiled(self, scan: Detections, dt_s: float, kernels: ModuleType
+                       ) -> np.ndarray:
+        """Predict over ``dt_s`` [s], gate, assign, update, combine and count the tracks
+        with the compiled kernels; returns which detections any track gates."""
+        a, s, z = self._a, self.settings, scan.z
+        F, Q, M = self._mode_models(dt_s)
+        a["x"], a["P"], cbar, d2 = kernels.predict_and_gate(
+            a["x"], a["P"], a["mu"], F, Q, M, np.ascontiguousarray(z[:, :self._gate_dims]),
+            self._R_gate)
+        rows, cols, gated_by_any, unique = kernels.gated_pairs(d2, self._gate)
+        if not unique:
+            rows, cols = _optimal_pairs(d2, self._gate)
+        a["mu"], a["xc"], a["Pc"] = kernels.update_and_combine(
+            a["x"], a["P"], cbar, rows, cols, z, self._R)
+        self._next_id, dead, any_dead, ids, detections = kernels.count_scan(
+            a["count"], a["size"], rows, cols, scan.length_m, scan.width_m, s.confirm_hits,
+            s.delete_misses, s.tentative_delete_misses, self._next_id)
+        self.last_assignment = dict(zip(ids.tolist(), detections.tolist(), strict=True))
+        if any_dead:
+            self._delete(dead)
+        return gated_by_any
+
+    def _fuse_numpy(self, scan: Detections, dt_s: float) -> np.ndarray:
+        """:meth:`_fuse_compiled` with the batched numpy maths of :mod:`kalman` (the
+        reference the kernels are tested against)."""
+        a, s = self._a, self.settings
+        rows, cols, gated_by_any = self._filter(scan.z, dt_s)
+        count = a["count"]
+        if rows.size:
+            a["size"][rows] = np.column_stack([scan.length_m[cols], scan.width_m[cols]])
+            count[rows, _HITS] += 1
+        count[:, _MISSES] += 1
+        count[rows, _MISSES] = 0
+
+        # Confirm, then delete.
+        ids = count[:, _ID]
+        newly = np.flatnonzero((ids == 0) & (count[:, _HITS] >= s.confirm_hits))
+        if newly.size:
+            ids[newly] = np.arange(self._next_id, self._next_id + newly.size)
+            self._next_id += newly.size
+        assigned = ids[rows]
+        confirmed_rows = assigned > 0
+        self.last_assignment = dict(zip(assigned[confirmed_rows].tolist(),
+                                        cols[confirmed_rows].tolist(), strict=True))
+        misses = count[:, _MISSES]
+        # Misses grow by one a step: the full test only once one can be due.
+        if int(misses.max()) >= min(s.delete_misses, s.tentative_delete_misses):
+            dead = np.where(ids > 0, misses >= s.delete_misses,
+                            misses >= s.tentative_delete_misses)
+            if dead.any():
+                self._delete(dead)
+        return gated_by_any
+
+    def _delete(self, dead: np.ndarray) -> None:
+        a = self._a
+        self._free_slots.extend(a["count"][dead, _SLOT].tolist())
+        keep = ~dead
+        for key in a:
+            a[key] = a[key][keep]
+
+    def _filter(self, z: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The numpy path of the filter maths (the reference of the compiled one):
+        predict, gate and assign, update, combine. Returns the assigned (rows, cols) and
+        which detections any track gates."""
+        a, s = self._a, self.settings
+        k, m, g = s.mode_count, z.shape[0], self._gate_dims
+        F, Q, M = self._mode_models(dt_s)
+        if k > 1:
+            x0, P0, cbar = kalman.imm_mix(a["x"], a["P"], a["mu"], M)
+        else:
+            x0, P0, cbar = a["x"], a["P"], a["mu"]
+        a["x"], a["P"] = kalman.predict(x0, P0, F, Q)
+
+        # Associate: globally optimal assignment among gated pairs.
+        rows = cols = np.zeros(0, dtype=np.int64)
+        gated_by_any: np.ndarray = np.zeros(m, dtype=bool)
+        if m:
+            # The gate sees only its g entries of the combined prior (the whole estimate
+            # is combined once, after the update).
+            if k > 1:
+                x_gate, P_gate = kalman.imm_combine(a["x"][..., :g], a["P"][..., :g, :g], cbar)
+            else:
+                x_gate, P_gate = a["x"][:, 0, :g], a["P"][:, 0, :g, :g]
+            # H = None: the detections measure the first entries of the state
+            # (kalman.measurement_matrix), so the maths slices instead of multiplying.
+            d2 = kalman.mahalanobis_sq(x_gate, P_gate, z[:, :g], self._R_gate, None)
+            rows, cols, gated_by_any = _assign(d2, self._gate)
+
+        # Update the assigned tracks; the others coast on their prior.
+        mu = cbar  # cbar is not read after its rows are gathered below
+        if rows.size:
+            x_post, P_post, log_lik = kalman.update(a["x"][rows], a["P"][rows],
+                                                    z[cols][:, None, :], self._R, None)
+            a["x"][rows], a["P"][rows] = x_post, P_post
+            if k > 1:
+                mu[rows] = kalman.imm_mode_probabilities(cbar[rows], log_lik)
+        self._combine(mu)
+        return rows, cols, gated_by_any
 
     def _combine(self, mu: np.ndarray) -> None:
         a = self._a
@@ -453,33 +504,78 @@ class Tracker:
         if not self.track_count:
             return
         # The one finiteness check of what the tracks are built from (the messages skip
-        # theirs): a sum is finite only if every term is. Detections and times are
-        # checked on entry, so this fires only if the filter maths broke down.
-        if not math.isfinite(float(a["xc"].sum() + a["Pc"].sum() + a["mu"].sum())):
+        # theirs), in the write of the column.
+        col = self._col + 1
+        if col == self._hist.shape[1]:
+            self._new_pool(self._hist.shape[0])
+            col = self._col + 1
+        slots = a["count"][:, _SLOT]
+        if self._kernels is not None:
+            finite = self._kernels.append_column(self._hist, self._hist_cov, slots, col, t_s,
+                                           a["xc"], a["Pc"], a["mu"])
+        else:
+            finite = self._append_numpy(slots, col, t_s)
+        if not finite:
             bad = ~(np.isfinite(a["xc"]).all(axis=1) & np.isfinite(a["Pc"]).all(axis=(1, 2))
                     & np.isfinite(a["mu"]).all(axis=1))
             raise ValueError(
                 f"tracker state of track(s) {a['count'][bad, _ID].tolist()} (0 = tentative) "
                 f"became NaN or infinite at t_s={t_s}"
             )
-        col = self._col + 1
-        if col == self._hist.shape[1]:
-            self._new_pool(self._hist.shape[0])
-            col = self._col + 1
-        slots = a["count"][:, _SLOT]
+        self._col = col
+        self._written += 1
+
+    def _append_numpy(self, slots: np.ndarray, col: int, t_s: float) -> bool:
+        a = self._a
+        # A sum is finite only if every term is. Detections and times are checked on
+        # entry, so this fails only if the filter maths broke down.
+        if not math.isfinite(float(a["xc"].sum() + a["Pc"].sum() + a["mu"].sum())):
+            return False
         self._hist[:, col, 0] = t_s  # every slot: one write without an index array
         self._hist[slots, col, 1:] = a["xc"][:, :4]
         self._hist_cov[slots, col] = a["Pc"][:, :4, :4]
-        self._col = col
-        self._written += 1
+        return True
 
     def confirmed_tracks(self) -> tuple[Track, ...]:
         """The confirmed tracks after the last scan, each with its covariance and 10 Hz
         history: read-only views of history columns that are never written again."""
         a, s = self._a, self.settings
+        cap, col = s.history_length, self._col
+        if self._kernels is not None:
+            ints, floats = self._kernels.message_rows(
+                a["count"], a["size"], a["mu"], a["xc"], self._hist, col, self._written, cap,
+                s.acceleration_window, s.motion_model == "cv")
+            if not ints.shape[0]:
+                return ()
+            top = int(ints[:, 1].max()) + 1
+            rows = zip(ints.tolist(), floats.tolist(), strict=True)
+        else:
+            rows, top = self._message_rows_numpy()
+            if not top:
+                return ()
+        # Per-slot views of the last cap columns (list() makes them in C); a young track's
+        # history is the end of its slot's.
+        histories = list(self._hist_ro[:top, col + 1 - cap:col + 1])
+        covariances = list(self._hist_cov_ro[:top, col + 1 - cap:col + 1])
+        means = list(self._hist_ro[:top, col, 1:])  # the last history row: this scan's
+        current = list(self._hist_cov_ro[:top, col])
+        make = Track.from_validated  # finite and of the right shapes: see _append_history
+        imm = s.imm
+        tracks = []
+        for (track_id, slot, short), (track_length, width, acceleration, p_change) in rows:
+            h, c = histories[slot], covariances[slot]
+            if short:
+                h, c = h[short:], c[short:]
+            tracks.append(make(track_id, means[slot], current[slot], h, track_length, width,
+                               acceleration, c, p_change if imm else None))
+        return tuple(tracks)
+
+    def _message_rows_numpy(self) -> tuple[Any, int]:
+        """compiled.message_rows with numpy: the rows and the slots to view (0: none)."""
+        a, s = self._a, self.settings
         idx = np.flatnonzero(a["count"][:, _ID] > 0)
         if not idx.size:
-            return ()
+            return (), 0
         count = a["count"][idx]
         slots = count[:, _SLOT]
         cap, col = s.history_length, self._col
@@ -492,25 +588,9 @@ class Tracker:
             # the regression masks them.
             window = self._hist[slots, col + 1 - w:col + 1]
             accel = kalman.regressed_acceleration(window, length)
-        lane_change = a["mu"][idx, LANE_CHANGE].tolist() if s.imm else [None] * idx.size
-        # Per-slot views of the last cap columns (list() makes them in C); a young track's
-        # history is the end of its slot's.
-        top = int(slots.max()) + 1
-        histories = list(self._hist_ro[:top, col + 1 - cap:col + 1])
-        covariances = list(self._hist_cov_ro[:top, col + 1 - cap:col + 1])
-        means = list(self._hist_ro[:top, col, 1:])  # the last history row: this scan's
-        current = list(self._hist_cov_ro[:top, col])
-        make = Track.from_validated  # finite and of the right shapes: see _append_history
-        tracks = []
-        for track_id, slot, short, (track_length, width), acceleration, p_change in zip(
-                count[:, _ID].tolist(), slots.tolist(), (cap - length).tolist(),
-                a["size"][idx].tolist(), accel.tolist(), lane_change, strict=True):
-            h, c = histories[slot], covariances[slot]
-            if short:
-                h, c = h[short:], c[short:]
-            tracks.append(make(track_id, means[slot], current[slot], h, track_length, width,
-                               acceleration, c, p_change))
-        return tuple(tracks)
+        ints = np.column_stack([count[:, _ID], slots, cap - length])
+        floats = np.column_stack([a["size"][idx], accel, a["mu"][idx, -1]])
+        return zip(ints.tolist(), floats.tolist(), strict=True), int(slots.max()) + 1
 
 
 def _assign(d2: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -526,6 +606,13 @@ def _assign(d2: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray, np.nda
     if per_detection.max() <= 1 and inside.sum(axis=1).max() <= 1:
         rows, cols = np.nonzero(inside)
         return rows, cols, per_detection > 0
+    rows, cols = _optimal_pairs(d2, gate)
+    return rows, cols, per_detection > 0
+
+
+def _optimal_pairs(d2: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
+    """scipy's globally optimal assignment on ``d2`` (n, m), pairs beyond ``gate`` refused."""
+    inside = d2 <= gate
     r, c = linear_sum_assignment(np.where(inside, d2, _NO_MATCH_COST))
     ok = inside[r, c]
-    return r[ok], c[ok], per_detection > 0
+    return r[ok], c[ok]

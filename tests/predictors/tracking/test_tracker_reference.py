@@ -13,6 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from predictors.tracking.sensing import SensingSettings, TrueStates, sense
 from predictors.tracking.tracker import Tracker, TrackerSettings
@@ -40,10 +41,10 @@ def _scene(t_s: float) -> TrueStates:
     return TrueStates(ids, s, d, speed, d_dot, np.full(12, 5.0), np.full(12, 2.0))
 
 
-def run_reference_scene() -> dict[str, np.ndarray]:
+def run_reference_scene(compiled: bool = True) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(15)
     sensing = SensingSettings(false_alarm_rate=1.0, detection_probability=0.85, range_m=150.0)
-    tracker = Tracker(TrackerSettings())
+    tracker = Tracker(TrackerSettings(), compiled=compiled)
     rows: list[list[float]] = []
     tracks = ()
     for k in range(1, STEPS + 1):
@@ -60,9 +61,10 @@ def run_reference_scene() -> dict[str, np.ndarray]:
     }
 
 
-def test_the_tracker_gives_the_reference_estimates() -> None:
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
+def test_the_tracker_gives_the_reference_estimates(compiled: bool) -> None:
     expected = np.load(REFERENCE)
-    got = run_reference_scene()
+    got = run_reference_scene(compiled)
     assert got["steps"].shape == expected["steps"].shape  # the same tracks at every step
     np.testing.assert_array_equal(got["steps"][:, :2], expected["steps"][:, :2])
     np.testing.assert_array_equal(got["last_ids"], expected["last_ids"])
