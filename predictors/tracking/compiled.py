@@ -1,15 +1,21 @@
-"""The tracker's filter maths for one scan as two compiled loops (numba).
+"""One tracker scan as a handful of compiled loops (numba).
 
 The same sums as the batched numpy functions of :mod:`predictors.tracking.kalman`
-(which stay the reference, tested against filterpy), over every track and IMM mode
-in one call each instead of some eighty numpy calls: a scan's filter maths cost the
-per-call overheads of numpy, not arithmetic (30 tracks, 4 x 4 matrices). They agree
-with the numpy path to round-off (~1e-15; tests/predictors/tracking/test_compiled.py).
+(which stay the reference, tested against filterpy) and the same bookkeeping as the
+tracker's numpy path, over every track and IMM mode in one call each instead of some
+150 numpy calls: a scan costs numpy's per-call overheads, not arithmetic (30 tracks,
+4 x 4 matrices), and more so from the cold caches the simulator leaves between two
+scans. They agree with the numpy path to round-off (~1e-15 relative;
+tests/predictors/tracking/test_compiled.py).
 
 - :func:`predict_and_gate`: IMM mixing, per-mode prediction, the combined prior's gate
   entries and every track-detection squared Mahalanobis distance;
+- :func:`gated_pairs`: the pairs inside the gate, and whether they need the solver;
 - :func:`update_and_combine`: the Kalman update of the assigned tracks (each mode),
-  their mode probabilities, and every track's moment-matched estimate.
+  their mode probabilities, and every track's moment-matched estimate;
+- :func:`count_scan`: hits, misses, confirmations, deletions;
+- :func:`append_column`: the finiteness check and the scan's history column;
+- :func:`message_rows` (with :func:`regressed_accelerations`): the messages' fields.
 """
 
 from __future__ import annotations

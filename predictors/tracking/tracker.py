@@ -2,12 +2,15 @@
 
 Every track carries a bank of Kalman filters (one per IMM mode; a single mode
 when the IMM is off) in a constant-velocity or constant-acceleration state.
-All tracks are predicted and updated together by the batched pure functions of
-:mod:`predictors.tracking.kalman`; :class:`Tracker` only holds the arrays and
-the track bookkeeping:
+All tracks are predicted and updated together, by the compiled kernels of
+:mod:`predictors.tracking.compiled` (numba; a scan is a handful of calls) or, with
+``Tracker(compiled=False)``, by the batched pure numpy functions of
+:mod:`predictors.tracking.kalman` they are tested against; :class:`Tracker` only
+holds the arrays and the track bookkeeping:
 
-- association: scipy's ``linear_sum_assignment`` on squared Mahalanobis
-  distances of the positions (optionally of the whole measurement), pairs
+- association: the globally optimal assignment (scipy's ``linear_sum_assignment``,
+  run only when a track gates two detections or a detection two tracks) on squared
+  Mahalanobis distances of the positions (optionally of the whole measurement), pairs
   beyond the chi-square gate refused;
 - a track is born from a detection no track gates, is confirmed (and gets its
   public, stable id) after ``confirm_hits`` hits, and is deleted after
