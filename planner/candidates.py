@@ -317,6 +317,9 @@ def _pair_frame(preds: ModePredictions, ego: EgoStart, settings: PlannerSettings
     frame = _PairFrame.of(preds.s_m - ego.s_m, preds.speed_mps,
                           0.5 * (preds.length_m + ego.length_m), preds.sigma_s_m[:, 1, :],
                           preds.sigma_follow_m, ego, settings)
+    for name in _PairFrame.__dataclass_fields__:  # shared by the decision's candidates
+        if name != "v_other":  # (the predictions' own array)
+            getattr(frame, name).flags.writeable = False
     _last_frame = (preds, ego, settings, frame)
     return frame
 
