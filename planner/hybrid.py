@@ -30,7 +30,7 @@ from planner.candidates import (
     plan_candidate,
     unplannable,
 )
-from planner.factors import Neighbour, factor_table, find_neighbours
+from planner.factors import Neighbour, NeighbourSet, factor_table, find_neighbours
 from planner.fallback import minimal_risk_braking, recent_acceleration
 from planner.intents import IntentSource, begun_moves, mode_weights, reweight_prior
 from planner.lateral import LateralMPC, LateralSolution
@@ -233,16 +233,9 @@ class HybridPlanner(Planner):
                  for tid, p in zip(preds.track_ids, probs, strict=True)}
         in_lane = self._update_commitment(observation)
         lane_now = ego.lane_id
-        neighbours = find_neighbours(
-            ego.s_m, ego.speed_mps, lane_now, ego.length_m,
-            preds.s_m[:, 1, 0], preds.speed_mps[:, 1, 0],
-            np.where(preds.off_road, 0, preds.lane_id), preds.length_m,  # off road: no lane
-            preds.track_ids, lanes.lane_count, cfg.motion.free_gap_m,
-            cfg.mpc.desired_speed_mps,
-        )
+        neighbours, factors = self._neighbour_factors(ego.s_m, ego.speed_mps, ego, preds,
+                                                      lanes, step=0)
         d = cfg.decision
-        factors = factor_table(neighbours, d.speed_scale_mps, d.gap_scale_m, d.time_headway_s,
-                               cfg.motion.free_gap_m)
 
         # constrain and solve, one candidate per manoeuvre
         # the follower whose response the game models: the target lane's nearest car
@@ -521,16 +514,27 @@ class HybridPlanner(Planner):
         origin = self._origin_lane if self._origin_lane is not None else ego.lane_id
         outside = np.flatnonzero(self._outside(lanes, origin, plan.d_m, ego.width_m))
         k = int(outside[0]) if outside.size else self._t.size - 1
-        keep, cfg = 1, self.settings
-        neighbours = find_neighbours(
-            start.s_m + float(plan.solution.s_m[k]), float(plan.solution.speed_mps[k]),
-            ego.lane_id, ego.length_m, preds.s_m[:, keep, k], preds.speed_mps[:, keep, k],
-            np.where(preds.off_road, 0, preds.lane_id), preds.length_m, preds.track_ids,
-            lanes.lane_count, cfg.motion.free_gap_m, cfg.mpc.desired_speed_mps)
-        d = cfg.decision
-        row = factor_table(neighbours, d.speed_scale_mps, d.gap_scale_m, d.time_headway_s,
-                           cfg.motion.free_gap_m)[plan.maneuver]
+        _, factors = self._neighbour_factors(
+            start.s_m + float(plan.solution.s_m[k]), float(plan.solution.speed_mps[k]), ego,
+            preds, lanes, step=k)
+        row = factors[plan.maneuver]
         return {"incentive": row["incentive"], "safety": row["safety"]}
+
+    def _neighbour_factors(self, ego_s_m: float, ego_speed_mps: float, ego: EgoState,
+                           preds: ModePredictions, lanes: LaneLayout, step: int
+                           ) -> tuple[NeighbourSet, dict[str, dict[str, float]]]:
+        """The neighbour set of the ego at ``ego_s_m`` / ``ego_speed_mps`` in its lane,
+        among the others' lane-keeping predictions at ``step`` (0: now; off the road: in
+        no lane), and the factor table (eq. 3-5) of each manoeuvre from it."""
+        cfg, keep = self.settings, 1
+        neighbours = find_neighbours(
+            ego_s_m, ego_speed_mps, ego.lane_id, ego.length_m, preds.s_m[:, keep, step],
+            preds.speed_mps[:, keep, step], np.where(preds.off_road, 0, preds.lane_id),
+            preds.length_m, preds.track_ids, lanes.lane_count, cfg.motion.free_gap_m,
+            cfg.mpc.desired_speed_mps)
+        d = cfg.decision
+        return neighbours, factor_table(neighbours, d.speed_scale_mps, d.gap_scale_m,
+                                        d.time_headway_s, cfg.motion.free_gap_m)
 
     def _remembered_gap(self, target: int, side: str) -> tuple[int, int, float, str] | None:
         """The gap chosen last step on ``side`` of a car in lane ``target``, if any."""
