@@ -234,11 +234,8 @@ def predict_modes(
     target_lane[right_of_road, 0] = lanes.lane_count  # merging in from the right
     target_lane[left_of_road, 2] = 1
     possible = (target_lane >= 1) & (target_lane <= lanes.lane_count)
-    # the lane centres as LaneLayout.lane_center_m gives them (the same sums), without
-    # its check: the ids are clipped onto the road
-    lane_edges = np.asarray(edges, dtype=float)
     on_road = np.minimum(np.maximum(target_lane[:, ::2], 1), lanes.lane_count)  # left, right
-    centres = 0.5 * (lane_edges[on_road - 1] + lane_edges[on_road])
+    centres = lanes.lane_center_m(on_road, check=False)  # clipped onto the road just above
     width = _mean_lane_width(lanes)
     d0 = mean[:, 1, None]
     duration = lane_change_duration(centres - d0, width, lane_change_duration_s)

@@ -366,11 +366,9 @@ def row_features(
         s, d, speed, lane_id = rows.s_m[at], rows.d_m[at], every_speed[at], rows.lane_id[at]
     # minimum/maximum, not np.clip: the same integers without clip's ~10 us of Python.
     lane = np.minimum(np.maximum(lane_id, 1), lanes.lane_count)
-    # LaneLayout.lane_width_m / lane_center_m's values, without their check of ids
-    # that are clipped onto the road just above
-    edges = np.asarray(lanes.boundaries_m, dtype=float)
-    width = np.diff(edges)[lane - 1]
-    offset = d - 0.5 * (edges[lane - 1] + edges[lane])
+    # the ids are clipped onto the road just above: no need to check them
+    width = lanes.lane_width_m(lane, check=False)
+    offset = d - lanes.lane_center_m(lane, check=False)
     has_left = lanes.has_left(lane)
     has_right = lanes.has_right(lane)
     out: dict[str, np.ndarray] = {

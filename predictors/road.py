@@ -74,9 +74,11 @@ class LaneLayout:
                 f"1..{self.lane_count}"
             )
 
-    def lane_center_m(self, lane_id: int | np.ndarray) -> np.ndarray:
-        """Lateral centre [m] of the given lane id(s)."""
-        self.check_lane(lane_id)
+    def lane_center_m(self, lane_id: int | np.ndarray, *, check: bool = True) -> np.ndarray:
+        """Lateral centre [m] of the given lane id(s). ``check=False``: ids the caller has
+        already clipped onto the road (the check costs a few numpy calls)."""
+        if check:
+            self.check_lane(lane_id)
         if type(lane_id) is int:  # the same sum, without the arrays
             edges_m = self.boundaries_m
             return np.float64(0.5 * (float(edges_m[lane_id - 1])  # type: ignore[return-value]
@@ -85,8 +87,10 @@ class LaneLayout:
         ids = np.asarray(lane_id, dtype=int)
         return 0.5 * (edges[ids - 1] + edges[ids])
 
-    def lane_width_m(self, lane_id: int | np.ndarray) -> np.ndarray:
-        self.check_lane(lane_id)
+    def lane_width_m(self, lane_id: int | np.ndarray, *, check: bool = True) -> np.ndarray:
+        """Width [m] of the given lane id(s); ``check`` as in :meth:`lane_center_m`."""
+        if check:
+            self.check_lane(lane_id)
         return self.lane_widths_m[np.asarray(lane_id, dtype=int) - 1]
 
     def lane_at(self, d_m: float | np.ndarray) -> np.ndarray:

@@ -95,3 +95,14 @@ def test_lane_centre_of_a_plain_int_equals_the_array_path():
         for bad in (0, lanes.lane_count + 1):
             with pytest.raises(ValueError, match=f"unknown lane id.*{bad}"):
                 lanes.lane_center_m(bad)
+
+
+def test_unchecked_lane_geometry_equals_the_checked_one():
+    """check=False (ids a caller has clipped onto the road) gives the checked values bit
+    for bit; the default still rejects an id off the road."""
+    for lanes in (LaneLayout.uniform(4, 4.0), LaneLayout((0.0, 3.1, 6.5, 10.2))):
+        ids = np.array([[1, 2], [lanes.lane_count, 1]])
+        assert np.array_equal(lanes.lane_center_m(ids, check=False), lanes.lane_center_m(ids))
+        assert np.array_equal(lanes.lane_width_m(ids, check=False), lanes.lane_width_m(ids))
+        with pytest.raises(ValueError, match="unknown lane id"):
+            lanes.lane_width_m(np.array([0, 1]))
