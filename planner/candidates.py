@@ -27,6 +27,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from planner.compiled import allocate_risk_compiled, screen_pairs, tightened_bounds
 from planner.contingency import NOT_CONTINGENT, braking_branch, branch_keeps_gap, detection_steps
 from planner.interaction import apply_acceleration, consistent_response, follower_response
 from planner.motion import ModePredictions
@@ -43,7 +44,6 @@ from planner.risk import (
     SCREEN_RADIUS,
     PlanRiskModel,
     RiskAllocation,
-    allocate_risk,
     joint_radius,
 )
 from planner.settings import PlannerSettings
@@ -324,6 +324,32 @@ def _pair_frame(preds: ModePredictions, ego: EgoStart, settings: PlannerSettings
     return frame
 
 
+class _TightBounds:
+    """A gap problem's constraints at its pairs' radii (planner.compiled.tightened_bounds):
+    (n, 3, N) rooms and needs, the MPC's (N,) upper / lower bounds over the
+    constrained pairs, and the rooms and speeds at step N of the leaders then."""
+
+    def __init__(self, shape: tuple[int, int, int]) -> None:
+        n, modes, steps = shape
+        self.room = np.empty(shape)
+        self.need = np.empty(shape)
+        self.upper = np.empty(steps)
+        self.lower = np.empty(steps)
+        self.stop_room = np.empty(n * modes)
+        self.stop_speed = np.empty(n * modes)
+        self.leaders_at_end = 0
+
+    def compute(self, problem: _GapProblem, kept: np.ndarray, contingent: np.ndarray,
+                radius: np.ndarray, frame: _PairFrame) -> None:
+        """The constraints of ``kept`` pairs at ``radius`` (n, 3); a ``contingent`` one
+        leads only until its move would show."""
+        self.leaders_at_end = tightened_bounds(
+            problem.lead_role, problem.follow_role, kept, contingent, problem.detection,
+            radius, frame.room0, frame.need0, problem.sigma_lead, problem.sigma_follow,
+            frame.v_other, self.room, self.need, self.upper, self.lower, self.stop_room,
+            self.stop_speed)
+
+
 @functools.lru_cache(maxsize=4)
 def _no_branches(size: int) -> np.ndarray:
     """(size, size) NaN, read-only: the branch rows of a plan without braking branches."""
@@ -405,41 +431,37 @@ class _GapProblem:
                 follower_acceleration, ic.reaction_time_s)
             frame = frame.with_row(follower_k, s_row, v_row, preds, ego, self.settings)
         v_other = frame.v_other
-        room0, need0 = frame.room0, frame.need0
-        sig_l = self.sigma_lead[:, None, 1:]
-        sig_f = self.sigma_follow[:, None, 1:]
-
         lead_role, follow_role = self.lead_role, self.follow_role
-        # could bind on some plan within the screening spread: otherwise screened out
-        active = (((lead_role & frame.lead_reach) | (follow_role & frame.follow_reach))
-                  .any(axis=2) & (self.probs > 0) & self.reachable[:, None])
-        # modes that collide with every plan within the limits even at their mean motion
-        # (a car cutting in right beside the ego): charged in full, or the manoeuvre is
-        # infeasible when they are likely. A headway that cannot be kept at once is not
-        # among them: the MPC recovers it.
+        # active: could bind on some plan within the screening spread (otherwise screened
+        # out); unavoidable: modes that collide with every plan within the limits even
+        # at their mean motion (a car cutting in right beside the ego), charged in full,
+        # or the manoeuvre is infeasible when they are likely. A headway that cannot be
+        # kept at once is not among them: the MPC recovers it.
+        active = np.empty(self.probs.shape, dtype=bool)
+        unavoidable = np.empty(self.probs.shape, dtype=bool)
+        screen_pairs(lead_role, follow_role, frame.lead_reach, frame.follow_reach,
+                     frame.ahead_of_every_plan, frame.behind_every_plan, self.probs,
+                     self.reachable, active, unavoidable)
         contact_ahead, contact_behind = frame.contact_ahead, frame.contact_behind
-        unavoidable = active & ((lead_role & frame.ahead_of_every_plan).any(axis=2)
-                                | (follow_role & frame.behind_every_plan).any(axis=2))
-        allocation = allocate_risk(self.probs, active, chance.risk_budget,
-                                   probability_floor=chance.mode_probability_floor,
-                                   drop_share=chance.drop_share, unavoidable=unavoidable,
-                                   order_key=self.order_key)
+        allocation = allocate_risk_compiled(self.probs, active, chance.risk_budget,
+                                            probability_floor=chance.mode_probability_floor,
+                                            drop_share=chance.drop_share,
+                                            unavoidable=unavoidable, order_key=self.order_key)
         if self.feasible_only and not allocation.feasible:
             return mpc.no_plan(ego.x0, "infeasible: likely modes no plan avoids"), allocation, None
         kept = allocation.constrained
         radius = np.zeros(self.probs.shape)
         radius[kept] = joint_radius(allocation.conditional_risk[kept])
-        r = radius[:, :, None]
-        room = room0 - r * sig_l
-        need = need0 + r * sig_f
         tol_m = m.feasibility_tolerance_m
         # unlikely cut-ins left to a braking branch; a mode whose branch breaks its gap
         # is respected by the plan itself in the next solve
         contingent = kept & (self.detection != NOT_CONTINGENT)
-        follower = follow_role & kept[:, :, None]
-        lower = np.where(follower, need, -math.inf).max(axis=(0, 1))
+        bounds = _TightBounds(self.lead_role.shape)
+        bounds.compute(self, kept, contingent, radius, frame)
+        room, lower = bounds.room, bounds.lower
         branching = bool(contingent.any())
-        branch_room = (self._branch_room(allocation, kept, radius, room0, sig_l)
+        branch_room = (self._branch_room(allocation, kept, radius, frame.room0,
+                                         self.sigma_lead[:, None, 1:])
                        if branching else room)
         branches: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -451,14 +473,7 @@ class _GapProblem:
 
         solves = 0
         while True:
-            nominal = kept & ~contingent
-            if branching:  # a contingent mode constrains the plan until it would show
-                before_shown = np.arange(1, t.size) <= self.detection[:, :, None]  # (n, 3, N)
-                leader = lead_role & (nominal[:, :, None]
-                                      | (contingent[:, :, None] & before_shown))
-            else:
-                leader = lead_role & nominal[:, :, None]
-            sol = self._solve_bounds(mpc, leader, follower, room, need, v_other)
+            sol = self._solve_bounds(mpc, bounds)
             solves += 1
             branches.clear()  # a new plan
             if not contingent.any() or not sol.feasible:
@@ -470,13 +485,15 @@ class _GapProblem:
             contingent &= ~failing
             if solves >= MAX_BRANCH_SOLVES:
                 contingent[:] = False
+            bounds.compute(self, kept, contingent, radius, frame)  # fewer branches
         if self.feasible_only and not sol.feasible:
             return sol, allocation, None  # dropped by the caller: no model to check it by
         branch_step = np.where(contingent, self.detection, NOT_CONTINGENT)
-        leader = lead_role & kept[:, :, None]
         if not sol.feasible and sol.has_plan:
             # no contact with any constrained mode's mean motion (contingent ones too,
             # along the plan): only the headway and the spreads' margins are short
+            leader = lead_role & kept[:, :, None]
+            follower = follow_role & kept[:, :, None]
             ego_s = sol.s_m[1:][None, None, :]
             ahead_gap = np.where(leader, contact_ahead - ego_s, math.inf)
             behind_gap = np.where(follower, ego_s - contact_behind, math.inf)
@@ -504,22 +521,20 @@ class _GapProblem:
             bound=allocation.bound)
         return sol, allocation, model
 
-    def _solve_bounds(self, mpc: LongitudinalMPC, leader: np.ndarray, follower: np.ndarray,
-                      room: np.ndarray, need: np.ndarray, v_other: np.ndarray) -> MPCSolution:
-        """The MPC with the (n, 3, N) ``leader`` / ``follower`` pairs' tightened rooms
-        as its bounds, and the terminal condition behind the leaders at step N."""
+    def _solve_bounds(self, mpc: LongitudinalMPC, bounds: _TightBounds) -> MPCSolution:
+        """The MPC with the constrained pairs' tightened rooms as its bounds, and the
+        terminal condition behind the leaders at step N."""
         m = self.settings.mpc
-        upper = np.where(leader, room, math.inf).min(axis=(0, 1))
-        lower = np.where(follower, need, -math.inf).max(axis=(0, 1))
         # the terminal condition: at the end of the plan the ego can still stop behind
         # every leader it may then overlap, should that leader (at its tightened mean)
         # brake at the ego's own max_braking (planner.mpc.leader_stop_bound)
-        last = leader[:, :, -1]
-        stop = (leader_stop_bound(room[:, :, -1][last], v_other[:, :, -1][last],
-                                  m.max_braking_mps2) if last.any() else None)
+        count = bounds.leaders_at_end
+        stop = (leader_stop_bound(bounds.stop_room[:count], bounds.stop_speed[:count],
+                                  m.max_braking_mps2) if count else None)
         # the MPC calls a plan feasible within feasibility_tolerance_m: that much comes
         # off the bounds, so the radii hold for a plan it calls feasible
         tol_m = m.feasibility_tolerance_m
+        upper, lower = bounds.upper, bounds.lower
         return mpc.solve(self.ego.x0, m.desired_speed_mps, upper - tol_m, upper, lower + tol_m,
                          leader_stop_m=None if stop is None else stop - tol_m,
                          best_effort=self.best_effort)

@@ -1,0 +1,273 @@
+"""The screening and risk allocation of one gap problem as compiled loops (numba).
+
+A candidate's solve screens its (vehicle, mode) pairs and splits the risk budget over
+them (:func:`planner.risk.allocate_risk`, which stays the reference) some 3.5 times a
+decision, on (n, 3) arrays of a few dozen pairs: about 40 numpy calls whose overheads,
+not their arithmetic, cost ~70 us a solve. These loops do the same in one call each,
+with the same bits: every sum is numpy's pairwise summation over the same elements in
+the same order (:func:`_pairwise_sum`), the sort is lexsort's order (stable on the
+same keys), and the rest is comparisons (tests/planner/test_compiled.py holds them to
+the numpy functions bit for bit).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from numba import types as nb
+
+from planner.risk import MIN_CONDITIONAL_RISK, SCREEN_RISK, RiskAllocation
+
+# Signatures given, so that the kernels compile (or load from numba's cache, next to
+# this file) on import, not within a decision. Any memory layout; inputs read-only
+# (a writable array passes as one), as the decision's shared arrays are.
+_f8_1, _b1_2 = nb.float64[:], nb.boolean[:, :]
+
+
+def _input(dtype: nb.Type, ndim: int) -> nb.Array:
+    return nb.Array(dtype, ndim, "A", readonly=True)
+
+
+_in_f8_1, _in_f8_2, _in_f8_3 = _input(nb.float64, 1), _input(nb.float64, 2), _input(nb.float64, 3)
+_in_i8_2 = _input(nb.int64, 2)
+_in_b1_1, _in_b1_2, _in_b1_3 = _input(nb.boolean, 1), _input(nb.boolean, 2), _input(nb.boolean, 3)
+
+_PAIRWISE_BLOCK = 128  # numpy's PW_BLOCKSIZE
+
+
+@njit((_in_f8_1, nb.int64, nb.int64), cache=True)
+def _pairwise_sum(a: np.ndarray, start: int, count: int) -> float:
+    """``a[start:start + count].sum()`` as numpy adds a contiguous float64 array
+    (numpy/_core/src/umath/loops_utils.h.src, pairwise_sum): in order below 8
+    elements, with 8 interleaved accumulators up to 128, halves beyond."""
+    if count < 8:
+        total = 0.0
+        for i in range(count):
+            total += a[start + i]
+        return total
+    if count <= _PAIRWISE_BLOCK:
+        r = a[start:start + 8].copy()
+        i = 8
+        while i < count - count % 8:
+            for j in range(8):
+                r[j] += a[start + i + j]
+            i += 8
+        total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+        while i < count:
+            total += a[start + i]
+            i += 1
+        return total
+    half = count // 2
+    half -= half % 8
+    return _pairwise_sum(a, start, half) + _pairwise_sum(a, start + half, count - half)
+
+
+@njit((_in_f8_2, _in_b1_2), cache=True)
+def _masked_sum(p: np.ndarray, mask: np.ndarray) -> float:
+    """``p[mask].sum()``: the selected elements in C order, summed as numpy does."""
+    picked = np.empty(p.size)
+    count = 0
+    for i in range(p.shape[0]):
+        for m in range(p.shape[1]):
+            if mask[i, m]:
+                picked[count] = p[i, m]
+                count += 1
+    return _pairwise_sum(picked, 0, count)
+
+
+@njit((_in_b1_3, _in_b1_3, _in_b1_3, _in_b1_3, _in_b1_3, _in_b1_3, _in_f8_2, _in_b1_1, _b1_2,
+       _b1_2), cache=True)
+def screen_pairs(lead_role: np.ndarray, follow_role: np.ndarray, lead_reach: np.ndarray,
+                 follow_reach: np.ndarray, ahead_of_every_plan: np.ndarray,
+                 behind_every_plan: np.ndarray, probabilities: np.ndarray,
+                 reachable: np.ndarray, active: np.ndarray, unavoidable: np.ndarray) -> None:
+    """Into (n, 3) ``active`` / ``unavoidable``: the pairs whose bound could bind on
+    some plan at the screening spread (a leader or follower step within reach), and
+    among them those every plan meets at the mode's mean motion (planner.candidates'
+    ``_GapProblem.solve`` computes the same with numpy). The (n, 3, N) masks on steps
+    1..N; ``reachable`` (n,)."""
+    n, modes, steps = lead_role.shape
+    for i in range(n):
+        for m in range(modes):
+            near = False
+            met = False
+            for k in range(steps):
+                lead = lead_role[i, m, k]
+                follow = follow_role[i, m, k]
+                if (lead and lead_reach[i, m, k]) or (follow and follow_reach[i, m, k]):
+                    near = True
+                if (lead and ahead_of_every_plan[i, m, k]) or (follow
+                                                              and behind_every_plan[i, m, k]):
+                    met = True
+            on = near and probabilities[i, m] > 0.0 and reachable[i]
+            active[i, m] = on
+            unavoidable[i, m] = on and met
+
+
+@njit((_in_f8_2, _in_b1_2, _in_b1_2, _in_f8_1, nb.float64, nb.float64, nb.float64,
+       nb.float64[:, :], _b1_2, _b1_2), cache=True)
+def _allocate(p: np.ndarray, active: np.ndarray, unavoidable: np.ndarray,
+              order_key: np.ndarray, budget: float, probability_floor: float,
+              drop_share: float, risk: np.ndarray, constrained: np.ndarray,
+              charged: np.ndarray) -> tuple[float, float, float, bool]:
+    """:func:`planner.risk.allocate_risk`'s loops, step for step, into ``risk`` /
+    ``constrained`` / ``charged``; returns (charged mass, screened mass, bound,
+    feasible)."""
+    n, modes = p.shape
+    act = np.empty((n, modes), dtype=np.bool_)
+    must = np.empty((n, modes), dtype=np.bool_)
+    screened = np.empty((n, modes), dtype=np.bool_)
+    for i in range(n):
+        for m in range(modes):
+            positive = p[i, m] > 0.0
+            act[i, m] = active[i, m] and positive
+            must[i, m] = unavoidable[i, m] and act[i, m]
+            screened[i, m] = positive and not act[i, m]
+            charged[i, m] = must[i, m]
+    screened_mass = _masked_sum(p, screened)
+    unavoidable_mass = _masked_sum(p, must)
+    spent = screened_mass * SCREEN_RISK + unavoidable_mass
+    over = spent > budget
+    if over:
+        spent -= unavoidable_mass
+    # the droppable pairs, least likely first; equal probabilities by the vehicle's key,
+    # then the mode (np.lexsort's order: an insertion sort is stable as lexsort is)
+    droppable = np.empty(n * modes, dtype=np.int64)
+    count = 0
+    for i in range(n):
+        for m in range(modes):
+            if act[i, m] and not must[i, m] and p[i, m] < probability_floor:
+                flat = i * modes + m
+                j = count
+                while j > 0:
+                    other = droppable[j - 1]
+                    oi, om = other // modes, other % modes
+                    if (p[oi, om], order_key[oi], om) <= (p[i, m], order_key[i], m):
+                        break
+                    droppable[j] = other
+                    j -= 1
+                droppable[j] = flat
+                count += 1
+    if count:
+        room = drop_share * budget - spent
+        probabilities = np.empty(count)
+        for j in range(count):
+            probabilities[j] = p[droppable[j] // modes, droppable[j] % modes]
+        fitting = np.empty(count)
+        fits = 0
+        cumulative = 0.0
+        for j in range(count):  # np.cumsum adds in order
+            cumulative += probabilities[j]
+            if cumulative <= room + 1e-15:
+                fitting[fits] = probabilities[j]
+                fits += 1
+                charged[droppable[j] // modes, droppable[j] % modes] = True
+        spent += _pairwise_sum(fitting, 0, fits)
+    for i in range(n):
+        for m in range(modes):
+            constrained[i, m] = act[i, m] and not charged[i, m]
+    # water-filling: an equal share that a pair's probability does not need is better
+    # spent on charging that pair in full
+    cheap = np.empty((n, modes), dtype=np.bool_)
+    while True:
+        kept = 0
+        for i in range(n):
+            for m in range(modes):
+                kept += constrained[i, m]
+        if kept == 0:
+            break
+        share = (budget - spent) / kept
+        any_cheap = False
+        for i in range(n):
+            for m in range(modes):
+                cheap[i, m] = constrained[i, m] and p[i, m] <= share
+                any_cheap = any_cheap or cheap[i, m]
+        if not any_cheap:
+            break
+        for i in range(n):
+            for m in range(modes):
+                if cheap[i, m]:
+                    charged[i, m] = True
+                    constrained[i, m] = False
+        spent += _masked_sum(p, cheap)
+    risk[:, :] = np.nan
+    kept = 0
+    for i in range(n):
+        for m in range(modes):
+            kept += constrained[i, m]
+    if kept:
+        share = max(budget - spent, 0.0) / kept
+        spend = np.empty(kept)
+        j = 0
+        for i in range(n):
+            for m in range(modes):
+                if constrained[i, m]:
+                    # nothing left (the unavoidable modes used it all): the tightest
+                    # radius allowed
+                    risk[i, m] = max(share / p[i, m], MIN_CONDITIONAL_RISK)
+                    spend[j] = p[i, m] * risk[i, m]
+                    j += 1
+        spent += _pairwise_sum(spend, 0, kept)
+    bound = min(spent + (unavoidable_mass if over else 0.0), 1.0)
+    return _masked_sum(p, charged), screened_mass, bound, not over
+
+
+def allocate_risk_compiled(mode_probabilities: np.ndarray, active: np.ndarray, budget: float,
+                           *, probability_floor: float, drop_share: float,
+                           unavoidable: np.ndarray, order_key: np.ndarray) -> RiskAllocation:
+    """:func:`planner.risk.allocate_risk` in one compiled call, the same bits, for the
+    planner's own well-formed inputs ((n, 3) float64 probabilities, (n, 3) bool masks,
+    (n,) float64 keys; the reference checks a caller's)."""
+    p = mode_probabilities
+    risk = np.empty(p.shape)
+    constrained = np.empty(p.shape, dtype=bool)
+    charged = np.empty(p.shape, dtype=bool)
+    charged_mass, screened_mass, bound, feasible = _allocate(
+        p, active, unavoidable, order_key, budget, probability_floor, drop_share, risk,
+        constrained, charged)
+    return RiskAllocation(risk, constrained, charged, charged_mass, screened_mass, bound,
+                          budget, feasible)
+
+
+@njit((_in_b1_3, _in_b1_3, _in_b1_2, _in_b1_2, _in_i8_2, _in_f8_2, _in_f8_3, _in_f8_3, _in_f8_2,
+       _in_f8_2, _in_f8_3, nb.float64[:, :, :],
+       nb.float64[:, :, :], nb.float64[:], nb.float64[:], nb.float64[:], nb.float64[:]),
+      cache=True)
+def tightened_bounds(lead_role: np.ndarray, follow_role: np.ndarray, kept: np.ndarray,
+                     contingent: np.ndarray, detection: np.ndarray, radius: np.ndarray,
+                     room0: np.ndarray, need0: np.ndarray, sigma_lead: np.ndarray,
+                     sigma_follow: np.ndarray, v_other: np.ndarray, room: np.ndarray,
+                     need: np.ndarray, upper: np.ndarray, lower: np.ndarray,
+                     stop_room: np.ndarray, stop_speed: np.ndarray) -> int:
+    """A gap problem's tightened constraints: into (n, 3, N) ``room`` / ``need`` the
+    leader rooms and follower needs on steps 1..N at each pair's ``radius`` (n, 3)
+    times its spread ((n, N+1) ``sigma_lead`` / ``sigma_follow``); into (N,)
+    ``upper`` / ``lower`` the nearest of them over the constrained pairs (+inf / -inf
+    where none): the ``kept`` followers, and the ``kept`` leaders except a
+    ``contingent`` one after its ``detection`` step (its braking branch keeps it
+    then). Into ``stop_room`` / ``stop_speed`` the room and speed at step N of every
+    leader then; returns how many (planner.mpc.leader_stop_bound's inputs)."""
+    n, modes, steps = lead_role.shape
+    upper[:] = np.inf
+    lower[:] = -np.inf
+    leaders_at_end = 0
+    for i in range(n):
+        for m in range(modes):
+            r = radius[i, m]
+            nominal = kept[i, m] and not contingent[i, m]
+            shown_after = detection[i, m] if contingent[i, m] else -1
+            for k in range(steps):
+                tight_room = room0[i, m, k] - r * sigma_lead[i, k + 1]
+                tight_need = need0[i, m, k] + r * sigma_follow[i, k + 1]
+                room[i, m, k] = tight_room
+                need[i, m, k] = tight_need
+                # a contingent mode constrains the plan until it would show
+                if lead_role[i, m, k] and (nominal or k + 1 <= shown_after):
+                    upper[k] = min(upper[k], tight_room)
+                if follow_role[i, m, k] and kept[i, m]:
+                    lower[k] = max(lower[k], tight_need)
+            if lead_role[i, m, steps - 1] and (nominal or steps <= shown_after):
+                stop_room[leaders_at_end] = room[i, m, steps - 1]
+                stop_speed[leaders_at_end] = v_other[i, m, steps]
+                leaders_at_end += 1
+    return leaders_at_end

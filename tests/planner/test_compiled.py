@@ -1,0 +1,123 @@
+"""The planner's compiled kernels against the numpy functions they stand for: the
+same bits, or the decisions they feed would move."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.compiled import (
+    _pairwise_sum,
+    allocate_risk_compiled,
+    screen_pairs,
+    tightened_bounds,
+)
+from planner.risk import allocate_risk
+
+
+def test_pairwise_sum_adds_as_numpy_does():
+    # lengths across numpy's three regimes (in order, 8 accumulators, halves), values
+    # over 9 decades so that the order of the additions shows in the last bits
+    rng = np.random.default_rng(0)
+    for n in list(range(0, 300)) + [511, 1000, 4097]:
+        a = rng.random(n) * 10.0 ** rng.integers(-6, 3, n)
+        assert _pairwise_sum(a, 0, n) == float(a.sum()), n
+    # a plain left-to-right sum differs on such data: the test can tell the orders apart
+    assert any(_pairwise_sum(b, 0, b.size) != sum(b.tolist()) for b in
+               (rng.random(64) * 10.0 ** rng.integers(-6, 3, 64) for _ in range(50)))
+
+
+def _random_problem(rng: np.random.Generator) -> dict:
+    n = int(rng.integers(0, 25))
+    p = rng.dirichlet(np.full(3, 0.3), size=n) if n else np.zeros((0, 3))
+    p[rng.random((n, 3)) < 0.15] = 0.0  # modes a vehicle cannot take
+    small = rng.random((n, 3)) < 0.3
+    p[small] = rng.choice([1e-4, 3e-4, 1e-3, 2e-3], size=int(small.sum()))  # ties
+    key = rng.choice([5.0, 10.0, 20.0], size=n) + (rng.random(n) < 0.5) * rng.random(n)
+    return dict(
+        mode_probabilities=p, active=rng.random((n, 3)) < 0.7,
+        budget=float(rng.choice([0.01, 0.02, 0.05, 0.2])),
+        probability_floor=float(rng.choice([1e-3, 5e-3, 0.05])),
+        drop_share=float(rng.choice([0.0, 0.25, 0.5])),
+        unavoidable=rng.random((n, 3)) < 0.08, order_key=key)
+
+
+def test_compiled_allocation_equals_the_reference_bit_for_bit():
+    rng = np.random.default_rng(1)
+    infeasible = droppable = 0
+    for _ in range(3000):
+        problem = _random_problem(rng)
+        ref = allocate_risk(**problem)
+        fast = allocate_risk_compiled(**problem)
+        np.testing.assert_array_equal(fast.conditional_risk, ref.conditional_risk)
+        np.testing.assert_array_equal(fast.constrained, ref.constrained)
+        np.testing.assert_array_equal(fast.charged, ref.charged)
+        assert (fast.charged_mass, fast.screened_mass, fast.bound, fast.budget,
+                fast.feasible) == (ref.charged_mass, ref.screened_mass, ref.bound, ref.budget,
+                                   ref.feasible)
+        infeasible += not ref.feasible
+        droppable += bool((ref.charged & ~problem["unavoidable"]).any())
+    # the draws reach every branch: over-budget unavoidable modes and dropped ones
+    assert infeasible > 50 and droppable > 500
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_screening_equals_the_numpy_masks(seed):
+    rng = np.random.default_rng(seed)
+    n, steps = 12, 40
+    lead_role, follow_role, lead_reach, follow_reach, ahead, behind = (
+        rng.random((n, 3, steps)) < rate for rate in (0.3, 0.3, 0.5, 0.5, 0.02, 0.02))
+    probs = np.where(rng.random((n, 3)) < 0.2, 0.0, rng.random((n, 3)))
+    reachable = rng.random(n) < 0.8
+    active = np.empty((n, 3), dtype=bool)
+    unavoidable = np.empty((n, 3), dtype=bool)
+    for array in (lead_reach, follow_reach, ahead, behind):
+        array.flags.writeable = False  # as the decision's shared frame hands them out
+    screen_pairs(lead_role, follow_role, lead_reach, follow_reach, ahead, behind, probs,
+                 reachable, active, unavoidable)
+    expected = (((lead_role & lead_reach) | (follow_role & follow_reach)).any(axis=2)
+                & (probs > 0) & reachable[:, None])
+    np.testing.assert_array_equal(active, expected)
+    np.testing.assert_array_equal(
+        unavoidable, expected & ((lead_role & ahead).any(axis=2)
+                                 | (follow_role & behind).any(axis=2)))
+    assert 0 < unavoidable.sum() < active.sum() < n * 3
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_tightened_bounds_equal_the_numpy_constraints(seed):
+    rng = np.random.default_rng(seed)
+    n, steps = 10, 40
+    lead_role, follow_role = (rng.random((n, 3, steps)) < 0.4 for _ in range(2))
+    kept = rng.random((n, 3)) < 0.6
+    detection = np.where(rng.random((n, 3)) < 0.5, rng.integers(1, steps, (n, 3)), -1)
+    contingent = kept & (detection != -1)
+    radius = np.where(kept, rng.uniform(0.5, 6.0, (n, 3)), 0.0)
+    room0, need0 = (rng.normal(0.0, 40.0, (n, 3, steps)) for _ in range(2))
+    sigma_lead, sigma_follow = (rng.uniform(0.1, 3.0, (n, steps + 1)) for _ in range(2))
+    v_other = rng.uniform(0.0, 35.0, (n, 3, steps + 1))
+    room, need = np.empty((n, 3, steps)), np.empty((n, 3, steps))
+    upper, lower = np.empty(steps), np.empty(steps)
+    stop_room, stop_speed = np.empty(3 * n), np.empty(3 * n)
+    count = tightened_bounds(lead_role, follow_role, kept, contingent, detection, radius,
+                             room0, need0, sigma_lead, sigma_follow, v_other, room, need,
+                             upper, lower, stop_room, stop_speed)
+    # the numpy of planner.candidates before the kernel
+    r = radius[:, :, None]
+    expected_room = room0 - r * sigma_lead[:, None, 1:]
+    expected_need = need0 + r * sigma_follow[:, None, 1:]
+    before_shown = np.arange(1, steps + 1) <= detection[:, :, None]
+    leader = lead_role & ((kept & ~contingent)[:, :, None]
+                          | (contingent[:, :, None] & before_shown))
+    follower = follow_role & kept[:, :, None]
+    np.testing.assert_array_equal(room, expected_room)
+    np.testing.assert_array_equal(need, expected_need)
+    np.testing.assert_array_equal(upper, np.where(leader, expected_room, np.inf).min(axis=(0, 1)))
+    np.testing.assert_array_equal(lower,
+                                  np.where(follower, expected_need, -np.inf).max(axis=(0, 1)))
+    last = leader[:, :, -1]
+    assert 0 < count == int(last.sum())
+    np.testing.assert_array_equal(stop_room[:count], expected_room[:, :, -1][last])
+    np.testing.assert_array_equal(stop_speed[:count], v_other[:, :, -1][last])
+    # a contingent leader stops constraining after its detection step
+    assert (leader != lead_role & kept[:, :, None]).any()
