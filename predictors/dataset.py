@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from predictors.compiled import slopes_and_neighbours_at
 from predictors.data.schema import FRAME_DT_S, FRAME_RATE_HZ, Trajectories
 from predictors.features import (
     EGO_FEATURES,
@@ -349,17 +350,26 @@ def row_features(
         slots = _ALL_SLOT_INDICES
     else:
         extended, neighbour_slopes, slots = _what_layouts_read(tuple(layouts))
-    runs = find_runs_of(rows.vehicle_id, rows.frame)
     every_speed = rows.speed_mps
-    if neighbour_slopes or at is None:  # the neighbour DOPs read the neighbours' slopes
+    # the window rows of an online step: their slopes and neighbours in one compiled call
+    # (the numpy below stays the reference: the same bits)
+    compiled = at is not None and not neighbour_slopes and visible is None
+    if compiled:
+        at = np.asarray(at, dtype=np.int64)
+        lateral_speed, acceleration, found = slopes_and_neighbours_at(
+            rows.vehicle_id, rows.frame, rows.s_m, rows.d_m, every_speed, rows.lane_id,
+            lanes.lane_count, at, np.asarray(slots, dtype=np.int64), LATERAL_SPEED_WINDOW,
+            ACCELERATION_WINDOW, FRAME_DT_S)
+    elif neighbour_slopes or at is None:  # the neighbour DOPs read the neighbours' slopes
+        runs = find_runs_of(rows.vehicle_id, rows.frame)
         every_lateral_speed = trailing_slope(rows.d_m, runs, LATERAL_SPEED_WINDOW, FRAME_DT_S)
         every_acceleration = trailing_slope(every_speed, runs, ACCELERATION_WINDOW, FRAME_DT_S)
         lateral_speed = every_lateral_speed if at is None else every_lateral_speed[at]
         acceleration = every_acceleration if at is None else every_acceleration[at]
     else:
         lateral_speed, acceleration = trailing_slopes_at(
-            ((rows.d_m, LATERAL_SPEED_WINDOW), (every_speed, ACCELERATION_WINDOW)), runs,
-            FRAME_DT_S, at)
+            ((rows.d_m, LATERAL_SPEED_WINDOW), (every_speed, ACCELERATION_WINDOW)),
+            find_runs_of(rows.vehicle_id, rows.frame), FRAME_DT_S, at)
     if at is None:
         s, d, speed, lane_id = rows.s_m, rows.d_m, every_speed, rows.lane_id
     else:
@@ -387,8 +397,9 @@ def row_features(
     if not slots:
         return out
     names = [NEIGHBOUR_SLOTS[k] for k in slots]
-    neighbours = neighbour_row_matrix(rows.frame, rows.lane_id, rows.s_m, lanes.lane_count, at,
-                                      visible, slots)
+    neighbours = (found if compiled else
+                  neighbour_row_matrix(rows.frame, rows.lane_id, rows.s_m, lanes.lane_count, at,
+                                       visible, slots))
     present = neighbours >= 0
     safe = np.maximum(neighbours, 0)
     raw_gap = np.abs(rows.s_m[safe] - s)
