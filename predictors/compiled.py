@@ -104,3 +104,112 @@ def slopes_and_neighbours_at(vehicle_id: np.ndarray, frame: np.ndarray, s_m: np.
             if 0 <= found < n and group[order[found]] == wanted:
                 neighbours[a, j] = order[found]
     return lateral_speed, acceleration, neighbours
+
+
+@njit((_input(nb.float64, 2), _in_i8_1, _in_i8_1, nb.int64, nb.int64, _in_f8_1, nb.float64),
+      cache=True)
+def recent_rows(history: np.ndarray, vehicle_id: np.ndarray, ids: np.ndarray, window: int,
+                lookback: int, boundaries_m: np.ndarray, frame_rate_hz: float
+                ) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                           np.ndarray]:
+    """predictors.intent._recent_rows on the stacked (n, 5) TRACK_HISTORY rows of tracks
+    sorted by id (``vehicle_id`` (n,) each row's): (in order, then RowArrays' columns of
+    the rows from ``lookback`` rows before the oldest of the last ``window`` rows of
+    each of ``ids`` on: vehicle id, frame, s, d, speed, lane id). ``in order`` is False
+    (and the rest empty) when the frames are out of order or repeat within a track:
+    the numpy path sorts those."""
+    n = vehicle_id.size
+    frame = np.empty(n, dtype=np.int64)
+    for row in range(n):
+        frame[row] = np.int64(np.rint(history[row, 0] * frame_rate_hz))
+    for row in range(1, n):
+        if vehicle_id[row] < vehicle_id[row - 1] or (vehicle_id[row] == vehicle_id[row - 1]
+                                                     and frame[row] <= frame[row - 1]):
+            empty_i, empty_f = np.empty(0, dtype=np.int64), np.empty(0)
+            return False, empty_i, empty_i, empty_f, empty_f, empty_f, empty_i
+    # the oldest window row of each asked vehicle (its first row if it has fewer)
+    oldest_frame = np.iinfo(np.int64).max
+    for vehicle in ids:
+        first = np.searchsorted(vehicle_id, vehicle, side="left")
+        last = np.searchsorted(vehicle_id, vehicle, side="right") - 1
+        if last < first:
+            continue  # not in the table (the model asks only about tracks it was given)
+        oldest_frame = min(oldest_frame, frame[max(last - (window - 1), first)])
+    threshold = oldest_frame - lookback
+    kept = 0
+    for row in range(n):
+        kept += frame[row] >= threshold
+    out_id = np.empty(kept, dtype=np.int64)
+    out_frame = np.empty(kept, dtype=np.int64)
+    s = np.empty(kept)
+    d = np.empty(kept)
+    speed = np.empty(kept)
+    lane = np.empty(kept, dtype=np.int64)
+    lane_count = boundaries_m.size - 1
+    j = 0
+    for row in range(n):
+        if frame[row] >= threshold:
+            out_id[j] = vehicle_id[row]
+            out_frame[j] = frame[row]
+            s[j] = history[row, 1]
+            d[j] = history[row, 2]
+            # the speed's magnitude, as the recordings' (rows_from_tracks)
+            speed[j] = np.hypot(history[row, 3], history[row, 4])
+            # LaneLayout.lane_at: off the road clips to the outermost lane
+            under = np.searchsorted(boundaries_m, d[j], side="right")
+            lane[j] = min(max(under, 1), lane_count)
+            j += 1
+    return True, out_id, out_frame, s, d, speed, lane
+
+
+@njit((_in_f8_1, _in_f8_1, _in_f8_1, _in_i8_1, _in_i8_1, _input(nb.int64, 2), _in_i8_1,
+       _in_f8_1, _in_f8_1, nb.float64, nb.float64, nb.float64), cache=True)
+def row_quantities_at(s_m: np.ndarray, d_m: np.ndarray, speed_mps: np.ndarray,
+                      lane_id: np.ndarray, at: np.ndarray, neighbours: np.ndarray,
+                      slot_side: np.ndarray, lane_centres_m: np.ndarray,
+                      lane_widths_m: np.ndarray, no_vehicle_gap_m: float, neutral_gap_m: float,
+                      no_lane_gap_m: float) -> tuple[np.ndarray, ...]:
+    """The per-row quantities of :func:`predictors.dataset.row_features` at the rows
+    ``at`` (m,), with their (slots, m) ``neighbours`` (-1: none) in slots on
+    ``slot_side`` (slots,) (-1 left, 0 own lane, 1 right) and the lanes' (lane_count,)
+    centres and widths: s, d, speed, lane (clipped onto the road), lane width,
+    offset from the lane centre, left / right lane exists; per slot the neighbour's
+    presence, presence within no_vehicle_gap_m, gap (capped; no_lane_gap_m towards no
+    lane), gap or neutral_gap_m, relative speed (0 without one) and speed (-1 rows read
+    row 0). The same arithmetic as its numpy."""
+    m = at.size
+    slots = slot_side.size
+    lane_count = lane_centres_m.size
+    s, d, speed, width, offset = np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    lane = np.empty(m, dtype=np.int64)
+    has_left = np.empty(m, dtype=np.bool_)
+    has_right = np.empty(m, dtype=np.bool_)
+    present = np.empty((slots, m), dtype=np.bool_)
+    within = np.empty((slots, m), dtype=np.bool_)
+    gap, neutral_gap = np.empty((slots, m)), np.empty((slots, m))
+    rel_speed, neighbour_speed = np.empty((slots, m)), np.empty((slots, m))
+    for j in range(m):
+        row = at[j]
+        s[j], d[j], speed[j] = s_m[row], d_m[row], speed_mps[row]
+        lane[j] = min(max(lane_id[row], 1), lane_count)
+        width[j] = lane_widths_m[lane[j] - 1]
+        offset[j] = d[j] - lane_centres_m[lane[j] - 1]
+        has_left[j] = lane[j] > 1
+        has_right[j] = lane[j] < lane_count
+        for k in range(slots):
+            other = neighbours[k, j]
+            safe = max(other, 0)
+            raw_gap = abs(s_m[safe] - s[j])
+            present[k, j] = other >= 0
+            within[k, j] = present[k, j] and raw_gap < no_vehicle_gap_m
+            gap[k, j] = min(raw_gap if present[k, j] else no_vehicle_gap_m, no_vehicle_gap_m)
+            neutral_gap[k, j] = raw_gap if within[k, j] else neutral_gap_m
+            lane_exists = (has_left[j] if slot_side[k] < 0 else
+                           has_right[j] if slot_side[k] > 0 else True)
+            if not lane_exists:
+                gap[k, j] = no_lane_gap_m
+                neutral_gap[k, j] = no_lane_gap_m
+            neighbour_speed[k, j] = speed_mps[safe]
+            rel_speed[k, j] = neighbour_speed[k, j] - speed[j] if present[k, j] else 0.0
+    return (s, d, speed, lane, width, offset, has_left, has_right, present, within, gap,
+            neutral_gap, rel_speed, neighbour_speed)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from predictors.compiled import slopes_and_neighbours_at
+from predictors.compiled import row_quantities_at, slopes_and_neighbours_at
 from predictors.data.schema import FRAME_DT_S, FRAME_RATE_HZ, Trajectories
 from predictors.features import (
     EGO_FEATURES,
@@ -370,17 +370,27 @@ def row_features(
         lateral_speed, acceleration = trailing_slopes_at(
             ((rows.d_m, LATERAL_SPEED_WINDOW), (every_speed, ACCELERATION_WINDOW)),
             find_runs_of(rows.vehicle_id, rows.frame), FRAME_DT_S, at)
-    if at is None:
-        s, d, speed, lane_id = rows.s_m, rows.d_m, every_speed, rows.lane_id
+    names = [NEIGHBOUR_SLOTS[k] for k in slots]
+    if compiled:
+        assert at is not None
+        (s, d, speed, lane, width, offset, has_left, has_right, present, within, gap,
+         neutral_gap, rel_speed, neighbour_speed) = row_quantities_at(
+            rows.s_m, rows.d_m, every_speed, rows.lane_id, at, found,
+            np.array([_SLOT_SIDE[slot] for slot in names], dtype=np.int64),
+            *_lane_centres_and_widths(lanes), NO_VEHICLE_GAP_M, NEUTRAL_GAP_M, NO_LANE_GAP_M)
     else:
-        s, d, speed, lane_id = rows.s_m[at], rows.d_m[at], every_speed[at], rows.lane_id[at]
-    # minimum/maximum, not np.clip: the same integers without clip's ~10 us of Python.
-    lane = np.minimum(np.maximum(lane_id, 1), lanes.lane_count)
-    # the ids are clipped onto the road just above: no need to check them
-    width = lanes.lane_width_m(lane, check=False)
-    offset = d - lanes.lane_center_m(lane, check=False)
-    has_left = lanes.has_left(lane)
-    has_right = lanes.has_right(lane)
+        if at is None:
+            s, d, speed, lane_id = rows.s_m, rows.d_m, every_speed, rows.lane_id
+        else:
+            s, d, speed, lane_id = (rows.s_m[at], rows.d_m[at], every_speed[at],
+                                    rows.lane_id[at])
+        # minimum/maximum, not np.clip: the same integers without clip's ~10 us of Python.
+        lane = np.minimum(np.maximum(lane_id, 1), lanes.lane_count)
+        # the ids are clipped onto the road just above: no need to check them
+        width = lanes.lane_width_m(lane, check=False)
+        offset = d - lanes.lane_center_m(lane, check=False)
+        has_left = lanes.has_left(lane)
+        has_right = lanes.has_right(lane)
     out: dict[str, np.ndarray] = {
         "acceleration_mps2": acceleration,
         "heading_rad": np.arctan2(lateral_speed, np.maximum(speed, HEADING_SPEED_FLOOR_MPS)),
@@ -396,23 +406,22 @@ def row_features(
     # (slot, row) matrices of the slots the layouts read, in NEIGHBOUR_SLOTS order.
     if not slots:
         return out
-    names = [NEIGHBOUR_SLOTS[k] for k in slots]
-    neighbours = (found if compiled else
-                  neighbour_row_matrix(rows.frame, rows.lane_id, rows.s_m, lanes.lane_count, at,
-                                       visible, slots))
-    present = neighbours >= 0
-    safe = np.maximum(neighbours, 0)
-    raw_gap = np.abs(rows.s_m[safe] - s)
-    within = present & (raw_gap < NO_VEHICLE_GAP_M)
-    gap = np.minimum(np.where(present, raw_gap, NO_VEHICLE_GAP_M), NO_VEHICLE_GAP_M)
-    neutral_gap = np.where(within, raw_gap, NEUTRAL_GAP_M)
-    for side, exists in (("left", has_left), ("right", has_right)):
-        sided = [i for i, slot in enumerate(names) if slot.startswith(side + "_")]
-        if sided:
-            gap[sided] = np.where(exists, gap[sided], NO_LANE_GAP_M)
-            neutral_gap[sided] = np.where(exists, neutral_gap[sided], NO_LANE_GAP_M)
-    neighbour_speed = every_speed[safe]
-    rel_speed = np.where(present, neighbour_speed - speed, 0.0)
+    if not compiled:
+        neighbours = neighbour_row_matrix(rows.frame, rows.lane_id, rows.s_m, lanes.lane_count,
+                                          at, visible, slots)
+        present = neighbours >= 0
+        safe = np.maximum(neighbours, 0)
+        raw_gap = np.abs(rows.s_m[safe] - s)
+        within = present & (raw_gap < NO_VEHICLE_GAP_M)
+        gap = np.minimum(np.where(present, raw_gap, NO_VEHICLE_GAP_M), NO_VEHICLE_GAP_M)
+        neutral_gap = np.where(within, raw_gap, NEUTRAL_GAP_M)
+        for side, exists in (("left", has_left), ("right", has_right)):
+            sided = [i for i, slot in enumerate(names) if slot.startswith(side + "_")]
+            if sided:
+                gap[sided] = np.where(exists, gap[sided], NO_LANE_GAP_M)
+                neutral_gap[sided] = np.where(exists, neutral_gap[sided], NO_LANE_GAP_M)
+        neighbour_speed = every_speed[safe]
+        rel_speed = np.where(present, neighbour_speed - speed, 0.0)
     for k, slot in enumerate(names):
         out[f"gap_{slot}_m"] = gap[k]
         out[f"rel_speed_{slot}_mps"] = rel_speed[k]
@@ -455,6 +464,20 @@ def row_features(
 
 
 _ALL_SLOT_INDICES: tuple[int, ...] = tuple(range(len(NEIGHBOUR_SLOTS)))
+
+_SLOT_SIDE: dict[str, int] = {slot: -1 if slot.startswith("left_") else
+                              1 if slot.startswith("right_") else 0 for slot in NEIGHBOUR_SLOTS}
+"""The side of each neighbour slot's lane: -1 left, 0 the own lane, 1 right."""
+
+
+@functools.lru_cache(maxsize=16)
+def _lane_centres_and_widths(lanes: LaneLayout) -> tuple[np.ndarray, np.ndarray]:
+    """(lane_count,) centres and widths of ``lanes``' lanes 1.., read-only: the values
+    LaneLayout's methods give each id (the compiled path looks them up)."""
+    ids = np.arange(1, lanes.lane_count + 1)
+    centres, widths = lanes.lane_center_m(ids), lanes.lane_width_m(ids)
+    centres.flags.writeable = widths.flags.writeable = False
+    return centres, widths
 
 
 @functools.lru_cache(maxsize=32)

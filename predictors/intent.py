@@ -15,6 +15,7 @@ calibration; then ``calibrated`` is True and the planner uses them as they are.
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
@@ -92,15 +93,29 @@ def _recent_rows(tracks: Sequence[Track], lanes: LaneLayout, ids: np.ndarray,
     rows back in its own run, its neighbour features only the rows of its frame,
     so the result is exactly that of the whole histories at a fraction of the
     cost (a 3 s history is 30 rows; the SA-LSTM window needs 6 + 9)."""
+    from predictors.compiled import recent_rows as compiled_recent_rows
+    from predictors.data.schema import FRAME_RATE_HZ
     from predictors.dataset import (
         ACCELERATION_WINDOW,
         LATERAL_SPEED_WINDOW,
+        RowArrays,
         history_rows,
         row_arrays_of,
     )
 
-    vehicle_id, frame, history = history_rows(tracks)
     lookback = max(LATERAL_SPEED_WINDOW, ACCELERATION_WINDOW) - 1
+    # one compiled pass over the stacked histories; the numpy below for histories out
+    # of order (the same rows)
+    ordered = sorted(tracks, key=operator.attrgetter("track_id"))  # stable, as history_rows
+    stacked = np.concatenate([np.asarray(t.history, dtype=float) for t in ordered], axis=0)
+    row_ids = np.repeat(np.array([t.track_id for t in ordered], dtype=np.int64),
+                        [len(t.history) for t in ordered])
+    in_order, *columns = compiled_recent_rows(
+        stacked, row_ids, np.asarray(ids, dtype=np.int64), window, lookback,
+        np.asarray(lanes.boundaries_m, dtype=float), float(FRAME_RATE_HZ))
+    if in_order:
+        return RowArrays(*columns)
+    vehicle_id, frame, history = history_rows(tracks)
     oldest = _window_rows(vehicle_id, ids, window)[:, 0]
     keep = frame >= int(frame[oldest].min()) - lookback
     if not keep.all():
