@@ -100,3 +100,43 @@ def test_no_rows_and_single_rows():
         np.array([1]), 4, one, np.array([0, 1], dtype=np.int64), LATERAL_SPEED_WINDOW,
         ACCELERATION_WINDOW, FRAME_DT_S)
     assert lateral[0] == acceleration[0] == 0.0 and (found == -1).all()
+
+
+def _reference_recent_rows(tracks, lanes, ids, window):
+    """predictors.intent._recent_rows' numpy path."""
+    from predictors.dataset import history_rows, row_arrays_of
+    from predictors.intent import _window_rows
+
+    vehicle_id, frame, history = history_rows(tracks)
+    oldest = _window_rows(vehicle_id, ids, window)[:, 0]
+    keep = frame >= int(frame[oldest].min()) - (max(LATERAL_SPEED_WINDOW, ACCELERATION_WINDOW) - 1)
+    return row_arrays_of(vehicle_id[keep], frame[keep], history[keep], lanes)
+
+
+@pytest.mark.parametrize("shuffled", [False, True])
+def test_recent_rows_equal_the_numpy_path(shuffled):
+    from predictors.intent import _recent_rows
+    from predictors.messages import Track
+
+    rng = np.random.default_rng(3)
+    lanes = LaneLayout.uniform(4, 4.0)
+    tracks = []
+    for track_id in rng.permutation(np.arange(1, 41)):  # in no particular order
+        count = int(rng.integers(1, 31))
+        end = 40 - int(rng.integers(0, 3))  # scans up to now (a few lost a scan or two)
+        t = (end - count + 1 + np.arange(count)) * 0.1
+        history = np.column_stack([t, rng.uniform(0, 300) + 25 * t,
+                                   rng.uniform(-1.0, 17.0) + rng.normal(0, 0.3, count),
+                                   rng.uniform(15, 30, count), rng.normal(0, 0.5, count)])
+        if shuffled and count > 3 and rng.random() < 0.3:
+            history = history[rng.permutation(count)]  # the numpy path sorts these
+        tracks.append(Track(int(track_id), history[-1, 1:], np.eye(4), history))
+    ids = np.sort(rng.choice([t.track_id for t in tracks], 25, replace=False))
+    for window in (6, 20):
+        fast = _recent_rows(tracks, lanes, ids, window)
+        reference = _reference_recent_rows(tracks, lanes, ids, window)
+        for name in ("vehicle_id", "frame", "s_m", "d_m", "speed_mps", "lane_id"):
+            np.testing.assert_array_equal(getattr(fast, name), getattr(reference, name),
+                                          err_msg=name)
+        if window == 6:  # the SA-LSTM's window: rows older than its slopes' reach dropped
+            assert len(fast) < sum(len(t.history) for t in tracks)
