@@ -27,7 +27,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from planner.compiled import allocate_risk_compiled, screen_pairs, tightened_bounds
+from planner.compiled import (
+    allocate_risk_compiled,
+    pair_frame,
+    pair_roles,
+    screen_pairs,
+    tightened_bounds,
+)
 from planner.contingency import NOT_CONTINGENT, braking_branch, branch_keeps_gap, detection_steps
 from planner.interaction import apply_acceleration, consistent_response, follower_response
 from planner.motion import ModePredictions
@@ -270,37 +276,42 @@ class _PairFrame:
            sigma_lead: np.ndarray, sigma_follow: np.ndarray, ego: EgoStart,
            settings: PlannerSettings) -> _PairFrame:
         """The frame of the vehicles (rows) of ``s_other`` / ``v_other`` (k, 3, N+1),
-        with their (k,) half lengths (theirs and the ego's) and (k, N+1) spreads."""
+        with their (k,) half lengths (theirs and the ego's) and (k, N+1) spreads: leader
+        room (ego front + headway below), follower need, contact limits, and the
+        screens against the ego's reach (planner.compiled.pair_frame)."""
+        k, modes, horizon = s_other.shape
+        steps = (k, modes, horizon - 1)
+        frame = _PairFrame(s_other, v_other, np.empty(s_other.shape),
+                           *(np.empty(steps) for _ in range(4)),
+                           *(np.empty(steps, dtype=bool) for _ in range(4)))
+        frame._fill(slice(0, k), s_other, v_other, half_len, sigma_lead, sigma_follow, ego,
+                    settings)
+        return frame
+
+    def _fill(self, rows: slice, s_other: np.ndarray, v_other: np.ndarray,
+              half_len: np.ndarray, sigma_lead: np.ndarray, sigma_follow: np.ndarray,
+              ego: EgoStart, settings: PlannerSettings) -> None:
+        """Compute the frame's ``rows`` from those rows' motion, half lengths and spreads."""
         m = settings.mpc
-        half = half_len[:, None, None]
-        room0 = (s_other - half - m.min_gap_m)[:, :, 1:]  # leader: ego front + headway below
-        need0 = (s_other + half + m.min_gap_m + m.follower_time_headway_s * v_other)[:, :, 1:]
-        contact_ahead = (s_other - half)[:, :, 1:]
-        contact_behind = (s_other + half)[:, :, 1:]
-        tol = FEASIBILITY_TOLERANCE_M
-        s_lo, s_hi = ego.s_lo_m, ego.s_hi_m
-        return _PairFrame(
-            s_other, v_other, s_other + ego.s_m, room0, need0, contact_ahead, contact_behind,
-            lead_reach=(s_hi + m.min_time_headway_s * ego.v_hi_mps
-                        >= room0 - SCREEN_RADIUS * sigma_lead[:, None, 1:]),
-            follow_reach=s_lo <= need0 + SCREEN_RADIUS * sigma_follow[:, None, 1:],
-            ahead_of_every_plan=contact_ahead < s_lo - tol,
-            behind_every_plan=contact_behind > s_hi + tol)
+        pair_frame(s_other, v_other, half_len, sigma_lead, sigma_follow, ego.s_lo_m, ego.s_hi_m,
+                   ego.v_hi_mps, ego.s_m, m.min_gap_m, m.follower_time_headway_s,
+                   m.min_time_headway_s, SCREEN_RADIUS, FEASIBILITY_TOLERANCE_M,
+                   self.mean_s_m[rows], self.room0[rows], self.need0[rows],
+                   self.contact_ahead[rows], self.contact_behind[rows], self.lead_reach[rows],
+                   self.follow_reach[rows], self.ahead_of_every_plan[rows],
+                   self.behind_every_plan[rows])
 
     def with_row(self, k: int, s_row: np.ndarray, v_row: np.ndarray, preds: ModePredictions,
                  ego: EgoStart, settings: PlannerSettings) -> _PairFrame:
         """This frame with vehicle ``k`` moving as (3, N+1) ``s_row`` / ``v_row`` (the
         game's follower response): the same arithmetic on its row alone."""
-        row = _PairFrame.of(s_row[None], v_row[None],
-                            0.5 * (preds.length_m[k:k + 1] + ego.length_m),
-                            preds.sigma_s_m[k:k + 1, 1, :], preds.sigma_follow_m[k:k + 1],
-                            ego, settings)
-        fields = {}
-        for name in _PairFrame.__dataclass_fields__:
-            whole = getattr(self, name).copy()
-            whole[k] = getattr(row, name)[0]
-            fields[name] = whole
-        return _PairFrame(**fields)
+        copy = _PairFrame(**{name: getattr(self, name).copy()
+                             for name in _PairFrame.__dataclass_fields__})
+        copy.s_other[k], copy.v_other[k] = s_row, v_row
+        copy._fill(slice(k, k + 1), s_row[None], v_row[None],
+                   0.5 * (preds.length_m[k:k + 1] + ego.length_m), preds.sigma_s_m[k:k + 1, 1, :],
+                   preds.sigma_follow_m[k:k + 1], ego, settings)
+        return copy
 
 
 # the frame of the last decision: (preds, ego, settings, frame); identity-checked, and it
@@ -383,7 +394,6 @@ class _GapProblem:
             k = preds.track_ids.index(merge_ahead_id)
             self.ahead[k] = preds.lane_id[k] + MODE_LANE_OFFSETS == origin_lane
         self.reach = 0.5 * (ego.width_m + preds.width_m) + chance.lateral_margin_m  # (n,)
-        self.lateral_gap = np.abs(d_e[None, None, :] - preds.d_m) - self.reach[:, None, None]
         self.follower_rows = (~self.ahead) & (preds.lane_id != origin_lane)[:, None]
         self.follower_steps = outside_origin  # (N+1,)
         self.half_len = 0.5 * (preds.length_m + ego.length_m)  # (n,)
@@ -412,12 +422,13 @@ class _GapProblem:
     def _roles(self) -> tuple[np.ndarray, np.ndarray]:
         """(n, 3, N) leader and follower masks on steps 1..N: where the two can overlap
         laterally for some admissible lateral deviation of the other."""
-        overlap = ((self.lateral_gap < LATERAL_BOUND_STD * self.preds.sigma_d_m)
-                   & self.preds.possible[:, :, None])
-        leader = self.ahead[:, :, None] & overlap
-        follower = (self.follower_rows[:, :, None] & overlap
-                    & self.follower_steps[None, None, :])
-        return leader[:, :, 1:], follower[:, :, 1:]
+        n, modes, horizon = self.preds.d_m.shape
+        leader = np.empty((n, modes, horizon - 1), dtype=bool)
+        follower = np.empty((n, modes, horizon - 1), dtype=bool)
+        pair_roles(self.d_e, self.preds.d_m, self.preds.sigma_d_m, self.preds.possible,
+                   self.ahead, self.follower_rows, self.follower_steps, self.reach,
+                   LATERAL_BOUND_STD, leader, follower)
+        return leader, follower
 
     def solve(self, mpc: LongitudinalMPC, follower_k: int | None, follower_acceleration: float
               ) -> tuple[MPCSolution, RiskAllocation, PlanRiskModel | None]:

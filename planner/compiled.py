@@ -21,7 +21,7 @@ from planner.risk import MIN_CONDITIONAL_RISK, SCREEN_RISK, RiskAllocation
 # Signatures given, so that the kernels compile (or load from numba's cache, next to
 # this file) on import, not within a decision. Any memory layout; inputs read-only
 # (a writable array passes as one), as the decision's shared arrays are.
-_f8_1, _b1_2 = nb.float64[:], nb.boolean[:, :]
+_f8_1, _b1_2, _b1_3 = nb.float64[:], nb.boolean[:, :], nb.boolean[:, :, :]
 
 
 def _input(dtype: nb.Type, ndim: int) -> nb.Array:
@@ -271,3 +271,68 @@ def tightened_bounds(lead_role: np.ndarray, follow_role: np.ndarray, kept: np.nd
                 stop_speed[leaders_at_end] = v_other[i, m, steps]
                 leaders_at_end += 1
     return leaders_at_end
+
+
+@njit((_in_f8_1, _in_f8_3, _in_f8_3, _in_b1_2, _in_b1_2, _in_b1_2, _in_b1_1, _in_f8_1,
+       nb.float64, _b1_3, _b1_3), cache=True)
+def pair_roles(d_e: np.ndarray, d_m: np.ndarray, sigma_d_m: np.ndarray, possible: np.ndarray,
+               ahead: np.ndarray, follower_rows: np.ndarray, follower_steps: np.ndarray,
+               reach_m: np.ndarray, bound_std: float, lead_role: np.ndarray,
+               follow_role: np.ndarray) -> None:
+    """Into (n, 3, N) ``lead_role`` / ``follow_role``: on steps 1..N, where vehicle i in
+    mode m and the ego on ``d_e`` (N+1,) can overlap laterally for some admissible
+    lateral deviation (|d_e - d| - reach below ``bound_std`` spreads, a possible
+    mode), as a leader (``ahead``) or as a follower (``follower_rows``, while the
+    ego's footprint is out of its origin lane: ``follower_steps`` (N+1,))."""
+    n, modes, steps = lead_role.shape
+    for i in range(n):
+        for m in range(modes):
+            for k in range(steps):
+                step = k + 1
+                gap = abs(d_e[step] - d_m[i, m, step]) - reach_m[i]
+                overlap = gap < bound_std * sigma_d_m[i, m, step] and possible[i, m]
+                lead_role[i, m, k] = ahead[i, m] and overlap
+                follow_role[i, m, k] = follower_rows[i, m] and overlap and follower_steps[step]
+
+
+_out_f8_3, _out_b1_3 = nb.float64[:, :, :], _b1_3
+
+
+@njit((_in_f8_3, _in_f8_3, _in_f8_1, _in_f8_2, _in_f8_2, _in_f8_1, _in_f8_1, _in_f8_1,
+       nb.float64, nb.float64, nb.float64, nb.float64, nb.float64, nb.float64,
+       _out_f8_3, _out_f8_3, _out_f8_3, _out_f8_3, _out_f8_3,
+       _out_b1_3, _out_b1_3, _out_b1_3, _out_b1_3), cache=True)
+def pair_frame(s_other: np.ndarray, v_other: np.ndarray, half_len_m: np.ndarray,
+               sigma_lead: np.ndarray, sigma_follow: np.ndarray, ego_s_lo_m: np.ndarray,
+               ego_s_hi_m: np.ndarray, ego_v_hi_mps: np.ndarray, ego_s_m: float,
+               min_gap_m: float, follower_headway_s: float, leader_headway_s: float,
+               screen_radius: float, tolerance_m: float, mean_s_m: np.ndarray,
+               room0: np.ndarray, need0: np.ndarray, contact_ahead: np.ndarray,
+               contact_behind: np.ndarray, lead_reach: np.ndarray, follow_reach: np.ndarray,
+               ahead_of_every_plan: np.ndarray, behind_every_plan: np.ndarray) -> None:
+    """planner.candidates._PairFrame's arrays of the (k, 3, N+1) ego-relative positions
+    ``s_other`` and speeds ``v_other`` of k vehicles (their (k,) half lengths plus the
+    ego's, (k, N+1) spreads; the ego's (N,) reachable range on steps 1..N and its
+    position ``ego_s_m``), into the (k, 3, N+1) / (k, 3, N) outputs: the same
+    arithmetic as its numpy, element by element."""
+    k_rows, modes, horizon = s_other.shape
+    for i in range(k_rows):
+        half = half_len_m[i]
+        for m in range(modes):
+            mean_s_m[i, m, 0] = s_other[i, m, 0] + ego_s_m
+            for k in range(horizon - 1):
+                step = k + 1
+                s = s_other[i, m, step]
+                mean_s_m[i, m, step] = s + ego_s_m
+                room = (s - half) - min_gap_m  # leader: ego front + headway below
+                need = ((s + half) + min_gap_m) + follower_headway_s * v_other[i, m, step]
+                room0[i, m, k] = room
+                need0[i, m, k] = need
+                contact_ahead[i, m, k] = s - half
+                contact_behind[i, m, k] = s + half
+                lead_reach[i, m, k] = (ego_s_hi_m[k] + leader_headway_s * ego_v_hi_mps[k]
+                                       >= room - screen_radius * sigma_lead[i, step])
+                follow_reach[i, m, k] = (ego_s_lo_m[k]
+                                         <= need + screen_radius * sigma_follow[i, step])
+                ahead_of_every_plan[i, m, k] = s - half < ego_s_lo_m[k] - tolerance_m
+                behind_every_plan[i, m, k] = s + half > ego_s_hi_m[k] + tolerance_m

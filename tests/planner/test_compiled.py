@@ -9,6 +9,8 @@ import pytest
 from planner.compiled import (
     _pairwise_sum,
     allocate_risk_compiled,
+    pair_frame,
+    pair_roles,
     screen_pairs,
     tightened_bounds,
 )
@@ -121,3 +123,59 @@ def test_tightened_bounds_equal_the_numpy_constraints(seed):
     np.testing.assert_array_equal(stop_speed[:count], v_other[:, :, -1][last])
     # a contingent leader stops constraining after its detection step
     assert (leader != lead_role & kept[:, :, None]).any()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_pair_roles_equal_the_numpy_masks(seed):
+    rng = np.random.default_rng(seed)
+    n, horizon = 9, 41
+    d_e = np.linspace(2.0, 6.0, horizon)
+    d_m = rng.uniform(0.0, 12.0, (n, 3, horizon))
+    sigma_d = rng.uniform(0.05, 0.5, (n, 3, horizon))
+    possible = rng.random((n, 3)) < 0.8
+    ahead = np.repeat((rng.random(n) < 0.5)[:, None], 3, axis=1)
+    follower_rows = ~ahead & (rng.random(n) < 0.7)[:, None]
+    follower_steps = np.arange(horizon) > 15
+    reach = rng.uniform(2.0, 3.0, n)
+    leader = np.empty((n, 3, horizon - 1), dtype=bool)
+    follower = np.empty((n, 3, horizon - 1), dtype=bool)
+    pair_roles(d_e, d_m, sigma_d, possible, ahead, follower_rows, follower_steps, reach, 2.0,
+               leader, follower)
+    gap = np.abs(d_e[None, None, :] - d_m) - reach[:, None, None]
+    overlap = (gap < 2.0 * sigma_d) & possible[:, :, None]
+    np.testing.assert_array_equal(leader, (ahead[:, :, None] & overlap)[:, :, 1:])
+    np.testing.assert_array_equal(
+        follower, (follower_rows[:, :, None] & overlap & follower_steps)[:, :, 1:])
+    assert leader.any() and follower.any() and not leader.all()
+
+
+def test_pair_frame_equals_the_numpy_arithmetic():
+    rng = np.random.default_rng(4)
+    k, horizon = 7, 41
+    s_other = rng.normal(0.0, 60.0, (k, 3, horizon))
+    v_other = rng.uniform(0.0, 35.0, (k, 3, horizon))
+    half = rng.uniform(4.0, 6.0, k)
+    sigma_lead, sigma_follow = (rng.uniform(0.1, 4.0, (k, horizon)) for _ in range(2))
+    s_lo = np.cumsum(rng.uniform(0.0, 2.0, horizon - 1))
+    s_hi = s_lo + np.cumsum(rng.uniform(0.0, 3.0, horizon - 1))
+    v_hi = rng.uniform(20.0, 35.0, horizon - 1)
+    ego_s, min_gap, follower_headway, leader_headway, radius, tol = 812.3, 2.0, 0.6, 0.5, 5.5, 0.2
+    steps = (k, 3, horizon - 1)
+    mean_s = np.empty(s_other.shape)
+    floats = [np.empty(steps) for _ in range(4)]
+    masks = [np.empty(steps, dtype=bool) for _ in range(4)]
+    pair_frame(s_other, v_other, half, sigma_lead, sigma_follow, s_lo, s_hi, v_hi, ego_s,
+               min_gap, follower_headway, leader_headway, radius, tol, mean_s, *floats, *masks)
+    # the numpy of planner.candidates._PairFrame.of before the kernel
+    h = half[:, None, None]
+    room0 = (s_other - h - min_gap)[:, :, 1:]
+    need0 = (s_other + h + min_gap + follower_headway * v_other)[:, :, 1:]
+    ahead, behind = (s_other - h)[:, :, 1:], (s_other + h)[:, :, 1:]
+    expected = [room0, need0, ahead, behind]
+    expected_masks = [s_hi + leader_headway * v_hi >= room0 - radius * sigma_lead[:, None, 1:],
+                      s_lo <= need0 + radius * sigma_follow[:, None, 1:],
+                      ahead < s_lo - tol, behind > s_hi + tol]
+    np.testing.assert_array_equal(mean_s, s_other + ego_s)
+    for got, want in zip(floats + masks, expected + expected_masks, strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert all(0 < mask.sum() < mask.size for mask in masks)
