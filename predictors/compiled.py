@@ -6,9 +6,8 @@ Every planner step the intent model needs the features of a few hundred window r
 is some 60 calls on arrays of a few hundred elements, whose overheads, not their
 arithmetic, cost ~0.2 ms a step. :func:`slopes_and_neighbours_at` does the same in
 one call, with the same bits: the slopes' sums in the same order as
-:func:`predictors.dataset.trailing_slopes_at`, the neighbour search on the same float
-keys, stable sort and binary searches as
-:func:`predictors.features.neighbour_row_matrix` (both stay the reference;
+:func:`predictors.dataset.trailing_slopes_at`, the neighbours found on the same float
+keys as :func:`predictors.features.neighbour_row_matrix` (both stay the reference;
 tests/predictors/test_compiled.py holds the kernel to them).
 """
 
@@ -78,17 +77,30 @@ def slopes_and_neighbours_at(vehicle_id: np.ndarray, frame: np.ndarray, s_m: np.
     acceleration = _trailing_slopes(speed_mps, position, at, acceleration_window, dt_s)
 
     neighbours = np.full((slots.size, at.size), -1, dtype=np.int64)
-    if n == 0:
+    if n == 0 or slots.size == 0:
         return lateral_speed, acceleration, neighbours
-    # one sortable float key per row: (frame, lane) group first, then the position
+    # one float key per row: (frame, lane) group first, then the position, as
+    # neighbour_row_matrix sorts them; the rows bucketed by group (in row order) instead
+    # of sorted, since a neighbour is in the group asked about: the nearest key above
+    # (below) the query there is the row the sorted search finds, and on equal keys the
+    # first (last) in row order, as its stable sort has them
     lane_slots = lane_count + 2  # room for lane 0 and lane_count + 1
     first_frame = frame.min()
     s_min = s_m.min()
     span = float(s_m.max() - s_min) + 1.0
     group = (frame - first_frame) * lane_slots + lane_id
     key = group.astype(np.float64) * span + (s_m - s_min)
-    order = np.argsort(key, kind="mergesort")  # stable, as numpy's "stable"
-    sorted_key = key[order]
+    groups = group.max() + 1
+    start = np.zeros(groups + 1, dtype=np.int64)
+    for row in range(n):
+        start[group[row] + 1] += 1
+    for g in range(groups):
+        start[g + 1] += start[g]
+    members = np.empty(n, dtype=np.int64)
+    filled = start[:-1].copy()
+    for row in range(n):
+        members[filled[group[row]]] = row
+        filled[group[row]] += 1
     for a in range(slots.size):
         slot = slots[a]
         step = _LANE_STEP_OF_PAIR[slot // 2]
@@ -96,13 +108,19 @@ def slopes_and_neighbours_at(vehicle_id: np.ndarray, frame: np.ndarray, s_m: np.
         for j in range(at.size):
             row = at[j]
             wanted = group[row] + step
+            if wanted < 0 or wanted >= groups:
+                continue
             query = float(wanted) * span + (s_m[row] - s_min)
-            if front:  # the first row after the query
-                found = np.searchsorted(sorted_key, query, side="right")
-            else:  # the last row before it
-                found = np.searchsorted(sorted_key, query, side="left") - 1
-            if 0 <= found < n and group[order[found]] == wanted:
-                neighbours[a, j] = order[found]
+            found = -1
+            best = np.inf if front else -np.inf
+            for index in range(start[wanted], start[wanted + 1]):
+                member = members[index]
+                other = key[member]
+                # front: the first row after the query; rear: the last row before it
+                closer = query < other < best if front else best <= other < query
+                if closer:
+                    found, best = member, other
+            neighbours[a, j] = found
     return lateral_speed, acceleration, neighbours
 
 
