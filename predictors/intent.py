@@ -15,6 +15,7 @@ calibration; then ``calibrated`` is True and the planner uses them as they are.
 
 from __future__ import annotations
 
+import math
 import operator
 from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
@@ -107,9 +108,10 @@ def _recent_rows(tracks: Sequence[Track], lanes: LaneLayout, ids: np.ndarray,
     # one compiled pass over the stacked histories; the numpy below for histories out
     # of order (the same rows)
     ordered = sorted(tracks, key=operator.attrgetter("track_id"))  # stable, as history_rows
-    stacked = np.concatenate([np.asarray(t.history, dtype=float) for t in ordered], axis=0)
+    histories = [t.history for t in ordered]  # (n, 5) float64 each: Track checks them
+    stacked = np.concatenate(histories, axis=0)
     row_ids = np.repeat(np.array([t.track_id for t in ordered], dtype=np.int64),
-                        [len(t.history) for t in ordered])
+                        [h.shape[0] for h in histories])
     in_order, *columns = compiled_recent_rows(
         stacked, row_ids, np.asarray(ids, dtype=np.int64), window, lookback,
         np.asarray(lanes.boundaries_m, dtype=float), float(FRAME_RATE_HZ))
@@ -326,7 +328,7 @@ def _fast_sa_lstm(checkpoint: Checkpoint) -> Callable[[np.ndarray], np.ndarray] 
 def _windows_of(matrix: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     """(batch, history, n_features) windows from the leading rows of a feature
     matrix whose rows are the (batch, history) window rows in C order."""
-    count = int(np.prod(shape))
+    count = math.prod(shape)
     return matrix[:count].reshape(*shape, matrix.shape[1])
 
 
