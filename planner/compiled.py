@@ -1,15 +1,23 @@
-"""The screening and risk allocation of one gap problem as compiled loops (numba).
+"""The gap problems of a decision as compiled loops (numba).
 
-A candidate's solve screens its (vehicle, mode) pairs and splits the risk budget over
-them (:func:`planner.risk.allocate_risk`, which stays the reference) some 3.5 times a
-decision, on (n, 3) arrays of a few dozen pairs: about 40 numpy calls whose overheads,
-not their arithmetic, cost ~70 us a solve. These loops do the same in one call each,
-with the same bits: every sum is numpy's pairwise summation over the same elements in
-the same order (:func:`_pairwise_sum`), the sort is lexsort's order (stable on the
-same keys), and the rest is comparisons (tests/planner/test_compiled.py holds them to
-the numpy functions bit for bit).
+Every decision builds some 3.5 gap problems (planner.candidates), each on (n, 3, N)
+arrays of a few dozen (vehicle, mode) pairs over 40 steps: with numpy some 150 calls
+whose overheads, not their arithmetic, cost about a millisecond a decision. These
+loops do the same in one call each, with the same bits:
+
+- :func:`pair_frame`: the decision's leader rooms, follower needs, contact limits and
+  the screens against the ego's reach (and the game's follower row of them);
+- :func:`pair_roles`: a candidate's leader / follower masks from the lateral overlap;
+- :func:`screen_pairs`: the pairs that could bind, and those no plan avoids;
+- :func:`allocate_risk_compiled`: :func:`planner.risk.allocate_risk`, which stays the
+  reference: every sum is numpy's pairwise summation over the same elements in the
+  same order (:func:`_pairwise_sum`), the sort lexsort's order;
+- :func:`tightened_bounds`: the rooms and needs at the pairs' radii, and the MPC's
+  bounds over the constrained pairs.
+
+The arithmetic is element by element in numpy's order, without fused multiply-adds;
+tests/planner/test_compiled.py holds each kernel to the numpy it replaced bit for bit.
 """
-
 from __future__ import annotations
 
 import numpy as np
