@@ -356,6 +356,11 @@ def row_features(
     compiled = at is not None and not neighbour_slopes and visible is None
     if compiled:
         at = np.asarray(at, dtype=np.int64)
+        # the kernels' types (no copies for the RowArrays this module builds)
+        rows = RowArrays(*(np.asarray(column, dtype=dtype) for column, dtype in zip(
+            (rows.vehicle_id, rows.frame, rows.s_m, rows.d_m, rows.speed_mps, rows.lane_id),
+            (np.int64, np.int64, float, float, float, np.int64), strict=True)))
+        every_speed = rows.speed_mps
         lateral_speed, acceleration, found = slopes_and_neighbours_at(
             rows.vehicle_id, rows.frame, rows.s_m, rows.d_m, every_speed, rows.lane_id,
             lanes.lane_count, at, np.asarray(slots, dtype=np.int64), LATERAL_SPEED_WINDOW,

@@ -140,3 +140,18 @@ def test_recent_rows_equal_the_numpy_path(shuffled):
                                           err_msg=name)
         if window == 6:  # the SA-LSTM's window: rows older than its slopes' reach dropped
             assert len(fast) < sum(len(t.history) for t in tracks)
+
+
+def test_online_features_take_other_integer_and_float_types():
+    # a caller's RowArrays of int32 ids / float32 positions gets the same features as
+    # the int64 / float64 table (the compiled lookups want those types)
+    rng = np.random.default_rng(5)
+    rows = _rows(rng, vehicles=10)
+    lanes = LaneLayout.uniform(4, 3.7)
+    at = np.arange(0, len(rows.s_m), 3, dtype=np.int32)
+    narrow = RowArrays(rows.vehicle_id.astype(np.int32), rows.frame.astype(np.int32),
+                       rows.s_m, rows.d_m, rows.speed_mps, rows.lane_id.astype(np.int32))
+    layout = FeatureLayout("front", (("f", ("lateral_offset_lanes", "gap_front_m")),))
+    wide = row_features(rows, lanes, layouts=[layout], at=at.astype(np.int64))
+    for name, values in row_features(narrow, lanes, layouts=[layout], at=at).items():
+        np.testing.assert_array_equal(values, wide[name], err_msg=name)
