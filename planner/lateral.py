@@ -57,9 +57,19 @@ import casadi as ca
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from numba import njit
+from numba import types as nb
 
 from planner.motion import QUINTIC_PEAK_SPEED_FACTOR, quintic_profile
-from planner.mpc import osqp_solve, osqp_update
+from planner.mpc import (
+    F8_IN,
+    F8_OUT,
+    np_maximum,
+    np_minimum,
+    osqp_solve,
+    osqp_update,
+    pairwise_sum,
+)
 from planner.settings import LateralSettings
 
 INF = float(osqp.constant("OSQP_INFTY"))
@@ -140,7 +150,11 @@ def curvature_scale(speed_mps: np.ndarray) -> float:
     """[m^2/s^2] the QP holds kappa * this (and u * this): a lateral acceleration at
     the plan's mean speed, of order 1 at every speed (kappa itself spans 1e-3 1/m at
     30 m/s to 0.2 1/m at walking pace, and OSQP's scaling is fixed at setup)."""
-    return max(float(np.asarray(speed_mps).mean()), MIN_SCALE_SPEED_MPS) ** 2
+    return _scale_at(float(np.asarray(speed_mps).mean()))
+
+
+def _scale_at(mean_speed_mps: float) -> float:
+    return max(mean_speed_mps, MIN_SCALE_SPEED_MPS) ** 2
 
 
 HEADING_RECOVERY_MARGIN_RAD = 0.01  # [rad] the relaxed heading cap's room for the
@@ -175,6 +189,186 @@ def reachable_reference(x0: np.ndarray, d_target_m: float, speed_mps: np.ndarray
     reach = np.cumsum(v_mid * np.sin(psi)) * dt
     reach = np.maximum(cfg.reference_reach_fraction * reach, 0.0)
     return float(x0[0]) + sign * np.minimum(abs(distance), reach)
+
+
+# Compiled glue (numba) of LateralMPC.solve: the same operations in the same order as the
+# numpy expressions beside them (reachable_reference, LateralMPC._set_bounds, _shifted
+# with np.interp, the solution's arrays), bit for bit (tests/planner/test_lateral.py);
+# see planner/mpc.py for the rules they keep. Their limits come in one array, in
+# this order (_limits):
+_LIM_DT, _LIM_KAPPA, _LIM_A_LAT, _LIM_RATE, _LIM_JERK, _LIM_HEADING, _LIM_FRACTION = range(7)
+_I8_IN = nb.Array(nb.int64, 1, "A", readonly=True)
+_B_IN = nb.Array(nb.boolean, 1, "A", readonly=True)
+
+
+def _limits(settings: LateralSettings) -> np.ndarray:
+    return np.array([settings.dt_s, settings.max_curvature_1pm,
+                     settings.max_lateral_acceleration_mps2, settings.max_curvature_rate_1pms,
+                     settings.max_lateral_jerk_mps3, settings.max_heading_rad,
+                     settings.reference_reach_fraction])
+
+
+@njit(nb.Tuple((nb.float64, nb.float64, nb.boolean))(F8_IN), cache=True)
+def _speed_summary(v: np.ndarray) -> tuple[float, float, bool]:
+    """np.sum(v), np.min(v) and np.isfinite(v).all() in one pass."""
+    lowest, finite = math.inf, True
+    for x in v:
+        finite = finite and math.isfinite(x)
+        lowest = min(lowest, x)
+    return pairwise_sum(v, 0, v.size), lowest, finite
+
+
+@njit(nb.void(F8_IN, F8_IN, nb.float64, nb.float64, nb.float64, F8_IN, F8_OUT, F8_OUT),
+      cache=True, error_model="numpy")
+def _fill_bounds(v: np.ndarray, x0: np.ndarray, lo_d: float, hi_d: float, scale: float,
+                 lim: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+    """LateralMPC._set_bounds_numpy's rows, step by step (its cumsums are running sums)."""
+    N = v.size - 1
+    dt, max_heading = lim[_LIM_DT], lim[_LIM_HEADING]
+    side = 1.0 if x0[1] >= 0.0 else -1.0
+    rate_sum = psi_sum = 0.0
+    for k in range(N):
+        v1 = v[k + 1]
+        kappa_cap = np_minimum(lim[_LIM_KAPPA], lim[_LIM_A_LAT] / (v1 * v1))
+        v_step = np_maximum(v[k], v1)
+        rate_cap = np_minimum(lim[_LIM_RATE], lim[_LIM_JERK] / (v_step * v_step))
+        if v_step < STANDSTILL_MPS:
+            rate_cap = 0.0
+        rate_sum = rate_cap if k == 0 else rate_sum + rate_cap
+        kappa_cap = np_maximum(kappa_cap, abs(x0[2]) - dt * rate_sum)
+        kappa_back = np_maximum(side * x0[2] - dt * rate_sum, -kappa_cap)
+        turn = 0.5 * (v[k] + v1) * kappa_back
+        psi_sum = turn if k == 0 else psi_sum + turn
+        psi_cap = np_maximum(max_heading, side * x0[1] + dt * psi_sum
+                             + HEADING_RECOVERY_MARGIN_RAD)
+        lo[3 * N + k], hi[3 * N + k] = -kappa_cap * scale, kappa_cap * scale
+        lo[4 * N + k], hi[4 * N + k] = -rate_cap * scale, rate_cap * scale
+        lo[7 * N + k] = -psi_cap if side < 0 else -max_heading
+        hi[8 * N + k] = psi_cap if side > 0 else max_heading
+        lo[9 * N + k] = lo_d
+        hi[10 * N + k] = hi_d
+
+
+@njit(nb.void(F8_IN, F8_IN, nb.float64, F8_IN, F8_OUT), cache=True, error_model="numpy")
+def _reference_heading(v: np.ndarray, x0: np.ndarray, sign: float, lim: np.ndarray,
+                       psi: np.ndarray) -> None:
+    """reachable_reference's heading of the fastest move (N,), into ``psi``."""
+    dt = lim[_LIM_DT]
+    rate_sum = turn_sum = 0.0
+    for k in range(v.size - 1):
+        v1 = v[k + 1]
+        kappa_cap = np_minimum(lim[_LIM_KAPPA], lim[_LIM_A_LAT] / (v1 * v1))
+        v_step = np_maximum(v[k], v1)
+        rate_cap = np_minimum(lim[_LIM_RATE], lim[_LIM_JERK] / (v_step * v_step))
+        rate_sum = rate_cap if k == 0 else rate_sum + rate_cap
+        kappa = np_minimum(kappa_cap, sign * x0[2] + rate_sum * dt)
+        turn = 0.5 * (v[k] + v1) * kappa
+        turn_sum = turn if k == 0 else turn_sum + turn
+        psi[k] = np_minimum(lim[_LIM_HEADING], sign * x0[1] + turn_sum * dt)
+
+
+@njit(nb.void(F8_IN, nb.float64, nb.float64, nb.float64, F8_IN, F8_IN, F8_OUT), cache=True)
+def _reference_offsets(v: np.ndarray, d0: float, sign: float, distance: float,
+                       sin_psi: np.ndarray, lim: np.ndarray, d_ref: np.ndarray) -> None:
+    """reachable_reference's offsets (N,) from sin(psi) of _reference_heading, into
+    ``d_ref``; ``distance`` = |d_target - d0|."""
+    reach_sum = 0.0
+    for k in range(v.size - 1):
+        lateral = 0.5 * (v[k] + v[k + 1]) * sin_psi[k]
+        reach_sum = lateral if k == 0 else reach_sum + lateral
+        reach = np_maximum(lim[_LIM_FRACTION] * (reach_sum * lim[_LIM_DT]), 0.0)
+        d_ref[k] = d0 + sign * np_minimum(distance, reach)
+
+
+@njit(nb.float64(F8_IN, F8_IN, nb.int64, nb.int64, nb.float64), cache=True)
+def _interp_at(t_old: np.ndarray, values: np.ndarray, first: int, stride: int, t: float
+               ) -> float:
+    """np.interp(t, t_old, values[first::stride]) for an increasing ``t_old`` and
+    t >= t_old[0]: numpy's branches and formula (its slope, then slope (t - t_j) + f_j)."""
+    n = t_old.size
+    if t >= t_old[n - 1]:
+        return values[first + (n - 1) * stride]
+    if t < t_old[0]:
+        return values[first]
+    j = 0
+    while t_old[j + 1] <= t:
+        j += 1
+    f_j = values[first + j * stride]
+    if t_old[j] == t:
+        return f_j
+    f_next = values[first + (j + 1) * stride]
+    slope = (f_next - f_j) / (t_old[j + 1] - t_old[j])
+    out = slope * (t - t_old[j]) + f_j
+    if math.isnan(out):  # numpy's fallbacks for an infinite slope
+        out = slope * (t - t_old[j + 1]) + f_next
+        if math.isnan(out) and f_j == f_next:
+            out = f_j
+    return out
+
+
+@njit(nb.void(F8_IN, F8_IN, F8_IN, _I8_IN, _B_IN, nb.float64, F8_OUT), cache=True)
+def _shift_primal(z: np.ndarray, t_old: np.ndarray, t_new: np.ndarray, index: np.ndarray,
+                  inside: np.ndarray, ratio: float, out: np.ndarray) -> None:
+    """LateralMPC._shifted's z (the states interpolated, the inputs and slacks of the
+    step in force), into ``out``; ``ratio`` = scale / old_scale."""
+    N = t_old.size
+    for k in range(N):
+        for c in range(3):
+            out[3 * k + c] = _interp_at(t_old, z, c, 3, t_new[k])
+        out[3 * k + 2] *= ratio
+        for block in range(3, 6):
+            out[block * N + k] = z[block * N + index[k]] if inside[k] else 0.0
+        out[3 * N + k] *= ratio
+
+
+@njit(nb.float64(F8_IN, F8_IN), cache=True)
+def _model_error(x_hat: np.ndarray, z: np.ndarray) -> float:
+    """np.abs(x_hat[0::3] - z[0:x_hat.size:3]).max(): the largest |d| gap between the
+    rollout and the QP's states (NaN if either has a NaN, as numpy's max)."""
+    worst = 0.0
+    for i in range(0, x_hat.size, 3):
+        gap = abs(x_hat[i] - z[i])
+        if math.isnan(gap):
+            return gap
+        worst = max(worst, gap)
+    return worst
+
+
+@njit(nb.float64(F8_IN, F8_IN, F8_IN, F8_IN, F8_IN, nb.float64, nb.float64, nb.float64,
+                 nb.float64, nb.float64, F8_IN, nb.float64, F8_OUT, nb.float64[:, :], F8_OUT),
+      cache=True)
+def _plan_arrays(x_hat: np.ndarray, u_hat: np.ndarray, z: np.ndarray, v: np.ndarray,
+                 t_s: np.ndarray, scale: float, d_target: float, tolerance: float,
+                 lo_d: float, hi_d: float, x0: np.ndarray, max_heading: float,
+                 z_plan: np.ndarray, states: np.ndarray, rate: np.ndarray) -> float:
+    """The solution's arrays from the rollout ``x_hat`` (3N,) (scaled curvatures) of the
+    inputs ``u_hat`` (N,) and the QP's iterate ``z``: ``states`` (5, N+1) rows d, psi,
+    kappa, the lateral acceleration and the QP's d (index 0: x0 = (d, psi, kappa)),
+    ``rate`` (N,) the curvature rate, ``z_plan`` the point the objective prices (the
+    limits' excess as its slacks). Returns the arrival time, as LateralMPC._arrival."""
+    N = u_hat.size
+    for k in range(N + 1):
+        if k == 0:
+            d, psi, kappa, d_qp = x0[0], x0[1], x0[2], x0[0]
+        else:
+            d, psi = x_hat[3 * k - 3], x_hat[3 * k - 2]
+            kappa, d_qp = x_hat[3 * k - 1] / scale, z[3 * k - 3]
+        states[0, k], states[1, k], states[2, k] = d, psi, kappa
+        states[3, k] = v[k] * v[k] * kappa
+        states[4, k] = d_qp
+    for k in range(N):
+        rate[k] = u_hat[k] / scale
+        d, psi = states[0, k + 1], states[1, k + 1]
+        z_plan[3 * k:3 * k + 3] = x_hat[3 * k:3 * k + 3]
+        z_plan[3 * N + k] = u_hat[k]
+        z_plan[4 * N + k] = np_maximum(abs(psi) - max_heading, 0.0)
+        z_plan[5 * N + k] = np_maximum(np_maximum(lo_d - d, d - hi_d), 0.0)
+    if abs(states[0, N] - d_target) > tolerance:
+        return math.inf
+    for k in range(N - 1, -1, -1):
+        if abs(states[0, k] - d_target) > tolerance:
+            return t_s[k + 1]
+    return 0.0
 
 
 class _Evaluator:
@@ -367,7 +561,11 @@ class LateralMPC:
         self._curvature_rows = ((rows < 3 * N) & (rows % 3 == 2)) | (
             (rows >= 3 * N) & (rows < 5 * N))
         self._last: tuple[np.ndarray, np.ndarray | None, float] | None = None  # z, y, scale
-        self._shifts: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._shifts: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._limits = _limits(settings)
+        self._d_ref = np.empty(N)  # the reference, and a buffer for its heading's sine
+        self._sin_psi = np.empty(N)
+        self._t_grid = self.t_s[1:]  # the states' times, for the shift's interpolation
 
     def reset(self) -> None:
         """Forget the warm start (a new episode, or a new target)."""
@@ -385,13 +583,13 @@ class LateralMPC:
         elapsed_s: float | None = None,
     ) -> LateralSolution:
         N = self.N
-        v = self._check_inputs(d0_m, heading0_rad, curvature0_1pm, d_target_m, speed_mps,
-                               d_range_m, iterations)
+        v, speed_sum = self._check_inputs(d0_m, heading0_rad, curvature0_1pm, d_target_m,
+                                          speed_mps, d_range_m, iterations)
         elapsed = self.settings.dt_s if elapsed_s is None else float(elapsed_s)
         if not (math.isfinite(elapsed) and elapsed >= 0.0):
             raise ValueError(f"LateralMPC.solve: elapsed_s must be finite and >= 0, got "
                              f"{elapsed_s}")
-        scale = curvature_scale(v)
+        scale = _scale_at(speed_sum / v.size)  # = curvature_scale(v)
         # The current curvature projected onto what the limits allow now: beyond them it
         # is a sensing glitch or a skid, and unwinding it at the comfort jerk (0.004 1/(m s)
         # at 35 m/s) would take the plan sideways for seconds.
@@ -402,8 +600,8 @@ class LateralMPC:
         x0_si = np.array([d0_m, heading0_rad, curvature0_1pm], dtype=float)
         x0 = x0_si * (1.0, 1.0, scale)
         lo_d, hi_d = (-INF, INF) if d_range_m is None else d_range_m
-        self._set_bounds(x0_si, v, float(lo_d), float(hi_d), scale)
-        d_ref = reachable_reference(x0_si, d_target_m, v, self.settings)
+        _fill_bounds(v, x0_si, float(lo_d), float(hi_d), scale, self._limits, self._l, self._u)
+        d_ref = self._reference(x0_si, d_target_m, v)
         P_x, q = self._cost(v, d_ref, scale)
         if self._last is not None and elapsed < self.N * self.settings.dt_s:
             z_bar, y = self._shifted(*self._last, scale, elapsed)
@@ -440,25 +638,21 @@ class LateralMPC:
             # (exactly still at v = 0); the QP's linearised d differs by model_error.
             U_hat = np.minimum(np.maximum(z_bar[3 * N:4 * N], self._l[4 * N:5 * N]),
                                self._u[4 * N:5 * N])  # = np.clip, without its overhead
-            X_hat = self._rollout(x0, U_hat, v, scale)[0].reshape(N, 3)
-            model_error = float(np.abs(X_hat[:, 0] - z_bar[0:3 * N:3]).max())
+            X_hat = self._rollout(x0, U_hat, v, scale)[0]  # (3N,): x_1, ..., x_N
+            model_error = _model_error(X_hat, z_bar)
             if rounds >= limit or (iterations is None
                                    and model_error <= cfg.rti_tolerance_m):
                 break
         z = z_bar
         self._last = (z, y, scale)
-        U = U_hat / scale
-        X = X_hat / (1.0, 1.0, scale)
         # the plan's cost, on the plan itself (the QP's objective leaves out a constant,
         # and would price the linearised states and slacks a hair below 0)
-        heading_excess = np.maximum(np.abs(X[:, 1]) - cfg.max_heading_rad, 0.0)
-        road_excess = np.maximum(np.maximum(lo_d - X[:, 0], X[:, 0] - hi_d), 0.0)
-        z_plan = np.concatenate([X_hat.ravel(), U_hat, heading_excess, road_excess])
+        z_plan, states, U = np.empty(6 * N), np.empty((5, N + 1)), np.empty(N)
+        arrival = _plan_arrays(X_hat, U_hat, z, v, self.t_s, scale, float(d_target_m),
+                               cfg.arrival_tolerance_m, float(lo_d), float(hi_d), x0_si,
+                               cfg.max_heading_rad, z_plan, states, U)
         cost = float(self._objective(z_plan, v, d_ref, scale)[0][0])
-        d = np.concatenate([[d0_m], X[:, 0]])
-        psi = np.concatenate([[heading0_rad], X[:, 1]])
-        kappa = np.concatenate([[curvature0_1pm], X[:, 2]])
-        d_qp = np.concatenate([[d0_m], z[0:3 * N:3]])
+        d, psi, kappa, lateral_acceleration, d_qp = states
         return LateralSolution(
             ok=True,
             status=status,
@@ -469,8 +663,8 @@ class LateralMPC:
             curvature_1pm=kappa,
             curvature_rate_1pms=U,
             lateral_speed_mps=v * np.sin(psi),
-            lateral_acceleration_mps2=v**2 * kappa,
-            arrival_time_s=self._arrival(d, d_target_m),
+            lateral_acceleration_mps2=lateral_acceleration,
+            arrival_time_s=arrival,
             iterations=total_iter,
             rti_iterations=rounds,
             qp_d_m=d_qp,
@@ -480,7 +674,8 @@ class LateralMPC:
 
     def _check_inputs(self, d0: float, psi0: float, kappa0: float, d_target: float,
                       speed: np.ndarray, d_range: tuple[float, float] | None,
-                      iterations: int | None) -> np.ndarray:
+                      iterations: int | None) -> tuple[np.ndarray, float]:
+        """The speeds as a float array, and their sum (np.sum's)."""
         for name, value in (("d0_m", d0), ("heading0_rad", psi0),
                             ("curvature0_1pm", kappa0), ("d_target_m", d_target)):
             if not math.isfinite(value):
@@ -492,11 +687,12 @@ class LateralMPC:
         if v.shape != (self.N + 1,):
             raise ValueError(f"LateralMPC.solve: speed_mps must have shape ({self.N + 1},) "
                              f"(t = 0, dt, ..., N dt), got {v.shape}")
-        if not np.all(np.isfinite(v)):
+        speed_sum, lowest, finite = _speed_summary(v)
+        if not finite:
             raise ValueError("LateralMPC.solve: speed_mps contains NaN or inf")
-        if np.any(v < 0.0):
+        if lowest < 0.0:
             raise ValueError(f"LateralMPC.solve: speed_mps must be >= 0 (the ego drives "
-                             f"forwards), got {float(np.min(v))}")
+                             f"forwards), got {lowest}")
         if d_range is not None and not (math.isfinite(d_range[0]) and math.isfinite(d_range[1])
                                         and d_range[0] <= d_range[1]):
             raise ValueError(f"LateralMPC.solve: d_range_m must be finite (lo, hi) with "
@@ -505,10 +701,25 @@ class LateralMPC:
                                        or not isinstance(iterations, int) or iterations < 1):
             raise ValueError(f"LateralMPC.solve: iterations must be None or an int >= 1, "
                              f"got {iterations!r}")
-        return v
+        return v, speed_sum
 
-    def _set_bounds(self, x0: np.ndarray, v: np.ndarray, lo_d: float, hi_d: float,
-                    scale: float) -> None:
+    def _reference(self, x0: np.ndarray, d_target_m: float, v: np.ndarray) -> np.ndarray:
+        """reachable_reference(x0, d_target_m, v, settings) compiled, into a buffer of its
+        own (the sine stays numpy's, between the two loops)."""
+        d0 = float(x0[0])
+        distance = d_target_m - d0
+        sign = 1.0 if distance >= 0.0 else -1.0
+        _reference_heading(v, x0, sign, self._limits, self._sin_psi)
+        np.sin(self._sin_psi, out=self._sin_psi)
+        _reference_offsets(v, d0, sign, abs(distance), self._sin_psi, self._limits,
+                           self._d_ref)
+        return self._d_ref
+
+    def _set_bounds_numpy(self, x0: np.ndarray, v: np.ndarray, lo_d: float, hi_d: float,
+                          scale: float) -> None:
+        """The bounds of the curvature, curvature rate, heading and road rows, in numpy:
+        what the compiled _fill_bounds that solve calls computes (the tests hold the two
+        equal bit for bit)."""
         cfg, N = self.settings, self.N
         with np.errstate(divide="ignore"):
             kappa_cap = np.minimum(cfg.max_curvature_1pm,
@@ -547,7 +758,19 @@ class LateralMPC:
                  elapsed_s: float) -> tuple[np.ndarray, np.ndarray | None]:
         """The previous solution ``elapsed_s`` on (interpolated between its grid
         points, the last state held and no input beyond it), its curvatures
-        re-scaled to this solve's scale; the duals moved by whole steps."""
+        re-scaled to this solve's scale; the duals moved by whole steps. Compiled:
+        _shifted_numpy is the same in numpy."""
+        index, inside, rows, t_new = self._shift_of(elapsed_s)
+        z_new = np.empty_like(z)
+        _shift_primal(z, self._t_grid, t_new, index, inside, scale / old_scale, z_new)
+        if y is None:
+            return z_new, None
+        y_new = y[rows]
+        y_new[self._curvature_rows] *= old_scale / scale
+        return z_new, y_new
+
+    def _shifted_numpy(self, z: np.ndarray, y: np.ndarray | None, old_scale: float,
+                       scale: float, elapsed_s: float) -> tuple[np.ndarray, np.ndarray | None]:
         N = self.N
         t_old = self.t_s[1:]
         t_new = t_old + elapsed_s
@@ -555,7 +778,7 @@ class LateralMPC:
         X = np.column_stack([np.interp(t_new, t_old, X[:, c]) for c in range(3)])
         X[:, 2] *= scale / old_scale
         # inputs and slacks hold over [t_k, t_k+1): take the one in force then
-        index, inside, rows = self._shift_of(elapsed_s)
+        index, inside, rows, _ = self._shift_of(elapsed_s)
         U = np.where(inside, z[3 * N:4 * N][index], 0.0) * (scale / old_scale)
         S = np.where(inside, z[4 * N:5 * N][index], 0.0)
         R = np.where(inside, z[5 * N:][index], 0.0)
@@ -566,10 +789,12 @@ class LateralMPC:
         y_new[self._curvature_rows] *= old_scale / scale
         return z_new, y_new
 
-    def _shift_of(self, elapsed_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _shift_of(self, elapsed_s: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """For a shift by ``elapsed_s``: the input index (N,) in force at each new step,
-        whether it lies inside the old horizon (N,), and the row of the old duals each new
-        row takes (n_rows,). The planner replans at one period: computed once each."""
+        whether it lies inside the old horizon (N,), the row of the old duals each new
+        row takes (n_rows,) and the states' new times (N,). The planner replans at one
+        period: computed once each."""
         cached = self._shifts.get(elapsed_s)
         if cached is None:
             N, dt = self.N, self.settings.dt_s
@@ -580,7 +805,8 @@ class LateralMPC:
             steps = self._qp.row_step
             rows = (np.arange(steps.size)
                     + (np.minimum(steps + shift, N - 1) - steps) * self._stride)
-            cached = self._shifts[elapsed_s] = (index, inside, rows)
+            cached = self._shifts[elapsed_s] = (index, inside, rows,
+                                                self.t_s[1:] + elapsed_s)
             if len(self._shifts) > 16:  # elapsed times vary only off the replan period
                 self._shifts.pop(next(iter(self._shifts)))
         return cached

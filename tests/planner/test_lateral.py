@@ -316,3 +316,153 @@ def test_same_inputs_same_plan():
     b = LateralMPC(SETTINGS).solve(0.3, 0.01, 0.001, LANE_M, v)
     assert a.iterations == b.iterations
     assert np.array_equal(a.d_m, b.d_m) and np.array_equal(a.heading_rad, b.heading_rad)
+
+
+# The compiled glue of LateralMPC.solve against the numpy it stands for, bit for bit (the
+# planner's decisions are compared by digest): random speed plans with stops, starts and
+# signed zeros, starts beyond every limit, both directions.
+
+def same_bits(a: np.ndarray | float, b: np.ndarray | float) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
+
+
+# a second configuration, so that no identity of the default constants (0.8 = 4 x 0.2)
+# hides a changed order
+OTHER = LateralSettings(dt_s=0.15, horizon_steps=33, reference_reach_fraction=0.7,
+                        max_heading_rad=0.3, max_lateral_acceleration_mps2=2.3,
+                        max_lateral_jerk_mps3=3.7, max_curvature_rate_1pms=0.13)
+BOTH = pytest.mark.parametrize("settings", [SETTINGS, OTHER], ids=["default", "other"])
+
+
+def random_speeds(rng: np.random.Generator, k: int, settings: LateralSettings = SETTINGS
+                  ) -> np.ndarray:
+    n, t = settings.horizon_steps + 1, settings.dt_s * np.arange(settings.horizon_steps + 1)
+    kind = k % 5
+    if kind == 0:
+        v = np.full(n, rng.uniform(0.0, 35.0))
+    elif kind == 1:  # braking to a stop within the horizon
+        v = np.maximum(rng.uniform(3.0, 30.0) - rng.uniform(1.0, 8.0) * t, 0.0)
+    elif kind == 2:  # pulling out from standstill
+        v = np.minimum(rng.uniform(0.0, 3.0) * t, 30.0)
+    elif kind == 3:
+        v = rng.uniform(0.0, 35.0, n)
+    else:  # crawling, signed zeros, exact standstill steps
+        v = rng.choice([0.0, -0.0, 0.01, 0.04, 0.05, 0.3, 2.0], n)
+    return v
+
+
+def random_start(rng: np.random.Generator) -> np.ndarray:
+    return np.array([rng.normal(0.0, 4.0), rng.normal(0.0, 0.15) * rng.choice([0.0, 1.0, 3.0]),
+                     rng.normal(0.0, 0.05) * rng.choice([0.0, 1.0, 10.0])])
+
+
+@BOTH
+def test_compiled_bounds_are_the_numpy_bounds_bit_for_bit(settings):
+    from planner.lateral import _fill_bounds
+
+    rng = np.random.default_rng(11)
+    a, b = LateralMPC(settings), LateralMPC(settings)
+    for k in range(600):
+        v, x0 = random_speeds(rng, k, settings), random_start(rng)
+        lo_d, hi_d = ((-1e30, 1e30) if k % 3 == 0 else
+                      tuple(sorted(rng.uniform(-10.0, 12.0, 2))))
+        scale = rng.uniform(9.0, 1200.0)
+        a._set_bounds_numpy(x0, v, lo_d, hi_d, scale)
+        _fill_bounds(v, x0, lo_d, hi_d, scale, b._limits, b._l, b._u)
+        assert same_bits(a._l, b._l) and same_bits(a._u, b._u), k
+
+
+@BOTH
+def test_compiled_reference_is_reachable_reference_bit_for_bit(settings):
+    from planner.lateral import reachable_reference
+
+    rng = np.random.default_rng(12)
+    mpc = LateralMPC(settings)
+    for k in range(600):
+        v, x0 = random_speeds(rng, k, settings), random_start(rng)
+        target = x0[0] + rng.choice([0.0, -0.0, 1e-9, 4.0, -4.0, rng.normal(0.0, 6.0)])
+        assert same_bits(mpc._reference(x0, target, v),
+                         reachable_reference(x0, target, v, settings)), k
+
+
+@BOTH
+def test_compiled_shift_is_the_numpy_shift_bit_for_bit(settings):
+    rng = np.random.default_rng(13)
+    mpc = LateralMPC(settings)
+    n_z, n_rows, N, DT = mpc._qp.n_z, mpc._qp.n_rows, mpc.N, settings.dt_s
+    for k in range(400):
+        z = rng.normal(0.0, 1.0, n_z) * 10.0 ** rng.uniform(-4, 2, n_z)
+        z[rng.random(n_z) < 0.1] = 0.0
+        y = rng.normal(0.0, 1.0, n_rows) if k % 4 else None
+        elapsed = (0.0, 0.1, DT, 0.5 * DT, 2.5 * DT, 3 * DT, (N - 1) * DT + 0.05,
+                   rng.uniform(0.0, N * DT))[k % 8]
+        old_scale, scale = rng.uniform(9.0, 1200.0, 2)
+        z_fast, y_fast = mpc._shifted(z, y, old_scale, scale, elapsed)
+        z_ref, y_ref = mpc._shifted_numpy(z, y, old_scale, scale, elapsed)
+        assert same_bits(z_fast, z_ref), (k, elapsed)
+        assert (y_fast is None and y_ref is None) or same_bits(y_fast, y_ref), k
+
+
+def test_compiled_interpolation_is_np_interp_bit_for_bit():
+    from planner.lateral import _interp_at
+
+    rng = np.random.default_rng(14)
+    t_old = DT * np.arange(1, N + 1)
+    for k in range(300):
+        values = rng.normal(0.0, 1.0, 3 * N) * 10.0 ** rng.uniform(-8, 3)
+        column = k % 3
+        for t in np.concatenate([t_old, t_old + rng.uniform(0.0, 1.5), [0.0, 100.0]]):
+            assert same_bits(_interp_at(t_old, values, column, 3, t),
+                             np.interp(t, t_old, values[column::3])), (k, t)
+
+
+def test_compiled_speed_summary_is_numpys():
+    from planner.lateral import _speed_summary
+
+    rng = np.random.default_rng(15)
+    for k in range(300):
+        v = random_speeds(rng, k) - (0.5 if k % 7 == 0 else 0.0)
+        total, lowest, finite = _speed_summary(v)
+        assert same_bits(total, np.sum(v)) and lowest == np.min(v) and finite
+    for bad in (math.nan, math.inf, -math.inf):
+        v = speeds(10.0)
+        v[3] = bad
+        assert not _speed_summary(v)[2]
+    assert LateralMPC(SETTINGS)._check_inputs(0.0, 0.0, 0.0, 4.0, speeds(12.5), None,
+                                              None)[1] == 12.5 * (N + 1)
+
+
+def test_compiled_solution_arrays_are_the_numpy_ones_bit_for_bit():
+    from planner.lateral import _model_error, _plan_arrays
+
+    rng = np.random.default_rng(16)
+    mpc, t = LateralMPC(SETTINGS), LateralMPC(SETTINGS).t_s
+    for k in range(400):
+        v, x0 = random_speeds(rng, k), random_start(rng)
+        scale = rng.uniform(9.0, 1200.0)
+        x_hat = rng.normal(0.0, 1.0, 3 * N) * rng.choice([1e-3, 1.0, 5.0])
+        u_hat, z = rng.normal(0.0, 1.0, N), rng.normal(0.0, 1.0, 6 * N)
+        target = (x0[0], x_hat[-3], x_hat[-3] + rng.normal(0.0, 0.05), 40.0)[k % 4]
+        lo_d, hi_d = (-1e30, 1e30) if k % 2 else (-2.0, 1.0)
+        z_plan, states, rate = np.empty(6 * N), np.empty((5, N + 1)), np.empty(N)
+        arrival = _plan_arrays(x_hat, u_hat, z, v, t, scale, target, SETTINGS.arrival_tolerance_m,
+                               lo_d, hi_d, x0, CAP, z_plan, states, rate)
+        # the numpy this replaced
+        X_hat = x_hat.reshape(N, 3)
+        X = X_hat / (1.0, 1.0, scale)
+        heading_excess = np.maximum(np.abs(X[:, 1]) - CAP, 0.0)
+        road_excess = np.maximum(np.maximum(lo_d - X[:, 0], X[:, 0] - hi_d), 0.0)
+        d = np.concatenate([[x0[0]], X[:, 0]])
+        kappa = np.concatenate([[x0[2]], X[:, 2]])
+        assert same_bits(z_plan, np.concatenate([X_hat.ravel(), u_hat, heading_excess,
+                                                 road_excess])), k
+        assert same_bits(states[0], d) and same_bits(states[2], kappa), k
+        assert same_bits(states[1], np.concatenate([[x0[1]], X[:, 1]])), k
+        assert same_bits(states[3], v**2 * kappa), k
+        assert same_bits(states[4], np.concatenate([[x0[0]], z[0:3 * N:3]])), k
+        assert same_bits(rate, u_hat / scale), k
+        assert same_bits(arrival, mpc._arrival(d, target)), k
+        assert same_bits(_model_error(x_hat, z), np.abs(X_hat[:, 0] - z[0:3 * N:3]).max())
+    x_hat[3] = math.nan
+    assert math.isnan(_model_error(x_hat, z))
