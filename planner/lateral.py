@@ -64,6 +64,7 @@ from planner.motion import QUINTIC_PEAK_SPEED_FACTOR, quintic_profile
 from planner.mpc import (
     F8_IN,
     F8_OUT,
+    all_finite,
     np_maximum,
     np_minimum,
     osqp_solve,
@@ -334,18 +335,22 @@ def _model_error(x_hat: np.ndarray, z: np.ndarray) -> float:
     return worst
 
 
-@njit(nb.float64(F8_IN, F8_IN, F8_IN, F8_IN, F8_IN, nb.float64, nb.float64, nb.float64,
-                 nb.float64, nb.float64, F8_IN, nb.float64, F8_OUT, nb.float64[:, :], F8_OUT),
+@njit(nb.Tuple((nb.float64, nb.float64))(
+    F8_IN, F8_IN, F8_IN, F8_IN, F8_IN, nb.float64, nb.float64, nb.float64, nb.float64,
+    nb.float64, F8_IN, nb.float64, F8_OUT, nb.float64[:, :], F8_OUT),
       cache=True)
 def _plan_arrays(x_hat: np.ndarray, u_hat: np.ndarray, z: np.ndarray, v: np.ndarray,
                  t_s: np.ndarray, scale: float, d_target: float, tolerance: float,
                  lo_d: float, hi_d: float, x0: np.ndarray, max_heading: float,
-                 z_plan: np.ndarray, states: np.ndarray, rate: np.ndarray) -> float:
+                 z_plan: np.ndarray, states: np.ndarray, rate: np.ndarray
+                 ) -> tuple[float, float]:
     """The solution's arrays from the rollout ``x_hat`` (3N,) (scaled curvatures) of the
     inputs ``u_hat`` (N,) and the QP's iterate ``z``: ``states`` (5, N+1) rows d, psi,
     kappa, the lateral acceleration and the QP's d (index 0: x0 = (d, psi, kappa)),
     ``rate`` (N,) the curvature rate, ``z_plan`` the point the objective prices (the
-    limits' excess as its slacks). Returns the arrival time, as LateralMPC._arrival."""
+    limits' excess as its slacks). Returns the arrival time (as LateralMPC._arrival) and
+    max(z[4N:].max(), 0.0), the largest slack, or NaN when that max is 0 (numpy's max
+    picks 0.0 or -0.0 by its own order: left to it)."""
     N = u_hat.size
     for k in range(N + 1):
         if k == 0:
@@ -363,24 +368,38 @@ def _plan_arrays(x_hat: np.ndarray, u_hat: np.ndarray, z: np.ndarray, v: np.ndar
         z_plan[3 * N + k] = u_hat[k]
         z_plan[4 * N + k] = np_maximum(abs(psi) - max_heading, 0.0)
         z_plan[5 * N + k] = np_maximum(np_maximum(lo_d - d, d - hi_d), 0.0)
+    slack = -math.inf
+    for i in range(4 * N, z.size):
+        slack = max(slack, z[i])
+    slack = math.nan if slack == 0.0 else (0.0 if slack < 0.0 else slack)  # Python's max
     if abs(states[0, N] - d_target) > tolerance:
-        return math.inf
+        return math.inf, slack
     for k in range(N - 1, -1, -1):
         if abs(states[0, k] - d_target) > tolerance:
-            return t_s[k + 1]
-    return 0.0
+            return t_s[k + 1], slack
+    return 0.0, slack
 
 
 class _Evaluator:
     """A casadi Function evaluated through its buffer interface into numpy arrays
-    allocated once: ~10 us a call instead of ~50 us through DM conversion."""
+    allocated once: ~10 us a call instead of ~50 us through DM conversion.
 
-    def __init__(self, fn: ca.Function) -> None:
+    ``shared``: arrays the caller fills itself, by argument index: the inputs several
+    Functions take (the speeds, the scale, x0, the reference) are written once a solve
+    into one buffer they all read. The call then takes the other arguments, in order."""
+
+    def __init__(self, fn: ca.Function, shared: dict[int, np.ndarray] | None = None) -> None:
+        shared = shared or {}
         # casadi's stubs misstate FunctionBuffer's signatures (set_res takes 2 arguments)
         buffer: Any
         buffer, self._trigger = fn.buffer()
         self._buffer = buffer  # the arrays below must outlive it: it holds their memory
-        self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.args = [shared.get(i, np.zeros(fn.nnz_in(i))) for i in range(fn.n_in())]
+        for i, a in enumerate(self.args):
+            if a.shape != (fn.nnz_in(i),) or a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError(f"_Evaluator({fn.name()}): argument {i} needs a contiguous "
+                                 f"float64 buffer of {fn.nnz_in(i)}, got {a.shape} {a.dtype}")
+        self._own = [a for i, a in enumerate(self.args) if i not in shared]
         self.out = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
         for i, a in enumerate(self.args):
             buffer.set_arg(i, a.data)
@@ -388,7 +407,7 @@ class _Evaluator:
             buffer.set_res(i, o.data)
 
     def __call__(self, *args: np.ndarray | float) -> list[np.ndarray]:
-        for buf, value in zip(self.args, args, strict=True):
+        for buf, value in zip(self._own, args, strict=True):
             buf[:] = value
         self._trigger()
         return self.out
@@ -526,15 +545,22 @@ class LateralMPC:
         N = self.N = settings.horizon_steps
         self.t_s = settings.dt_s * np.arange(N + 1)
         self.t_s.flags.writeable = False  # shared by every solution
-        self._linearise = _Evaluator(qp.linearise)
-        self._cost = _Evaluator(qp.cost)
-        self._rollout = _Evaluator(qp.rollout)
-        self._objective = _Evaluator(qp.objective)
+        # The Functions' common inputs, each one buffer all read (see _Evaluator):
+        self._v_in = np.zeros(N + 1)  # the speeds
+        self._scale_in = np.zeros(1)  # the curvature scale
+        self._x0_in = np.zeros(3)  # x0, its curvature scaled
+        self._d_ref = np.zeros(N)  # the reference (_reference writes it in place)
+        v_in, scale_in, x0_in, d_ref = self._v_in, self._scale_in, self._x0_in, self._d_ref
+        # (z, x0, v, scale), (v, d_ref, scale), (x0, u, v, scale), (z, v, d_ref, scale)
+        self._linearise = _Evaluator(qp.linearise, {1: x0_in, 2: v_in, 3: scale_in})
+        self._cost = _Evaluator(qp.cost, {0: v_in, 1: d_ref, 2: scale_in})
+        self._rollout = _Evaluator(qp.rollout, {0: x0_in, 2: v_in, 3: scale_in})
+        self._objective = _Evaluator(qp.objective, {1: v_in, 2: d_ref, 3: scale_in})
         # setup at a representative problem, so OSQP's one-time scaling fits
         v_setup = np.full(N + 1, SETUP_SPEED_MPS)
-        scale = curvature_scale(v_setup)
-        A_x, _ = self._linearise(np.zeros(qp.n_z), np.zeros(3), v_setup, scale)
-        P_x, q = self._cost(v_setup, 0.0, scale)
+        v_in[:], scale_in[0] = v_setup, curvature_scale(v_setup)
+        A_x, _ = self._linearise(np.zeros(qp.n_z))
+        P_x, q = self._cost()
         A = qp.A_pattern.copy()
         A.data = A_x.copy()
         P = qp.P_pattern.copy()
@@ -563,8 +589,7 @@ class LateralMPC:
         self._last: tuple[np.ndarray, np.ndarray | None, float] | None = None  # z, y, scale
         self._shifts: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         self._limits = _limits(settings)
-        self._d_ref = np.empty(N)  # the reference, and a buffer for its heading's sine
-        self._sin_psi = np.empty(N)
+        self._sin_psi = np.empty(N)  # a buffer for the reference's heading and its sine
         self._t_grid = self.t_s[1:]  # the states' times, for the shift's interpolation
 
     def reset(self) -> None:
@@ -601,8 +626,9 @@ class LateralMPC:
         x0 = x0_si * (1.0, 1.0, scale)
         lo_d, hi_d = (-INF, INF) if d_range_m is None else d_range_m
         _fill_bounds(v, x0_si, float(lo_d), float(hi_d), scale, self._limits, self._l, self._u)
-        d_ref = self._reference(x0_si, d_target_m, v)
-        P_x, q = self._cost(v, d_ref, scale)
+        self._reference(x0_si, d_target_m, v)  # into self._d_ref
+        self._v_in[:], self._scale_in[0], self._x0_in[:] = v, scale, x0
+        P_x, q = self._cost()  # of v, d_ref, scale
         if self._last is not None and elapsed < self.N * self.settings.dt_s:
             z_bar, y = self._shifted(*self._last, scale, elapsed)
         else:
@@ -610,7 +636,7 @@ class LateralMPC:
         total_iter, status, rounds = 0, "", 0
         limit = cfg.max_rti_iterations if iterations is None else iterations
         while True:
-            A_x, rhs = self._linearise(z_bar, x0, v, scale)
+            A_x, rhs = self._linearise(z_bar)  # and x0, v, scale
             self._l[:3 * N] = rhs
             self._u[:3 * N] = rhs
             # within OSQP's infinity, as its Python wrapper would clip them
@@ -629,7 +655,7 @@ class LateralMPC:
             total_iter += res.iterations
             status = res.status
             if (res.status_val in _NO_SOLUTION or res.x is None or res.y is None
-                    or not np.isfinite(res.x).all()):
+                    or not all_finite(res.x)):
                 self._last = None
                 return self._failed(x0_si, d_target_m, v, scale, status, total_iter)
             z_bar, y = res.x, res.y  # OSQP hands out copies
@@ -638,7 +664,7 @@ class LateralMPC:
             # (exactly still at v = 0); the QP's linearised d differs by model_error.
             U_hat = np.minimum(np.maximum(z_bar[3 * N:4 * N], self._l[4 * N:5 * N]),
                                self._u[4 * N:5 * N])  # = np.clip, without its overhead
-            X_hat = self._rollout(x0, U_hat, v, scale)[0]  # (3N,): x_1, ..., x_N
+            X_hat = self._rollout(U_hat)[0]  # of x0, v, scale: (3N,) x_1, ..., x_N
             model_error = _model_error(X_hat, z_bar)
             if rounds >= limit or (iterations is None
                                    and model_error <= cfg.rti_tolerance_m):
@@ -648,10 +674,12 @@ class LateralMPC:
         # the plan's cost, on the plan itself (the QP's objective leaves out a constant,
         # and would price the linearised states and slacks a hair below 0)
         z_plan, states, U = np.empty(6 * N), np.empty((5, N + 1)), np.empty(N)
-        arrival = _plan_arrays(X_hat, U_hat, z, v, self.t_s, scale, float(d_target_m),
-                               cfg.arrival_tolerance_m, float(lo_d), float(hi_d), x0_si,
-                               cfg.max_heading_rad, z_plan, states, U)
-        cost = float(self._objective(z_plan, v, d_ref, scale)[0][0])
+        arrival, max_slack = _plan_arrays(
+            X_hat, U_hat, z, v, self.t_s, scale, float(d_target_m), cfg.arrival_tolerance_m,
+            float(lo_d), float(hi_d), x0_si, cfg.max_heading_rad, z_plan, states, U)
+        if math.isnan(max_slack):
+            max_slack = max(float(z[4 * N:].max()), 0.0)
+        cost = float(self._objective(z_plan)[0][0])  # and v, d_ref, scale
         d, psi, kappa, lateral_acceleration, d_qp = states
         return LateralSolution(
             ok=True,
@@ -669,17 +697,19 @@ class LateralMPC:
             rti_iterations=rounds,
             qp_d_m=d_qp,
             model_error_m=model_error,
-            max_slack=max(float(z[4 * N:].max()), 0.0),
+            max_slack=max_slack,
         )
 
     def _check_inputs(self, d0: float, psi0: float, kappa0: float, d_target: float,
                       speed: np.ndarray, d_range: tuple[float, float] | None,
                       iterations: int | None) -> tuple[np.ndarray, float]:
         """The speeds as a float array, and their sum (np.sum's)."""
-        for name, value in (("d0_m", d0), ("heading0_rad", psi0),
-                            ("curvature0_1pm", kappa0), ("d_target_m", d_target)):
-            if not math.isfinite(value):
-                raise ValueError(f"LateralMPC.solve: {name} must be finite, got {value}")
+        if not (math.isfinite(d0) and math.isfinite(psi0) and math.isfinite(kappa0)
+                and math.isfinite(d_target)):
+            for name, value in (("d0_m", d0), ("heading0_rad", psi0),
+                                ("curvature0_1pm", kappa0), ("d_target_m", d_target)):
+                if not math.isfinite(value):
+                    raise ValueError(f"LateralMPC.solve: {name} must be finite, got {value}")
         if not abs(psi0) < math.pi / 2:
             raise ValueError(f"LateralMPC.solve: heading0_rad must lie in (-pi/2, pi/2) "
                              f"(driving forwards along the road), got {psi0}")
@@ -846,7 +876,8 @@ class LateralMPC:
         (the current curvature kept, the nonlinear model), ``ok`` False."""
         N = self.N
         x0_hat = x0 * (1.0, 1.0, scale)
-        X = self._rollout(x0_hat, np.zeros(N), v, scale)[0].reshape(N, 3) / (1.0, 1.0, scale)
+        self._v_in[:], self._scale_in[0], self._x0_in[:] = v, scale, x0_hat
+        X = self._rollout(np.zeros(N))[0].reshape(N, 3) / (1.0, 1.0, scale)
         X = np.vstack([x0, X])
         d, psi, kappa = X[:, 0].copy(), X[:, 1].copy(), X[:, 2].copy()
         return LateralSolution(False, status, math.inf, self.t_s, d, psi, kappa, np.zeros(N),

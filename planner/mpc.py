@@ -154,6 +154,153 @@ def pairwise_sum(a: np.ndarray, start: int, n: int) -> float:
     return 0.0 + _pairwise(a, start, n)
 
 
+@njit(nb.boolean(F8_IN), cache=True)
+def all_finite(a: np.ndarray) -> bool:
+    """np.isfinite(a).all()."""
+    for x in a:  # noqa: SIM110 (a loop numba compiles, without a temporary)
+        if not math.isfinite(x):
+            return False
+    return True
+
+
+# LongitudinalMPC's limits, in one array for the kernels below (_limits)
+_LIM_BRAKING, _LIM_ACCELERATION, _LIM_SPEED, _LIM_HEADWAY, _LIM_COMFORT = range(5)
+
+
+def _limits(settings: MPCSettings) -> np.ndarray:
+    return np.array([settings.max_braking_mps2, settings.max_acceleration_mps2,
+                     settings.max_speed_mps, settings.min_time_headway_s,
+                     settings.comfort_time_headway_s])
+
+
+@njit(nb.boolean(F8_IN, F8_IN, F8_IN, nb.float64), cache=True)
+def _valid_gaps(leader_hard: np.ndarray, leader_comfort: np.ndarray, follower: np.ndarray,
+                stop: float) -> bool:
+    """(np.concatenate((leader_hard, leader_comfort, -follower, [stop])) > -INF).all():
+    no bound at or beyond OSQP's infinity on the wrong side, no NaN."""
+    for k in range(leader_hard.size):
+        if not (leader_hard[k] > -INF and leader_comfort[k] > -INF and -follower[k] > -INF):
+            return False
+    return stop > -INF
+
+
+@njit(nb.void(F8_IN, F8_IN, F8_IN, nb.float64, F8_IN, nb.int64, nb.int64, nb.int64, F8_OUT,
+              F8_OUT), cache=True)
+def _fill_gap_bounds(leader_hard: np.ndarray, leader_comfort: np.ndarray,
+                     follower: np.ndarray, stop: float, stop_offset: np.ndarray,
+                     row_leader: int, row_follower: int, row_terminal: int,
+                     lower: np.ndarray, upper: np.ndarray) -> None:
+    """The bounds of the leader, comfort, follower and terminal rows, within OSQP's
+    infinity (the clip its Python wrapper would do)."""
+    N = leader_hard.size
+    for k in range(N):
+        upper[row_leader + k] = np_minimum(leader_hard[k], INF)
+        upper[row_leader + N + k] = np_minimum(leader_comfort[k], INF)
+        lower[row_follower + k] = np_maximum(follower[k], -INF)
+    for i in range(stop_offset.size):
+        upper[row_terminal + i] = INF if stop == math.inf else np_minimum(stop + stop_offset[i],
+                                                                         INF)
+
+
+@njit(nb.boolean(F8_IN, F8_IN, F8_IN, F8_IN, F8_IN, nb.float64, nb.float64), cache=True)
+def _gaps_surely_broken(s_lo: np.ndarray, v_lo: np.ndarray, s_hi: np.ndarray,
+                        leader: np.ndarray, follower: np.ndarray, headway_s: float,
+                        margin: float) -> bool:
+    """The gap tests of LongitudinalMPC._surely_infeasible: the hardest braking still
+    closes on a leader, the hardest acceleration still falls behind a follower, or the
+    two cross, by more than ``margin`` at some step."""
+    for k in range(s_lo.size):
+        if (leader[k] - s_lo[k] - headway_s * v_lo[k] < -margin
+                or s_hi[k] - follower[k] < -margin or leader[k] - follower[k] < -margin):
+            return True
+    return False
+
+
+@njit(nb.boolean(F8_IN, F8_IN, F8_IN, nb.float64[:, :]), cache=True)
+def _states_within_limits(X: np.ndarray, x0: np.ndarray, lim: np.ndarray, states: np.ndarray
+                          ) -> bool:
+    """The rollout X (3N,) = (s, v, a) per step as ``states`` (3, N+1) rows s, v, a from x0;
+    False when an acceleration or speed is beyond its limit by more than OSQP keeps
+    bounds to (then LongitudinalMPC._plan_numpy saturates the rollout)."""
+    slack = 0.02  # [m/s, m/s^2] as _plan_numpy's
+    within = True
+    for c in range(3):
+        states[c, 0] = x0[c]
+    for k in range(X.size // 3):
+        v, a = X[3 * k + 1], X[3 * k + 2]
+        states[0, k + 1], states[1, k + 1], states[2, k + 1] = X[3 * k], v, a
+        within = within and not (a < -lim[_LIM_BRAKING] - slack
+                                 or a > lim[_LIM_ACCELERATION] + slack
+                                 or v < -slack or v > lim[_LIM_SPEED] + slack)
+    return within
+
+
+@njit(nb.float64(F8_IN, F8_IN, F8_IN, F8_IN, nb.float64, F8_IN, F8_IN, nb.float64),
+      cache=True)
+def _violation_or_nan(s: np.ndarray, v: np.ndarray, leader_hard: np.ndarray,
+                      follower: np.ndarray, stop: float, stop_slope: np.ndarray,
+                      stop_offset: np.ndarray, headway_s: float) -> float:
+    """LongitudinalMPC._violation, or NaN when one of its maxima is 0: numpy's max then
+    picks 0.0 or -0.0 by its own lanes' order, so that case is left to it."""
+    N = s.size
+    leader_gap, follower_gap = -math.inf, -math.inf
+    for k in range(N):
+        leader_gap = max(leader_gap, s[k] + headway_s * v[k] - leader_hard[k])
+        follower_gap = max(follower_gap, follower[k] - s[k])
+    if leader_gap == 0.0 or follower_gap == 0.0:
+        return math.nan
+    # Python's max(a, b, 0.0): the first of the largest
+    worst = leader_gap
+    if follower_gap > worst:
+        worst = follower_gap
+    if worst < 0.0:
+        worst = 0.0
+    if math.isfinite(stop):
+        terminal = -math.inf
+        for i in range(stop_slope.size):
+            terminal = max(terminal, s[N - 1] + stop_slope[i] * v[N - 1] - stop
+                           - stop_offset[i])
+        if terminal == 0.0:
+            return math.nan
+        if terminal > worst:
+            worst = terminal
+    return worst
+
+
+@njit(nb.Tuple((nb.float64, nb.float64, nb.float64, nb.float64))(
+    F8_IN, F8_IN, F8_IN, F8_IN, F8_IN, nb.float64, nb.float64), cache=True)
+def _cost_sums(s: np.ndarray, v: np.ndarray, a: np.ndarray, jerk: np.ndarray,
+               leader_comfort: np.ndarray, v_ref: float, comfort_headway_s: float
+               ) -> tuple[float, float, float, float]:
+    """np.sum of the squares of the speed error, the acceleration, the jerk and the
+    comfort headway's shortfall (the terms of LongitudinalMPC._plan_numpy's cost)."""
+    N = s.size
+    squares = np.empty((4, N))
+    for k in range(N):
+        error = v[k] - v_ref
+        shortfall = np_maximum(s[k] + comfort_headway_s * v[k] - leader_comfort[k], 0.0)
+        squares[0, k] = error * error
+        squares[1, k] = a[k] * a[k]
+        squares[2, k] = jerk[k] * jerk[k]
+        squares[3, k] = shortfall * shortfall
+    flat = squares.ravel()
+    return (pairwise_sum(flat, 0, N), pairwise_sum(flat, N, N), pairwise_sum(flat, 2 * N, N),
+            pairwise_sum(flat, 3 * N, N))
+
+
+@njit(nb.void(nb.float64, nb.float64, F8_IN, nb.float64, nb.float64[:, :]), cache=True)
+def _braking_rows(s0: float, v0: float, t_s: np.ndarray, braking_mps2: float,
+                  out: np.ndarray) -> None:
+    """braking_profile's s, v, a as the rows of ``out`` (3, len(t_s)), for finite s0, v0."""
+    t_stop = v0 / braking_mps2
+    for k in range(t_s.size):
+        t = t_s[k]
+        tc = np_minimum(t, t_stop)
+        out[0, k] = s0 + v0 * tc - (0.5 * braking_mps2) * (tc * tc)
+        out[1, k] = np_maximum(v0 - braking_mps2 * t, 0.0)
+        out[2, k] = -braking_mps2 if t < t_stop else 0.0
+
+
 @dataclass(frozen=True)
 class OSQPResult:
     """What a caller reads of one OSQP solve."""
@@ -392,12 +539,18 @@ def project_initial_state(x0: np.ndarray, settings: MPCSettings) -> np.ndarray:
     at full jerk j lowers v by a0^2 / (2 j) (continuous time, so at every step too), so
     a0 >= -sqrt(2 j v0) keeps v >= 0; likewise a0 <= sqrt(2 j (max_speed - v0))."""
     s0, v0, a0 = np.asarray(x0, dtype=float).tolist()
+    return np.array(_projected(s0, v0, a0, settings))
+
+
+def _projected(s0: float, v0: float, a0: float, settings: MPCSettings
+               ) -> tuple[float, float, float]:
+    """project_initial_state on floats."""
     v0 = min(max(v0, 0.0), settings.max_speed_mps)
     j = settings.max_jerk_mps3
     a0 = min(max(a0, -settings.max_braking_mps2, -math.sqrt(2.0 * j * v0)),
              settings.max_acceleration_mps2,
              math.sqrt(2.0 * j * (settings.max_speed_mps - v0)))
-    return np.array([s0, v0, a0])
+    return s0, v0, a0
 
 
 def leader_stop_bound(room_m: np.ndarray | float, leader_speed_mps: np.ndarray | float,
@@ -464,6 +617,14 @@ class LongitudinalMPC:
         self._last_y: np.ndarray | None = None  # duals to restart from after a best effort
         self._restore_y = False
         self._max_iter = settings.osqp_max_iter
+        self._limits = _limits(settings)
+        # extreme_rollout's arguments after x0 (as it converts them)
+        self._hardest_braking = (N, float(settings.dt_s), float(-settings.max_braking_mps2),
+                                 float(settings.max_jerk_mps3), float(settings.max_speed_mps))
+        self._hardest_acceleration = (N, float(settings.dt_s),
+                                      float(settings.max_acceleration_mps2),
+                                      float(settings.max_jerk_mps3),
+                                      float(settings.max_speed_mps))
         step = np.arange(1, N + 1).clip(max=N - 1)  # k -> k + 1, the last one repeated
         self._shift_index = np.concatenate(
             [(3 * step[:, None] + np.arange(3)).ravel()]
@@ -495,34 +656,38 @@ class LongitudinalMPC:
         plan; for a caller that only ranks feasible candidates (it saves the ~0.3 ms
         of a best-effort solve)."""
         N, qp, L = self.N, self._qp, self._layout
-        x0 = project_initial_state(np.asarray(x0, dtype=float), self.settings)
+        s0, v0, a0 = np.asarray(x0, dtype=float).tolist()
+        s0, v0, a0 = _projected(s0, v0, a0, self.settings)  # = project_initial_state
+        x0 = np.array([s0, v0, a0])
         leader_hard = np.asarray(leader_hard, dtype=float)
         leader_comfort = np.asarray(leader_comfort, dtype=float)
         follower = np.asarray(follower, dtype=float)
+        if not leader_hard.shape == leader_comfort.shape == follower.shape == (N,):
+            raise ValueError(f"LongitudinalMPC.solve: leader_hard, leader_comfort and follower "
+                             f"must have shape ({N},) (steps 1..N), got {leader_hard.shape}, "
+                             f"{leader_comfort.shape}, {follower.shape}")
         stop = math.inf if leader_stop_m is None else float(leader_stop_m)
-        bounds = np.concatenate((leader_hard, leader_comfort, -follower, [stop]))
-        if not (bool((bounds > -INF).all()) and all(abs(x) < INF for x in x0.tolist())
-                and abs(v_ref) < INF):
+        if not (_valid_gaps(leader_hard, leader_comfort, follower, stop)
+                and abs(s0) < INF and abs(v0) < INF and abs(a0) < INF and abs(v_ref) < INF):
             # OSQP would refuse the update (printing "data validation") and solve the
             # previous problem again: e.g. a state beyond its infinity of 1e30; NaNs
             # fail these tests too
             self._last_z = None
             return self._no_plan(x0, "invalid QP data (NaN, or a bound beyond 1e30)", 0)
+        # When a cheap test proves the hard problem infeasible, the verdict is known and
+        # only the best-effort plan is wanted: a few iterations give it (its violation is
+        # judged on the rolled-out plan either way).
+        surely_infeasible = self._surely_infeasible(s0, v0, a0, leader_hard, follower, stop)
+        if surely_infeasible and not best_effort:
+            # (before the bounds are set: every solve sets all the rows that change)
+            return self._no_plan(x0, "infeasible: the hardest braking or acceleration "
+                                     "breaks a gap (no best effort asked)", 0)
         dyn = qp.x0_map @ x0
         lower, upper = self._l, self._u
         lower[:3 * N] = dyn
         upper[:3 * N] = dyn
-        upper[L.row_leader:L.row_follower] = np.minimum(bounds[:2 * N], INF)
-        lower[L.row_follower:L.row_terminal] = np.maximum(follower, -INF)
-        upper[L.row_terminal:] = INF if stop == math.inf else np.minimum(
-            stop + qp.stop_offset_m, INF)
-        # When a cheap test proves the hard problem infeasible, the verdict is known and
-        # only the best-effort plan is wanted: a few iterations give it (its violation is
-        # judged on the rolled-out plan either way).
-        surely_infeasible = self._surely_infeasible(x0, leader_hard, follower, stop)
-        if surely_infeasible and not best_effort:
-            return self._no_plan(x0, "infeasible: the hardest braking or acceleration "
-                                     "breaks a gap (no best effort asked)", 0)
+        _fill_gap_bounds(leader_hard, leader_comfort, follower, stop, qp.stop_offset_m,
+                         L.row_leader, L.row_follower, L.row_terminal, lower, upper)
         # the same v_ref every step: OSQP already holds its q (update only what changed)
         q = qp.q_const + qp.q_of_vref * v_ref if v_ref != self._q_v_ref else None
         osqp_update(self._solver, q=q, lower=lower, upper=upper)
@@ -550,7 +715,7 @@ class LongitudinalMPC:
             self._last_z = None
             raise KeyboardInterrupt("OSQP solve interrupted (Ctrl-C)")
         status = res.status
-        if res.status_val in _INFEASIBLE or res.x is None or not np.all(np.isfinite(res.x)):
+        if res.status_val in _INFEASIBLE or res.x is None or not all_finite(res.x):
             # only the dynamics and the box limits are hard, and the projected x0 can
             # keep them: this is a numerical failure, not a verdict on the scene
             self._last_z = None
@@ -561,8 +726,7 @@ class LongitudinalMPC:
         # the gaps more than braking (or accelerating) as hard as possible: keep the
         # least violation of the three
         cfg = self.settings
-        alternatives = (tuple(_extreme_plan(float(x0[0]), float(x0[1]), float(x0[2]),
-                                            target, cfg)
+        alternatives = (tuple(_extreme_plan(s0, v0, a0, target, cfg)
                               for target in (-cfg.max_braking_mps2, cfg.max_acceleration_mps2))
                         if surely_infeasible else ())
         sol = self._plan(x0, z[3 * N:4 * N], v_ref, leader_hard, leader_comfort, follower,
@@ -578,6 +742,44 @@ class LongitudinalMPC:
               iterations: int,
               alternatives: tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], ...]
               = ()) -> MPCSolution:
+        """_plan_numpy, compiled where the plan is the rolled-out iterate itself (no
+        saturation, no alternatives: nearly every solve); the same bits."""
+        cfg, qp, N = self.settings, self._qp, self.N
+        if alternatives:
+            return self._plan_numpy(x0, jerk, v_ref, leader_hard, leader_comfort, follower,
+                                    stop, status, iterations, alternatives)
+        jerk = np.minimum(np.maximum(jerk, -cfg.max_jerk_mps3), cfg.max_jerk_mps3)
+        X = qp.rollout_x0 @ x0 + qp.rollout_j @ jerk
+        states = np.empty((3, N + 1))
+        if not _states_within_limits(X, x0, self._limits, states):
+            return self._plan_numpy(x0, jerk, v_ref, leader_hard, leader_comfort, follower,
+                                    stop, status, iterations)
+        s, v, a = states[0, 1:], states[1, 1:], states[2, 1:]
+        violation = _violation_or_nan(s, v, leader_hard, follower, stop, qp.stop_slope_s,
+                                      qp.stop_offset_m, cfg.min_time_headway_s)
+        if math.isnan(violation):
+            violation = self._violation(s, v, leader_hard, follower, stop)
+        feasible = violation <= cfg.feasibility_tolerance_m
+        if feasible:
+            speed, acceleration, jerks, comfort = _cost_sums(
+                s, v, a, jerk, leader_comfort, v_ref, cfg.comfort_time_headway_s)
+            # the terminal square as numpy's scalar power, as in _plan_numpy
+            terminal = (v[-1] - v_ref) ** 2
+            cost = float(cfg.weight_speed * speed + cfg.weight_terminal_speed * terminal
+                         + cfg.weight_acceleration * acceleration + cfg.weight_jerk * jerks
+                         + cfg.weight_headway_slack * comfort)
+        else:
+            cost = math.inf
+            status = (f"infeasible: best effort ({status}), hard constraints broken by "
+                      f"{violation:.2g} m")
+        return MPCSolution(feasible, status, cost, states[0], states[1], states[2], jerk,
+                           iterations, violation, True, self.t_s)
+
+    def _plan_numpy(self, x0: np.ndarray, jerk: np.ndarray, v_ref: float,
+                    leader_hard: np.ndarray, leader_comfort: np.ndarray, follower: np.ndarray,
+                    stop: float, status: str, iterations: int,
+                    alternatives: tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+                                        ...] = ()) -> MPCSolution:
         """The solution from OSQP's iterate: its jerks (clipped to the limit) rolled out
         through the exact dynamics, judged on that plan, so an unconverged iterate is
         neither trusted to keep the constraints nor ranked by an objective it has not
@@ -637,21 +839,20 @@ class LongitudinalMPC:
                                       - qp.stop_offset_m).max()))
         return worst
 
-    def _surely_infeasible(self, x0: np.ndarray, leader: np.ndarray, follower: np.ndarray,
-                           stop: float) -> bool:
+    def _surely_infeasible(self, s0: float, v0: float, a0: float, leader: np.ndarray,
+                           follower: np.ndarray, stop: float) -> bool:
         """A cheap sufficient test that no plan keeps the hard constraints within the
         feasibility tolerance: the hardest braking minimises s_k and v_k at every step,
         the hardest acceleration maximises s_k."""
         cfg = self.settings
         margin = cfg.feasibility_tolerance_m + 0.15  # [m] borderline cases get the full solve
-        s_lo, v_lo = extreme_rollout(x0, self.N, cfg.dt_s, -cfg.max_braking_mps2,
-                                     cfg.max_jerk_mps3, cfg.max_speed_mps)
-        s_hi, _ = extreme_rollout(x0, self.N, cfg.dt_s, cfg.max_acceleration_mps2,
-                                  cfg.max_jerk_mps3, cfg.max_speed_mps)
-        return bool((leader - s_lo - cfg.min_time_headway_s * v_lo).min() < -margin
-                    or (s_hi - follower).min() < -margin
-                    or (leader - follower).min() < -margin
-                    or stop < s_lo[-1] + v_lo[-1] ** 2 / (2.0 * cfg.max_braking_mps2) - margin)
+        s_lo, v_lo = _extreme_rollout(s0, v0, a0, *self._hardest_braking)
+        s_hi, _ = _extreme_rollout(s0, v0, a0, *self._hardest_acceleration)
+        # the stop distance in numpy's scalar power, v^2 (libm's pow, not v * v)
+        return (_gaps_surely_broken(s_lo, v_lo, s_hi, leader, follower,
+                                    cfg.min_time_headway_s, margin)
+                or bool(stop < s_lo[-1] + v_lo[-1] ** 2 / (2.0 * cfg.max_braking_mps2)
+                        - margin))
 
     def _shifted(self, z: np.ndarray) -> np.ndarray:
         """The last solution one step on: every per-step block shifted by one step (its
@@ -694,7 +895,14 @@ class LongitudinalMPC:
         return self._no_plan(np.asarray(x0, dtype=float), status, 0)
 
     def _no_plan(self, x0: np.ndarray, status: str, iterations: int) -> MPCSolution:
-        s, v, a = braking_profile(x0, self.t_s, self.settings.max_braking_mps2)
+        s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)  # as braking_profile
+        braking = self.settings.max_braking_mps2
+        if math.isfinite(s0) and math.isfinite(v0):  # compiled: the same bits
+            rows = np.empty((3, self.N + 1))
+            _braking_rows(s0, v0, self.t_s, braking, rows)
+            s, v, a = rows[0], rows[1], rows[2]
+        else:  # (invalid data: numpy's NaN rules)
+            s, v, a = braking_profile(x0, self.t_s, braking)
         return MPCSolution(False, status, math.inf, s, v, a, np.zeros(self.N), iterations,
                            math.inf, False, self.t_s)
 

@@ -443,11 +443,15 @@ def test_compiled_solution_arrays_are_the_numpy_ones_bit_for_bit():
         scale = rng.uniform(9.0, 1200.0)
         x_hat = rng.normal(0.0, 1.0, 3 * N) * rng.choice([1e-3, 1.0, 5.0])
         u_hat, z = rng.normal(0.0, 1.0, N), rng.normal(0.0, 1.0, 6 * N)
+        if k % 3 == 0:  # slacks at their bound: a largest slack of (-)0, left to numpy
+            z[4 * N:] = -np.abs(z[4 * N:])
+            z[4 * N + k % (2 * N)] = (0.0, -0.0)[k % 2]
         target = (x0[0], x_hat[-3], x_hat[-3] + rng.normal(0.0, 0.05), 40.0)[k % 4]
         lo_d, hi_d = (-1e30, 1e30) if k % 2 else (-2.0, 1.0)
         z_plan, states, rate = np.empty(6 * N), np.empty((5, N + 1)), np.empty(N)
-        arrival = _plan_arrays(x_hat, u_hat, z, v, t, scale, target, SETTINGS.arrival_tolerance_m,
-                               lo_d, hi_d, x0, CAP, z_plan, states, rate)
+        arrival, max_slack = _plan_arrays(x_hat, u_hat, z, v, t, scale, target,
+                                          SETTINGS.arrival_tolerance_m, lo_d, hi_d, x0, CAP,
+                                          z_plan, states, rate)
         # the numpy this replaced
         X_hat = x_hat.reshape(N, 3)
         X = X_hat / (1.0, 1.0, scale)
@@ -463,6 +467,10 @@ def test_compiled_solution_arrays_are_the_numpy_ones_bit_for_bit():
         assert same_bits(states[4], np.concatenate([[x0[0]], z[0:3 * N:3]])), k
         assert same_bits(rate, u_hat / scale), k
         assert same_bits(arrival, mpc._arrival(d, target)), k
+        if k % 3 == 0:
+            assert math.isnan(max_slack)
+        else:
+            assert same_bits(max_slack, max(float(z[4 * N:].max()), 0.0)), k
         assert same_bits(_model_error(x_hat, z), np.abs(X_hat[:, 0] - z[0:3 * N:3]).max())
     x_hat[3] = math.nan
     assert math.isnan(_model_error(x_hat, z))

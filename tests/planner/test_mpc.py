@@ -375,3 +375,182 @@ def test_a_new_reference_speed_reaches_the_solver():
     assert finals[0] == pytest.approx(finals[1], abs=1e-2)  # OSQP keeps its duals
     assert finals[0] > 27.0 and finals[4] > 27.0
     assert finals[2] < 22.0 and finals[3] < 22.0
+
+
+# The compiled glue of LongitudinalMPC.solve against the numpy it stands for, bit for bit
+# (the planner's decisions are compared by digest).
+
+def same_bits(a: np.ndarray | float, b: np.ndarray | float) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
+
+
+def test_pairwise_sum_is_np_sum_bit_for_bit():
+    from planner.mpc import pairwise_sum
+
+    rng = np.random.default_rng(21)
+    for n in list(range(0, 300)) + [511, 1000, 1031]:
+        a = rng.normal(0.0, 1.0, n) * 10.0 ** rng.uniform(-6, 6, n)
+        assert same_bits(pairwise_sum(a, 0, n), np.sum(a)), n
+        if n > 5:  # a part of a longer array, read-only
+            a.flags.writeable = False
+            assert same_bits(pairwise_sum(a, 3, n - 5), np.sum(a[3:n - 2])), n
+        # its order, not just its value: a sequential sum differs on some of these
+    for n in (1, 7, 8, 9, 130):  # a sum of -0.0s is 0.0, as numpy's
+        assert same_bits(pairwise_sum(np.full(n, -0.0), 0, n), np.sum(np.full(n, -0.0)))
+
+
+def test_scalar_minimum_and_maximum_keep_numpys_tie_rule():
+    from planner.mpc import np_maximum, np_minimum
+
+    values = [0.0, -0.0, 1.5, -2.0, np.inf, -np.inf, 5e-324]
+    for a in values:
+        for b in values:
+            assert same_bits(np_minimum(a, b), np.minimum(np.full(9, a), b)[0]), (a, b)
+            assert same_bits(np_maximum(a, b), np.maximum(np.full(9, a), b)[0]), (a, b)
+            assert same_bits(np_minimum(a, b), np.minimum(a, np.full(9, b))[0]), (a, b)
+            assert same_bits(np_maximum(a, b), np.maximum(a, np.full(9, b))[0]), (a, b)
+
+
+def test_all_finite():
+    from planner.mpc import all_finite
+
+    a = np.arange(5.0)
+    assert all_finite(a) and all_finite(np.zeros(0))
+    for bad in (np.nan, np.inf, -np.inf):
+        b = a.copy()
+        b[2] = bad
+        assert not all_finite(b)
+
+
+def test_compiled_no_plan_is_braking_profile_bit_for_bit(mpc):
+    from planner.mpc import braking_profile
+
+    rng = np.random.default_rng(22)
+    for k in range(300):
+        x0 = np.array([rng.normal(0.0, 5.0), (0.0, -0.0, 1e-9, rng.uniform(0.0, 40.0))[k % 4],
+                       rng.normal(0.0, 2.0)])
+        sol = mpc._no_plan(x0, "x", 0)
+        s, v, a = braking_profile(x0, mpc.t_s, SETTINGS.max_braking_mps2)
+        assert same_bits(sol.s_m, s) and same_bits(sol.speed_mps, v), k
+        assert same_bits(sol.acceleration_mps2, a), k
+    sol = mpc._no_plan(np.array([0.0, np.nan, 0.0]), "x", 0)  # the numpy path
+    assert np.isnan(sol.speed_mps).all()
+
+
+def random_gaps(rng: np.random.Generator, s: np.ndarray, v: np.ndarray, k: int
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Leader, comfort and follower bounds around the plan (s, v): free, loose, tight,
+    broken, and exactly touching (a largest gap of 0, whose sign numpy's max decides)."""
+    h = SETTINGS.min_time_headway_s
+    kind = k % 5
+    leader = s + h * v + rng.uniform(-3.0, 30.0, N)
+    follower = s - rng.uniform(-3.0, 30.0, N)
+    if kind == 0:
+        leader, follower = np.full(N, np.inf), np.full(N, -np.inf)
+    elif kind == 1:  # touching: leader gap's max exactly 0
+        leader = s + h * v + np.abs(rng.normal(0.0, 5.0, N))
+        worst = int(rng.integers(N))
+        leader[worst] = s[worst] + h * v[worst]
+    elif kind == 2:  # touching: follower gap's max exactly 0
+        follower = s - np.abs(rng.normal(0.0, 5.0, N))
+        worst = int(rng.integers(N))
+        follower[worst] = s[worst]
+    comfort = leader + rng.uniform(-5.0, 10.0)
+    stop = (np.inf, float(s[-1] + 30.0 + rng.normal(0.0, 20.0)))[k % 2]
+    return leader, comfort, follower, stop
+
+
+def test_compiled_plan_is_the_numpy_plan_bit_for_bit(mpc):
+    import dataclasses
+
+    from planner.mpc import _violation_or_nan
+
+    rng = np.random.default_rng(23)
+    fields = [f.name for f in dataclasses.fields(mpc._no_plan(np.zeros(3), "", 0))]
+    feasible = touching = 0
+    for k in range(1500):
+        x0 = np.array([0.0, rng.uniform(0.0, 35.0), rng.uniform(-3.0, 1.5)])
+        jerk = rng.normal(0.0, 1.0, N) * rng.choice([0.3, 1.0, 4.0])  # some beyond the limit
+        X = mpc._qp.rollout_x0 @ x0 + mpc._qp.rollout_j @ np.clip(
+            jerk, -SETTINGS.max_jerk_mps3, SETTINGS.max_jerk_mps3)
+        s, v = X[0::3], X[1::3]
+        leader, comfort, follower, stop = random_gaps(rng, s, v, k)
+        v_ref = rng.uniform(0.0, 35.0)
+        fast = mpc._plan(x0, jerk, v_ref, leader, comfort, follower, stop, "solved", 7)
+        ref = mpc._plan_numpy(x0, jerk, v_ref, leader, comfort, follower, stop, "solved", 7)
+        for name in fields:
+            a, b = getattr(fast, name), getattr(ref, name)
+            if isinstance(a, str | bool | int):
+                assert a == b, (k, name)
+            else:
+                assert same_bits(a, b), (k, name)
+        feasible += fast.feasible
+        touching += np.isnan(_violation_or_nan(s, v, leader, follower, stop,
+                                               mpc._qp.stop_slope_s, mpc._qp.stop_offset_m,
+                                               SETTINGS.min_time_headway_s))
+    # the comparison covers feasible plans (their cost) and the left-to-numpy zero maxima
+    assert feasible > 200 and touching > 100
+
+
+def test_compiled_surely_infeasible_is_the_numpy_test(mpc):
+    from planner.mpc import extreme_rollout
+
+    rng = np.random.default_rng(24)
+    cfg = SETTINGS
+    verdicts = set()
+    for k in range(1500):
+        x0 = np.array([0.0, rng.uniform(0.0, 35.0), rng.uniform(-4.0, 2.0)])
+        s_lo, v_lo = extreme_rollout(x0, N, cfg.dt_s, -cfg.max_braking_mps2,
+                                     cfg.max_jerk_mps3, cfg.max_speed_mps)
+        s_hi, _ = extreme_rollout(x0, N, cfg.dt_s, cfg.max_acceleration_mps2,
+                                  cfg.max_jerk_mps3, cfg.max_speed_mps)
+        leader, _, follower, stop = random_gaps(rng, 0.5 * (s_lo + s_hi), v_lo, k)
+        leader = leader + rng.normal(0.0, 3.0)
+        margin = cfg.feasibility_tolerance_m + 0.15
+        expected = bool((leader - s_lo - cfg.min_time_headway_s * v_lo).min() < -margin
+                        or (s_hi - follower).min() < -margin
+                        or (leader - follower).min() < -margin
+                        or stop < s_lo[-1] + v_lo[-1] ** 2 / (2.0 * cfg.max_braking_mps2)
+                        - margin)
+        got = mpc._surely_infeasible(float(x0[0]), float(x0[1]), float(x0[2]), leader,
+                                     follower, stop)
+        assert got == expected, k
+        verdicts.add(got)
+    assert verdicts == {True, False}
+
+
+def test_compiled_bounds_are_the_numpy_bounds_bit_for_bit():
+    from planner.mpc import INF, _fill_gap_bounds, _valid_gaps
+
+    rng = np.random.default_rng(25)
+    a, b = LongitudinalMPC(SETTINGS), LongitudinalMPC(SETTINGS)
+    L, qp = a._layout, a._qp
+    for k in range(300):
+        leader = rng.normal(50.0, 30.0, N)
+        leader[rng.random(N) < 0.3] = np.inf
+        comfort = leader - 3.0
+        follower = rng.normal(-20.0, 10.0, N)
+        follower[rng.random(N) < 0.3] = -np.inf
+        stop = (np.inf, rng.normal(80.0, 20.0), 2e30)[k % 3]
+        bounds = np.concatenate((leader, comfort, -follower, [stop]))
+        assert _valid_gaps(leader, comfort, follower, stop) == bool((bounds > -INF).all())
+        a._u[L.row_leader:L.row_follower] = np.minimum(bounds[:2 * N], INF)
+        a._l[L.row_follower:L.row_terminal] = np.maximum(follower, -INF)
+        a._u[L.row_terminal:] = INF if stop == np.inf else np.minimum(stop + qp.stop_offset_m,
+                                                                      INF)
+        _fill_gap_bounds(leader, comfort, follower, stop, qp.stop_offset_m, L.row_leader,
+                         L.row_follower, L.row_terminal, b._l, b._u)
+        assert same_bits(a._l, b._l) and same_bits(a._u, b._u), k
+    for bad in (np.nan, -np.inf, -2e30):
+        leader = np.full(N, 10.0)
+        leader[4] = bad
+        assert not _valid_gaps(leader, FREE, -FREE, np.inf)
+        assert not _valid_gaps(FREE, leader, -FREE, np.inf)
+        assert not _valid_gaps(FREE, FREE, -leader, np.inf)
+        assert not _valid_gaps(FREE, FREE, -FREE, bad)
+
+
+def test_bounds_of_the_wrong_length_are_rejected_by_name(mpc):
+    with pytest.raises(ValueError, match="leader_hard, leader_comfort and follower"):
+        mpc.solve(np.array([0.0, 20.0, 0.0]), 25.0, FREE[:-1], FREE, -FREE)
