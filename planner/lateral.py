@@ -322,6 +322,25 @@ def _shift_primal(z: np.ndarray, t_old: np.ndarray, t_new: np.ndarray, index: np
         out[3 * N + k] *= ratio
 
 
+@njit(nb.void(F8_IN, _I8_IN, _B_IN, nb.float64, F8_OUT), cache=True)
+def _shift_dual(y: np.ndarray, rows: np.ndarray, curvature_rows: np.ndarray, ratio: float,
+                out: np.ndarray) -> None:
+    """LateralMPC._shifted's duals: row ``rows[i]`` of y, times ``ratio`` = old_scale /
+    scale in the curvature rows."""
+    for i in range(rows.size):
+        out[i] = y[rows[i]] * ratio if curvature_rows[i] else y[rows[i]]
+
+
+@njit(nb.void(F8_IN, F8_OUT, F8_OUT), cache=True)
+def _set_dynamics_rows(rhs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+    """lo[:n] = np.maximum(rhs, -INF), hi[:n] = np.minimum(rhs, INF) (a NaN kept, as
+    numpy's), n = rhs.size: the dynamics rows' bounds, both the linearised rhs."""
+    for i in range(rhs.size):
+        x = rhs[i]
+        lo[i] = -INF if x < -INF else x
+        hi[i] = INF if x > INF else x
+
+
 @njit(nb.float64(F8_IN, F8_IN), cache=True)
 def _model_error(x_hat: np.ndarray, z: np.ndarray) -> float:
     """np.abs(x_hat[0::3] - z[0:x_hat.size:3]).max(): the largest |d| gap between the
@@ -625,7 +644,8 @@ class LateralMPC:
         x0_si = np.array([d0_m, heading0_rad, curvature0_1pm], dtype=float)
         x0 = x0_si * (1.0, 1.0, scale)
         lo_d, hi_d = (-INF, INF) if d_range_m is None else d_range_m
-        _fill_bounds(v, x0_si, float(lo_d), float(hi_d), scale, self._limits, self._l, self._u)
+        _fill_bounds(v, x0_si, max(float(lo_d), -INF), min(float(hi_d), INF), scale,
+                     self._limits, self._l, self._u)
         self._reference(x0_si, d_target_m, v)  # into self._d_ref
         self._v_in[:], self._scale_in[0], self._x0_in[:] = v, scale, x0
         P_x, q = self._cost()  # of v, d_ref, scale
@@ -637,11 +657,9 @@ class LateralMPC:
         limit = cfg.max_rti_iterations if iterations is None else iterations
         while True:
             A_x, rhs = self._linearise(z_bar)  # and x0, v, scale
-            self._l[:3 * N] = rhs
-            self._u[:3 * N] = rhs
-            # within OSQP's infinity, as its Python wrapper would clip them
-            np.maximum(self._l, -INF, out=self._l)
-            np.minimum(self._u, INF, out=self._u)
+            # within OSQP's infinity, as its Python wrapper would clip them (the other rows
+            # are: the road's bounds clipped above, the rest bounded by the limits)
+            _set_dynamics_rows(rhs, self._l, self._u)
             if rounds == 0:  # one update of both matrices: one factorisation
                 osqp_update(self._solver, q=q, lower=self._l, upper=self._u, P_x=P_x, A_x=A_x)
             else:
@@ -795,8 +813,8 @@ class LateralMPC:
         _shift_primal(z, self._t_grid, t_new, index, inside, scale / old_scale, z_new)
         if y is None:
             return z_new, None
-        y_new = y[rows]
-        y_new[self._curvature_rows] *= old_scale / scale
+        y_new = np.empty_like(y)
+        _shift_dual(y, rows, self._curvature_rows, old_scale / scale, y_new)
         return z_new, y_new
 
     def _shifted_numpy(self, z: np.ndarray, y: np.ndarray | None, old_scale: float,

@@ -474,3 +474,26 @@ def test_compiled_solution_arrays_are_the_numpy_ones_bit_for_bit():
         assert same_bits(_model_error(x_hat, z), np.abs(X_hat[:, 0] - z[0:3 * N:3]).max())
     x_hat[3] = math.nan
     assert math.isnan(_model_error(x_hat, z))
+
+
+def test_compiled_dynamics_rows_are_the_clipped_rhs_bit_for_bit():
+    from planner.lateral import INF, _set_dynamics_rows
+
+    rng = np.random.default_rng(17)
+    rhs = rng.normal(0.0, 1.0, 3 * N) * 10.0 ** rng.uniform(-5, 32, 3 * N)
+    rhs[:6] = [math.nan, math.inf, -math.inf, 0.0, -0.0, -INF]
+    lo, hi = np.full(11 * N, 7.0), np.full(11 * N, 7.0)
+    _set_dynamics_rows(rhs, lo, hi)
+    assert same_bits(lo[:3 * N], np.maximum(rhs, -INF))
+    assert same_bits(hi[:3 * N], np.minimum(rhs, INF))
+    assert np.all(lo[3 * N:] == 7.0) and np.all(hi[3 * N:] == 7.0)  # the other rows kept
+
+
+def test_a_road_beyond_osqps_infinity_is_no_road(mpc):
+    # the road's bounds are clipped to OSQP's infinity as its Python wrapper would
+    v = np.linspace(22.0, 18.0, N + 1)
+    far = LateralMPC(SETTINGS).solve(0.2, 0.0, 0.0, LANE_M, v, d_range_m=(-1e31, 1e31))
+    none = LateralMPC(SETTINGS).solve(0.2, 0.0, 0.0, LANE_M, v)
+    assert far.ok and far.iterations == none.iterations
+    assert same_bits(far.d_m, none.d_m) and same_bits(far.curvature_rate_1pms,
+                                                      none.curvature_rate_1pms)
