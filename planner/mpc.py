@@ -562,10 +562,31 @@ def leader_stop_bound(room_m: np.ndarray | float, leader_speed_mps: np.ndarray |
     and the tightening); ``leader_speed_mps``: its speed at step N. The nearest stop
     of several leaders binds; inf without leaders."""
     room = np.atleast_1d(np.asarray(room_m, dtype=float))
-    speed = np.maximum(np.atleast_1d(np.asarray(leader_speed_mps, dtype=float)), 0.0)
+    speed = np.atleast_1d(np.asarray(leader_speed_mps, dtype=float))
     if room.size == 0:
         return math.inf
+    if room.ndim == 1 and room.shape == speed.shape:
+        nearest = _nearest_stop(room, speed, float(braking_mps2))
+        if not math.isnan(nearest):
+            return nearest
+    speed = np.maximum(speed, 0.0)
     return float(np.min(room + speed**2 / (2.0 * braking_mps2)))
+
+
+@njit(nb.float64(F8_IN, F8_IN, nb.float64), cache=True)
+def _nearest_stop(room: np.ndarray, speed: np.ndarray, braking_mps2: float) -> float:
+    """leader_stop_bound's np.min(room + np.maximum(speed, 0.0)**2 / (2 b)), or NaN for
+    numpy to answer: a NaN, or a nearest stop at 0 (numpy's min picks 0.0 or -0.0)."""
+    nearest = math.inf
+    for i in range(room.size):
+        v = speed[i]
+        if not (v > 0.0 or math.isnan(v)):  # np.maximum(v, 0.0)
+            v = 0.0
+        stop = room[i] + v * v / (2.0 * braking_mps2)
+        if math.isnan(stop):
+            return stop
+        nearest = min(nearest, stop)
+    return math.nan if nearest == 0.0 else nearest
 
 
 _QP_CACHE: dict[MPCSettings, _QPData] = {}
@@ -978,21 +999,42 @@ def extreme_rollout(x0: np.ndarray, steps: int, dt: float, target_mps2: float,
 def _extreme_rollout(s: float, v: float, a: float, steps: int, dt: float, target_mps2: float,
                      jerk_mps3: float, max_speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
     out_s, out_v = np.empty(steps), np.empty(steps)
+    _extreme_steps(s, v, a, dt, target_mps2, jerk_mps3, max_speed_mps, out_s, out_v)
+    out_s.flags.writeable = False
+    out_v.flags.writeable = False
+    return out_s, out_v
+
+
+@njit(nb.float64(nb.float64, nb.float64), cache=True)
+def _py_max(a: float, b: float) -> float:
+    """Python's max(a, b): the first unless the second is larger."""
+    return b if b > a else a
+
+
+@njit(nb.float64(nb.float64, nb.float64), cache=True)
+def _py_min(a: float, b: float) -> float:
+    """Python's min(a, b): the first unless the second is smaller."""
+    return b if b < a else a
+
+
+@njit(nb.void(nb.float64, nb.float64, nb.float64, nb.float64, nb.float64, nb.float64,
+              nb.float64, F8_OUT, F8_OUT), cache=True)
+def _extreme_steps(s: float, v: float, a: float, dt: float, target_mps2: float,
+                   jerk_mps3: float, max_speed_mps: float, out_s: np.ndarray,
+                   out_v: np.ndarray) -> None:
+    """extreme_rollout's steps (its Python loop, compiled: the same operations)."""
     step = jerk_mps3 * dt
-    for k in range(steps):
-        a_next = min(max(target_mps2, a - step), a + step)
+    for k in range(out_s.size):
+        a_next = _py_min(_py_max(target_mps2, a - step), a + step)
         v_next = v + 0.5 * (a + a_next) * dt
         if v_next <= 0.0 or v_next >= max_speed_mps:
-            v_next = min(max(v_next, 0.0), max_speed_mps)
+            v_next = _py_min(_py_max(v_next, 0.0), max_speed_mps)
             s += 0.5 * (v + v_next) * dt
             a_next = 0.0
         else:
             s += v * dt + (a / 3.0 + a_next / 6.0) * dt * dt
         v, a = v_next, a_next
         out_s[k], out_v[k] = s, v
-    out_s.flags.writeable = False
-    out_v.flags.writeable = False
-    return out_s, out_v
 
 
 def braking_profile(

@@ -554,3 +554,65 @@ def test_compiled_bounds_are_the_numpy_bounds_bit_for_bit():
 def test_bounds_of_the_wrong_length_are_rejected_by_name(mpc):
     with pytest.raises(ValueError, match="leader_hard, leader_comfort and follower"):
         mpc.solve(np.array([0.0, 20.0, 0.0]), 25.0, FREE[:-1], FREE, -FREE)
+
+
+def python_extreme_rollout(s: float, v: float, a: float, steps: int, dt: float,
+                           target_mps2: float, jerk_mps3: float, max_speed_mps: float
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """extreme_rollout as the Python loop it was before it was compiled."""
+    out_s, out_v = np.empty(steps), np.empty(steps)
+    step = jerk_mps3 * dt
+    for k in range(steps):
+        a_next = min(max(target_mps2, a - step), a + step)
+        v_next = v + 0.5 * (a + a_next) * dt
+        if v_next <= 0.0 or v_next >= max_speed_mps:
+            v_next = min(max(v_next, 0.0), max_speed_mps)
+            s += 0.5 * (v + v_next) * dt
+            a_next = 0.0
+        else:
+            s += v * dt + (a / 3.0 + a_next / 6.0) * dt * dt
+        v, a = v_next, a_next
+        out_s[k], out_v[k] = s, v
+    return out_s, out_v
+
+
+def test_compiled_extreme_rollout_is_the_python_loop_bit_for_bit():
+    from planner.mpc import extreme_rollout
+
+    rng = np.random.default_rng(27)
+    for k in range(1000):
+        x0 = np.array([rng.normal(0.0, 3.0), (0.0, -0.0, rng.uniform(0.0, 40.0))[k % 3],
+                       rng.uniform(-7.0, 4.0)])
+        dt, jerk = (0.2, 0.15, rng.uniform(0.05, 0.5))[k % 3], rng.uniform(0.5, 12.0)
+        target = (-6.0, 2.5, rng.uniform(-8.0, 4.0), 0.0)[k % 4]
+        steps, top = int(rng.integers(1, 60)), rng.uniform(5.0, 45.0)
+        s, v = extreme_rollout(x0, steps, dt, target, jerk, top)
+        s_ref, v_ref = python_extreme_rollout(float(x0[0]), float(x0[1]), float(x0[2]),
+                                              steps, dt, target, jerk, top)
+        assert same_bits(s, s_ref) and same_bits(v, v_ref), k
+        assert not s.flags.writeable  # cached, shared by the candidates of a decision
+
+
+def test_compiled_leader_stop_bound_is_numpys_bit_for_bit():
+    from planner.mpc import leader_stop_bound
+
+    def numpy_bound(room, speed, b):
+        room = np.atleast_1d(np.asarray(room, dtype=float))
+        speed = np.maximum(np.atleast_1d(np.asarray(speed, dtype=float)), 0.0)
+        return np.inf if room.size == 0 else float(np.min(room + speed**2 / (2.0 * b)))
+
+    rng = np.random.default_rng(28)
+    for k in range(500):
+        n = int(rng.integers(1, 8))
+        room, speed = rng.normal(40.0, 30.0, n), rng.normal(15.0, 10.0, n)
+        speed[rng.random(n) < 0.2] = (0.0, -0.0, -3.0)[k % 3]
+        if k % 5 == 0:  # a stop exactly at 0
+            room[0], speed[0] = -0.0 if k % 2 else 0.0, 0.0
+            room[1:] = np.abs(room[1:]) + 1.0
+        if k % 7 == 0:
+            (room if k % 2 else speed)[n - 1] = (np.nan, np.inf, -np.inf)[k % 3]
+        b = rng.uniform(2.0, 9.0)
+        assert same_bits(leader_stop_bound(room, speed, b), numpy_bound(room, speed, b)), k
+    assert leader_stop_bound(np.zeros(0), np.zeros(0), 6.0) == np.inf
+    assert leader_stop_bound(10.0, np.array([3.0, 9.0]), 6.0) == numpy_bound(10.0, [3.0, 9.0],
+                                                                            6.0)
