@@ -330,9 +330,10 @@ def osqp_solve(solver: osqp.OSQP) -> OSQPResult:
     every info field into a namespace costs some 15 us a solve."""
     ext = solver._solver
     ext.solve()
-    info = ext.info
+    info, solution = ext.info, ext.solution
+    # x and y are copies (each read of them copies the solver's vectors)
     return OSQPResult(int(info.status_val), str(info.status), int(info.iter),
-                      ext.solution.x, ext.solution.y)
+                      solution.x, solution.y)
 
 
 @dataclass(frozen=True)
@@ -753,7 +754,7 @@ class LongitudinalMPC:
         sol = self._plan(x0, z[3 * N:4 * N], v_ref, leader_hard, leader_comfort, follower,
                          stop, status, res.iterations, alternatives)
         if sol.feasible:
-            self._last_z, self._last_y, self._restore_y = z, np.array(res.y), False
+            self._last_z, self._last_y, self._restore_y = z, res.y, False  # (a copy)
         else:
             self._restore_y = True
         return sol
