@@ -193,7 +193,7 @@ def reachable_reference(x0: np.ndarray, d_target_m: float, speed_mps: np.ndarray
 
 
 # Compiled glue (numba) of LateralMPC.solve: the same operations in the same order as the
-# numpy expressions beside them (reachable_reference, LateralMPC._set_bounds, _shifted
+# numpy they replace (reachable_reference, LateralMPC._set_bounds_numpy, _shifted_numpy
 # with np.interp, the solution's arrays), bit for bit (tests/planner/test_lateral.py);
 # see planner/mpc.py for the rules they keep. Their limits come in one array, in
 # this order (_limits):
@@ -284,8 +284,8 @@ def _reference_offsets(v: np.ndarray, d0: float, sign: float, distance: float,
 @njit(nb.float64(F8_IN, F8_IN, nb.int64, nb.int64, nb.float64), cache=True)
 def _interp_at(t_old: np.ndarray, values: np.ndarray, first: int, stride: int, t: float
                ) -> float:
-    """np.interp(t, t_old, values[first::stride]) for an increasing ``t_old`` and
-    t >= t_old[0]: numpy's branches and formula (its slope, then slope (t - t_j) + f_j)."""
+    """np.interp(t, t_old, values[first::stride]) for an increasing ``t_old`` and a
+    t that is not NaN: numpy's branches and formula (its slope, then slope (t - t_j) + f_j)."""
     n = t_old.size
     if t >= t_old[n - 1]:
         return values[first + (n - 1) * stride]

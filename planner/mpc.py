@@ -870,7 +870,7 @@ class LongitudinalMPC:
         margin = cfg.feasibility_tolerance_m + 0.15  # [m] borderline cases get the full solve
         s_lo, v_lo = _extreme_rollout(s0, v0, a0, *self._hardest_braking)
         s_hi, _ = _extreme_rollout(s0, v0, a0, *self._hardest_acceleration)
-        # the stop distance in numpy's scalar power, v^2 (libm's pow, not v * v)
+        # the stop distance stays numpy's scalar arithmetic (its v ** 2 need not be v * v)
         return (_gaps_surely_broken(s_lo, v_lo, s_hi, leader, follower,
                                     cfg.min_time_headway_s, margin)
                 or bool(stop < s_lo[-1] + v_lo[-1] ** 2 / (2.0 * cfg.max_braking_mps2)

@@ -406,10 +406,11 @@ def test_scalar_minimum_and_maximum_keep_numpys_tie_rule():
     values = [0.0, -0.0, 1.5, -2.0, np.inf, -np.inf, 5e-324]
     for a in values:
         for b in values:
-            assert same_bits(np_minimum(a, b), np.minimum(np.full(9, a), b)[0]), (a, b)
-            assert same_bits(np_maximum(a, b), np.maximum(np.full(9, a), b)[0]), (a, b)
-            assert same_bits(np_minimum(a, b), np.minimum(a, np.full(9, b))[0]), (a, b)
-            assert same_bits(np_maximum(a, b), np.maximum(a, np.full(9, b))[0]), (a, b)
+            for n in (1, 3, 25):  # numpy's scalar and SIMD loops, and their tails
+                A, B = np.full(n, a), np.full(n, b)
+                for first, second in ((A, b), (a, B), (A, B)):
+                    assert same_bits(np.full(n, np_minimum(a, b)), np.minimum(first, second))
+                    assert same_bits(np.full(n, np_maximum(a, b)), np.maximum(first, second))
 
 
 def test_all_finite():
