@@ -11,7 +11,7 @@ loops do the same in one call each, with the same bits:
 - :func:`screen_pairs`: the pairs that could bind, and those no plan avoids;
 - :func:`allocate_risk_compiled`: :func:`planner.risk.allocate_risk`, which stays the
   reference: every sum is numpy's pairwise summation over the same elements in the
-  same order (:func:`_pairwise_sum`), the sort lexsort's order;
+  same order (:func:`pairwise_sum`), the sort lexsort's order;
 - :func:`tightened_bounds`: the rooms and needs at the pairs' radii, and the MPC's
   bounds over the constrained pairs.
 
@@ -19,6 +19,8 @@ The arithmetic is element by element in numpy's order, without fused multiply-ad
 tests/planner/test_compiled.py holds each kernel to the numpy it replaced bit for bit.
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import njit
@@ -38,37 +40,74 @@ def _input(dtype: nb.Type, ndim: int) -> nb.Array:
 
 _in_f8_1, _in_f8_2, _in_f8_3 = _input(nb.float64, 1), _input(nb.float64, 2), _input(nb.float64, 3)
 _in_i8_2 = _input(nb.int64, 2)
-_in_b1_1, _in_b1_2, _in_b1_3 = _input(nb.boolean, 1), _input(nb.boolean, 2), _input(nb.boolean, 3)
 
-_PAIRWISE_BLOCK = 128  # numpy's PW_BLOCKSIZE
+# numpy's arithmetic rules, shared by the planner's compiled loops (here, planner.mpc,
+# planner.lateral): its pairwise order for sums, its tie rule for minimum / maximum
+F8_IN = nb.Array(nb.float64, 1, "A", readonly=True)  # an input: any array, read-only too
+F8_OUT = nb.float64[:]  # an output: a writable array
 
 
-@njit((_in_f8_1, nb.int64, nb.int64), cache=True)
-def _pairwise_sum(a: np.ndarray, start: int, count: int) -> float:
-    """``a[start:start + count].sum()`` as numpy adds a contiguous float64 array
-    (numpy/_core/src/umath/loops_utils.h.src, pairwise_sum): in order below 8
-    elements, with 8 interleaved accumulators up to 128, halves beyond."""
-    if count < 8:
+@njit(nb.float64(nb.float64, nb.float64), cache=True)
+def np_minimum(a: float, b: float) -> float:
+    """``np.minimum(a, b)`` for numbers that are not NaN: the second one on a tie (which
+    tells only for 0.0 and -0.0)."""
+    return a if a < b else b
+
+
+@njit(nb.float64(nb.float64, nb.float64), cache=True)
+def np_maximum(a: float, b: float) -> float:
+    """``np.maximum(a, b)`` for numbers that are not NaN (the second one on a tie)."""
+    return a if a > b else b
+
+
+@njit(nb.float64(F8_IN, nb.int64, nb.int64), cache=True)
+def _pairwise(a: np.ndarray, start: int, n: int) -> float:
+    """numpy's pairwise summation of a[start:start + n]: 8 running sums per block of at
+    most 128, larger blocks split in halves (a multiple of 8 first)."""
+    if n < 8:
         total = 0.0
-        for i in range(count):
-            total += a[start + i]
+        for i in range(start, start + n):
+            total += a[i]
         return total
-    if count <= _PAIRWISE_BLOCK:
-        r = a[start:start + 8].copy()
-        i = 8
-        while i < count - count % 8:
-            for j in range(8):
-                r[j] += a[start + i + j]
+    if n <= 128:
+        r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
+        r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
+        i, stop = start + 8, start + n - n % 8
+        while i < stop:
+            r0 += a[i]
+            r1 += a[i + 1]
+            r2 += a[i + 2]
+            r3 += a[i + 3]
+            r4 += a[i + 4]
+            r5 += a[i + 5]
+            r6 += a[i + 6]
+            r7 += a[i + 7]
             i += 8
-        total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
-        while i < count:
-            total += a[start + i]
+        total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < start + n:
+            total += a[i]
             i += 1
         return total
-    half = count // 2
+    half = n // 2
     half -= half % 8
-    return _pairwise_sum(a, start, half) + _pairwise_sum(a, start + half, count - half)
+    return _pairwise(a, start, half) + _pairwise(a, start + half, n - half)
 
+
+@njit(nb.float64(F8_IN, nb.int64, nb.int64), cache=True)
+def pairwise_sum(a: np.ndarray, start: int, n: int) -> float:
+    """``np.sum(a[start:start + n])`` bit for bit: the reduction starts from add's
+    identity 0.0 (so a sum of -0.0s is 0.0), then numpy's pairwise order."""
+    return 0.0 + _pairwise(a, start, n)
+
+
+@njit(nb.boolean(F8_IN), cache=True)
+def all_finite(a: np.ndarray) -> bool:
+    """np.isfinite(a).all()."""
+    for x in a:  # noqa: SIM110 (a loop numba compiles, without a temporary)
+        if not math.isfinite(x):
+            return False
+    return True
+_in_b1_1, _in_b1_2, _in_b1_3 = _input(nb.boolean, 1), _input(nb.boolean, 2), _input(nb.boolean, 3)
 
 @njit((_in_f8_2, _in_b1_2), cache=True)
 def _masked_sum(p: np.ndarray, mask: np.ndarray) -> float:
@@ -80,7 +119,7 @@ def _masked_sum(p: np.ndarray, mask: np.ndarray) -> float:
             if mask[i, m]:
                 picked[count] = p[i, m]
                 count += 1
-    return _pairwise_sum(picked, 0, count)
+    return pairwise_sum(picked, 0, count)
 
 
 @njit((_in_b1_3, _in_b1_3, _in_b1_3, _in_b1_3, _in_b1_3, _in_b1_3, _in_f8_2, _in_b1_1, _b1_2,
@@ -170,7 +209,7 @@ def _allocate(p: np.ndarray, active: np.ndarray, unavoidable: np.ndarray,
                 fitting[fits] = probabilities[j]
                 fits += 1
                 charged[droppable[j] // modes, droppable[j] % modes] = True
-        spent += _pairwise_sum(fitting, 0, fits)
+        spent += pairwise_sum(fitting, 0, fits)
     for i in range(n):
         for m in range(modes):
             constrained[i, m] = act[i, m] and not charged[i, m]
@@ -215,7 +254,7 @@ def _allocate(p: np.ndarray, active: np.ndarray, unavoidable: np.ndarray,
                     risk[i, m] = max(share / p[i, m], MIN_CONDITIONAL_RISK)
                     spend[j] = p[i, m] * risk[i, m]
                     j += 1
-        spent += _pairwise_sum(spend, 0, kept)
+        spent += pairwise_sum(spend, 0, kept)
     bound = min(spent + (unavoidable_mass if over else 0.0), 1.0)
     return _masked_sum(p, charged), screened_mass, bound, not over
 

@@ -60,17 +60,9 @@ import scipy.sparse as sp
 from numba import njit
 from numba import types as nb
 
+from planner.compiled import F8_IN, F8_OUT, all_finite, np_maximum, np_minimum, pairwise_sum
 from planner.motion import QUINTIC_PEAK_SPEED_FACTOR, quintic_profile
-from planner.mpc import (
-    F8_IN,
-    F8_OUT,
-    all_finite,
-    np_maximum,
-    np_minimum,
-    osqp_solve,
-    osqp_update,
-    pairwise_sum,
-)
+from planner.mpc import osqp_solve, osqp_update
 from planner.settings import LateralSettings
 
 INF = float(osqp.constant("OSQP_INFTY"))

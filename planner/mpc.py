@@ -58,6 +58,7 @@ import scipy.sparse as sp
 from numba import njit
 from numba import types as nb
 
+from planner.compiled import F8_IN, F8_OUT, all_finite, np_maximum, np_minimum, pairwise_sum
 from planner.settings import MPCSettings
 
 # OSQP's infinity: a bound at or beyond it is no bound. A smaller stand-in (1e20 here
@@ -96,73 +97,8 @@ _INFEASIBLE = {
 # for sums, its tie rule for minimum / maximum, and no transcendental function (numpy's
 # may differ from libm's). Signatures given, so they compile (or load from numba's
 # cache, next to this file) on import, not within a decision. error_model="numpy": a
-# float division by 0 gives inf, as numpy's does, instead of raising.
-F8_IN = nb.Array(nb.float64, 1, "A", readonly=True)  # an input: any array, read-only too
-F8_OUT = nb.float64[:]  # an output: a writable array
-
-
-@njit(nb.float64(nb.float64, nb.float64), cache=True)
-def np_minimum(a: float, b: float) -> float:
-    """``np.minimum(a, b)`` for numbers that are not NaN: the second one on a tie (which
-    tells only for 0.0 and -0.0)."""
-    return a if a < b else b
-
-
-@njit(nb.float64(nb.float64, nb.float64), cache=True)
-def np_maximum(a: float, b: float) -> float:
-    """``np.maximum(a, b)`` for numbers that are not NaN (the second one on a tie)."""
-    return a if a > b else b
-
-
-@njit(nb.float64(F8_IN, nb.int64, nb.int64), cache=True)
-def _pairwise(a: np.ndarray, start: int, n: int) -> float:
-    """numpy's pairwise summation of a[start:start + n]: 8 running sums per block of at
-    most 128, larger blocks split in halves (a multiple of 8 first)."""
-    if n < 8:
-        total = 0.0
-        for i in range(start, start + n):
-            total += a[i]
-        return total
-    if n <= 128:
-        r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
-        r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
-        i, stop = start + 8, start + n - n % 8
-        while i < stop:
-            r0 += a[i]
-            r1 += a[i + 1]
-            r2 += a[i + 2]
-            r3 += a[i + 3]
-            r4 += a[i + 4]
-            r5 += a[i + 5]
-            r6 += a[i + 6]
-            r7 += a[i + 7]
-            i += 8
-        total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while i < start + n:
-            total += a[i]
-            i += 1
-        return total
-    half = n // 2
-    half -= half % 8
-    return _pairwise(a, start, half) + _pairwise(a, start + half, n - half)
-
-
-@njit(nb.float64(F8_IN, nb.int64, nb.int64), cache=True)
-def pairwise_sum(a: np.ndarray, start: int, n: int) -> float:
-    """``np.sum(a[start:start + n])`` bit for bit: the reduction starts from add's
-    identity 0.0 (so a sum of -0.0s is 0.0), then numpy's pairwise order."""
-    return 0.0 + _pairwise(a, start, n)
-
-
-@njit(nb.boolean(F8_IN), cache=True)
-def all_finite(a: np.ndarray) -> bool:
-    """np.isfinite(a).all()."""
-    for x in a:  # noqa: SIM110 (a loop numba compiles, without a temporary)
-        if not math.isfinite(x):
-            return False
-    return True
-
-
+# float division by 0 gives inf, as numpy's does, instead of raising. numpy's sum and
+# tie rules, as numba functions, are in planner.compiled.
 # LongitudinalMPC's limits, in one array for the kernels below (_limits)
 _LIM_BRAKING, _LIM_ACCELERATION, _LIM_SPEED, _LIM_HEADWAY, _LIM_COMFORT = range(5)
 

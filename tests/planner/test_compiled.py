@@ -7,26 +7,53 @@ import numpy as np
 import pytest
 
 from planner.compiled import (
-    _pairwise_sum,
+    all_finite,
     allocate_risk_compiled,
+    np_maximum,
+    np_minimum,
     pair_frame,
     pair_roles,
+    pairwise_sum,
     screen_pairs,
     tightened_bounds,
 )
 from planner.risk import allocate_risk
+from tests.planner._bits import same_bits
 
 
-def test_pairwise_sum_adds_as_numpy_does():
-    # lengths across numpy's three regimes (in order, 8 accumulators, halves), values
-    # over 9 decades so that the order of the additions shows in the last bits
-    rng = np.random.default_rng(0)
-    for n in list(range(0, 300)) + [511, 1000, 4097]:
-        a = rng.random(n) * 10.0 ** rng.integers(-6, 3, n)
-        assert _pairwise_sum(a, 0, n) == float(a.sum()), n
-    # a plain left-to-right sum differs on such data: the test can tell the orders apart
-    assert any(_pairwise_sum(b, 0, b.size) != sum(b.tolist()) for b in
+def test_pairwise_sum_is_np_sum_bit_for_bit():
+    rng = np.random.default_rng(21)
+    for n in list(range(0, 300)) + [511, 1000, 1031]:
+        a = rng.normal(0.0, 1.0, n) * 10.0 ** rng.uniform(-6, 6, n)
+        assert same_bits(pairwise_sum(a, 0, n), np.sum(a)), n
+        if n > 5:  # a part of a longer array, read-only
+            a.flags.writeable = False
+            assert same_bits(pairwise_sum(a, 3, n - 5), np.sum(a[3:n - 2])), n
+    for n in (1, 7, 8, 9, 130):  # a sum of -0.0s is 0.0, as numpy's
+        assert same_bits(pairwise_sum(np.full(n, -0.0), 0, n), np.sum(np.full(n, -0.0)))
+    # its order, not just its value: a sum from left to right differs on such data
+    assert any(pairwise_sum(b, 0, b.size) != sum(b.tolist()) for b in
                (rng.random(64) * 10.0 ** rng.integers(-6, 3, 64) for _ in range(50)))
+
+
+def test_scalar_minimum_and_maximum_keep_numpys_tie_rule():
+    values = [0.0, -0.0, 1.5, -2.0, np.inf, -np.inf, 5e-324]
+    for a in values:
+        for b in values:
+            for n in (1, 3, 25):  # numpy's scalar and SIMD loops, and their tails
+                A, B = np.full(n, a), np.full(n, b)
+                for first, second in ((A, b), (a, B), (A, B)):
+                    assert same_bits(np.full(n, np_minimum(a, b)), np.minimum(first, second))
+                    assert same_bits(np.full(n, np_maximum(a, b)), np.maximum(first, second))
+
+
+def test_all_finite():
+    a = np.arange(5.0)
+    assert all_finite(a) and all_finite(np.zeros(0))
+    for bad in (np.nan, np.inf, -np.inf):
+        b = a.copy()
+        b[2] = bad
+        assert not all_finite(b)
 
 
 def _random_problem(rng: np.random.Generator) -> dict:

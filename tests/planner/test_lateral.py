@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from planner.lateral import LateralMPC, LateralSettings
+from tests.planner._bits import same_bits
 
 SETTINGS = LateralSettings()
 N = SETTINGS.horizon_steps
@@ -321,11 +322,6 @@ def test_same_inputs_same_plan():
 # The compiled glue of LateralMPC.solve against the numpy it stands for, bit for bit (the
 # planner's decisions are compared by digest): random speed plans with stops, starts and
 # signed zeros, starts beyond every limit, both directions.
-
-def same_bits(a: np.ndarray | float, b: np.ndarray | float) -> bool:
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    return a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
-
 
 # a second configuration, so that no identity of the default constants (0.8 = 4 x 0.2)
 # hides a changed order

@@ -5,6 +5,7 @@ import pytest
 
 from planner.mpc import LongitudinalMPC
 from planner.settings import MPCSettings
+from tests.planner._bits import same_bits
 
 SETTINGS = MPCSettings()
 N = SETTINGS.horizon_steps
@@ -379,50 +380,6 @@ def test_a_new_reference_speed_reaches_the_solver():
 
 # The compiled glue of LongitudinalMPC.solve against the numpy it stands for, bit for bit
 # (the planner's decisions are compared by digest).
-
-def same_bits(a: np.ndarray | float, b: np.ndarray | float) -> bool:
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    return a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
-
-
-def test_pairwise_sum_is_np_sum_bit_for_bit():
-    from planner.mpc import pairwise_sum
-
-    rng = np.random.default_rng(21)
-    for n in list(range(0, 300)) + [511, 1000, 1031]:
-        a = rng.normal(0.0, 1.0, n) * 10.0 ** rng.uniform(-6, 6, n)
-        assert same_bits(pairwise_sum(a, 0, n), np.sum(a)), n
-        if n > 5:  # a part of a longer array, read-only
-            a.flags.writeable = False
-            assert same_bits(pairwise_sum(a, 3, n - 5), np.sum(a[3:n - 2])), n
-        # its order, not just its value: a sequential sum differs on some of these
-    for n in (1, 7, 8, 9, 130):  # a sum of -0.0s is 0.0, as numpy's
-        assert same_bits(pairwise_sum(np.full(n, -0.0), 0, n), np.sum(np.full(n, -0.0)))
-
-
-def test_scalar_minimum_and_maximum_keep_numpys_tie_rule():
-    from planner.mpc import np_maximum, np_minimum
-
-    values = [0.0, -0.0, 1.5, -2.0, np.inf, -np.inf, 5e-324]
-    for a in values:
-        for b in values:
-            for n in (1, 3, 25):  # numpy's scalar and SIMD loops, and their tails
-                A, B = np.full(n, a), np.full(n, b)
-                for first, second in ((A, b), (a, B), (A, B)):
-                    assert same_bits(np.full(n, np_minimum(a, b)), np.minimum(first, second))
-                    assert same_bits(np.full(n, np_maximum(a, b)), np.maximum(first, second))
-
-
-def test_all_finite():
-    from planner.mpc import all_finite
-
-    a = np.arange(5.0)
-    assert all_finite(a) and all_finite(np.zeros(0))
-    for bad in (np.nan, np.inf, -np.inf):
-        b = a.copy()
-        b[2] = bad
-        assert not all_finite(b)
-
 
 def test_compiled_no_plan_is_braking_profile_bit_for_bit(mpc):
     from planner.mpc import braking_profile
