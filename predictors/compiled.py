@@ -90,17 +90,19 @@ def slopes_and_neighbours_at(vehicle_id: np.ndarray, frame: np.ndarray, s_m: np.
     span = float(s_m.max() - s_min) + 1.0
     group = (frame - first_frame) * lane_slots + lane_id
     key = group.astype(np.float64) * span + (s_m - s_min)
-    groups = group.max() + 1
+    # bucket b holds group b + lowest (a lane id below 0 in a caller's table: groups below 0)
+    lowest = min(group.min(), 0)
+    groups = group.max() - lowest + 1
     start = np.zeros(groups + 1, dtype=np.int64)
     for row in range(n):
-        start[group[row] + 1] += 1
+        start[group[row] - lowest + 1] += 1
     for g in range(groups):
         start[g + 1] += start[g]
     members = np.empty(n, dtype=np.int64)
     filled = start[:-1].copy()
     for row in range(n):
-        members[filled[group[row]]] = row
-        filled[group[row]] += 1
+        members[filled[group[row] - lowest]] = row
+        filled[group[row] - lowest] += 1
     for a in range(slots.size):
         slot = slots[a]
         step = _LANE_STEP_OF_PAIR[slot // 2]
@@ -108,12 +110,13 @@ def slopes_and_neighbours_at(vehicle_id: np.ndarray, frame: np.ndarray, s_m: np.
         for j in range(at.size):
             row = at[j]
             wanted = group[row] + step
-            if wanted < 0 or wanted >= groups:
+            bucket = wanted - lowest
+            if bucket < 0 or bucket >= groups:
                 continue
             query = float(wanted) * span + (s_m[row] - s_min)
             found = -1
             best = np.inf if front else -np.inf
-            for index in range(start[wanted], start[wanted + 1]):
+            for index in range(start[bucket], start[bucket + 1]):
                 member = members[index]
                 other = key[member]
                 # front: the first row after the query; rear: the last row before it

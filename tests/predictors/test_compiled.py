@@ -155,3 +155,19 @@ def test_online_features_take_other_integer_and_float_types():
     wide = row_features(rows, lanes, layouts=[layout], at=at.astype(np.int64))
     for name, values in row_features(narrow, lanes, layouts=[layout], at=at).items():
         np.testing.assert_array_equal(values, wide[name], err_msg=name)
+
+
+def test_neighbours_of_lane_ids_off_the_layout_equal_the_numpy_lookups():
+    # a caller's table may hold lane ids the layout does not (0, negative, beyond it):
+    # the compiled search groups them as the numpy does
+    rng = np.random.default_rng(8)
+    rows = _rows(rng, vehicles=25)
+    lane_id = rows.lane_id + rng.choice([0, 0, 0, -2, -5, 3], rows.lane_id.size)
+    at = rng.integers(0, lane_id.size, 200).astype(np.int64)
+    slots = np.arange(6, dtype=np.int64)
+    _, _, found = slopes_and_neighbours_at(
+        rows.vehicle_id, rows.frame, rows.s_m, rows.d_m, rows.speed_mps, lane_id, 4, at,
+        slots, LATERAL_SPEED_WINDOW, ACCELERATION_WINDOW, FRAME_DT_S)
+    np.testing.assert_array_equal(found, neighbour_row_matrix(
+        rows.frame, lane_id, rows.s_m, 4, at, None, tuple(slots.tolist())))
+    assert (found >= 0).any()
