@@ -27,24 +27,21 @@ from numba import njit
 from numba import types as nb
 
 from planner.risk import MIN_CONDITIONAL_RISK, SCREEN_RISK, RiskAllocation
+from predictors.compiled import readonly_array
 
 # Signatures given, so that the kernels compile (or load from numba's cache, next to
 # this file) on import, not within a decision. Any memory layout; inputs read-only
-# (a writable array passes as one), as the decision's shared arrays are.
-_f8_1, _b1_2, _b1_3 = nb.float64[:], nb.boolean[:, :], nb.boolean[:, :, :]
-
-
-def _input(dtype: nb.Type, ndim: int) -> nb.Array:
-    return nb.Array(dtype, ndim, "A", readonly=True)
-
-
-_in_f8_1, _in_f8_2, _in_f8_3 = _input(nb.float64, 1), _input(nb.float64, 2), _input(nb.float64, 3)
-_in_i8_2 = _input(nb.int64, 2)
+# (a writable array passes as one), as the decision's shared arrays are. F8_IN / F8_OUT
+# also for planner.mpc and planner.lateral.
+F8_IN, F8_OUT = readonly_array(nb.float64, 1), nb.float64[:]
+_in_f8_2, _in_f8_3 = readonly_array(nb.float64, 2), readonly_array(nb.float64, 3)
+_in_i8_2 = readonly_array(nb.int64, 2)
+_in_b1_1, _in_b1_2, _in_b1_3 = (readonly_array(nb.boolean, 1), readonly_array(nb.boolean, 2),
+                                readonly_array(nb.boolean, 3))
+_b1_2, _b1_3 = nb.boolean[:, :], nb.boolean[:, :, :]
 
 # numpy's arithmetic rules, shared by the planner's compiled loops (here, planner.mpc,
 # planner.lateral): its pairwise order for sums, its tie rule for minimum / maximum
-F8_IN = nb.Array(nb.float64, 1, "A", readonly=True)  # an input: any array, read-only too
-F8_OUT = nb.float64[:]  # an output: a writable array
 
 
 @njit(nb.float64(nb.float64, nb.float64), cache=True)
@@ -107,7 +104,6 @@ def all_finite(a: np.ndarray) -> bool:
         if not math.isfinite(x):
             return False
     return True
-_in_b1_1, _in_b1_2, _in_b1_3 = _input(nb.boolean, 1), _input(nb.boolean, 2), _input(nb.boolean, 3)
 
 @njit((_in_f8_2, _in_b1_2), cache=True)
 def _masked_sum(p: np.ndarray, mask: np.ndarray) -> float:
@@ -151,7 +147,7 @@ def screen_pairs(lead_role: np.ndarray, follow_role: np.ndarray, lead_reach: np.
             unavoidable[i, m] = on and met
 
 
-@njit((_in_f8_2, _in_b1_2, _in_b1_2, _in_f8_1, nb.float64, nb.float64, nb.float64,
+@njit((_in_f8_2, _in_b1_2, _in_b1_2, F8_IN, nb.float64, nb.float64, nb.float64,
        nb.float64[:, :], _b1_2, _b1_2), cache=True)
 def _allocate(p: np.ndarray, active: np.ndarray, unavoidable: np.ndarray,
               order_key: np.ndarray, budget: float, probability_floor: float,
@@ -320,7 +316,7 @@ def tightened_bounds(lead_role: np.ndarray, follow_role: np.ndarray, kept: np.nd
     return leaders_at_end
 
 
-@njit((_in_f8_1, _in_f8_3, _in_f8_3, _in_b1_2, _in_b1_2, _in_b1_2, _in_b1_1, _in_f8_1,
+@njit((F8_IN, _in_f8_3, _in_f8_3, _in_b1_2, _in_b1_2, _in_b1_2, _in_b1_1, F8_IN,
        nb.float64, _b1_3, _b1_3), cache=True)
 def pair_roles(d_e: np.ndarray, d_m: np.ndarray, sigma_d_m: np.ndarray, possible: np.ndarray,
                ahead: np.ndarray, follower_rows: np.ndarray, follower_steps: np.ndarray,
@@ -345,7 +341,7 @@ def pair_roles(d_e: np.ndarray, d_m: np.ndarray, sigma_d_m: np.ndarray, possible
 _out_f8_3, _out_b1_3 = nb.float64[:, :, :], _b1_3
 
 
-@njit((_in_f8_3, _in_f8_3, _in_f8_1, _in_f8_2, _in_f8_2, _in_f8_1, _in_f8_1, _in_f8_1,
+@njit((_in_f8_3, _in_f8_3, F8_IN, _in_f8_2, _in_f8_2, F8_IN, F8_IN, F8_IN,
        nb.float64, nb.float64, nb.float64, nb.float64, nb.float64, nb.float64,
        _out_f8_3, _out_f8_3, _out_f8_3, _out_f8_3, _out_f8_3,
        _out_b1_3, _out_b1_3, _out_b1_3, _out_b1_3), cache=True)

@@ -64,6 +64,7 @@ from planner.compiled import F8_IN, F8_OUT, all_finite, np_maximum, np_minimum, 
 from planner.motion import QUINTIC_PEAK_SPEED_FACTOR, quintic_profile
 from planner.mpc import osqp_solve, osqp_update
 from planner.settings import LateralSettings
+from predictors.compiled import readonly_array
 
 INF = float(osqp.constant("OSQP_INFTY"))
 
@@ -190,8 +191,7 @@ def reachable_reference(x0: np.ndarray, d_target_m: float, speed_mps: np.ndarray
 # see planner/mpc.py for the rules they keep. Their limits come in one array, in
 # this order (_limits):
 _LIM_DT, _LIM_KAPPA, _LIM_A_LAT, _LIM_RATE, _LIM_JERK, _LIM_HEADING, _LIM_FRACTION = range(7)
-_I8_IN = nb.Array(nb.int64, 1, "A", readonly=True)
-_B_IN = nb.Array(nb.boolean, 1, "A", readonly=True)
+_I8_IN, _B_IN = readonly_array(nb.int64, 1), readonly_array(nb.boolean, 1)
 
 
 def _limits(settings: LateralSettings) -> np.ndarray:

@@ -18,12 +18,14 @@ from numba import njit
 from numba import types as nb
 
 
-def _input(dtype: nb.Type, ndim: int) -> nb.Array:
-    """A read-only array argument of any layout (a writable one passes as one)."""
+def readonly_array(dtype: nb.Type, ndim: int) -> nb.Array:
+    """A kernel's read-only array argument of any layout (a writable array passes as
+    one): the numba type every compiled loop of the project declares its inputs with."""
     return nb.Array(dtype, ndim, "A", readonly=True)
 
 
-_in_f8_1, _in_i8_1 = _input(nb.float64, 1), _input(nb.int64, 1)
+_in_f8_1, _in_i8_1 = readonly_array(nb.float64, 1), readonly_array(nb.int64, 1)
+_in_f8_2, _in_i8_2 = readonly_array(nb.float64, 2), readonly_array(nb.int64, 2)
 
 # the own, left and right lane's id step of NEIGHBOUR_SLOTS' pairs (front, rear)
 _LANE_STEP_OF_PAIR = (0, -1, 1)
@@ -127,7 +129,7 @@ def slopes_and_neighbours_at(vehicle_id: np.ndarray, frame: np.ndarray, s_m: np.
     return lateral_speed, acceleration, neighbours
 
 
-@njit((_input(nb.float64, 2), _in_i8_1, _in_i8_1, nb.int64, nb.int64, _in_f8_1, nb.float64),
+@njit((_in_f8_2, _in_i8_1, _in_i8_1, nb.int64, nb.int64, _in_f8_1, nb.float64),
       cache=True)
 def recent_rows(history: np.ndarray, vehicle_id: np.ndarray, ids: np.ndarray, window: int,
                 lookback: int, boundaries_m: np.ndarray, frame_rate_hz: float
@@ -183,7 +185,7 @@ def recent_rows(history: np.ndarray, vehicle_id: np.ndarray, ids: np.ndarray, wi
     return True, out_id, out_frame, s, d, speed, lane
 
 
-@njit((_in_f8_1, _in_f8_1, _in_f8_1, _in_i8_1, _in_i8_1, _input(nb.int64, 2), _in_i8_1,
+@njit((_in_f8_1, _in_f8_1, _in_f8_1, _in_i8_1, _in_i8_1, _in_i8_2, _in_i8_1,
        _in_f8_1, _in_f8_1, nb.float64, nb.float64, nb.float64), cache=True)
 def row_quantities_at(s_m: np.ndarray, d_m: np.ndarray, speed_mps: np.ndarray,
                       lane_id: np.ndarray, at: np.ndarray, neighbours: np.ndarray,
