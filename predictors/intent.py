@@ -96,13 +96,7 @@ def _recent_rows(tracks: Sequence[Track], lanes: LaneLayout, ids: np.ndarray,
     cost (a 3 s history is 30 rows; the SA-LSTM window needs 6 + 9)."""
     from predictors.compiled import recent_rows as compiled_recent_rows
     from predictors.data.schema import FRAME_RATE_HZ
-    from predictors.dataset import (
-        ACCELERATION_WINDOW,
-        LATERAL_SPEED_WINDOW,
-        RowArrays,
-        history_rows,
-        row_arrays_of,
-    )
+    from predictors.dataset import ACCELERATION_WINDOW, LATERAL_SPEED_WINDOW, RowArrays
 
     lookback = max(LATERAL_SPEED_WINDOW, ACCELERATION_WINDOW) - 1
     # one compiled pass over the stacked histories; the numpy below for histories out
@@ -117,6 +111,16 @@ def _recent_rows(tracks: Sequence[Track], lanes: LaneLayout, ids: np.ndarray,
         np.asarray(lanes.boundaries_m, dtype=float), float(FRAME_RATE_HZ))
     if in_order:
         return RowArrays(*columns)
+    return _recent_rows_numpy(tracks, lanes, ids, window, lookback)
+
+
+def _recent_rows_numpy(tracks: Sequence[Track], lanes: LaneLayout, ids: np.ndarray,
+                       window: int, lookback: int) -> RowArrays:
+    """:func:`_recent_rows` with numpy (histories sorted and their repeated frames
+    dropped first): the reference the compiled pass is held to, and the path for
+    histories out of order."""
+    from predictors.dataset import history_rows, row_arrays_of
+
     vehicle_id, frame, history = history_rows(tracks)
     oldest = _window_rows(vehicle_id, ids, window)[:, 0]
     keep = frame >= int(frame[oldest].min()) - lookback

@@ -102,20 +102,9 @@ def test_no_rows_and_single_rows():
     assert lateral[0] == acceleration[0] == 0.0 and (found == -1).all()
 
 
-def _reference_recent_rows(tracks, lanes, ids, window):
-    """predictors.intent._recent_rows' numpy path."""
-    from predictors.dataset import history_rows, row_arrays_of
-    from predictors.intent import _window_rows
-
-    vehicle_id, frame, history = history_rows(tracks)
-    oldest = _window_rows(vehicle_id, ids, window)[:, 0]
-    keep = frame >= int(frame[oldest].min()) - (max(LATERAL_SPEED_WINDOW, ACCELERATION_WINDOW) - 1)
-    return row_arrays_of(vehicle_id[keep], frame[keep], history[keep], lanes)
-
-
 @pytest.mark.parametrize("shuffled", [False, True])
 def test_recent_rows_equal_the_numpy_path(shuffled):
-    from predictors.intent import _recent_rows
+    from predictors.intent import _recent_rows, _recent_rows_numpy
     from predictors.messages import Track
 
     rng = np.random.default_rng(3)
@@ -134,7 +123,8 @@ def test_recent_rows_equal_the_numpy_path(shuffled):
     ids = np.sort(rng.choice([t.track_id for t in tracks], 25, replace=False))
     for window in (6, 20):
         fast = _recent_rows(tracks, lanes, ids, window)
-        reference = _reference_recent_rows(tracks, lanes, ids, window)
+        lookback = max(LATERAL_SPEED_WINDOW, ACCELERATION_WINDOW) - 1  # as _recent_rows's
+        reference = _recent_rows_numpy(tracks, lanes, ids, window, lookback)
         for name in ("vehicle_id", "frame", "s_m", "d_m", "speed_mps", "lane_id"):
             np.testing.assert_array_equal(getattr(fast, name), getattr(reference, name),
                                           err_msg=name)
