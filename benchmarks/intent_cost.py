@@ -45,7 +45,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     check_arguments(args)
     scenario = load_scenario(args.scenario)
-    planner = HybridPlanner(PlannerSettings.from_yaml(), default_intent_model(),
+    settings = PlannerSettings.from_yaml()
+    planner = HybridPlanner(settings, default_intent_model(settings.intent.model_precision),
                             use_observation_intents=False)
     # branched: constrained, but left to a braking branch after the move would show
     # (planner.contingency): the plan respects it only until then

@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.intent == "learned":
         from predictors.intent import load_default_intent_model
 
-        intent_model = load_default_intent_model()
+        intent_model = load_default_intent_model(settings.intent.model_precision)
     planner = HybridPlanner(settings, intent_model=intent_model)
     wall_passes: list[list[float]] = []
     cpu_passes: list[list[float]] = []

@@ -6,8 +6,9 @@ building from the histories plus one batched SA-LSTM and one DSA-DLC forward
 pass; DSA-DLC's style refreshed every ``style_refresh_steps`` calls) on one
 thread. Target (issue 15): median <= 1 ms for 50 vehicles.
 
-``*_max_abs_diff`` compare the fast inference path (onnxruntime sessions) with
-the torch modules (``LearnedIntentModel(fast_path=False)``) on the same calls.
+``*_max_abs_diff`` compare the fast inference path (onnxruntime sessions, at
+``--precision``) with the torch modules (``LearnedIntentModel(fast_path=False)``, float32)
+on the same calls.
 With ``--planner-episodes N`` it also records N dense episodes as ``bench
 planner`` does, runs the hybrid planner over them with the shipped model and
 replays the model's calls as the planner made them (its targets, the ego as a
@@ -20,6 +21,8 @@ import argparse
 import time
 from typing import Any
 
+from predictors.intent import SA_LSTM_PRECISIONS
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicles", type=int, default=50)
@@ -27,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sa-lstm", default=None, help="checkpoint (default: shipped)")
     parser.add_argument("--dsa-dlc", default=None, help="checkpoint (default: shipped)")
+    parser.add_argument("--precision", default="float32", choices=SA_LSTM_PRECISIONS,
+                        help="the SA-LSTM online copy's arithmetic (probability_max_abs_diff: "
+                        "against the float32 torch modules)")
     parser.add_argument("--planner-episodes", type=int, default=0,
                         help="also replay the intent calls of the hybrid planner over this "
                         "many dense `bench planner` episodes (0: skip)")
@@ -65,7 +71,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     )
 
     torch.set_num_threads(1)
-    model = load_intent_model(args.sa_lstm or DEFAULT_SA_LSTM, args.dsa_dlc or DEFAULT_DSA_DLC)
+    model = load_intent_model(args.sa_lstm or DEFAULT_SA_LSTM, args.dsa_dlc or DEFAULT_DSA_DLC,
+                              args.precision)
     tracks, lanes = _scene(args.vehicles, args.seed)
     ego = tracks.pop()
     for _ in range(20):
@@ -84,13 +91,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             spent.append(time.perf_counter() - start)
         return round(float(np.median(spent)) * 1000.0, 3)
 
-    sa_only = median_ms(LearnedIntentModel(model.sa_lstm, None))
-    every_step = median_ms(LearnedIntentModel(model.sa_lstm, model.dsa_dlc, style_refresh_steps=1))
-    fast = LearnedIntentModel(model.sa_lstm, model.dsa_dlc)
+    sa_only = median_ms(LearnedIntentModel(model.sa_lstm, None, precision=args.precision))
+    every_step = median_ms(LearnedIntentModel(model.sa_lstm, model.dsa_dlc, style_refresh_steps=1,
+                                              precision=args.precision))
+    fast = LearnedIntentModel(model.sa_lstm, model.dsa_dlc, precision=args.precision)
     reference = LearnedIntentModel(model.sa_lstm, model.dsa_dlc, fast_path=False)
     scene_diff = _max_abs_diff([[(tracks, lanes, ego, None)] * 10], fast, reference)
     figures: dict[str, Any] = {
         "vehicles": args.vehicles, "steps": args.steps, "threads": 1, "backend": model.backend,
+        "precision": args.precision,
         "median_ms": round(float(np.median(ms)), 3),
         "mean_ms": round(float(np.mean(ms)), 3),
         "p90_ms": round(float(np.percentile(ms, 90)), 3),
@@ -153,7 +162,7 @@ def _planner_call_figures(args: argparse.Namespace, model: Any) -> dict[str, Any
     from predictors.intent import LearnedIntentModel
 
     episodes = _planner_calls(args, model)
-    fast = LearnedIntentModel(model.sa_lstm, model.dsa_dlc)
+    fast = LearnedIntentModel(model.sa_lstm, model.dsa_dlc, precision=args.precision)
     spent = []
     for _ in range(3):  # the median of three replays: the machine is shared
         times = []
@@ -166,7 +175,8 @@ def _planner_call_figures(args: argparse.Namespace, model: Any) -> dict[str, Any
         spent.append(np.asarray(times) * 1000.0)
     ms = np.median(np.stack(spent), axis=0)
     reference = LearnedIntentModel(model.sa_lstm, model.dsa_dlc, fast_path=False)
-    diff = _max_abs_diff(episodes, LearnedIntentModel(model.sa_lstm, model.dsa_dlc), reference)
+    diff = _max_abs_diff(episodes, LearnedIntentModel(model.sa_lstm, model.dsa_dlc,
+                                                      precision=args.precision), reference)
     return {
         "planner_calls": int(ms.size),
         "planner_call_targets_mean": float(np.mean(

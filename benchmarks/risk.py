@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.intent == "learned":
         from predictors.intent import load_default_intent_model
 
-        intent_model = load_default_intent_model()
+        intent_model = load_default_intent_model(settings.intent.model_precision)
     planner = HybridPlanner(settings, intent_model=intent_model)
     rng = np.random.default_rng(args.mc_seed)
     rates: list[float] = []

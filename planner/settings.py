@@ -61,8 +61,7 @@ def _from_dict(cls: type[T], data: object, where: str) -> T:
         if hint is float and numeric:
             kwargs[name] = float(value)
         elif (hint is int and isinstance(value, int) and not isinstance(value, bool)) or (
-            hint is bool and isinstance(value, bool)
-        ):
+            hint is bool and isinstance(value, bool)) or (hint is str and isinstance(value, str)):
             kwargs[name] = value
         else:
             expected = getattr(hint, "__name__", str(hint))
@@ -280,12 +279,22 @@ class IntentSettings:
     begun_probability: float = 0.5  # [-] ...and its mode gets at least this probability
     # (the traffic prior, calibrated or re-weighted, and the ramp prior would otherwise
     # all but drop it)
+    model_precision: str = "float32"
+    """The arithmetic of the shipped intent model when the loop builds it (sims,
+    ``lanechange bench``): "float32", or "int8" (predictors.intent.SA_LSTM_PRECISIONS:
+    the SA-LSTM's LSTM in 8-bit integers, faster, probabilities within a few
+    hundredths). A model handed to HybridPlanner keeps its own."""
 
     def __post_init__(self) -> None:
         check_numbers(self)
         if not 0.0 < self.keep_prior < 1.0:
             raise ValueError(f"IntentSettings.keep_prior must lie in (0, 1), got "
                              f"{self.keep_prior}")
+        from predictors.intent import SA_LSTM_PRECISIONS
+
+        if self.model_precision not in SA_LSTM_PRECISIONS:
+            raise ValueError(f"intent.model_precision: expected one of "
+                             f"{', '.join(SA_LSTM_PRECISIONS)}, got {self.model_precision!r}")
         if not 0.0 <= self.begun_probability <= 1.0:
             raise ValueError(f"IntentSettings.begun_probability must lie in [0, 1], got "
                              f"{self.begun_probability}")

@@ -9,7 +9,7 @@ changes are, while precisions do.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -206,10 +206,16 @@ def predict_rows(checkpoint: Any, recording: Any, chunk: int = 20_000,
     return (predicted, style) if with_style else predicted
 
 
-def logits_rows(checkpoint: Any, recording: Any, chunk: int = 20_000
+def logits_rows(checkpoint: Any, recording: Any, chunk: int = 20_000,
+                inference_pass: Callable[[np.ndarray], np.ndarray] | None = None
                 ) -> tuple[np.ndarray, np.ndarray]:
     """(n_rows, 3) logits of every row with a full history (NaN elsewhere) and the
-    (n_rows,) style estimate (NaN where none)."""
+    (n_rows,) style estimate (NaN where none).
+
+    inference_pass: raw float32 windows -> logits (the planner's online copy,
+    predictors.models.onnx_passes.OnnxSALSTM), run on the windows that end at one frame
+    per call, the batches the planner asks about together (an int8 pass quantises
+    each call's activations with one scale); None: the checkpoint's torch module."""
     import torch
 
     from predictors.labelling import make_segments
@@ -218,6 +224,14 @@ def logits_rows(checkpoint: Any, recording: Any, chunk: int = 20_000
     logits = np.full((recording.labels.label.size, len(INTENT_LABELS)), np.nan)
     style = np.full(recording.labels.label.size, np.nan)
     rows = segments.rows()
+    if inference_pass is not None:
+        frames = recording.trajectories.table["frame"].to_numpy()[segments.end_row]
+        order = np.argsort(frames, kind="stable")
+        for scene in np.split(order, np.flatnonzero(np.diff(frames[order])) + 1):
+            if scene.size:
+                windows = recording.matrix[rows[scene]].astype(np.float32)
+                logits[segments.end_row[scene]] = inference_pass(windows)
+        return logits, style
     checkpoint.model.eval()
     for start in range(0, len(segments), chunk):
         x = checkpoint.normalisation.apply(recording.matrix[rows[start:start + chunk]])

@@ -60,6 +60,14 @@ class EgoAwareIntentModel(Protocol):
         ...
 
 
+SA_LSTM_PRECISIONS = ("float32", "int8")
+"""What the SA-LSTM's online copy (predictors.models.onnx_passes.OnnxSALSTM) computes
+in: "float32" (the module to float32 round-off) or "int8" (the LSTM's matrix products in
+8-bit integers; the embedding and head stay float32). BENCHMARKS.md, "Issue 15: an int8
+LSTM (session 11)", has what int8 does to the scores on the real NGSIM rows and to the
+time."""
+
+
 class KeepLaneIntentModel:
     """The simplest honest model: everyone keeps their lane, style unknown."""
 
@@ -139,10 +147,15 @@ class LearnedIntentModel:
     fast_path: run the SA-LSTM through its inference copy (onnxruntime, normalisation
         folded in); False runs the torch modules themselves: the reference the fast path
         is tested against (the same probabilities within 1e-5), slower.
+    precision: the inference copy's arithmetic (SA_LSTM_PRECISIONS): "float32", or
+        "int8" (the LSTM's products in 8-bit integers: about 0.3 ms less for 50
+        vehicles, probabilities within a few hundredths; needs onnxruntime and the fast
+        path).
     """
 
     def __init__(self, sa_lstm: Checkpoint, dsa_dlc: Checkpoint | None = None,
-                 style_refresh_steps: int = 5, fast_path: bool = True) -> None:
+                 style_refresh_steps: int = 5, fast_path: bool = True,
+                 precision: str = "float32") -> None:
         from predictors.checkpoints import Checkpoint
 
         if not isinstance(sa_lstm, Checkpoint):
@@ -153,6 +166,13 @@ class LearnedIntentModel:
             raise ValueError(f"dsa_dlc must hold a 'dsa-dlc' model, got {dsa_dlc.kind!r}")
         if style_refresh_steps < 1:
             raise ValueError(f"style_refresh_steps must be at least 1, got {style_refresh_steps}")
+        if precision not in SA_LSTM_PRECISIONS:
+            raise ValueError(f"unknown intent model precision {precision!r}; choose one of "
+                             f"{', '.join(SA_LSTM_PRECISIONS)}")
+        if precision != "float32" and not fast_path:
+            raise ValueError(f"precision {precision!r} runs in the fast path only; the "
+                             f"torch modules (fast_path=False) are float32")
+        self.precision = precision
         self.sa_lstm = sa_lstm
         self.dsa_dlc = dsa_dlc
         self.calibrated = sa_lstm.calibration is not None
@@ -162,7 +182,7 @@ class LearnedIntentModel:
         self.style_refresh_steps = style_refresh_steps
         """Driving style changes slowly: DSA-DLC's style of a known track is
         recomputed every this many predict() calls (new tracks at once)."""
-        self._sa_lstm_pass = _fast_sa_lstm(sa_lstm) if fast_path else None
+        self._sa_lstm_pass = fast_sa_lstm(sa_lstm, precision) if fast_path else None
         """SA-LSTM on raw float32 features (normalisation folded in) -> numpy logits: the
         module's to float32 round-off, faster; other model kinds run through their module."""
         from predictors.dataset import FeatureLayout, Normalisation
@@ -307,21 +327,29 @@ class LearnedIntentModel:
         return out[0] if isinstance(out, tuple) else out
 
 
-def _fast_sa_lstm(checkpoint: Checkpoint) -> Callable[[np.ndarray], np.ndarray] | None:
+def fast_sa_lstm(checkpoint: Checkpoint, precision: str = "float32"
+                  ) -> Callable[[np.ndarray], np.ndarray] | None:
     """The fast inference pass of an SA-LSTM checkpoint on raw float32 windows: one
     onnxruntime session (OnnxSALSTM) when onnxruntime is installed (requirements.txt
-    pins it, with onnx), else FrozenSALSTM's torch loop; None for another model kind."""
+    pins it, with onnx), else FrozenSALSTM's torch loop; None for another model kind.
+    ``precision`` "int8" needs onnxruntime and an SA-LSTM."""
     import torch
 
     from predictors.models.onnx_passes import OnnxSALSTM, onnx_available
     from predictors.models.sa_lstm import SALSTM, FrozenSALSTM
 
     if not isinstance(checkpoint.model, SALSTM):
+        if precision != "float32":
+            raise ValueError(f"precision {precision!r} needs an SA-LSTM checkpoint, got "
+                             f"{checkpoint.kind!r}")
         return None
     frozen = FrozenSALSTM(checkpoint.model, checkpoint.normalisation.mean,
                           checkpoint.normalisation.std)
     if onnx_available():
-        return OnnxSALSTM(frozen)
+        return OnnxSALSTM(frozen, precision)
+    if precision != "float32":
+        raise ValueError(f"precision {precision!r} needs onnxruntime and onnx "
+                         f"(requirements.txt pins them)")
 
     def torch_pass(x: np.ndarray) -> np.ndarray:
         return frozen(torch.from_numpy(x)).numpy()
@@ -337,13 +365,14 @@ def _windows_of(matrix: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def load_intent_model(sa_lstm_path: str | Path = DEFAULT_SA_LSTM,
-                      dsa_dlc_path: str | Path | None = DEFAULT_DSA_DLC) -> LearnedIntentModel:
+                      dsa_dlc_path: str | Path | None = DEFAULT_DSA_DLC,
+                      precision: str = "float32") -> LearnedIntentModel:
     from predictors.checkpoints import load_checkpoint
 
     dsa = load_checkpoint(dsa_dlc_path, kind="dsa-dlc") if dsa_dlc_path is not None else None
-    return LearnedIntentModel(load_checkpoint(sa_lstm_path), dsa)
+    return LearnedIntentModel(load_checkpoint(sa_lstm_path), dsa, precision=precision)
 
 
-def load_default_intent_model() -> LearnedIntentModel:
+def load_default_intent_model(precision: str = "float32") -> LearnedIntentModel:
     """The shipped weights (predictors/weights/, see its README.md)."""
-    return load_intent_model(DEFAULT_SA_LSTM, DEFAULT_DSA_DLC)
+    return load_intent_model(DEFAULT_SA_LSTM, DEFAULT_DSA_DLC, precision)

@@ -506,8 +506,9 @@ class PlannerAgent:
         from planner.hybrid import HybridPlanner
 
         # sims.baselines' hybrid, with the model fed 10 Hz histories.
-        return HybridPlanner(settings or PlannerSettings.from_yaml(),
-                             intent_model=TenHzIntents(default_intent_model()),
+        settings = settings or PlannerSettings.from_yaml()
+        model = default_intent_model(settings.intent.model_precision)
+        return HybridPlanner(settings, intent_model=TenHzIntents(model),
                              use_observation_intents=False)
 
     def reset(self) -> None:

@@ -128,13 +128,13 @@ def constant_acceleration_plan(s_m: float, speed_mps: float, acceleration_mps2: 
 def _hybrid(settings: PlannerSettings | None = None) -> Planner:
     from planner.hybrid import HybridPlanner
 
-    model = default_intent_model()
+    settings = settings or PlannerSettings.from_yaml()
+    model = default_intent_model(settings.intent.model_precision)
     # The model is shared within the process (loading it takes seconds); what it caches
     # per track (the driving styles) must not leak from one episode into the next.
     if hasattr(model, "reset"):
         model.reset()
-    return HybridPlanner(settings or PlannerSettings.from_yaml(), intent_model=model,
-                         use_observation_intents=False)
+    return HybridPlanner(settings, intent_model=model, use_observation_intents=False)
 
 
 def _mpc_cv(settings: PlannerSettings | None = None) -> Planner:
@@ -158,19 +158,21 @@ def _idm(enable_lane_change: bool) -> Callable[[PlannerSettings | None], Planner
 
 
 @functools.cache
-def default_intent_model() -> Any:
-    """The shipped learned intent model when predictors.intent offers a loader, else
-    KeepLaneIntentModel (everyone keeps their lane). Loaded once per process and
-    reset for every new hybrid planner (one episode at a time per process)."""
+def default_intent_model(precision: str = "float32") -> Any:
+    """The shipped learned intent model at ``precision`` (IntentSettings.model_precision),
+    else KeepLaneIntentModel (everyone keeps their lane) when the weights are missing.
+    Loaded once per process and precision, and reset for every new hybrid planner (one
+    episode at a time per process)."""
     import predictors.intent as intent
 
-    for loader in ("load_default_intent_model", "load_intent_model", "default_intent_model"):
-        if hasattr(intent, loader):
-            try:
-                return getattr(intent, loader)()
-            except (OSError, RuntimeError, ValueError, ImportError):
-                break  # no shipped weights (yet): fall back to keep-lane intents
-    return intent.KeepLaneIntentModel()
+    if precision not in intent.SA_LSTM_PRECISIONS:
+        raise ValueError(f"unknown intent model precision {precision!r}")
+    try:
+        return intent.load_default_intent_model(precision)
+    except (OSError, RuntimeError, ValueError, ImportError):
+        if precision != "float32":
+            raise  # int8 asked for: its absence must not pass for keep-lane intents
+        return intent.KeepLaneIntentModel()  # no shipped weights: keep-lane intents
 
 
 @dataclass(frozen=True)

@@ -83,6 +83,11 @@ intent:
   # begun_probability for that lane change, whatever the model and the prior say.
   begun_lateral_speed_mps: 0.5
   begun_probability: 0.5
+  # The shipped intent model's arithmetic when the loop builds it: float32, or int8 (the
+  # SA-LSTM's LSTM in 8-bit integers: 0.3 ms less per call for 50 vehicles; on the real
+  # US-101 and Peachtree rows the same scores to the third digit; BENCHMARKS.md, "Issue
+  # 15: an int8 LSTM (session 11)").
+  model_precision: float32
 lateral:
   # The ego's lane changes are planned by the lateral MPC (planner/lateral.py) along the
   # candidate's speed plan; false: a fixed-duration quintic (motion.lane_change_duration_s).

@@ -58,18 +58,22 @@ class OnnxPass:
 
 
 def _model_bytes(name: str, nodes: list, x_shape: list, out_shape: list,
-                 weights: dict[str, np.ndarray]) -> bytes:
+                 weights: dict[str, np.ndarray], domains: dict[str, int] | None = None
+                 ) -> bytes:
+    """The serialised graph; ``domains``: opsets beyond ONNX's own (name -> version),
+    for onnxruntime's contrib operators."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
     initialisers = [numpy_helper.from_array(np.ascontiguousarray(
-        value if value.dtype == np.int64 else value.astype(np.float32)), key)
+        value if value.dtype in (np.int64, np.int8) else value.astype(np.float32)), key)
         for key, value in weights.items()]
     graph = helper.make_graph(
         nodes, name, [helper.make_tensor_value_info("x", TensorProto.FLOAT, x_shape)],
         [helper.make_tensor_value_info("out", TensorProto.FLOAT, out_shape)], initialisers)
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
-                              ir_version=ONNX_IR_VERSION)
+    opsets = [helper.make_opsetid("", ONNX_OPSET)] + [
+        helper.make_opsetid(domain, version) for domain, version in (domains or {}).items()]
+    model = helper.make_model(graph, opset_imports=opsets, ir_version=ONNX_IR_VERSION)
     onnx.checker.check_model(model)
     return model.SerializeToString()
 
@@ -77,11 +81,26 @@ def _model_bytes(name: str, nodes: list, x_shape: list, out_shape: list,
 class OnnxSALSTM:
     """:class:`~predictors.models.sa_lstm.FrozenSALSTM`'s folded weights as one
     session: the embedding, ONNX's fused LSTM operator and the head. Logits equal
-    FrozenSALSTM's to float32 round-off."""
+    FrozenSALSTM's to float32 round-off.
 
-    def __init__(self, frozen: FrozenSALSTM) -> None:
+    precision "int8": the LSTM as onnxruntime's DynamicQuantizeLSTM (com.microsoft),
+    its input and recurrent weights quantised symmetrically per gate row (scale =
+    max |w| / 127); onnxruntime quantises the inputs and the hidden state of each call
+    per tensor (a scale from the whole batch). About twice as fast at a scene's batch;
+    the logits move by up to some 0.1. The embedding stays float32: it reads the raw
+    features, whose ranges differ by orders of magnitude (quantised too, a tenth of the
+    decisions on real rows flip).
+    """
+
+    def __init__(self, frozen: FrozenSALSTM, precision: str = "float32") -> None:
         from onnx import helper
 
+        from predictors.intent import SA_LSTM_PRECISIONS
+
+        if precision not in SA_LSTM_PRECISIONS:
+            raise ValueError(f"unknown SA-LSTM precision {precision!r}; choose one of "
+                             f"{', '.join(SA_LSTM_PRECISIONS)}")
+        self.precision = precision
         self.n_features = frozen.n_features
         hidden = frozen.hidden
         # FrozenSALSTM keeps (in, 4 hidden) matrices in gate order (i, f, o, g); ONNX's
@@ -92,11 +111,32 @@ class OnnxSALSTM:
         def iofc(w: np.ndarray) -> np.ndarray:
             return np.concatenate([w[..., i], w[..., o], w[..., f], w[..., g]], axis=-1)
 
+        input_weight = iofc(frozen._ih.numpy())  # (in, 4 hidden)
+        recurrent_weight = iofc(frozen._hh.numpy())
+        lstm_weights: dict[str, np.ndarray] = {}
+        if precision == "float32":
+            lstm_weights = {"W": input_weight.T[None], "R": recurrent_weight.T[None]}
+            lstm = helper.make_node("LSTM", ["embedded", "W", "R", "B"], ["", "h_last"],
+                                    hidden_size=hidden)
+            domains = {}
+        else:
+            # DynamicQuantizeLSTM takes (directions, in, 4 hidden) integer weights and a
+            # scale and zero point per gate row
+            for name, w in (("W", input_weight), ("R", recurrent_weight)):
+                quantised, scale = _symmetric_int8(w)
+                lstm_weights.update({
+                    f"{name}_quantised": quantised[None], f"{name}_scale": scale[None],
+                    f"{name}_zero_point": np.zeros((1, w.shape[1]), dtype=np.int8)})
+            lstm = helper.make_node(
+                "DynamicQuantizeLSTM",
+                ["embedded", "W_quantised", "R_quantised", "B", "", "", "", "", "W_scale",
+                 "W_zero_point", "R_scale", "R_zero_point"], ["", "h_last"],
+                hidden_size=hidden, domain="com.microsoft")
+            domains = {"com.microsoft": 1}
         weights = {
             "embedding_weight": frozen._embedding_weight.numpy(),
             "embedding_bias": frozen._embedding_bias.numpy(),
-            "W": iofc(frozen._ih.numpy()).T[None],
-            "R": iofc(frozen._hh.numpy()).T[None],
+            **lstm_weights,
             # ONNX adds an input and a recurrent bias; FrozenSALSTM holds their sum.
             "B": np.concatenate([iofc(frozen._gate_bias.numpy()), np.zeros(4 * hidden)])[None],
             "head_weight": frozen._head_weight.numpy(),
@@ -108,18 +148,27 @@ class OnnxSALSTM:
             helper.make_node("MatMul", ["x_time_major", "embedding_weight"], ["projected"]),
             helper.make_node("Add", ["projected", "embedding_bias"], ["pre_embedded"]),
             helper.make_node("Relu", ["pre_embedded"], ["embedded"]),
-            helper.make_node("LSTM", ["embedded", "W", "R", "B"], ["", "h_last"],
-                             hidden_size=hidden),
+            lstm,
             helper.make_node("Squeeze", ["h_last", "axis0"], ["h"]),
             helper.make_node("Gemm", ["h", "head_weight", "head_bias"], ["out"]),
         ]
         self._pass = OnnxPass(_model_bytes("sa_lstm", nodes, ["batch", "history",
                                                                frozen.n_features],
-                                           ["batch", 3], weights))
+                                           ["batch", 3], weights, domains))
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """x: (batch, history, n_features) raw float32 features -> (batch, 3) float32 logits."""
         return self._pass.run(x[..., : self.n_features])
+
+
+def _symmetric_int8(weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(in, out) float weights -> (in, out) int8 and (out,) float32 scales, per output
+    column: w ~ q * scale, scale = max |w| / 127 (1 for an all-zero column)."""
+    w = np.asarray(weight, dtype=np.float32)
+    peak = np.abs(w).max(axis=0)
+    scale = np.where(peak > 0, peak / np.float32(127.0), np.float32(1.0)).astype(np.float32)
+    quantised = np.clip(np.rint(w / scale), -127, 127).astype(np.int8)
+    return quantised, scale
 
 
 class OnnxStyleHead:

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from predictors.intent import SA_LSTM_PRECISIONS
 from sims.cli import seed as cli_seed
 
 DSA_DLC_HISTORY = 20  # [frames] DSA-DLC's DOP window in reproduce: 2 s of operations
@@ -59,6 +60,9 @@ def register(subparsers: Any) -> None:
     ev.add_argument("--json", default=None, help="write the metrics JSON here")
     ev.add_argument("--plot", default=None, metavar="PNG",
                     help="draw the reliability diagram of the top probability here")
+    ev.add_argument("--precision", default=None, choices=SA_LSTM_PRECISIONS,
+                    help="score the planner's online copy of an SA-LSTM (onnxruntime) at "
+                    "this precision, one batch per frame, instead of the torch module")
     ev.set_defaults(handler=eval_command)
 
     cal = subparsers.add_parser(
@@ -254,23 +258,34 @@ def train_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def _scored_rows(checkpoint: Any, data: list[str]) -> tuple[Any, Any, Any, Any]:
+def _scored_rows(checkpoint: Any, data: list[str], precision: str | None = None
+                 ) -> tuple[Any, Any, Any, Any]:
     """(n, 3) logits (NaN rows: too little history), (n,) style estimates, (n,) recorded
-    driver styles and the merged Labels of every row of the ``data`` recordings."""
+    driver styles and the merged Labels of every row of the ``data`` recordings;
+    ``precision``: through the online copy at that precision (see evaluate_paths)."""
     import numpy as np
     import pandas as pd
 
     from predictors.evaluation import logits_rows
     from predictors.labelling import Labels, Runs
-    from sims.cli import begin_work
+    from sims.cli import CommandError, begin_work
 
     recordings = _load_recordings(data, checkpoint.layout.name, checkpoint.time_headway_s)
     check_scorable(recordings, checkpoint.history, data)
+    inference_pass = None
+    if precision is not None:
+        from predictors.intent import fast_sa_lstm
+        from predictors.models.sa_lstm import SALSTM
+
+        if not isinstance(checkpoint.model, SALSTM):
+            raise CommandError(f"--precision scores an SA-LSTM's online copy; the model is "
+                               f"a {checkpoint.kind!r}")
+        inference_pass = fast_sa_lstm(checkpoint, precision)
     begin_work()
     logits, label_parts, changes, starts, ends, offset = [], [], [], [], [], 0
     styles, driver_styles = [], []
     for rec in recordings:
-        rows_logits, rows_style = logits_rows(checkpoint, rec)
+        rows_logits, rows_style = logits_rows(checkpoint, rec, inference_pass=inference_pass)
         logits.append(rows_logits)
         styles.append(rows_style)
         driver_styles.append(rec.trajectories.table["driver_style"].to_numpy())
@@ -291,10 +306,13 @@ def _scored_rows(checkpoint: Any, data: list[str]) -> tuple[Any, Any, Any, Any]:
             merged)
 
 
-def evaluate_paths(model_path: str | Path, data: list[str]) -> dict[str, Any]:
+def evaluate_paths(model_path: str | Path, data: list[str], precision: str | None = None
+                   ) -> dict[str, Any]:
     """The eval-predictor JSON: Table I scores of the model's argmax decisions, lead
     times, and the calibration scores (ece, brier, nll) of the probabilities the planner
-    gets (calibrated when the checkpoint carries a calibration)."""
+    gets (calibrated when the checkpoint carries a calibration). ``precision``: the
+    scores of the planner's online copy (onnxruntime) at that precision, run on the
+    windows of one frame at a time; None: of the torch module."""
     from predictors.checkpoints import load_checkpoint
     from predictors.evaluation import (
         decisions,
@@ -304,7 +322,7 @@ def evaluate_paths(model_path: str | Path, data: list[str]) -> dict[str, Any]:
     )
 
     checkpoint = load_checkpoint(model_path)
-    logits, styles, driver_styles, merged = _scored_rows(checkpoint, data)
+    logits, styles, driver_styles, merged = _scored_rows(checkpoint, data, precision)
     metrics = evaluate_predictions(decisions(logits), merged)
     metrics.update(probability_metrics(logits, merged, checkpoint.calibration))
     if checkpoint.kind == "dsa-dlc":
@@ -313,6 +331,8 @@ def evaluate_paths(model_path: str | Path, data: list[str]) -> dict[str, Any]:
     metrics["history"] = checkpoint.history
     metrics["layout"] = checkpoint.layout.name
     metrics["data"] = [str(p) for p in data]
+    metrics["inference"] = ("torch module" if precision is None
+                            else f"onnxruntime {precision}, one batch per frame")
     return metrics
 
 
@@ -348,7 +368,7 @@ def eval_command(args: argparse.Namespace) -> int:
         check_output_file(args.json, "--json")
     if args.plot:
         check_output_file(args.plot, "--plot")
-    metrics = evaluate_paths(args.model, args.data)
+    metrics = evaluate_paths(args.model, args.data, args.precision)
     print(format_table_i({MODEL_TITLES.get(metrics["model"], metrics["model"]): metrics}))
     lead = metrics["lead_time_s"]
     print(f"\nlead time: mean {lead['mean']}, median {lead['median']} s over "

@@ -22,6 +22,16 @@ def test_wrong_type_is_an_error():
         PlannerSettings.from_dict({"mpc": {"horizon_steps": 2.5}})
 
 
+def test_the_intent_model_precision_is_a_known_name():
+    assert PlannerSettings.from_dict(
+        {"intent": {"model_precision": "int8"}}).intent.model_precision == "int8"
+    with pytest.raises(ValueError, match="intent.model_precision: expected one of float32, "
+                                         "int8, got 'fp16'"):
+        PlannerSettings.from_dict({"intent": {"model_precision": "fp16"}})
+    with pytest.raises(ValueError, match="model_precision: expected str, got 8"):
+        PlannerSettings.from_dict({"intent": {"model_precision": 8}})
+
+
 def test_short_horizon_is_rejected():
     with pytest.raises(ValueError, match="shorter than the 4 s"):
         PlannerSettings.from_dict({"mpc": {"horizon_steps": 10}})

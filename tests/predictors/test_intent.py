@@ -201,6 +201,42 @@ def test_the_fast_path_gives_the_reference_probabilities_and_styles(
                                                           rel=0.0, abs=1e-5)
 
 
+def test_the_int8_model_gives_nearly_the_float32_intents_and_the_same_styles() -> None:
+    """precision="int8" changes the SA-LSTM's arithmetic only: the shipped model's
+    probabilities on a scene stay within a few hundredths of float32's, the most likely
+    intent agrees, and the styles (DSA-DLC, float32 in both) are the same."""
+    from predictors.models import onnx_passes
+
+    if not onnx_passes.onnx_available():
+        pytest.skip("onnxruntime is not installed")
+    if not (DEFAULT_SA_LSTM.exists() and DEFAULT_DSA_DLC.exists()):
+        pytest.skip("shipped weights predictors/weights/*.pt are absent")
+    from predictors.checkpoints import load_checkpoint
+
+    sa, dsa = load_checkpoint(DEFAULT_SA_LSTM), load_checkpoint(DEFAULT_DSA_DLC)
+    tracks, lanes = _noisy_scene(40, seed=7)
+    ego = tracks.pop()
+    exact = LearnedIntentModel(sa, dsa).predict(tracks, lanes, ego=ego)
+    quantised = LearnedIntentModel(sa, dsa, precision="int8").predict(tracks, lanes, ego=ego)
+    got = np.array([quantised[i].probabilities for i in sorted(exact)])
+    expected = np.array([exact[i].probabilities for i in sorted(exact)])
+    assert 1e-7 < np.abs(got - expected).max() < 0.05
+    assert (got.argmax(axis=1) == expected.argmax(axis=1)).all()
+    assert [quantised[i].aggressiveness for i in sorted(exact)] == [
+        exact[i].aggressiveness for i in sorted(exact)]
+
+
+def test_an_unknown_or_impossible_precision_is_refused_by_name() -> None:
+    sa, _ = tiny_checkpoint("sa-lstm", epochs=1)
+    with pytest.raises(ValueError, match="unknown intent model precision 'fp16'"):
+        LearnedIntentModel(sa, precision="fp16")
+    with pytest.raises(ValueError, match="fast path only"):
+        LearnedIntentModel(sa, precision="int8", fast_path=False)
+    ffnn, _ = tiny_checkpoint("ffnn", epochs=1)
+    with pytest.raises(ValueError, match="needs an SA-LSTM checkpoint, got 'ffnn'"):
+        LearnedIntentModel(ffnn, precision="int8")
+
+
 def test_a_model_on_the_fast_path_pickles_and_predicts_the_same() -> None:
     """Its onnxruntime sessions are rebuilt from their graphs (a model sent to a worker)."""
     import pickle

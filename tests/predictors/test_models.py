@@ -238,3 +238,43 @@ def test_reproduce_hands_each_model_only_the_options_it_has() -> None:
     assert "dropout" not in _regularisation(args, "logreg")
     assert _regularisation(args, "ffnn")["dropout"] == 0.3
     assert _regularisation(args)["lstm_forget_bias"] == 1.0  # train: all, checked by TrainSettings
+
+
+def test_the_int8_sa_lstm_is_quantised_and_stays_near_the_float32_pass() -> None:
+    """The int8 copy runs onnxruntime's integer LSTM (not a float path under another
+    name): its logits differ from float32's, by no more than quantisation noise on the
+    scales a trained model sees, and the top class agrees on nearly every window."""
+    pytest.importorskip("onnxruntime", reason="onnxruntime is not installed")
+    import onnx
+
+    from predictors.models.onnx_passes import OnnxSALSTM
+    from predictors.models.sa_lstm import FrozenSALSTM
+
+    model, mean, std, rng = _random_sa_lstm("sa-lstm", seed=4)
+    frozen = FrozenSALSTM(model, mean, std)
+    exact, quantised = OnnxSALSTM(frozen), OnnxSALSTM(frozen, "int8")
+    graph = onnx.load_from_string(quantised._pass._model_bytes).graph
+    assert "DynamicQuantizeLSTM" in [node.op_type for node in graph.node]
+    assert quantised.precision == "int8" and exact.precision == "float32"
+    raw = (mean + std * rng.standard_normal((200, 6, mean.size))).astype(np.float32)
+    a, b = exact(raw), quantised(raw)
+    difference = np.abs(a - b)
+    assert difference.max() > 1e-6  # really quantised
+    assert difference.max() < 0.05 * np.abs(a).max() + 0.05
+    assert (a.argmax(axis=1) == b.argmax(axis=1)).mean() >= 0.95
+    with pytest.raises(ValueError, match="unknown SA-LSTM precision 'int4'"):
+        OnnxSALSTM(frozen, "int4")
+
+
+def test_symmetric_int8_weights_round_to_within_half_a_step() -> None:
+    from predictors.models.onnx_passes import _symmetric_int8
+
+    rng = np.random.default_rng(5)
+    w = rng.normal(0.0, 0.3, (64, 40)).astype(np.float32)
+    w[:, 7] = 0.0  # an all-zero column gets scale 1, not a division by zero
+    q, scale = _symmetric_int8(w)
+    assert q.dtype == np.int8 and scale.shape == (40,)
+    assert np.all(np.abs(q.astype(np.float32) * scale - w) <= scale / 2 + 1e-7)
+    peaks = np.abs(q).max(axis=0)
+    assert peaks[7] == 0 and scale[7] == 1.0
+    assert np.all(np.delete(peaks, 7) == 127)  # each column uses its whole range

@@ -102,3 +102,42 @@ def test_calibrate_without_a_class_is_a_one_line_error(
     # refused before any work by the up-front check that the data can be scored
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "keep.csv" in err and "one lane change" in err
+
+
+def test_eval_predictor_scores_the_online_copy_at_each_precision(
+        model_and_data: tuple[Path, Path, Path], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """--precision scores what the planner runs (onnxruntime, a frame's windows per
+    call): float32 gives the torch module's decisions, int8 nearly so; the JSON says
+    which was scored."""
+    pytest.importorskip("onnxruntime", reason="onnxruntime is not installed")
+    model, _, test = model_and_data
+    scores = {}
+    for precision in (None, "float32", "int8"):
+        out = tmp_path / f"{precision}.json"
+        flags = [] if precision is None else ["--precision", precision]
+        assert main(["eval-predictor", "--model", str(model), "--data", str(test),
+                     "--json", str(out), *flags]) == 0
+        scores[precision] = json.loads(out.read_text())
+    capsys.readouterr()
+    assert scores[None]["inference"] == "torch module"
+    assert scores["int8"]["inference"] == "onnxruntime int8, one batch per frame"
+    assert scores["float32"]["counts"] == scores[None]["counts"]
+    assert scores["float32"]["nll"] == pytest.approx(scores[None]["nll"], abs=1e-5)
+    moved = sum(abs(a - b) for row_a, row_b in zip(scores["int8"]["counts"], scores[None][
+        "counts"], strict=True) for a, b in zip(row_a, row_b, strict=True))
+    assert moved <= 0.02 * sum(map(sum, scores[None]["counts"]))
+    assert scores["int8"]["nll"] == pytest.approx(scores[None]["nll"], abs=0.02)
+
+
+@pytest.mark.parametrize("precision", ["float32", "int8"])
+def test_eval_predictor_refuses_a_precision_for_a_model_without_an_online_copy(
+        precision: str, model_and_data: tuple[Path, Path, Path], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    checkpoint, _ = tiny_checkpoint("ffnn", epochs=1)
+    model = save_checkpoint(checkpoint, tmp_path / "ffnn.pt")
+    _, _, test = model_and_data
+    assert main(["eval-predictor", "--model", str(model), "--data", str(test),
+                 "--precision", precision]) == 2
+    assert "--precision scores an SA-LSTM's online copy; the model is a 'ffnn'" in (
+        capsys.readouterr().err)
