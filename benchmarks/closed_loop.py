@@ -29,6 +29,9 @@ from typing import Any
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--planner", default="hybrid")
+    parser.add_argument("--planner-config", default=None, metavar="YAML",
+                        help="planner settings (default: configs/planner/default.yaml), e.g. "
+                        "intent.model_precision: int8")
     parser.add_argument("--scenario", default="nominal")
     parser.add_argument("--episodes", type=int, default=4, help="episodes per measurement")
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per episode")
@@ -52,6 +55,13 @@ def check_arguments(args: argparse.Namespace) -> None:
         SimSettings(planner_hz=args.planner_hz)
     except ValueError as error:
         raise ValueError(f"--planner-hz: {error}") from None
+    if args.planner_config:
+        from planner import PlannerSettings
+
+        try:
+            PlannerSettings.from_yaml(args.planner_config)
+        except ValueError as error:
+            raise ValueError(f"--planner-config: {error}") from None
 
 
 def _bare_episode(world: Any, seed: int, duration_s: float) -> tuple[float, int]:
@@ -94,6 +104,7 @@ def _own_cpu_s() -> float:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     from dataclasses import replace
 
+    from planner import PlannerSettings
     from sims.baselines import ORACLE_PLANNERS, make_planner
     from sims.env import HighwayWorld, SimSettings
     from sims.episode import run_episode
@@ -102,13 +113,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     single_threaded()
     load_start = os.getloadavg()
+    planner_settings = (PlannerSettings.from_yaml(args.planner_config) if args.planner_config
+                        else PlannerSettings.from_yaml())
     scenario = load_scenario(args.scenario)
     settings = SimSettings()
     rates = {"10hz": settings, "slow": replace(settings, planner_hz=args.planner_hz)}
     world = HighwayWorld(scenario, settings)
     seeds = episode_seeds(args.seed, args.episodes)
     # warm-up: the intent model's sessions and the solvers' first setup are not the loop's
-    run_episode(make_planner(args.planner), scenario, seeds[0], settings=settings,
+    run_episode(make_planner(args.planner, planner_settings), scenario, seeds[0],
+                settings=settings,
                 oracle=args.planner in ORACLE_PLANNERS, duration_s=1.0, world=world)
     bare_s = bare_steps = 0.0
     full = {name: {"wall_s": 0.0, "steps": 0, "planner_s": 0.0, "decisions": 0}
@@ -117,7 +131,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         wall, steps = _bare_episode(world, seed, args.duration)
         bare_s, bare_steps = bare_s + wall, bare_steps + steps
         for name, rate in rates.items():
-            result = run_episode(make_planner(args.planner), scenario, seed, settings=rate,
+            result = run_episode(make_planner(args.planner, planner_settings), scenario, seed,
+                                 settings=rate,
                                  oracle=args.planner in ORACLE_PLANNERS,
                                  duration_s=args.duration, world=world)
             figures = full[name]
@@ -128,6 +143,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     bare_step_s = bare_s / bare_steps
     out: dict[str, Any] = {
         "planner": args.planner,
+        "planner_config": args.planner_config,
         "scenario": scenario.name,
         "episodes": args.episodes,
         "episode_duration_s": args.duration,
@@ -149,7 +165,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out["target_wall_time_added_max"] = 0.25
 
     job = EvaluationJob(args.planner, scenario, episodes=args.speedup_episodes,
-                        seed=args.seed, duration_s=args.duration)
+                        seed=args.seed, duration_s=args.duration,
+                        planner_settings=planner_settings)
     start, cpu_start = time.perf_counter(), _own_cpu_s()
     one = evaluate(job, workers=1)
     one_s, one_cpu_s = time.perf_counter() - start, _own_cpu_s() - cpu_start

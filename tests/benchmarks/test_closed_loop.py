@@ -30,3 +30,13 @@ def test_the_second_planner_rate_must_divide_the_loop_s() -> None:
         check_arguments(_args("--planner-hz", "4"))
     with pytest.raises(ValueError, match=r"--episodes and --speedup-episodes must be >= 1"):
         check_arguments(_args("--episodes", "0"))
+
+
+def test_a_bad_planner_config_is_refused_before_the_run(tmp_path) -> None:
+    good = tmp_path / "int8.yaml"
+    good.write_text("intent:\n  model_precision: int8\n")
+    check_arguments(_args("--planner-config", str(good)))
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("intent:\n  model_precison: int8\n")
+    with pytest.raises(ValueError, match=r"--planner-config: .*bad.yaml.*model_precison"):
+        check_arguments(_args("--planner-config", str(bad)))
