@@ -328,7 +328,7 @@ class LearnedIntentModel:
 
 
 def fast_sa_lstm(checkpoint: Checkpoint, precision: str = "float32"
-                  ) -> Callable[[np.ndarray], np.ndarray] | None:
+                 ) -> Callable[[np.ndarray], np.ndarray] | None:
     """The fast inference pass of an SA-LSTM checkpoint on raw float32 windows: one
     onnxruntime session (OnnxSALSTM) when onnxruntime is installed (requirements.txt
     pins it, with onnx), else FrozenSALSTM's torch loop; None for another model kind.

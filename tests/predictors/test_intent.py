@@ -237,16 +237,21 @@ def test_an_unknown_or_impossible_precision_is_refused_by_name() -> None:
         LearnedIntentModel(ffnn, precision="int8")
 
 
-def test_a_model_on_the_fast_path_pickles_and_predicts_the_same() -> None:
+@pytest.mark.parametrize("precision", ["float32", "int8"])
+def test_a_model_on_the_fast_path_pickles_and_predicts_the_same(precision: str) -> None:
     """Its onnxruntime sessions are rebuilt from their graphs (a model sent to a worker)."""
     import pickle
 
+    from predictors.models import onnx_passes
+
+    if precision == "int8" and not onnx_passes.onnx_available():
+        pytest.skip("the int8 LSTM needs onnxruntime, which is not installed")
     sa, _ = tiny_checkpoint("sa-lstm", epochs=1)
     dsa, _ = tiny_checkpoint("dsa-dlc", history=8, epochs=1)
     tracks, lanes = _noisy_scene(10, seed=2)
-    model = LearnedIntentModel(sa, dsa)
+    model = LearnedIntentModel(sa, dsa, precision=precision)
     copy = pickle.loads(pickle.dumps(model))
-    assert copy.backend == model.backend
+    assert copy.backend == model.backend and copy.precision == precision
     got, expected = copy.predict(tracks, lanes), model.predict(tracks, lanes)
     for track_id, intent in expected.items():
         np.testing.assert_array_equal(got[track_id].probabilities, intent.probabilities)
