@@ -84,9 +84,9 @@ class OnnxSALSTM:
     FrozenSALSTM's to float32 round-off.
 
     precision "int8": the LSTM as onnxruntime's DynamicQuantizeLSTM (com.microsoft),
-    its input and recurrent weights quantised symmetrically per gate row (scale =
-    max |w| / 127); onnxruntime quantises the inputs and the hidden state of each call
-    per tensor (a scale from the whole batch). About twice as fast at a scene's batch;
+    its input and recurrent weights quantised symmetrically per gate row to
+    -WEIGHT_LEVELS..WEIGHT_LEVELS; onnxruntime quantises the inputs and the hidden state
+    of each call per tensor (a scale from the whole batch). About twice as fast at a scene's batch;
     the logits move by up to some 0.1. The embedding stays float32: it reads the raw
     features, whose ranges differ by orders of magnitude (quantised too, a tenth of the
     decisions on real rows flip).
@@ -161,13 +161,21 @@ class OnnxSALSTM:
         return self._pass.run(x[..., : self.n_features])
 
 
+WEIGHT_LEVELS = 63
+"""The int8 weights use -63..63 (onnxruntime's reduce_range): a CPU without VNNI sums
+pairs of u8 activation x s8 weight products in int16, which a full-range weight (127 x
+255 x 2) overflows and saturates; at 63 every x86 kernel (AVX2, AVX-512 VNNI, AMX) gives
+the same integers. Costs a little accuracy (BENCHMARKS.md, session 11)."""
+
+
 def _symmetric_int8(weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(in, out) float weights -> (in, out) int8 and (out,) float32 scales, per output
-    column: w ~ q * scale, scale = max |w| / 127 (1 for an all-zero column)."""
+    column: w ~ q * scale, scale = max |w| / WEIGHT_LEVELS (1 for an all-zero column)."""
     w = np.asarray(weight, dtype=np.float32)
     peak = np.abs(w).max(axis=0)
-    scale = np.where(peak > 0, peak / np.float32(127.0), np.float32(1.0)).astype(np.float32)
-    quantised = np.clip(np.rint(w / scale), -127, 127).astype(np.int8)
+    scale = np.where(peak > 0, peak / np.float32(WEIGHT_LEVELS), np.float32(1.0)
+                     ).astype(np.float32)
+    quantised = np.clip(np.rint(w / scale), -WEIGHT_LEVELS, WEIGHT_LEVELS).astype(np.int8)
     return quantised, scale
 
 

@@ -267,7 +267,7 @@ def test_the_int8_sa_lstm_is_quantised_and_stays_near_the_float32_pass() -> None
 
 
 def test_symmetric_int8_weights_round_to_within_half_a_step() -> None:
-    from predictors.models.onnx_passes import _symmetric_int8
+    from predictors.models.onnx_passes import WEIGHT_LEVELS, _symmetric_int8
 
     rng = np.random.default_rng(5)
     w = rng.normal(0.0, 0.3, (64, 40)).astype(np.float32)
@@ -277,4 +277,5 @@ def test_symmetric_int8_weights_round_to_within_half_a_step() -> None:
     assert np.all(np.abs(q.astype(np.float32) * scale - w) <= scale / 2 + 1e-7)
     peaks = np.abs(q).max(axis=0)
     assert peaks[7] == 0 and scale[7] == 1.0
-    assert np.all(np.delete(peaks, 7) == 127)  # each column uses its whole range
+    # each column uses its whole range, and no more: 63 x 255 x 2 fits an int16 pair sum
+    assert WEIGHT_LEVELS == 63 and np.all(np.delete(peaks, 7) == WEIGHT_LEVELS)
