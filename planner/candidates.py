@@ -23,7 +23,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -164,6 +164,7 @@ def plan_candidate(
     merge_behind_id: int | None = None,
     merge_ahead_id: int | None = None,
     feasible_only: bool = False,
+    lateral_delay_s: float = 0.0,
 ) -> CandidatePlan:
     """The candidate for moving to ``target_lane`` along the lateral profile ``d_e``
     (N+1,). ``outside_origin`` (N+1,): whether the ego's footprint leaves its origin
@@ -174,7 +175,8 @@ def plan_candidate(
     the nearest vehicle behind in the target lane (the neighbour set's FL / FR), the
     one whose response the game models (for the gap ahead of a car, that car).
     ``merge_behind_id`` / ``merge_ahead_id``: the target-lane car the gap is behind /
-    ahead of (None: the gap where the ego is). ``feasible_only``: for a caller that
+    ahead of (None: the gap where the ego is), ``lateral_delay_s`` when its lateral
+    move starts. ``feasible_only``: for a caller that
     drops an infeasible candidate (a gap candidate): modes no plan avoids over the
     budget make it infeasible at once, without the MPC's plan."""
     cfg = settings
@@ -184,8 +186,11 @@ def plan_candidate(
         inf = np.full(mpc.N, math.inf)
         sol = mpc.solve(ego.x0, m.desired_speed_mps, inf, inf, -inf)
         return CandidatePlan(maneuver, target_lane, sol.feasible, sol.status, sol.cost, d_e,
-                             sol, lateral_duration_s=lateral_duration_s)
-    rel_s0 = preds.s_m[:, 1, 0] - ego.s_m
+                             sol, lateral_duration_s=lateral_duration_s,
+                             merge_behind_id=merge_behind_id, merge_ahead_id=merge_ahead_id,
+                             lateral_delay_s=lateral_delay_s)
+    shared = _decision_shared(preds, ego, settings)
+    gap = (merge_behind_id, merge_ahead_id, lateral_delay_s)
     follower_k: int | None = None
     if cfg.interaction.enabled and target_lane != origin_lane and follower_id is not None:
         follower_k = preds.track_ids.index(follower_id)
@@ -195,13 +200,13 @@ def plan_candidate(
     if follower_k is None:
         sol, allocation, model = problem.solve(mpc, None, 0.0)
         return _candidate(maneuver, target_lane, d_e, lateral_duration_s, sol, allocation,
-                          model, None, math.nan, math.nan, problem.contact_free)
+                          model, None, math.nan, math.nan, problem.contact_free, True, gap)
 
     ic = cfg.interaction
     k_f = follower_k
     t_merge = float(min(lateral_duration_s, t[-1]))
     half_len = 0.5 * (ego.length_m + float(preds.length_m[k_f]))
-    follower_s, follower_v = float(rel_s0[k_f]), float(preds.speed_mps[k_f, 1, 0])
+    follower_s, follower_v = float(shared.rel_s0[k_f]), float(preds.speed_mps[k_f, 1, 0])
 
     def respond(ego_rel_s: np.ndarray) -> float:
         """The follower's best response to the ego being at ego_rel_s (N+1,) on t."""
@@ -228,16 +233,16 @@ def plan_candidate(
         highest=max(ic.aggressive_acceleration_mps2, 0.0), tolerance=ic.consistency_mps2,
         max_solves=ic.max_game_solves)
     sol, allocation, model = solved[outcome.assumed]
-    candidate = _candidate(maneuver, target_lane, d_e, lateral_duration_s, sol, allocation,
-                           model, preds.track_ids[k_f], outcome.assumed, outcome.response,
-                           problem.contact_free)
-    return replace(candidate, game_converged=outcome.converged)
+    return _candidate(maneuver, target_lane, d_e, lateral_duration_s, sol, allocation,
+                      model, preds.track_ids[k_f], outcome.assumed, outcome.response,
+                      problem.contact_free, outcome.converged, gap)
 
 
 def _candidate(maneuver: str, target: int, d_e: np.ndarray, duration: float,
                sol: MPCSolution, allocation: RiskAllocation, model: PlanRiskModel | None,
                follower_id: int | None, assumed: float, response: float,
-               contact_free: bool) -> CandidatePlan:
+               contact_free: bool, converged: bool,
+               gap: tuple[int | None, int | None, float]) -> CandidatePlan:
     feasible = sol.feasible and allocation.feasible
     status = (sol.status if allocation.feasible else
               f"infeasible: likely modes no plan avoids (bound {allocation.bound:.2g})")
@@ -245,6 +250,7 @@ def _candidate(maneuver: str, target: int, d_e: np.ndarray, duration: float,
                          d_e, sol, follower_id, assumed, response,
                          int(allocation.constrained.sum()), duration, allocation, model,
                          contact_free and allocation.feasible and not feasible,
+                         converged, gap[0], gap[1], gap[2],
                          contingent_pairs=(0 if model is None
                                            else int((model.branch_step >= 0).sum())),
                          over_budget=sol.feasible and not allocation.feasible)
@@ -314,25 +320,75 @@ class _PairFrame:
         return copy
 
 
-# the frame of the last decision: (preds, ego, settings, frame); identity-checked, and it
-# holds them, so an id is never reused while it is kept
-_last_frame: tuple[ModePredictions, EgoStart, PlannerSettings, _PairFrame] | None = None
+class _DecisionShared:
+    """What every gap problem of one decision computes alike (they differ in the ego's
+    lateral profile and the roles): the others' state against the ego now, their reach
+    and half lengths, and the pair frame (computed by the first solve that asks). The
+    arrays are read-only: the decision's candidates share them."""
+
+    def __init__(self, preds: ModePredictions, ego: EgoStart, settings: PlannerSettings
+                 ) -> None:
+        self.preds, self.ego, self.settings = preds, ego, settings
+        rel_s0 = preds.s_m[:, 1, 0] - ego.s_m
+        self.rel_s0 = rel_s0
+        self.abs_rel_s0 = np.abs(rel_s0)
+        self.d_now = preds.d_m[:, 1, 0]
+        # (n, 3) who leads the ego (else follows it), per mode, without a gap's roles
+        self.ahead = np.repeat((rel_s0 > 0.0)[:, None], 3, axis=1)
+        self.reach = 0.5 * (ego.width_m + preds.width_m) + settings.chance.lateral_margin_m
+        self.half_len = 0.5 * (preds.length_m + ego.length_m)
+        self.sigma_lead = preds.sigma_s_m[:, 1, :]  # position_std of s: the same in every mode
+        self.sigma_d = preds.sigma_d_m[:, 1, :]
+        shape = (len(preds), 3)
+        self.not_contingent = np.full(shape, NOT_CONTINGENT)
+        self.no_pairs = np.zeros(shape, dtype=bool)
+        for array in (self.rel_s0, self.abs_rel_s0, self.ahead, self.reach, self.half_len,
+                      self.not_contingent, self.no_pairs):
+            array.flags.writeable = False
+        self._followers: dict[int, np.ndarray] = {}
+        self._frame: _PairFrame | None = None
+
+    def follower_rows(self, origin_lane: int) -> np.ndarray:
+        """(n, 3) the vehicles behind the ego now outside ``origin_lane`` (no gap's roles)."""
+        rows = self._followers.get(origin_lane)
+        if rows is None:
+            rows = (~self.ahead) & (self.preds.lane_id != origin_lane)[:, None]
+            rows.flags.writeable = False
+            self._followers[origin_lane] = rows
+        return rows
+
+    def frame(self) -> _PairFrame:
+        """The decision's pair frame."""
+        if self._frame is None:
+            preds, ego = self.preds, self.ego
+            frame = _PairFrame.of(preds.s_m - ego.s_m, preds.speed_mps, self.half_len,
+                                  self.sigma_lead, preds.sigma_follow_m, ego, self.settings)
+            for name in _PairFrame.__dataclass_fields__:  # shared by the decision's candidates
+                if name != "v_other":  # (the predictions' own array)
+                    getattr(frame, name).flags.writeable = False
+            self._frame = frame
+        return self._frame
+
+
+# what the last decision's gap problems share; identity-checked, and it holds its
+# predictions, start and settings, so an id is never reused while it is kept
+_last_shared: _DecisionShared | None = None
+
+
+def _decision_shared(preds: ModePredictions, ego: EgoStart, settings: PlannerSettings
+                     ) -> _DecisionShared:
+    """What the decision's gap problems share, made by its first one."""
+    global _last_shared
+    last = _last_shared
+    if last is not None and last.preds is preds and last.ego is ego and last.settings is settings:
+        return last
+    _last_shared = _DecisionShared(preds, ego, settings)
+    return _last_shared
 
 
 def _pair_frame(preds: ModePredictions, ego: EgoStart, settings: PlannerSettings) -> _PairFrame:
     """The decision's pair frame, computed by its first gap problem."""
-    global _last_frame
-    last = _last_frame
-    if last is not None and last[0] is preds and last[1] is ego and last[2] is settings:
-        return last[3]
-    frame = _PairFrame.of(preds.s_m - ego.s_m, preds.speed_mps,
-                          0.5 * (preds.length_m + ego.length_m), preds.sigma_s_m[:, 1, :],
-                          preds.sigma_follow_m, ego, settings)
-    for name in _PairFrame.__dataclass_fields__:  # shared by the decision's candidates
-        if name != "v_other":  # (the predictions' own array)
-            getattr(frame, name).flags.writeable = False
-    _last_frame = (preds, ego, settings, frame)
-    return frame
+    return _decision_shared(preds, ego, settings).frame()
 
 
 class _TightBounds:
@@ -380,32 +436,36 @@ class _GapProblem:
         self.ego, self.d_e, self.preds, self.probs = ego, d_e, preds, probs
         self.best_effort = best_effort
         self.feasible_only = feasible_only
+        self.may_branch = may_branch
         self.contact_free = False
         self.settings = settings
-        chance = settings.chance
+        shared = _decision_shared(preds, ego, settings)
+        self.shared = shared
         t = preds.t_s
-        rel_s0 = preds.s_m[:, 1, 0] - ego.s_m
         # (n, 3) who leads the ego (else follows it), per mode
-        self.ahead = np.repeat((rel_s0 > 0.0)[:, None], 3, axis=1)
+        self.ahead = shared.ahead
+        if merge_behind_id is not None or merge_ahead_id is not None:
+            self.ahead = self.ahead.copy()
         if merge_behind_id is not None:
             self.ahead[preds.track_ids.index(merge_behind_id)] = True  # the gap's leader
         if merge_ahead_id is not None:
             # the gap's follower, unless it cuts into the origin lane: then it leads there
             k = preds.track_ids.index(merge_ahead_id)
             self.ahead[k] = preds.lane_id[k] + MODE_LANE_OFFSETS == origin_lane
-        self.reach = 0.5 * (ego.width_m + preds.width_m) + chance.lateral_margin_m  # (n,)
-        self.follower_rows = (~self.ahead) & (preds.lane_id != origin_lane)[:, None]
+        self.reach = shared.reach  # (n,)
+        self.follower_rows = (shared.follower_rows(origin_lane) if self.ahead is shared.ahead
+                              else (~self.ahead) & (preds.lane_id != origin_lane)[:, None])
         self.follower_steps = outside_origin  # (N+1,)
-        self.half_len = 0.5 * (preds.length_m + ego.length_m)  # (n,)
-        self.sigma_lead = preds.sigma_s_m[:, 1, :]  # position_std of s: the same in every mode
+        self.half_len = shared.half_len  # (n,)
+        self.sigma_lead = shared.sigma_lead
         self.sigma_follow = preds.sigma_follow_m  # predicted at the follower headway
         self.reachable = reachable
         # a vehicle's distance to the ego breaks ties in the allocation, never track order
-        self.order_key = np.abs(rel_s0) + 1e-3 * np.abs(preds.d_m[:, 1, 0] - d_e[0])
+        self.order_key = shared.abs_rel_s0 + 1e-3 * np.abs(shared.d_now - d_e[0])
         self.t = t
         # who leads and who follows depends on nothing a solve changes: once per candidate
         self.lead_role, self.follow_role = self._roles()
-        self.detection = np.full(probs.shape, NOT_CONTINGENT)
+        self.detection = shared.not_contingent
         if may_branch:
             # cut-ins into the ego's path, unlikely enough, that show within the horizon
             # (planner.contingency); before they show the plan itself keeps them
@@ -466,11 +526,12 @@ class _GapProblem:
         tol_m = m.feasibility_tolerance_m
         # unlikely cut-ins left to a braking branch; a mode whose branch breaks its gap
         # is respected by the plan itself in the next solve
-        contingent = kept & (self.detection != NOT_CONTINGENT)
+        contingent = (kept & (self.detection != NOT_CONTINGENT) if self.may_branch
+                      else self.shared.no_pairs)
         bounds = _TightBounds(self.lead_role.shape)
         bounds.compute(self, kept, contingent, radius, frame)
         room, lower = bounds.room, bounds.lower
-        branching = bool(contingent.any())
+        branching = self.may_branch and bool(contingent.any())
         branch_room = (self._branch_room(allocation, kept, radius, frame.room0,
                                          self.sigma_lead[:, None, 1:])
                        if branching else room)
@@ -487,7 +548,7 @@ class _GapProblem:
             sol = self._solve_bounds(mpc, bounds)
             solves += 1
             branches.clear()  # a new plan
-            if not contingent.any() or not sol.feasible:
+            if not branching or not contingent.any() or not sol.feasible:
                 break
             failing = self._failing_branches(branch_of, contingent, branch_room, lead_role,
                                              v_other, lower, tol_m)
@@ -499,7 +560,8 @@ class _GapProblem:
             bounds.compute(self, kept, contingent, radius, frame)  # fewer branches
         if self.feasible_only and not sol.feasible:
             return sol, allocation, None  # dropped by the caller: no model to check it by
-        branch_step = np.where(contingent, self.detection, NOT_CONTINGENT)
+        branch_step = (np.where(contingent, self.detection, NOT_CONTINGENT) if branching
+                       else self.shared.not_contingent)
         if not sol.feasible and sol.has_plan:
             # no contact with any constrained mode's mean motion (contingent ones too,
             # along the plan): only the headway and the spreads' margins are short
@@ -510,7 +572,7 @@ class _GapProblem:
             behind_gap = np.where(follower, ego_s - contact_behind, math.inf)
             self.contact_free = bool(min(ahead_gap.min(initial=math.inf),
                                          behind_gap.min(initial=math.inf)) > 0.0)
-        if (branch_step != NOT_CONTINGENT).any():
+        if branching and (branch_step != NOT_CONTINGENT).any():
             branch_s = np.full((t.size, t.size), math.nan)
             branch_speeds = np.full((t.size, t.size), math.nan)
             for step in np.unique(branch_step[branch_step != NOT_CONTINGENT]):
@@ -522,7 +584,7 @@ class _GapProblem:
             track_ids=preds.track_ids, t_s=t, ego_s_m=ego.s_m + sol.s_m, ego_d_m=self.d_e,
             ego_speed_mps=sol.speed_mps,
             mean_s_m=frame.mean_s_m, mean_d_m=preds.d_m, mean_speed_mps=v_other,
-            sigma_d_m=preds.sigma_d_m[:, 1, :], covariance=preds.state_covariance,
+            sigma_d_m=self.shared.sigma_d, covariance=preds.state_covariance,
             acceleration_std_mps2=preds.acceleration_std_mps2, probabilities=self.probs,
             leader=self.ahead, follower=self.follower_rows,
             follower_steps=self.follower_steps,

@@ -33,6 +33,7 @@ from planner.candidates import (
 from planner.factors import Neighbour, NeighbourSet, factor_table, find_neighbours
 from planner.fallback import minimal_risk_braking, recent_acceleration
 from planner.intents import IntentSource, begun_moves, mode_weights, reweight_prior
+from planner.interaction import clip_float
 from planner.lateral import LateralMPC, LateralSolution
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
 from planner.motion import (
@@ -56,6 +57,8 @@ EGO_TRACK_ID = -1
 """Track id of the ego in the scene handed to the intent model (tracks have ids >= 0)."""
 EGO_POSITION_STD_M = 0.1  # [m] the ego's own state is known; the Track needs a covariance
 EGO_SPEED_STD_MPS = 0.1  # [m/s]
+_EGO_COVARIANCE = np.diag(np.square(
+    (EGO_POSITION_STD_M, EGO_POSITION_STD_M, EGO_SPEED_STD_MPS, EGO_SPEED_STD_MPS)))
 GAP_WINDOW_M = 30.0  # [m] a target-lane car farther behind than this leaves no gap worth
 # waiting for behind it: the ego would drop back for seconds
 GAP_DELAYS_S = (1.5,)  # [s] lateral start tried for a gap behind a car alongside: each
@@ -165,11 +168,12 @@ class HybridPlanner(Planner):
             self._ego_history.clear()  # time went back: a new episode without reset()
         row = (observation.time_s, ego.s_m, ego.d_m, ego.speed_mps, ego.lateral_speed_mps)
         self._ego_history.append(row)
-        std = (EGO_POSITION_STD_M, EGO_POSITION_STD_M, EGO_SPEED_STD_MPS, EGO_SPEED_STD_MPS)
-        return Track(track_id=EGO_TRACK_ID, mean=np.array(row[1:]),
-                     covariance=np.diag(np.square(std)), history=np.array(self._ego_history),
-                     length_m=ego.length_m, width_m=ego.width_m,
-                     acceleration_mps2=ego.acceleration_mps2)
+        # finite (the observation's and the ego state's own checks) float64 arrays of the
+        # Track's shapes: its constructor's checks would find nothing
+        return Track.from_validated(
+            EGO_TRACK_ID, np.array(row[1:], dtype=float), _EGO_COVARIANCE.copy(),
+            np.array(self._ego_history, dtype=float), ego.length_m, ego.width_m,
+            ego.acceleration_mps2, None, None)
 
     # -- the planner's door ---------------------------------------------------
     def check_observation(self, observation: Observation) -> str:
@@ -496,13 +500,12 @@ class HybridPlanner(Planner):
                               duration, t)
         behind_id, ahead_id = (car_id, None) if side == "behind" else (None, car_id)
         # the game models the car the ego merges ahead of; behind a car, nobody's
-        plan = plan_candidate(maneuver, target, origin, start, d_e, delay + duration,
+        return plan_candidate(maneuver, target, origin, start, d_e, delay + duration,
                               self._outside(lanes, origin, d_e, ego.width_m), preds, probs,
                               alpha, reachable, ahead_id, self._gap_mpcs[(maneuver, side)],
                               self.settings, merge_behind_id=behind_id,
-                              merge_ahead_id=ahead_id, feasible_only=True)
-        return dataclasses.replace(plan, merge_behind_id=behind_id, merge_ahead_id=ahead_id,
-                                   lateral_delay_s=delay)
+                              merge_ahead_id=ahead_id, feasible_only=True,
+                              lateral_delay_s=delay)
 
     def _gap_factors(self, plan: CandidatePlan, start: EgoStart, preds: ModePredictions,
                      lanes: LaneLayout, ego: EgoState) -> dict[str, float]:
@@ -599,7 +602,7 @@ class HybridPlanner(Planner):
         speed[0] = max(ego.speed_mps, 0.0)
         edges = np.asarray(lanes.boundaries_m)
         half_w = 0.5 * ego.width_m
-        heading = float(np.clip(ego.heading_rad, -1.5, 1.5))
+        heading = clip_float(ego.heading_rad, -1.5, 1.5)
         solution = lateral.solve(ego.d_m, heading, curvature, centre, speed,
                                  d_range_m=(float(edges[0]) + half_w, float(edges[-1]) - half_w),
                                  elapsed_s=elapsed)
@@ -618,8 +621,8 @@ class HybridPlanner(Planner):
         if last is None or not 0.0 < elapsed <= MAX_WARM_START_AGE_S or ego.speed_mps < 1.0:
             return 0.0
         limit = self.settings.lateral.max_lateral_acceleration_mps2 / ego.speed_mps**2
-        return float(np.clip((ego.heading_rad - last[1]) / (ego.speed_mps * elapsed),
-                             -limit, limit))
+        return clip_float((ego.heading_rad - last[1]) / (ego.speed_mps * elapsed), -limit,
+                          limit)
 
     def _reachable(self, start: EgoStart, preds: ModePredictions) -> np.ndarray:
         """(n,) whether each predicted vehicle can reach the ego within the horizon

@@ -18,6 +18,9 @@ from predictors.intent import EgoAwareIntentModel, IntentModel
 from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
 
+MAX_PRIOR_INTENTS = 4096
+"""Prior intents kept by track id between steps before the store starts afresh."""
+
 
 class IntentSource:
     """Asks the intent model about the tracks that matter, once per scene.
@@ -38,6 +41,7 @@ class IntentSource:
         self.owner = owner
         self._model_takes_ego = _accepts_keyword(model, "ego")
         self._model_takes_targets = _accepts_keyword(model, "targets")
+        self._priors: dict[int, IntentDistribution] = {}  # by track id (settings are frozen)
         if not hasattr(model, "calibrated"):
             # a wrapper around a calibrated model that drops the attribute would get the
             # prior twice: say what is assumed
@@ -69,10 +73,8 @@ class IntentSource:
             found = {t.track_id: given[t.track_id] for t in tracks if t.track_id in given}
         else:
             missing, found = list(tracks), {}
-        prior = np.asarray(self.settings.prior)
-        unasked = [t.track_id for t in missing if t.track_id not in asked_ids]
-        found.update(IntentDistribution.batch(
-            unasked, np.broadcast_to(prior, (len(unasked), 3)), np.full(len(unasked), 0.5)))
+        found.update(self._prior_intents([t.track_id for t in missing
+                                          if t.track_id not in asked_ids]))
         asked = [t for t in missing if t.track_id in asked_ids]
         if asked:
             # Every track on the road (observation intents or not) is in the scene, so
@@ -98,6 +100,19 @@ class IntentSource:
                 raise ValueError(f"intent model {type(self.intent_model).__name__} returned no "
                                  f"intent for track {t.track_id}")
         return found
+
+    def _prior_intents(self, track_ids: list[int]) -> dict[int, IntentDistribution]:
+        """The traffic prior (style unknown: 0.5) for each of ``track_ids``; a vehicle's is
+        the same message every step, so it is made once (most tracks are not asked)."""
+        made = self._priors
+        new = [i for i in track_ids if i not in made]
+        if new:
+            if len(made) + len(new) > MAX_PRIOR_INTENTS:
+                made.clear()  # ids come and go: keep the recent ones
+            prior = np.asarray(self.settings.prior)
+            made.update(IntentDistribution.batch(
+                new, np.broadcast_to(prior, (len(new), 3)), np.full(len(new), 0.5)))
+        return {i: made[i] for i in track_ids}
 
     def _calibrated(self, tracks: Sequence[Track], predicted: dict[int, IntentDistribution]
                     ) -> dict[int, IntentDistribution]:

@@ -46,9 +46,20 @@ class FollowerResponse:
     merge_time_s: float
 
 
+def clip_float(x: float, lo: float, hi: float) -> float:
+    """``float(np.clip(x, lo, hi))`` of numbers, without numpy's call (a few us, several
+    a game): its rules, so the same bits: NaN kept, ``x`` itself on a tie with a bound
+    (which tells only for 0.0 against -0.0), ``hi`` when the bounds cross."""
+    if x < lo:
+        x = lo
+    if x > hi:
+        x = hi
+    return float(x)
+
+
 def effective_style(aggressiveness: float, style_margin: float) -> float:
     """The style the planner assumes: the estimate pushed towards aggressive."""
-    return float(np.clip(aggressiveness + style_margin, 0.0, 1.0))
+    return clip_float(aggressiveness + style_margin, 0.0, 1.0)
 
 
 def best_response_acceleration(
@@ -75,7 +86,7 @@ def best_response_acceleration(
     # Below the gap-closing acceleration the shortfall term vanishes and J_F grows
     # again, so the minimiser never goes past -shortfall0/c.
     a_star = max(a_star, -shortfall0_m / c)
-    return float(np.clip(a_star, lo, hi))
+    return clip_float(a_star, lo, hi)
 
 
 def follower_response(
@@ -175,7 +186,7 @@ def consistent_response(
     plan yet, one more solve at ``highest`` gives it (F(highest) <= highest).
     """
     lo, hi = lowest, highest
-    a = float(np.clip(first_guess, lo, hi))
+    a = clip_float(first_guess, lo, hi)
     upper: GameOutcome | None = None  # the latest plan whose response <= its assumption
     for solves in range(1, max_solves + 1):
         plan = plan_for(a)

@@ -4,10 +4,16 @@ import numpy as np
 import pytest
 
 from planner.intents import begun_moves
-from planner.interaction import apply_acceleration, best_response_acceleration, follower_response
+from planner.interaction import (
+    apply_acceleration,
+    best_response_acceleration,
+    clip_float,
+    follower_response,
+)
 from planner.motion import position_std, predict_modes, quintic_profile
 from planner.scene import track_from_state
 from predictors.road import LaneLayout
+from tests.planner._bits import same_bits
 
 LANES = LaneLayout.uniform(3, 4.0)
 T = 0.2 * np.arange(26)
@@ -206,3 +212,22 @@ def test_a_game_whose_responses_all_exceed_their_assumption_plans_for_the_most_a
                               lowest=-2.0, highest=1.0, tolerance=0.05, max_solves=2)
     assert out.assumed == 1.0 and solved[-1] == 1.0
     assert out.response <= out.assumed  # the plan is safe whatever the follower does
+
+
+def test_clip_float_is_numpys_clip_bit_for_bit():
+    # the game's scalars skip numpy's call: the same result for every number, signed
+    # zeros on the bounds (numpy keeps the number on a tie), NaN and infinities
+    rng = np.random.default_rng(3)
+    special = [0.0, -0.0, 1.0, -1.0, 0.5, np.inf, -np.inf, np.nan, 1e-300, -2.0]
+    values = list(rng.normal(0.0, 2.0, 3000)) + special
+    bounds = [(0.0, 1.0), (-0.0, 1.0), (-2.0, 0.0), (-2.0, -0.0), (-np.inf, np.inf),
+              (1.0, 1.0), (0.5, -0.5)]
+    for lo, hi in bounds:
+        for x in values:
+            got = clip_float(float(x), lo, hi)
+            assert type(got) is float
+            assert same_bits(got, float(np.clip(x, lo, hi))), (x, lo, hi)
+    # the other tie rule (the bound) would differ here
+    assert same_bits(clip_float(-0.0, 0.0, 1.0), -0.0)
+    assert same_bits(clip_float(0.0, -0.0, 1.0), 0.0)
+    assert same_bits(clip_float(0.0, 1.0, -0.0), -0.0)
