@@ -379,3 +379,95 @@ def pair_frame(s_other: np.ndarray, v_other: np.ndarray, half_len_m: np.ndarray,
                                          <= need + screen_radius * sigma_follow[i, step])
                 ahead_of_every_plan[i, m, k] = s - half < ego_s_lo_m[k] - tolerance_m
                 behind_every_plan[i, m, k] = s + half > ego_s_hi_m[k] + tolerance_m
+
+
+# planner.motion.predict_modes: the others' spreads and the left / right modes' quintics
+# (their powers x ** 3..5 stay numpy's, between the loops: numpy's pow is its own SIMD
+# routine, not libm's)
+
+
+@njit((_in_f8_3, F8_IN, nb.float64, nb.float64, nb.float64[:, :]), cache=True)
+def position_std_into(covariance: np.ndarray, t_s: np.ndarray, acceleration_std_mps2: float,
+                      headway_s: float, out: np.ndarray) -> None:
+    """planner.motion.position_std of (n, 2, 2) ``covariance`` (s, s_dot) into (n, N)
+    ``out``: its arithmetic in its order (a square as a product, numpy's x ** 2)."""
+    for i in range(covariance.shape[0]):
+        p00, p01, p11 = covariance[i, 0, 0], covariance[i, 0, 1], covariance[i, 1, 1]
+        for k in range(t_s.size):
+            t = t_s[k]
+            c_v = t + headway_s
+            c_a = 0.5 * t * t + headway_s * t
+            a = acceleration_std_mps2 * c_a
+            var = p00 + 2.0 * c_v * p01 + (c_v * c_v) * p11 + a * a
+            if var != var:
+                out[i, k] = var
+            else:
+                out[i, k] = math.sqrt(var if var > 0.0 else 0.0)  # np.maximum's tie: 0.0
+
+
+@njit((_in_f8_3, F8_IN, nb.float64, nb.float64, nb.float64[:, :]), cache=True)
+def lateral_spread_into(covariance: np.ndarray, t_s: np.ndarray, noise_variance: float,
+                        cap_m: float, out: np.ndarray) -> None:
+    """``np.minimum(planner.motion.lateral_spread(covariance, t_s, noise), cap_m)`` of
+    (n, 4, 4) ``covariance`` into (n, N) ``out``; ``noise_variance`` is ``noise ** 2``
+    (Python's, as there)."""
+    for i in range(covariance.shape[0]):
+        p11, p13, p33 = covariance[i, 1, 1], covariance[i, 1, 3], covariance[i, 3, 3]
+        for k in range(t_s.size):
+            t = t_s[k]
+            var = p11 + 2.0 * t * p13 + (t * t) * p33 + noise_variance * t
+            if var != var:
+                out[i, k] = var
+                continue
+            std = math.sqrt(var if var > 0.0 else 0.0)
+            out[i, k] = std if std < cap_m else cap_m  # np.minimum's tie, a NaN cap kept
+
+
+@njit((_in_f8_2, F8_IN, nb.float64[:, :], nb.boolean[:, :], nb.float64[:, :, :]), cache=True)
+def quintic_times(duration_s: np.ndarray, t_s: np.ndarray, span_s: np.ndarray,
+                  never: np.ndarray, x: np.ndarray) -> bool:
+    """planner.motion.quintic_profile's first half for (n, m) moves on (N,) ``t_s``:
+    into ``span_s`` the durations it uses (at least 1e-3 s, 1 for a move that never
+    happens), ``never`` those, ``x`` (n, m, N) the time fraction. False when a
+    duration is NaN."""
+    for i in range(duration_s.shape[0]):
+        for j in range(duration_s.shape[1]):
+            d = duration_s[i, j]
+            if d != d:
+                return False
+            given = d if d > 1e-3 else 1e-3
+            endless = given == math.inf
+            span = 1.0 if endless else given
+            never[i, j] = endless
+            span_s[i, j] = span
+            for k in range(t_s.size):
+                t = t_s[k]
+                x[i, j, k] = (t if t < span or t != t else span) / span
+    return True
+
+
+@njit((F8_IN, nb.float64, _in_f8_2, _in_f8_2, _in_b1_2, F8_IN, _in_f8_3, _in_f8_3, _in_f8_3,
+       _in_f8_3, nb.float64[:, :, :]), cache=True)
+def quintic_sums(d0_m: np.ndarray, v0_mps: float, d_target_m: np.ndarray, span_s: np.ndarray,
+                 never: np.ndarray, t_s: np.ndarray, x: np.ndarray, x3: np.ndarray,
+                 x4: np.ndarray, x5: np.ndarray, out: np.ndarray) -> None:
+    """planner.motion.quintic_profile's second half: the (n, m, N) profiles from
+    (n,) start positions, one start speed, (n, m) targets, ``quintic_times``' outputs
+    and numpy's powers of ``x``."""
+    for i in range(span_s.shape[0]):
+        d0 = d0_m[i]
+        for j in range(span_s.shape[1]):
+            span = span_s[i, j]
+            if never[i, j]:
+                for k in range(t_s.size):
+                    out[i, j, k] = d0 + v0_mps * t_s[k]
+                continue
+            v_span = v0_mps * span
+            delta = d_target_m[i, j] - d0 - v_span
+            w = v0_mps * span
+            c3 = 10.0 * delta + 4.0 * w
+            c4 = -15.0 * delta - 7.0 * w
+            c5 = 6.0 * delta + 3.0 * w
+            for k in range(t_s.size):
+                out[i, j, k] = (d0 + v_span * x[i, j, k] + c3 * x3[i, j, k] + c4 * x4[i, j, k]
+                                + c5 * x5[i, j, k])

@@ -18,6 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.compiled import (
+    lateral_spread_into,
+    position_std_into,
+    quintic_sums,
+    quintic_times,
+)
 from predictors.messages import LEFT, RIGHT, Track
 from predictors.road import LaneLayout
 
@@ -222,10 +228,12 @@ def predict_modes(
     lane = lanes.lane_at(mean[:, 1])
     s = mean[:, 0, None] + mean[:, 2, None] * t[None, :]  # (n, N)
     state_cov = np.ascontiguousarray(cov[:, ::2, ::2])  # (s, s_dot)
-    sigma_s = position_std(state_cov, t, acceleration_std_mps2)
-    sigma_follow = position_std(state_cov, t, acceleration_std_mps2,
-                                headway_s=follower_headway_s)
-    sigma_d = np.minimum(lateral_spread(cov, t, lateral_noise_mps), max_lateral_std_m)
+    # position_std and lateral_spread (the references) as loops, the same bits
+    sigma_s, sigma_follow, sigma_d = (np.empty((n, t.size)) for _ in range(3))
+    position_std_into(state_cov, t, float(acceleration_std_mps2), 0.0, sigma_s)
+    position_std_into(state_cov, t, float(acceleration_std_mps2), float(follower_headway_s),
+                      sigma_follow)
+    lateral_spread_into(cov, t, float(lateral_noise_mps**2), float(max_lateral_std_m), sigma_d)
 
     offsets = np.asarray(MODE_OFFSETS)
     target_lane = lane[:, None] + offsets[None, :]  # (n, 3)
@@ -243,7 +251,13 @@ def predict_modes(
         duration = np.maximum(duration, kinematic_lane_change_duration(
             centres - d0, mean[:, 2, None], max_heading_rad))
     d = np.empty((n, 3, t.size))
-    d[:, ::2] = quintic_profile(d0, 0.0, centres, duration, t)  # the left and right modes
+    # the left and right modes: quintic_profile(d0, 0.0, centres, duration, t), its
+    # arithmetic as loops around numpy's powers
+    span, never, x = np.empty((n, 2)), np.empty((n, 2), dtype=bool), np.empty((n, 2, t.size))
+    if not quintic_times(np.asarray(duration, dtype=float), t, span, never, x):
+        raise ValueError("quintic_profile: duration_s contains NaN")
+    quintic_sums(mean[:, 1], 0.0, np.asarray(centres, dtype=float), span, never, t, x, x**3,
+                 x**4, x**5, d[:, ::2])
     d[:, 1, :] = d0  # keep: stay where it is
     return ModePredictions(
         track_ids=tuple(tr.track_id for tr in tracks),

@@ -9,14 +9,19 @@ import pytest
 from planner.compiled import (
     all_finite,
     allocate_risk_compiled,
+    lateral_spread_into,
     np_maximum,
     np_minimum,
     pair_frame,
     pair_roles,
     pairwise_sum,
+    position_std_into,
+    quintic_sums,
+    quintic_times,
     screen_pairs,
     tightened_bounds,
 )
+from planner.motion import lateral_spread, position_std, quintic_profile
 from planner.risk import allocate_risk
 from tests.planner._bits import same_bits
 
@@ -206,3 +211,56 @@ def test_pair_frame_equals_the_numpy_arithmetic():
     for got, want in zip(floats + masks, expected + expected_masks, strict=True):
         np.testing.assert_array_equal(got, want)
     assert all(0 < mask.sum() < mask.size for mask in masks)
+
+
+def _covariances(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, 4, 4) covariances, some exactly zero and some not positive definite (the
+    variances go below zero: the references clip them at 0.0)."""
+    a = rng.normal(0.0, 1.0, (n, 4, 4)) * 10.0 ** rng.uniform(-4, 1, (n, 1, 1))
+    cov = a @ np.swapaxes(a, 1, 2)
+    cov[::7] = 0.0
+    cov[3::11, 1, 3] = cov[3::11, 3, 1] = -50.0  # a negative variance at some t
+    cov[5::11, 0, 2] = cov[5::11, 2, 0] = -50.0
+    return cov
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_spreads_equal_position_std_and_lateral_spread_bit_for_bit(seed):
+    rng = np.random.default_rng(40 + seed)
+    cov = _covariances(rng, 60)
+    state = np.ascontiguousarray(cov[:, ::2, ::2])
+    for t in (0.2 * np.arange(26), 0.1 * np.arange(41), np.array([0.0, 0.3, 7.0])):
+        for acc, headway in ((0.35, 0.0), (0.35, 0.4), (1.7, 1.3), (0.0, 0.0)):
+            out = np.empty((60, t.size))
+            position_std_into(state, t, acc, headway, out)
+            assert same_bits(out, position_std(state, t, acc, headway_s=headway))
+        for noise, cap in ((0.15, 0.5), (0.15, np.inf), (0.7, 0.0), (0.0, 0.25)):
+            out = np.empty((60, t.size))
+            lateral_spread_into(cov, t, noise**2, cap, out)
+            assert same_bits(out, np.minimum(lateral_spread(cov, t, noise), cap))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_quintic_loops_equal_quintic_profile_bit_for_bit(seed):
+    rng = np.random.default_rng(50 + seed)
+    n = 80
+    d0 = rng.normal(0.0, 5.0, n)
+    d0[::9] = -0.0
+    target = d0[:, None] + rng.choice([-4.0, 4.0, 0.0, -0.0], (n, 2)) + rng.normal(0, 0.3, (n, 2))
+    duration = rng.uniform(0.0, 8.0, (n, 2))
+    duration.flat[::5] = np.inf  # a stopped car: the move never happens
+    duration.flat[1::13] = 1e-5  # below the shortest duration
+    duration.flat[2::17] = 0.0
+    duration.flat[3::19] = -np.inf
+    for t in (0.2 * np.arange(26), np.linspace(0.0, 9.0, 37)):
+        for v0 in (0.0, 0.7, -1.3):
+            span, never = np.empty((n, 2)), np.empty((n, 2), dtype=bool)
+            x = np.empty((n, 2, t.size))
+            assert quintic_times(duration, t, span, never, x)
+            out = np.empty((n, 3, t.size))[:, ::2]  # the planner's strided output
+            quintic_sums(d0, v0, target, span, never, t, x, x**3, x**4, x**5, out)
+            assert same_bits(out, quintic_profile(d0[:, None], v0, target, duration, t))
+    bad = duration.copy()
+    bad[4, 1] = np.nan
+    x = np.empty((n, 2, 3))
+    assert not quintic_times(bad, np.zeros(3), np.empty((n, 2)), np.empty((n, 2), dtype=bool), x)
