@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.compiled import (
+    accelerated_motion,
     allocate_risk_compiled,
     pair_frame,
     pair_roles,
@@ -35,7 +36,7 @@ from planner.compiled import (
     tightened_bounds,
 )
 from planner.contingency import NOT_CONTINGENT, braking_branch, branch_keeps_gap, detection_steps
-from planner.interaction import apply_acceleration, consistent_response, follower_response
+from planner.interaction import consistent_response, follower_response
 from planner.motion import ModePredictions
 from planner.mpc import (
     LongitudinalMPC,
@@ -497,9 +498,11 @@ class _GapProblem:
         self.contact_free = False
         frame = _pair_frame(preds, ego, self.settings)
         if follower_k is not None:
-            s_row, v_row = apply_acceleration(
-                frame.s_other[follower_k], preds.speed_mps[follower_k], t,
-                follower_acceleration, ic.reaction_time_s)
+            # planner.interaction.apply_acceleration (the reference) as a loop
+            s_row, v_row = np.empty((3, t.size)), np.empty((3, t.size))
+            accelerated_motion(frame.s_other[follower_k], preds.speed_mps[follower_k], t,
+                               float(follower_acceleration), float(ic.reaction_time_s),
+                               s_row, v_row)
             frame = frame.with_row(follower_k, s_row, v_row, preds, ego, self.settings)
         v_other = frame.v_other
         lead_role, follow_role = self.lead_role, self.follow_role

@@ -471,3 +471,44 @@ def quintic_sums(d0_m: np.ndarray, v0_mps: float, d_target_m: np.ndarray, span_s
             for k in range(t_s.size):
                 out[i, j, k] = (d0 + v_span * x[i, j, k] + c3 * x3[i, j, k] + c4 * x4[i, j, k]
                                 + c5 * x5[i, j, k])
+
+
+@njit(nb.float64(nb.float64, nb.float64), cache=True)
+def _nan_minimum(a: float, b: float) -> float:
+    """``np.minimum(a, b)``, NaN included: a NaN of either, else the second on a tie."""
+    if a != a:
+        return a
+    return a if a < b else b
+
+
+@njit(nb.float64(nb.float64, nb.float64), cache=True)
+def _nan_maximum(a: float, b: float) -> float:
+    """``np.maximum(a, b)``, NaN included: a NaN of either, else the second on a tie."""
+    if a != a:
+        return a
+    return a if a > b else b
+
+
+@njit((_in_f8_2, _in_f8_2, F8_IN, nb.float64, nb.float64, nb.float64[:, :], nb.float64[:, :]),
+      cache=True)
+def accelerated_motion(s_m: np.ndarray, speed_mps: np.ndarray, t_s: np.ndarray,
+                       acceleration_mps2: float, reaction_time_s: float, s_out: np.ndarray,
+                       speed_out: np.ndarray) -> None:
+    """planner.interaction.apply_acceleration of (m, N+1) motion into ``s_out`` /
+    ``speed_out``: its arithmetic in its order (squares as products, numpy's
+    ``tau ** 2``)."""
+    half_a = 0.5 * acceleration_mps2
+    braking = acceleration_mps2 < 0.0
+    for k in range(t_s.size):
+        tau = _nan_maximum(t_s[k] - reaction_time_s, 0.0)
+        for m in range(s_m.shape[0]):
+            v0 = speed_mps[m, k]
+            speed_out[m, k] = _nan_maximum(v0 + acceleration_mps2 * tau, 0.0)
+            if braking:
+                # after stopping the car stays put: the braking displacement capped
+                stop_tau = v0 / -acceleration_mps2 if v0 > 0 else 0.0
+                tc = _nan_minimum(tau, stop_tau)
+                ds = -v0 * (tau - tc) + half_a * (tc * tc)
+            else:
+                ds = half_a * (tau * tau)
+            s_out[m, k] = s_m[m, k] + ds

@@ -233,8 +233,8 @@ class HybridPlanner(Planner):
                      else np.ones(len(preds), dtype=bool))
         # weigh
         intents, probs, alpha = self._weigh(observation, tracks, ego_track, preds, reachable)
-        modes = {tid: (float(p[0]), float(p[1]), float(p[2]))
-                 for tid, p in zip(preds.track_ids, probs, strict=True)}
+        modes = {tid: (p[0], p[1], p[2])  # tolist: the floats float() gives
+                 for tid, p in zip(preds.track_ids, probs.tolist(), strict=True)}
         in_lane = self._update_commitment(observation)
         lane_now = ego.lane_id
         neighbours, factors = self._neighbour_factors(ego.s_m, ego.speed_mps, ego, preds,
@@ -327,8 +327,9 @@ class HybridPlanner(Planner):
         a lane; a lane change already under way gets at least the begun probability."""
         cfg, lanes = self.settings, observation.lanes
         asked = reachable & ~preds.off_road
-        asked_ids = {tid for tid, a in zip(preds.track_ids, asked, strict=True) if a}
-        off_road = {tid for tid, o in zip(preds.track_ids, preds.off_road, strict=True) if o}
+        asked_ids = {tid for tid, a in zip(preds.track_ids, asked.tolist(), strict=True) if a}
+        off_road = {tid for tid, o in zip(preds.track_ids, preds.off_road.tolist(), strict=True)
+                    if o}
         given = observation.intents if self.use_observation_intents else None
         intents = self._intent_source.intents(lanes, given, tracks, ego_track, asked_ids,
                                               off_road)

@@ -259,12 +259,14 @@ def predict_modes(
     quintic_sums(mean[:, 1], 0.0, np.asarray(centres, dtype=float), span, never, t, x, x**3,
                  x**4, x**5, d[:, ::2])
     d[:, 1, :] = d0  # keep: stay where it is
+    speed = np.empty((n, 3, t.size))
+    speed[...] = mean[:, 2, None, None]  # constant speed in every mode
     return ModePredictions(
         track_ids=tuple(tr.track_id for tr in tracks),
         t_s=t,
         s_m=np.repeat(s[:, None, :], 3, axis=1),
         d_m=d,
-        speed_mps=np.repeat(np.broadcast_to(mean[:, 2, None], s.shape)[:, None, :], 3, axis=1),
+        speed_mps=speed,
         sigma_s_m=np.repeat(sigma_s[:, None, :], 3, axis=1),
         sigma_d_m=np.repeat(sigma_d[:, None, :], 3, axis=1),
         possible=possible,

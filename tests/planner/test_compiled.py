@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from planner.compiled import (
+    accelerated_motion,
     all_finite,
     allocate_risk_compiled,
     lateral_spread_into,
@@ -21,6 +22,7 @@ from planner.compiled import (
     screen_pairs,
     tightened_bounds,
 )
+from planner.interaction import apply_acceleration
 from planner.motion import lateral_spread, position_std, quintic_profile
 from planner.risk import allocate_risk
 from tests.planner._bits import same_bits
@@ -264,3 +266,20 @@ def test_quintic_loops_equal_quintic_profile_bit_for_bit(seed):
     bad[4, 1] = np.nan
     x = np.empty((n, 2, 3))
     assert not quintic_times(bad, np.zeros(3), np.empty((n, 2)), np.empty((n, 2), dtype=bool), x)
+
+
+def test_accelerated_motion_equals_apply_acceleration_bit_for_bit():
+    # the game's follower row: braking to a stop (and staying there), speeding up,
+    # cars already stopped or reversing, the reaction time on a grid point
+    rng = np.random.default_rng(60)
+    t = 0.2 * np.arange(26)
+    for k in range(400):
+        s = rng.normal(0.0, 30.0, (3, 1)) + rng.uniform(0.0, 30.0, (3, 1)) * t
+        speed = rng.uniform(-1.0, 30.0, (3, 26))
+        speed[:, ::4] = (0.0, -0.0, 2.0)[k % 3]
+        acc = (rng.uniform(-9.0, 3.0), -2.0, 1.0, 0.0, -0.0, -1e-9)[k % 6]
+        reaction = (0.8, 0.0, 0.6, 7.0)[k % 4]
+        s_out, v_out = np.empty((3, 26)), np.empty((3, 26))
+        accelerated_motion(s, speed, t, acc, reaction, s_out, v_out)
+        s_ref, v_ref = apply_acceleration(s, speed, t, acc, reaction)
+        assert same_bits(s_out, s_ref) and same_bits(v_out, v_ref), (k, acc, reaction)
