@@ -512,3 +512,32 @@ def accelerated_motion(s_m: np.ndarray, speed_mps: np.ndarray, t_s: np.ndarray,
             else:
                 ds = half_a * (tau * tau)
             s_out[m, k] = s_m[m, k] + ds
+
+
+@njit((_in_f8_2, _in_f8_2, _in_f8_2, F8_IN, _in_b1_1, F8_IN, F8_IN, F8_IN, F8_IN, nb.float64,
+       nb.float64, nb.float64, nb.float64, nb.float64, _in_f8_2, nb.boolean[:]), cache=True)
+def reach_screen(rel_s_m: np.ndarray, speed_mps: np.ndarray, sigma_s_m: np.ndarray,
+                 half_lengths_m: np.ndarray, ahead: np.ndarray, ego_s_lo_m: np.ndarray,
+                 ego_s_hi_m: np.ndarray, ego_speed_max_mps: np.ndarray, t_s: np.ndarray,
+                 min_gap_m: float, leader_headway_s: float, follower_headway_s: float,
+                 follower_acceleration_mps2: float, radius: float, follower_sigma_m: np.ndarray,
+                 out: np.ndarray) -> None:
+    """planner.risk.can_reach_ego (with its follower spreads) into (n,) ``out``: its
+    arithmetic in its order, element by element."""
+    half_a = 0.5 * follower_acceleration_mps2
+    for i in range(rel_s_m.shape[0]):
+        half = half_lengths_m[i]
+        hit = False
+        for k in range(t_s.size):
+            rel = rel_s_m[i, k]
+            if ahead[i]:
+                leader_room = rel - half - min_gap_m - radius * sigma_s_m[i, k]
+                hit = ego_s_hi_m[k] + leader_headway_s * ego_speed_max_mps[k] >= leader_room
+            else:
+                t = t_s[k]
+                need = (rel + half_a * (t * t) + half + min_gap_m + radius * follower_sigma_m[i, k]
+                        + follower_headway_s * (speed_mps[i, k] + follower_acceleration_mps2 * t))
+                hit = ego_s_lo_m[k] <= need
+            if hit:
+                break
+        out[i] = hit

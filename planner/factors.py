@@ -66,7 +66,57 @@ def find_neighbours(
     free_gap_m: float,
     free_speed_mps: float,
 ) -> NeighbourSet:
-    """The neighbour set from current states (arrays of shape (n,))."""
+    """The neighbour set from current states (arrays of shape (n,)): in each lane the
+    nearest vehicle ahead (rel > 0) and behind (the first of equals)."""
+    s = np.asarray(s_m, dtype=float)
+    rel = s - ego_s_m
+    distance = np.abs(rel)
+    gap = distance - 0.5 * (np.asarray(length_m, dtype=float) + ego_length_m)
+    dist = distance.tolist()
+    # one pass over the vehicles instead of numpy masks per slot: the nearest in each
+    # (lane, ahead) slot, the first one on a tie (argmin's rule); a NaN position is in
+    # no slot (neither ahead nor behind)
+    nearest: dict[tuple[int, bool], int] = {}
+    for i, (lane, r, d) in enumerate(zip(np.asarray(lane_id).tolist(), rel.tolist(), dist,
+                                         strict=True)):
+        if r != r:
+            continue
+        key = (lane, r > 0)
+        j = nearest.get(key)
+        if j is None or d < dist[j]:
+            nearest[key] = i
+
+    def pick(lane: int, ahead: bool) -> Neighbour | None:
+        if lane < 1 or lane > lane_count:
+            return None
+        k = nearest.get((lane, ahead))
+        if k is None:
+            return Neighbour(free_gap_m, free_speed_mps if ahead else ego_speed_mps)
+        return Neighbour(float(gap[k]), float(speed_mps[k]), int(track_ids[k]))
+
+    P = pick(ego_lane_id, True)
+    assert P is not None  # the ego's lane exists (checked by Observation)
+    return NeighbourSet(ego_speed_mps, P, pick(ego_lane_id - 1, True),
+                        pick(ego_lane_id + 1, True), pick(ego_lane_id - 1, False),
+                        pick(ego_lane_id + 1, False), pick(ego_lane_id, False))
+
+
+def _find_neighbours_numpy(
+    ego_s_m: float,
+    ego_speed_mps: float,
+    ego_lane_id: int,
+    ego_length_m: float,
+    s_m: np.ndarray,
+    speed_mps: np.ndarray,
+    lane_id: np.ndarray,
+    length_m: np.ndarray,
+    track_ids: tuple[int, ...],
+    lane_count: int,
+    free_gap_m: float,
+    free_speed_mps: float,
+) -> NeighbourSet:
+    """find_neighbours with numpy masks, one lane at a time: the reference its tests
+    hold the one-pass version to."""
     s = np.asarray(s_m, dtype=float)
     rel = s - ego_s_m
     distance = np.abs(rel)

@@ -30,6 +30,7 @@ from planner.candidates import (
     plan_candidate,
     unplannable,
 )
+from planner.compiled import reach_screen
 from planner.factors import Neighbour, NeighbourSet, factor_table, find_neighbours
 from planner.fallback import minimal_risk_braking, recent_acceleration
 from planner.intents import IntentSource, begun_moves, mode_weights, reweight_prior
@@ -44,7 +45,7 @@ from planner.motion import (
 )
 from planner.mpc import LongitudinalMPC
 from planner.ranking import candidate_scores, choose
-from planner.risk import can_reach_ego
+from planner.risk import SCREEN_RADIUS
 from planner.settings import PlannerSettings
 from predictors.intent import IntentModel, KeepLaneIntentModel
 from predictors.messages import IntentDistribution, Track
@@ -634,14 +635,16 @@ class HybridPlanner(Planner):
         m, ic = self.settings.mpc, self.settings.interaction
         keep = 1  # every mode has the same longitudinal motion
         rel_s = preds.s_m[:, keep, 1:] - start.s_m
-        return can_reach_ego(
-            rel_s, preds.speed_mps[:, keep, 1:], preds.sigma_s_m[:, keep, 1:],
-            0.5 * (preds.length_m + start.length_m), preds.s_m[:, keep, 0] > start.s_m,
-            (start.s_lo_m, start.s_hi_m), start.v_hi_mps, self._t[1:], min_gap_m=m.min_gap_m,
-            leader_headway_s=max(m.min_time_headway_s, m.comfort_time_headway_s),
-            follower_headway_s=m.follower_time_headway_s,
-            follower_acceleration_mps2=max(ic.aggressive_acceleration_mps2, 0.0),
-            follower_sigma_m=preds.sigma_follow_m[:, 1:])
+        # planner.risk.can_reach_ego (the reference) as a loop, the same bits
+        out = np.empty(len(preds), dtype=bool)
+        reach_screen(rel_s, preds.speed_mps[:, keep, 1:], preds.sigma_s_m[:, keep, 1:],
+                     0.5 * (preds.length_m + start.length_m), preds.s_m[:, keep, 0] > start.s_m,
+                     start.s_lo_m, start.s_hi_m, start.v_hi_mps, self._t[1:],
+                     float(m.min_gap_m), float(max(m.min_time_headway_s, m.comfort_time_headway_s)),
+                     float(m.follower_time_headway_s),
+                     float(max(ic.aggressive_acceleration_mps2, 0.0)), SCREEN_RADIUS,
+                     preds.sigma_follow_m[:, 1:], out)
+        return out
 
     def _fallback(self, ego: EgoState, tracks: tuple[Track, ...], lanes: LaneLayout,
                   costs: dict[str, float], factors: dict[str, dict[str, float]],

@@ -19,12 +19,13 @@ from planner.compiled import (
     position_std_into,
     quintic_sums,
     quintic_times,
+    reach_screen,
     screen_pairs,
     tightened_bounds,
 )
 from planner.interaction import apply_acceleration
 from planner.motion import lateral_spread, position_std, quintic_profile
-from planner.risk import allocate_risk
+from planner.risk import SCREEN_RADIUS, allocate_risk, can_reach_ego
 from tests.planner._bits import same_bits
 
 
@@ -283,3 +284,54 @@ def test_accelerated_motion_equals_apply_acceleration_bit_for_bit():
         accelerated_motion(s, speed, t, acc, reaction, s_out, v_out)
         s_ref, v_ref = apply_acceleration(s, speed, t, acc, reaction)
         assert same_bits(s_out, s_ref) and same_bits(v_out, v_ref), (k, acc, reaction)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_reach_screen_equals_can_reach_ego_bit_for_bit(seed):
+    # cars far and near, ahead and behind, spreads from none to wide; on a coarse grid
+    # many bounds touch exactly (>= and <= decide)
+    rng = np.random.default_rng(80 + seed)
+    n, steps = 200, 25
+    t = 0.2 * np.arange(1, steps + 1)
+    rel0 = rng.integers(-40, 41, n) * 2.5
+    speed = rng.integers(0, 9, (n, 1)) * 4.0 + np.zeros((n, steps))
+    rel = rel0[:, None] + (speed - 24.0) * t
+    sigma = rng.choice([0.0, 0.5, 2.0], (n, 1)) * t
+    sigma_follow = sigma + rng.choice([0.0, 0.25], (n, 1))
+    half = rng.choice([4.5, 5.0, 8.5], n)
+    ahead = rel0 > 0.0
+    s_lo, s_hi = 24.0 * t - 3.0 * t * t, 24.0 * t + t * t
+    v_hi = 24.0 + 2.0 * t
+    for radius, acc in ((SCREEN_RADIUS, 1.0), (2.0, 0.0), (0.0, 2.5)):
+        out = np.empty(n, dtype=bool)
+        reach_screen(rel, speed, sigma, half, ahead, s_lo, s_hi, v_hi, t, 2.0, 1.0, 0.4, acc,
+                     radius, sigma_follow, out)
+        ref = can_reach_ego(rel, speed, sigma, half, ahead, (s_lo, s_hi), v_hi, t,
+                            min_gap_m=2.0, leader_headway_s=1.0, follower_headway_s=0.4,
+                            follower_acceleration_mps2=acc, radius=radius,
+                            follower_sigma_m=sigma_follow)
+        assert np.array_equal(out, ref)
+        assert 0 < out.sum() < n  # both answers occur
+    # dyadic data, exact arithmetic: cars placed where a bound is met with equality (and
+    # a quarter metre either side), so that >= and <= decide
+    t = 0.25 * np.arange(1, 21)
+    s_lo, s_hi, v_hi = 10.0 * t - t * t, 24.0 * t + 0.5 * t * t, 24.0 + t
+    speed = np.full((n, 20), 24.0)
+    sigma = np.zeros((n, 20))
+    leader_tie = np.max(s_hi + 1.0 * v_hi) + half + 2.0
+    follower_tie = np.min(s_lo - (0.5 * t * t + 2.0 + 0.5 * (24.0 + t))) - half
+    ahead = rng.random(n) < 0.5
+    offset = rng.choice([-0.25, 0.0, 0.25], n)
+    rel = (np.where(ahead, leader_tie, follower_tie) + offset)[:, None] + np.zeros((n, 20))
+    out = np.empty(n, dtype=bool)
+    reach_screen(rel, speed, sigma, half, ahead, s_lo, s_hi, v_hi, t, 2.0, 1.0, 0.5, 1.0, 0.0,
+                 sigma, out)
+    ref = can_reach_ego(rel, speed, sigma, half, ahead, (s_lo, s_hi), v_hi, t, min_gap_m=2.0,
+                        leader_headway_s=1.0, follower_headway_s=0.5,
+                        follower_acceleration_mps2=1.0, radius=0.0, follower_sigma_m=sigma)
+    assert np.array_equal(out, ref)
+    lead_slack = np.max(s_hi + 1.0 * v_hi - (rel - half[:, None] - 2.0), axis=1)
+    follow_slack = np.min(s_lo - (rel + 0.5 * t * t + half[:, None] + 2.0 + 0.5 * (24.0 + t)),
+                          axis=1)
+    for tie in (ahead & (lead_slack == 0.0), ~ahead & (follow_slack == 0.0)):
+        assert tie.sum() > 10 and out[tie].all()  # a bound met exactly reaches the ego
