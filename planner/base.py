@@ -36,6 +36,7 @@ class Planner(abc.ABC):
     def __init__(self) -> None:
         self._lanes: LaneLayout | None = None
         self.decision_times_s: list[float] = []
+        self._checked_states: tuple[Observation, tuple[np.ndarray, np.ndarray] | None] | None = None
 
     def reset(self, lanes: LaneLayout) -> None:
         self._lanes = lanes
@@ -64,7 +65,21 @@ class Planner(abc.ABC):
     def check_observation(self, observation: Observation) -> str:
         """Why ``observation`` cannot be planned on ("" when it can): NaN or infinite
         states or covariances, negative variances, duplicate track ids."""
-        return observation_problem(observation)
+        reason, states = _observation_problem(observation)
+        # the stacked track states the checks made, for a _plan that needs them too
+        self._checked_states = (observation, states) if not reason else None
+        return reason
+
+    def checked_states(self, observation: Observation) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 4) means and (n, 4, 4) covariances of ``observation.tracks`` (float64), as
+        ``check_observation`` stacked them when it last passed this observation; else
+        stacked now."""
+        checked = getattr(self, "_checked_states", None)
+        if checked is not None and checked[0] is observation and checked[1] is not None:
+            return checked[1]
+        tracks = observation.tracks
+        return (np.array([t.mean for t in tracks], dtype=float).reshape(len(tracks), 4),
+                np.array([t.covariance for t in tracks], dtype=float).reshape(len(tracks), 4, 4))
 
     def _error_decision(self, observation: Observation, reason: str) -> Decision:
         """The fallback after an error; subclasses may brake more cleverly, but must
@@ -81,38 +96,49 @@ class Planner(abc.ABC):
 
 def observation_problem(observation: Observation) -> str:
     """The first problem of ``observation`` a planner cannot act on, "" if none."""
+    return _observation_problem(observation)[0]
+
+
+def _observation_problem(observation: Observation
+                         ) -> tuple[str, tuple[np.ndarray, np.ndarray] | None]:
+    """observation_problem, and the tracks' stacked (n, 4) means and (n, 4, 4)
+    covariances when they have the right shapes (None otherwise)."""
     ego = observation.ego
     ego_values = (ego.s_m, ego.d_m, ego.speed_mps, ego.acceleration_mps2,
                   ego.lateral_speed_mps, ego.length_m, ego.width_m)
     if not all(math.isfinite(v) for v in ego_values):
-        return f"ego state has NaN or infinite values: {ego}"
+        return f"ego state has NaN or infinite values: {ego}", None
     tracks = observation.tracks
     if not tracks:
-        return ""
+        return "", (np.zeros((0, 4)), np.zeros((0, 4, 4)))
     try:
         means = np.array([t.mean for t in tracks], dtype=float)
         covariances = np.array([t.covariance for t in tracks], dtype=float)
     except (ValueError, TypeError) as error:
-        return f"track states of different shapes: {error}"
+        return f"track states of different shapes: {error}", None
     if means.shape != (len(tracks), 4) or covariances.shape != (len(tracks), 4, 4):
-        return f"track means {means.shape[1:]} / covariances {covariances.shape[1:]}, " \
-               "expected (4,) / (4, 4)"
+        return (f"track means {means.shape[1:]} / covariances {covariances.shape[1:]}, "
+                "expected (4,) / (4, 4)"), None
+    states = (means, covariances)
     ok = np.isfinite(means).all(axis=1) & np.isfinite(covariances).all(axis=(1, 2))
     if not ok.all():
         track = tracks[int(np.flatnonzero(~ok)[0])]
-        return f"track {track.track_id} has NaN or infinite state or covariance"
+        return f"track {track.track_id} has NaN or infinite state or covariance", states
     variances = np.diagonal(covariances, axis1=1, axis2=2)
     if (variances < 0).any():
         track = tracks[int(np.flatnonzero((variances < 0).any(axis=1))[0])]
-        return f"track {track.track_id} has a negative variance {np.diag(track.covariance)}"
+        return (f"track {track.track_id} has a negative variance "
+                f"{np.diag(track.covariance)}"), states
     sizes = np.array([(t.length_m, t.width_m) for t in tracks], dtype=float)
     if not (np.isfinite(sizes).all() and (sizes > 0).all()):
         track = tracks[int(np.flatnonzero(~(np.isfinite(sizes) & (sizes > 0)).all(axis=1))[0])]
-        return f"track {track.track_id} has length {track.length_m} / width {track.width_m}"
+        return (f"track {track.track_id} has length {track.length_m} / width "
+                f"{track.width_m}"), states
     counts = Counter(t.track_id for t in tracks)
     if len(counts) != len(tracks):
-        return f"duplicate track id(s) {sorted(i for i, n in counts.items() if n > 1)}"
-    return ""
+        return (f"duplicate track id(s) {sorted(i for i, n in counts.items() if n > 1)}",
+                states)
+    return "", states
 
 
 def non_finite_controls(decision: Decision) -> str:

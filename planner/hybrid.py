@@ -217,9 +217,7 @@ class HybridPlanner(Planner):
         _validate(observation)
         # a canonical order (by position, then id): nothing downstream depends on the
         # order the tracks came in
-        tracks = tuple(sorted(
-            (t for t in observation.tracks if abs(t.s - ego.s_m) <= cfg.motion.sensing_range_m),
-            key=lambda t: (float(t.mean[0]), float(t.mean[1]), float(t.mean[2]), t.track_id)))
+        tracks, means, covariances = self._tracks_in_range(observation)
         ego_track = self.ego_track(observation)
 
         # predict
@@ -227,13 +225,15 @@ class HybridPlanner(Planner):
         preds = predict_modes(tracks, lanes, self._t, mo.lane_change_duration_s,
                               mo.acceleration_std_mps2, mo.lateral_noise_mps,
                               mo.max_lateral_std_m, mo.max_lane_change_heading_rad,
-                              follower_headway_s=cfg.mpc.follower_time_headway_s)
+                              follower_headway_s=cfg.mpc.follower_time_headway_s,
+                              states=(means, covariances))
         start = ego_start(ego.s_m, ego.speed_mps, ego.acceleration_mps2, ego.length_m,
                           ego.width_m, cfg)
         reachable = (self._reachable(start, preds) if cfg.intent.reachable_only
                      else np.ones(len(preds), dtype=bool))
         # weigh
-        intents, probs, alpha = self._weigh(observation, tracks, ego_track, preds, reachable)
+        intents, probs, alpha = self._weigh(observation, tracks, ego_track, preds, reachable,
+                                            means[:, 3])
         modes = {tid: (p[0], p[1], p[2])  # tolist: the floats float() gives
                  for tid, p in zip(preds.track_ids, probs.tolist(), strict=True)}
         in_lane = self._update_commitment(observation)
@@ -319,13 +319,31 @@ class HybridPlanner(Planner):
         )
 
     # -- stages ----------------------------------------------------------------
+    def _tracks_in_range(self, observation: Observation
+                         ) -> tuple[tuple[Track, ...], np.ndarray, np.ndarray]:
+        """The tracks within the sensing range in the canonical order (by s, d, speed,
+        then id), and their stacked means and covariances."""
+        tracks = observation.tracks
+        means, covariances = self.checked_states(observation)
+        if not tracks:
+            return (), means, covariances
+        near = np.flatnonzero(np.abs(means[:, 0] - observation.ego.s_m)
+                              <= self.settings.motion.sensing_range_m)
+        # the key (s, d, speed, id) of sorted(), finite floats and ints: the same order
+        # (lexsort is stable, as sorted is, for equal keys)
+        ids = np.array([tracks[i].track_id for i in near.tolist()], dtype=np.int64)
+        near_means = means[near]
+        order = near[np.lexsort((ids, near_means[:, 2], near_means[:, 1], near_means[:, 0]))]
+        return tuple(tracks[i] for i in order.tolist()), means[order], covariances[order]
+
     def _weigh(self, observation: Observation, tracks: tuple[Track, ...], ego_track: Track,
-               preds: ModePredictions, reachable: np.ndarray
+               preds: ModePredictions, reachable: np.ndarray, lateral_speed: np.ndarray
                ) -> tuple[dict[int, IntentDistribution], np.ndarray, np.ndarray]:
         """Intents per track, and the (n, 3) mode probabilities and (n,) styles in the
         predictions' order. The model was trained on vehicles in the lanes: one off the
         modelled road (an on-ramp) gets the prior, and the model's answer once it is in
-        a lane; a lane change already under way gets at least the begun probability."""
+        a lane; a lane change already under way gets at least the begun probability.
+        ``lateral_speed`` (n,): the tracks' lateral speeds, in the predictions' order."""
         cfg, lanes = self.settings, observation.lanes
         asked = reachable & ~preds.off_road
         asked_ids = {tid for tid, a in zip(preds.track_ids, asked.tolist(), strict=True) if a}
@@ -335,7 +353,6 @@ class HybridPlanner(Planner):
         intents = self._intent_source.intents(lanes, given, tracks, ego_track, asked_ids,
                                               off_road)
         probs, alpha = mode_weights(preds, intents)
-        lateral_speed = np.array([t.mean[3] for t in tracks])  # preds' order
         predicted = np.array([given is None or tid not in given for tid in preds.track_ids],
                              dtype=bool)  # true intents (the oracle's) are kept as given
         offset = preds.d_m[:, 1, 0] - lanes.lane_center_m(preds.lane_id)

@@ -205,6 +205,8 @@ def predict_modes(
     max_lateral_std_m: float = np.inf,
     max_heading_rad: float | None = None,
     follower_headway_s: float = 0.0,
+    *,
+    states: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> ModePredictions:
     """Per-mode motion of every track over ``t_s`` (see :class:`ModePredictions`).
 
@@ -214,6 +216,8 @@ def predict_modes(
     (:func:`kinematic_lane_change_duration`; None: no bound), so a stopped car's
     lane-change modes do not move it within the horizon. ``follower_headway_s``: the
     headway of the follower constraint whose spread ``sigma_follow_m`` holds.
+    ``states``: the tracks' (n, 4) means and (n, 4, 4) covariances stacked (float64),
+    when the caller has them.
     """
     t = np.asarray(t_s, dtype=float)
     n = len(tracks)
@@ -223,8 +227,11 @@ def predict_modes(
                                np.zeros((0, 3), bool), np.zeros(0, int), np.zeros(0), np.zeros(0),
                                np.zeros(0, bool), np.zeros((0, 2, 2)), acceleration_std_mps2,
                                np.zeros((0, t.size)))
-    mean = np.array([tr.mean for tr in tracks], dtype=float)  # (n, 4)
-    cov = np.array([tr.covariance for tr in tracks], dtype=float)  # (n, 4, 4)
+    if states is not None:
+        mean, cov = states
+    else:
+        mean = np.array([tr.mean for tr in tracks], dtype=float)  # (n, 4)
+        cov = np.array([tr.covariance for tr in tracks], dtype=float)  # (n, 4, 4)
     lane = lanes.lane_at(mean[:, 1])
     s = mean[:, 0, None] + mean[:, 2, None] * t[None, :]  # (n, N)
     state_cov = np.ascontiguousarray(cov[:, ::2, ::2])  # (s, s_dot)

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import functools
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -479,6 +480,10 @@ def project_initial_state(x0: np.ndarray, settings: MPCSettings) -> np.ndarray:
     return np.array(_projected(s0, v0, a0, settings))
 
 
+# the last extremes of LongitudinalMPC._extremes: ((start bits, limits), arrays)
+_last_extremes: tuple[tuple[bytes, str], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+
+
 def _projected(s0: float, v0: float, a0: float, settings: MPCSettings
                ) -> tuple[float, float, float]:
     """project_initial_state on floats."""
@@ -583,6 +588,8 @@ class LongitudinalMPC:
                                       float(settings.max_acceleration_mps2),
                                       float(settings.max_jerk_mps3),
                                       float(settings.max_speed_mps))
+        # the limits' bits (repr tells -0.0), the key of the extremes kept (_extremes)
+        self._extremes_key = repr((self._hardest_braking, self._hardest_acceleration))
         step = np.arange(1, N + 1).clip(max=N - 1)  # k -> k + 1, the last one repeated
         self._shift_index = np.concatenate(
             [(3 * step[:, None] + np.arange(3)).ravel()]
@@ -804,13 +811,29 @@ class LongitudinalMPC:
         the hardest acceleration maximises s_k."""
         cfg = self.settings
         margin = cfg.feasibility_tolerance_m + 0.15  # [m] borderline cases get the full solve
-        s_lo, v_lo = _extreme_rollout(s0, v0, a0, *self._hardest_braking)
-        s_hi, _ = _extreme_rollout(s0, v0, a0, *self._hardest_acceleration)
+        s_lo, v_lo, s_hi = self._extremes(s0, v0, a0)
         # the stop distance stays numpy's scalar arithmetic (its v ** 2 need not be v * v)
         return (_gaps_surely_broken(s_lo, v_lo, s_hi, leader, follower,
                                     cfg.min_time_headway_s, margin)
                 or bool(stop < s_lo[-1] + v_lo[-1] ** 2 / (2.0 * cfg.max_braking_mps2)
                         - margin))
+
+    def _extremes(self, s0: float, v0: float, a0: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The hardest braking's positions and speeds and the hardest acceleration's
+        positions from (s0, v0, a0), read-only: every candidate of a decision starts from
+        the same state, so the last ones asked for (by any MPC of these limits) are kept."""
+        global _last_extremes
+        key = (struct.pack("<3d", s0, v0, a0), self._extremes_key)
+        last = _last_extremes
+        if last is not None and last[0] == key:
+            return last[1]
+        s_lo, v_lo = _extreme_rollout(s0, v0, a0, *self._hardest_braking)
+        s_hi, _ = _extreme_rollout(s0, v0, a0, *self._hardest_acceleration)
+        for array in (s_lo, v_lo, s_hi):
+            array.flags.writeable = False
+        _last_extremes = (key, (s_lo, v_lo, s_hi))
+        return s_lo, v_lo, s_hi
 
     def _shifted(self, z: np.ndarray) -> np.ndarray:
         """The last solution one step on: every per-step block shifted by one step (its

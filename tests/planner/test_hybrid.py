@@ -391,3 +391,31 @@ def test_a_gap_behind_the_car_alongside_lets_the_lane_change_start_sooner():
         overlapping = abs(ego.d_m - float(lanes.lane_center_m(1))) < 0.5 * (ego.width_m + 2.0)
         if overlapping and other_s > ego.s_m - 5.0:
             assert other_s - ego.s_m > 5.0 + 2.0  # bumper gap above the minimum
+
+
+def test_tracks_in_range_come_in_the_canonical_order():
+    # the planner's order (s, d, speed, then id) whatever order they arrive in: equal
+    # positions, equal states with other ids, -0.0 against 0.0, cars out of range dropped
+    rng = np.random.default_rng(90)
+    lanes = LaneLayout.uniform(3, 4.0)
+    planner = HybridPlanner()
+    planner.reset(lanes)
+    ego = EgoState(s_m=100.0, d_m=6.0, speed_mps=25.0, lane_id=2)
+    for _ in range(50):
+        n = int(rng.integers(0, 30))
+        s = 100.0 + rng.integers(-3, 4, n) * 60.0  # +-180 m: some beyond the 150 m range
+        d = rng.choice([2.0, 6.0, 10.0], n)
+        v = rng.choice([20.0, 25.0], n)
+        ids = rng.permutation(10_000)[:n]
+        tracks = [track_from_state(int(i), float(a), float(b), float(c))
+                  for i, a, b, c in zip(ids, s, d, v, strict=True)]
+        if n:
+            tracks[0] = track_from_state(int(ids[0]), -0.0 + ego.s_m - 100.0, 0.0, 20.0)
+        observation = Observation(ego, tuple(tracks), lanes, 0.0)
+        assert planner.check_observation(observation) == ""
+        got, means, _ = planner._tracks_in_range(observation)
+        expected = sorted((t for t in tracks if abs(t.s - ego.s_m) <= 150.0),
+                          key=lambda t: (float(t.mean[0]), float(t.mean[1]),
+                                         float(t.mean[2]), t.track_id))
+        assert [t.track_id for t in got] == [t.track_id for t in expected]
+        assert np.array_equal(means, np.array([t.mean for t in expected]).reshape(-1, 4))

@@ -574,3 +574,19 @@ def test_compiled_leader_stop_bound_is_numpys_bit_for_bit():
     assert leader_stop_bound(np.zeros(0), np.zeros(0), 6.0) == np.inf
     assert leader_stop_bound(10.0, np.array([3.0, 9.0]), 6.0) == numpy_bound(10.0, [3.0, 9.0],
                                                                             6.0)
+
+
+def test_kept_extremes_belong_to_their_start_and_limits():
+    # the hardest braking / acceleration kept between solves: another start (a signed
+    # zero too) or other limits get their own
+    from planner.mpc import _extreme_rollout
+
+    soft, hard = LongitudinalMPC(SETTINGS), LongitudinalMPC(MPCSettings(max_braking_mps2=8.0))
+    for mpc in (soft, hard, soft, hard):
+        for start in ((0.0, 20.0, -1.0), (-0.0, 20.0, -1.0), (0.0, 20.0, 0.5)):
+            s_lo, v_lo, s_hi = mpc._extremes(*start)
+            ref_lo = _extreme_rollout(*start, *mpc._hardest_braking)
+            ref_hi = _extreme_rollout(*start, *mpc._hardest_acceleration)
+            assert same_bits(s_lo, ref_lo[0]) and same_bits(v_lo, ref_lo[1])
+            assert same_bits(s_hi, ref_hi[0])
+            assert not s_lo.flags.writeable
