@@ -39,7 +39,7 @@ from planner.lateral import LateralMPC, LateralSolution
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
 from planner.motion import (
     ModePredictions,
-    lane_change_duration,
+    move_duration,
     predict_modes,
     quintic_profile,
 )
@@ -509,8 +509,8 @@ class HybridPlanner(Planner):
         ``car_id``, the lateral move starting after ``delay`` [s]."""
         ego, lanes = observation.ego, observation.lanes
         centre = float(lanes.lane_center_m(target))
-        duration = float(lane_change_duration(centre - ego.d_m, float(lanes.lane_width_m(target)),
-                                              self.settings.motion.lane_change_duration_s))
+        duration = move_duration(centre - ego.d_m, _lane_width(lanes, target),
+                                 self.settings.motion.lane_change_duration_s)
         if remembered and delay == 0.0 and self._lateral_end_s is not None:
             # the move has begun: keep its timing (re-timing it each step would creep)
             duration = max(self._lateral_end_s - observation.time_s, MIN_LATERAL_TIME_S)
@@ -585,14 +585,14 @@ class HybridPlanner(Planner):
             if solution is not None:
                 arrival = solution.arrival_time_s
                 return solution.d_m, float(arrival if math.isfinite(arrival) else self._t[-1])
-        width = float(lanes.lane_width_m(target))
+        width = _lane_width(lanes, target)
         if target == self._committed_lane and self._lateral_end_s is not None:
             # continuing the committed move: keep its timing (re-timing it from the
             # remaining distance each step would make the profile overshoot)
             duration = max(self._lateral_end_s - time_s, MIN_LATERAL_TIME_S)
         else:
-            duration = float(lane_change_duration(centre - ego.d_m, width,
-                                                  self.settings.motion.lane_change_duration_s))
+            duration = move_duration(centre - ego.d_m, width,
+                                     self.settings.motion.lane_change_duration_s)
         return quintic_profile(ego.d_m, ego.lateral_speed_mps, centre, duration, self._t), duration
 
     def _lateral_mpc(self, maneuver: str, lateral: LateralMPC, ego: EgoState,
@@ -691,6 +691,13 @@ class HybridPlanner(Planner):
             solver_status={**status, "fallback": plan.diagnostics.reason}, fallback=True,
             aborted=aborted,
         )
+
+
+def _lane_width(lanes: LaneLayout, lane_id: int) -> float:
+    """``float(lanes.lane_width_m(lane_id))`` of a lane on the road (the same difference
+    of its edges), without the arrays."""
+    edges = lanes.boundaries_m
+    return float(edges[lane_id]) - float(edges[lane_id - 1])
 
 
 def _id_of(neighbour: Neighbour | None) -> int | None:

@@ -127,12 +127,17 @@ class IntentSource:
         scored = [t for t in tracks if t.track_id in predicted]  # a gap is reported by _intents
         if not scored:
             return {}
-        if (self.model_is_calibrated
-                and all(t.history.shape[0] >= min_rows
-                        and type(predicted[t.track_id]) is IntentDistribution for t in scored)):
-            # nothing to change: the model's own (checked) distributions; a batch rebuilt
-            # from them would hold the same numbers
-            return {t.track_id: predicted[t.track_id] for t in scored}
+        if self.model_is_calibrated:
+            # nothing to change when every history is long enough: the model's own
+            # (checked) distributions; a batch rebuilt from them would hold the same numbers
+            kept = {}
+            for t in scored:
+                intent = predicted[t.track_id]
+                if t.history.shape[0] < min_rows or type(intent) is not IntentDistribution:
+                    break
+                kept[t.track_id] = intent
+            else:
+                return kept
         p = np.array([predicted[t.track_id].probabilities for t in scored])
         style = np.array([predicted[t.track_id].aggressiveness for t in scored])
         short = np.array([t.history.shape[0] < min_rows for t in scored])
@@ -224,7 +229,9 @@ def mode_weights(preds: ModePredictions, intents: dict[int, IntentDistribution]
     chosen = [intents[tid] for tid in preds.track_ids]
     p = np.where(preds.possible, np.array([i.probabilities for i in chosen], dtype=float), 0.0)
     total = p.sum(axis=1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        probs = np.where(total > 0, p / total, np.array([0.0, 1.0, 0.0]))
+    some = total > 0
+    # p / total where it is a distribution (no errstate needed), keep elsewhere
+    probs = np.where(some, np.divide(p, total, out=np.zeros_like(p), where=some),
+                     np.array([0.0, 1.0, 0.0]))
     alpha = np.array([i.aggressiveness for i in chosen], dtype=float)
     return probs, alpha

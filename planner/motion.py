@@ -105,6 +105,13 @@ def lane_change_duration(
     return np.maximum(1.0, full_duration_s * fraction)
 
 
+def move_duration(distance_m: float, lane_width_m: float, full_duration_s: float) -> float:
+    """lane_change_duration of one move (the ego's candidates) in floats: the same
+    arithmetic and numpy's maximum rule (NaN kept), the same bits."""
+    duration = full_duration_s * (abs(float(distance_m)) / lane_width_m)
+    return 1.0 if duration < 1.0 else float(duration)
+
+
 def kinematic_lane_change_duration(
     distance_m: np.ndarray | float, speed_mps: np.ndarray | float, max_heading_rad: float
 ) -> np.ndarray:
@@ -295,6 +302,7 @@ __all__ = [
     "kinematic_lane_change_duration",
     "lane_change_duration",
     "lateral_spread",
+    "move_duration",
     "position_std",
     "predict_modes",
     "quintic_profile",

@@ -231,3 +231,44 @@ def test_clip_float_is_numpys_clip_bit_for_bit():
     assert same_bits(clip_float(-0.0, 0.0, 1.0), -0.0)
     assert same_bits(clip_float(0.0, -0.0, 1.0), 0.0)
     assert same_bits(clip_float(0.0, 1.0, -0.0), -0.0)
+
+
+def test_move_duration_is_lane_change_duration_bit_for_bit():
+    from planner.motion import lane_change_duration, move_duration
+
+    rng = np.random.default_rng(4)
+    distances = list(rng.normal(0.0, 4.0, 2000)) + [0.0, -0.0, 3.5, -3.5, 0.875, np.nan]
+    for width, full in ((3.5, 4.0), (4.0, 4.0), (3.7, 5.5), (4.0, 1.0)):
+        for d in distances:
+            got = move_duration(float(d), width, full)
+            assert type(got) is float
+            assert same_bits(got, float(lane_change_duration(d, width, full))), (d, width)
+
+
+def test_lane_width_of_one_lane_is_the_layouts():
+    from planner.hybrid import _lane_width
+
+    lanes = LaneLayout((-1.7, 2.05, 5.9, 9.3, 13.13))
+    for lane in lanes.lane_ids:
+        assert same_bits(_lane_width(lanes, lane), float(lanes.lane_width_m(lane)))
+
+
+def test_mode_weights_renormalise_possible_modes_and_keep_when_none_is_left():
+    from planner.intents import mode_weights
+    from predictors.messages import IntentDistribution
+
+    tracks = [track_from_state(i, 50.0 + 10.0 * i, d, 25.0) for i, d in
+              enumerate((2.0, 6.0, 10.0, 2.0))]
+    preds = predict_modes(tracks, LANES, T, 4.0, 0.3, 0.15)
+    given = {0: (0.2, 0.5, 0.3), 1: (0.1, 0.6, 0.3), 2: (0.0, 0.0, 1.0), 3: (0.7, 0.3, 0.0)}
+    intents = {i: IntentDistribution(i, np.array(p), 0.25 * i) for i, p in given.items()}
+    probs, alpha = mode_weights(preds, intents)
+    order = list(preds.track_ids)
+    p = np.array([given[i] for i in order]) * preds.possible
+    with np.errstate(invalid="ignore", divide="ignore"):
+        expected = np.where(p.sum(axis=1, keepdims=True) > 0, p / p.sum(axis=1, keepdims=True),
+                            [0.0, 1.0, 0.0])
+    assert same_bits(probs, expected)
+    # the rightmost car's only mode (right) does not exist: it keeps its lane
+    assert probs[order.index(2)].tolist() == [0.0, 1.0, 0.0]
+    assert same_bits(alpha, [0.25 * i for i in order])
