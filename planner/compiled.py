@@ -541,3 +541,29 @@ def reach_screen(rel_s_m: np.ndarray, speed_mps: np.ndarray, sigma_s_m: np.ndarr
             if hit:
                 break
         out[i] = hit
+
+
+@njit((_in_f8_2, F8_IN, F8_IN, nb.float64, nb.float64, nb.float64, nb.float64, nb.boolean,
+       nb.float64[:, :]), cache=True, error_model="numpy")
+def lane_change_durations(centres_m: np.ndarray, d0_m: np.ndarray, speed_mps: np.ndarray,
+                          lane_width_m: float, full_duration_s: float, tan_heading: float,
+                          quintic_peak_factor: float, bounded: bool, out: np.ndarray) -> None:
+    """predict_modes' (n, m) durations of the moves from (n,) ``d0_m`` to ``centres_m``:
+    ``planner.motion.lane_change_duration`` and, when ``bounded``, at least
+    ``kinematic_lane_change_duration`` at (n,) ``speed_mps`` (``tan_heading`` numpy's
+    tan of the heading bound), numpy's maximum rules and division (x / 0 is inf)."""
+    for i in range(centres_m.shape[0]):
+        v = speed_mps[i]
+        reach = _nan_maximum(v, 0.0) * tan_heading
+        for j in range(centres_m.shape[1]):
+            distance = centres_m[i, j] - d0_m[i]
+            fraction = full_duration_s * (abs(distance) / lane_width_m)
+            duration = 1.0 if fraction < 1.0 else fraction  # np.maximum(1.0, .): NaN kept
+            if bounded:
+                need = quintic_peak_factor * abs(distance)
+                kinematic = need / reach if need > 0.0 else 0.0
+                # np.maximum(duration, kinematic): a NaN of either, the second on a tie
+                if duration == duration and (kinematic != kinematic
+                                             or not duration > kinematic):
+                    duration = kinematic
+            out[i, j] = duration

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.compiled import (
+    lane_change_durations,
     lateral_spread_into,
     position_std_into,
     quintic_sums,
@@ -259,20 +260,26 @@ def predict_modes(
     on_road = np.minimum(np.maximum(target_lane[:, ::2], 1), lanes.lane_count)  # left, right
     centres = lanes.lane_center_m(on_road, check=False)  # clipped onto the road just above
     width = _mean_lane_width(lanes)
-    d0 = mean[:, 1, None]
-    duration = lane_change_duration(centres - d0, width, lane_change_duration_s)
+    # lane_change_duration, at least kinematic_lane_change_duration (the references) of
+    # centres - d0, as a loop
+    tan_heading = math.nan
     if max_heading_rad is not None:
-        duration = np.maximum(duration, kinematic_lane_change_duration(
-            centres - d0, mean[:, 2, None], max_heading_rad))
+        if not 0.0 < max_heading_rad < np.pi / 2:
+            raise ValueError(f"max_heading_rad must lie in (0, pi/2), got {max_heading_rad}")
+        tan_heading = float(np.tan(max_heading_rad))  # numpy's tan, as the reference's
+    duration = np.empty((n, 2))
+    lane_change_durations(np.asarray(centres, dtype=float), mean[:, 1], mean[:, 2], float(width),
+                          float(lane_change_duration_s), tan_heading, QUINTIC_PEAK_SPEED_FACTOR,
+                          max_heading_rad is not None, duration)
     d = np.empty((n, 3, t.size))
     # the left and right modes: quintic_profile(d0, 0.0, centres, duration, t), its
     # arithmetic as loops around numpy's powers
     span, never, x = np.empty((n, 2)), np.empty((n, 2), dtype=bool), np.empty((n, 2, t.size))
-    if not quintic_times(np.asarray(duration, dtype=float), t, span, never, x):
+    if not quintic_times(duration, t, span, never, x):
         raise ValueError("quintic_profile: duration_s contains NaN")
     quintic_sums(mean[:, 1], 0.0, np.asarray(centres, dtype=float), span, never, t, x, x**3,
                  x**4, x**5, d[:, ::2])
-    d[:, 1, :] = d0  # keep: stay where it is
+    d[:, 1, :] = mean[:, 1, None]  # keep: stay where it is
     speed = np.empty((n, 3, t.size))
     speed[...] = mean[:, 2, None, None]  # constant speed in every mode
     return ModePredictions(

@@ -10,6 +10,7 @@ from planner.compiled import (
     accelerated_motion,
     all_finite,
     allocate_risk_compiled,
+    lane_change_durations,
     lateral_spread_into,
     np_maximum,
     np_minimum,
@@ -24,7 +25,14 @@ from planner.compiled import (
     tightened_bounds,
 )
 from planner.interaction import apply_acceleration
-from planner.motion import lateral_spread, position_std, quintic_profile
+from planner.motion import (
+    QUINTIC_PEAK_SPEED_FACTOR,
+    kinematic_lane_change_duration,
+    lane_change_duration,
+    lateral_spread,
+    position_std,
+    quintic_profile,
+)
 from planner.risk import SCREEN_RADIUS, allocate_risk, can_reach_ego
 from tests.planner._bits import same_bits
 
@@ -335,3 +343,27 @@ def test_reach_screen_equals_can_reach_ego_bit_for_bit(seed):
                           axis=1)
     for tie in (ahead & (lead_slack == 0.0), ~ahead & (follow_slack == 0.0)):
         assert tie.sum() > 10 and out[tie].all()  # a bound met exactly reaches the ego
+
+
+def test_lane_change_durations_equal_the_numpy_durations_bit_for_bit():
+    # moves of a lane, part of one, none (a car at the centre: 0 / 0 avoided), stopped
+    # and reversing cars (an endless move), with and without the heading bound
+    rng = np.random.default_rng(100)
+    n = 300
+    d0 = rng.normal(6.0, 3.0, n)
+    centres = np.stack([d0 - rng.choice([4.0, 2.0, 0.0], n), d0 + rng.choice([4.0, 0.3, 0.0], n)],
+                       axis=1)
+    centres[::11] = d0[::11, None]
+    speed = rng.choice([0.0, -0.0, -2.0, 0.4, 25.0], n) + np.where(rng.random(n) < 0.5, 0.0,
+                                                                   rng.uniform(0, 5, n))
+    for width, full, heading in ((4.0, 4.0, 0.785), (3.5, 6.0, 0.2), (4.0, 4.0, None)):
+        out = np.empty((n, 2))
+        tan = float(np.tan(heading)) if heading is not None else np.nan
+        lane_change_durations(centres, d0, speed, width, full, tan, QUINTIC_PEAK_SPEED_FACTOR,
+                              heading is not None, out)
+        ref = lane_change_duration(centres - d0[:, None], width, full)
+        if heading is not None:
+            ref = np.maximum(ref, kinematic_lane_change_duration(centres - d0[:, None],
+                                                                 speed[:, None], heading))
+            assert np.isinf(ref).any()
+        assert same_bits(out, ref)
