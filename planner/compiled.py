@@ -567,3 +567,28 @@ def lane_change_durations(centres_m: np.ndarray, d0_m: np.ndarray, speed_mps: np
                                              or not duration > kinematic):
                     duration = kinematic
             out[i, j] = duration
+
+
+@njit((_in_f8_2, _in_b1_2, F8_IN, F8_IN, _in_b1_1, _in_b1_1, nb.float64, nb.float64,
+       nb.float64, nb.int64[:], nb.int64[:]), cache=True)
+def begun_rows(probs: np.ndarray, possible: np.ndarray, lateral_speed_mps: np.ndarray,
+               offset_m: np.ndarray, off_road: np.ndarray, predicted: np.ndarray,
+               threshold_mps: float, floor: float, dead_band_m: float, rows: np.ndarray,
+               modes: np.ndarray) -> int:
+    """planner.intents.begun_moves' selection: into ``rows`` / ``modes`` the vehicles
+    moving sideways into a possible mode below ``floor`` (not settling back to their
+    lane centre within ``dead_band_m``), in order; returns how many. The same tests as
+    its numpy: ``offset * sign(speed)`` is offset or -offset for the speeds that can pass
+    (a speed of 0 or NaN fails ``abs(speed) > threshold`` anyway)."""
+    count = 0
+    for i in range(probs.shape[0]):
+        v = lateral_speed_mps[i]
+        mode = 0 if v < 0.0 else 2
+        signed = offset_m[i] if v > 0.0 else -offset_m[i]
+        settling = signed < -dead_band_m and not off_road[i]
+        if (predicted[i] and abs(v) > threshold_mps and not settling and possible[i, mode]
+                and probs[i, mode] < floor):
+            rows[count] = i
+            modes[count] = mode
+            count += 1
+    return count

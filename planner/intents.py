@@ -12,6 +12,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from planner.compiled import begun_rows
 from planner.motion import ModePredictions
 from planner.settings import IntentSettings
 from predictors.intent import EgoAwareIntentModel, IntentModel
@@ -192,6 +193,22 @@ def begun_moves(probs: np.ndarray, possible: np.ndarray, lateral_speed_mps: np.n
     old proportions. ``offset_m``: d minus the centre of the vehicle's lane; one moving
     back towards its centre is settling, unless it is off the road (merging from a ramp,
     which has the prior alone)."""
+    if len(probs) == 0:
+        return probs
+    # the selection of _begun_moves_numpy (the reference) as a loop
+    rows, mode = np.empty(len(probs), dtype=np.int64), np.empty(len(probs), dtype=np.int64)
+    count = begun_rows(np.asarray(probs, dtype=float), np.asarray(possible, dtype=bool),
+                       np.asarray(lateral_speed_mps, dtype=float),
+                       np.asarray(offset_m, dtype=float), np.asarray(off_road, dtype=bool),
+                       np.asarray(predicted, dtype=bool), float(threshold_mps), float(floor),
+                       SETTLING_DEAD_BAND_M, rows, mode)
+    return _with_mode_probability(probs, rows[:count], mode[:count], floor)
+
+
+def _begun_moves_numpy(probs: np.ndarray, possible: np.ndarray, lateral_speed_mps: np.ndarray,
+                       offset_m: np.ndarray, off_road: np.ndarray, predicted: np.ndarray, *,
+                       threshold_mps: float, floor: float) -> np.ndarray:
+    """begun_moves with numpy masks: the reference its tests hold it to."""
     if len(probs) == 0:
         return probs
     index = np.arange(len(probs))

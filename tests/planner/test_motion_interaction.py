@@ -272,3 +272,23 @@ def test_mode_weights_renormalise_possible_modes_and_keep_when_none_is_left():
     # the rightmost car's only mode (right) does not exist: it keeps its lane
     assert probs[order.index(2)].tolist() == [0.0, 1.0, 0.0]
     assert same_bits(alpha, [0.25 * i for i in order])
+
+
+def test_begun_moves_select_as_the_numpy_masks():
+    from planner.intents import _begun_moves_numpy
+
+    rng = np.random.default_rng(5)
+    for k in range(300):
+        n = int(rng.integers(0, 20))
+        probs = rng.dirichlet([1.0, 8.0, 1.0], n) * (rng.random((n, 1)) < 0.9)
+        possible = rng.random((n, 3)) < 0.85
+        speed = rng.choice([-0.9, -0.5, -0.2, 0.0, -0.0, 0.3, 0.5, 0.8, np.nan], n)
+        offset = rng.choice([-0.4, -0.15, -0.1, 0.0, 0.1, 0.15, 0.4, np.inf], n)
+        off_road = rng.random(n) < 0.1
+        predicted = rng.random(n) < 0.9
+        for threshold, floor in ((0.5, 0.5), (0.2, 0.3), (0.0, 1.0)):
+            got = begun_moves(probs, possible, speed, offset, off_road, predicted,
+                              threshold_mps=threshold, floor=floor)
+            ref = _begun_moves_numpy(probs, possible, speed, offset, off_road, predicted,
+                                     threshold_mps=threshold, floor=floor)
+            assert same_bits(got, ref), (k, threshold, floor)
