@@ -312,13 +312,15 @@ class _PairFrame:
                  ego: EgoStart, settings: PlannerSettings) -> _PairFrame:
         """This frame with vehicle ``k`` moving as (3, N+1) ``s_row`` / ``v_row`` (the
         game's follower response): the same arithmetic on its row alone."""
-        copy = _PairFrame(**{name: getattr(self, name).copy()
-                             for name in _PairFrame.__dataclass_fields__})
+        copy = _PairFrame(*[getattr(self, name).copy() for name in _FRAME_FIELDS])
         copy.s_other[k], copy.v_other[k] = s_row, v_row
-        copy._fill(slice(k, k + 1), s_row[None], v_row[None],
-                   0.5 * (preds.length_m[k:k + 1] + ego.length_m), preds.sigma_s_m[k:k + 1, 1, :],
-                   preds.sigma_follow_m[k:k + 1], ego, settings)
+        shared = _decision_shared(preds, ego, settings)  # its half lengths and spreads
+        copy._fill(slice(k, k + 1), s_row[None], v_row[None], shared.half_len[k:k + 1],
+                   shared.sigma_lead[k:k + 1], preds.sigma_follow_m[k:k + 1], ego, settings)
         return copy
+
+
+_FRAME_FIELDS = tuple(_PairFrame.__dataclass_fields__)  # in the constructor's order
 
 
 class _DecisionShared:
@@ -525,7 +527,9 @@ class _GapProblem:
             return mpc.no_plan(ego.x0, "infeasible: likely modes no plan avoids"), allocation, None
         kept = allocation.constrained
         radius = np.zeros(self.probs.shape)
-        radius[kept] = joint_radius(allocation.conditional_risk[kept])
+        risk = allocation.conditional_risk[kept]
+        if risk.size:  # (none kept: every radius 0)
+            radius[kept] = joint_radius(risk)
         tol_m = m.feasibility_tolerance_m
         # unlikely cut-ins left to a braking branch; a mode whose branch breaks its gap
         # is respected by the plan itself in the next solve
