@@ -120,8 +120,9 @@ def _observation_problem(observation: Observation
         return (f"track means {means.shape[1:]} / covariances {covariances.shape[1:]}, "
                 "expected (4,) / (4, 4)"), None
     states = (means, covariances)
-    ok = np.isfinite(means).all(axis=1) & np.isfinite(covariances).all(axis=(1, 2))
-    if not ok.all():
+    # each test on the whole batch first; the offending track is looked for only then
+    if not (np.isfinite(means).all() and np.isfinite(covariances).all()):
+        ok = np.isfinite(means).all(axis=1) & np.isfinite(covariances).all(axis=(1, 2))
         track = tracks[int(np.flatnonzero(~ok)[0])]
         return f"track {track.track_id} has NaN or infinite state or covariance", states
     variances = np.diagonal(covariances, axis1=1, axis2=2)
@@ -134,8 +135,9 @@ def _observation_problem(observation: Observation
         track = tracks[int(np.flatnonzero(~(np.isfinite(sizes) & (sizes > 0)).all(axis=1))[0])]
         return (f"track {track.track_id} has length {track.length_m} / width "
                 f"{track.width_m}"), states
-    counts = Counter(t.track_id for t in tracks)
-    if len(counts) != len(tracks):
+    ids = [t.track_id for t in tracks]
+    if len(set(ids)) != len(ids):
+        counts = Counter(ids)
         return (f"duplicate track id(s) {sorted(i for i, n in counts.items() if n > 1)}",
                 states)
     return "", states
