@@ -379,3 +379,216 @@ def pair_frame(s_other: np.ndarray, v_other: np.ndarray, half_len_m: np.ndarray,
                                          <= need + screen_radius * sigma_follow[i, step])
                 ahead_of_every_plan[i, m, k] = s - half < ego_s_lo_m[k] - tolerance_m
                 behind_every_plan[i, m, k] = s + half > ego_s_hi_m[k] + tolerance_m
+
+
+# planner.motion.predict_modes: the others' spreads and the left / right modes' quintics
+# (their powers x ** 3..5 stay numpy's, between the loops: numpy's pow is its own SIMD
+# routine, not libm's)
+
+
+@njit((_in_f8_3, F8_IN, nb.float64, nb.float64, nb.float64[:, :]), cache=True)
+def position_std_into(covariance: np.ndarray, t_s: np.ndarray, acceleration_std_mps2: float,
+                      headway_s: float, out: np.ndarray) -> None:
+    """planner.motion.position_std of (n, 2, 2) ``covariance`` (s, s_dot) into (n, N)
+    ``out``: its arithmetic in its order (a square as a product, numpy's x ** 2)."""
+    for i in range(covariance.shape[0]):
+        p00, p01, p11 = covariance[i, 0, 0], covariance[i, 0, 1], covariance[i, 1, 1]
+        for k in range(t_s.size):
+            t = t_s[k]
+            c_v = t + headway_s
+            c_a = 0.5 * t * t + headway_s * t
+            a = acceleration_std_mps2 * c_a
+            var = p00 + 2.0 * c_v * p01 + (c_v * c_v) * p11 + a * a
+            if var != var:
+                out[i, k] = var
+            else:
+                out[i, k] = math.sqrt(var if var > 0.0 else 0.0)  # np.maximum's tie: 0.0
+
+
+@njit((_in_f8_3, F8_IN, nb.float64, nb.float64, nb.float64[:, :]), cache=True)
+def lateral_spread_into(covariance: np.ndarray, t_s: np.ndarray, noise_variance: float,
+                        cap_m: float, out: np.ndarray) -> None:
+    """``np.minimum(planner.motion.lateral_spread(covariance, t_s, noise), cap_m)`` of
+    (n, 4, 4) ``covariance`` into (n, N) ``out``; ``noise_variance`` is ``noise ** 2``
+    (Python's, as there)."""
+    for i in range(covariance.shape[0]):
+        p11, p13, p33 = covariance[i, 1, 1], covariance[i, 1, 3], covariance[i, 3, 3]
+        for k in range(t_s.size):
+            t = t_s[k]
+            var = p11 + 2.0 * t * p13 + (t * t) * p33 + noise_variance * t
+            if var != var:
+                out[i, k] = var
+                continue
+            std = math.sqrt(var if var > 0.0 else 0.0)
+            out[i, k] = std if std < cap_m else cap_m  # np.minimum's tie, a NaN cap kept
+
+
+@njit((_in_f8_2, F8_IN, nb.float64[:, :], nb.boolean[:, :], nb.float64[:, :, :]), cache=True)
+def quintic_times(duration_s: np.ndarray, t_s: np.ndarray, span_s: np.ndarray,
+                  never: np.ndarray, x: np.ndarray) -> bool:
+    """planner.motion.quintic_profile's first half for (n, m) moves on (N,) ``t_s``:
+    into ``span_s`` the durations it uses (at least 1e-3 s, 1 for a move that never
+    happens), ``never`` those, ``x`` (n, m, N) the time fraction. False when a
+    duration is NaN."""
+    for i in range(duration_s.shape[0]):
+        for j in range(duration_s.shape[1]):
+            d = duration_s[i, j]
+            if d != d:
+                return False
+            given = d if d > 1e-3 else 1e-3
+            endless = given == math.inf
+            span = 1.0 if endless else given
+            never[i, j] = endless
+            span_s[i, j] = span
+            for k in range(t_s.size):
+                t = t_s[k]
+                x[i, j, k] = (t if t < span or t != t else span) / span
+    return True
+
+
+@njit((F8_IN, nb.float64, _in_f8_2, _in_f8_2, _in_b1_2, F8_IN, _in_f8_3, _in_f8_3, _in_f8_3,
+       _in_f8_3, nb.float64[:, :, :]), cache=True)
+def quintic_sums(d0_m: np.ndarray, v0_mps: float, d_target_m: np.ndarray, span_s: np.ndarray,
+                 never: np.ndarray, t_s: np.ndarray, x: np.ndarray, x3: np.ndarray,
+                 x4: np.ndarray, x5: np.ndarray, out: np.ndarray) -> None:
+    """planner.motion.quintic_profile's second half: the (n, m, N) profiles from
+    (n,) start positions, one start speed, (n, m) targets, ``quintic_times``' outputs
+    and numpy's powers of ``x``."""
+    for i in range(span_s.shape[0]):
+        d0 = d0_m[i]
+        for j in range(span_s.shape[1]):
+            span = span_s[i, j]
+            if never[i, j]:
+                for k in range(t_s.size):
+                    out[i, j, k] = d0 + v0_mps * t_s[k]
+                continue
+            v_span = v0_mps * span
+            delta = d_target_m[i, j] - d0 - v_span
+            w = v0_mps * span
+            c3 = 10.0 * delta + 4.0 * w
+            c4 = -15.0 * delta - 7.0 * w
+            c5 = 6.0 * delta + 3.0 * w
+            for k in range(t_s.size):
+                out[i, j, k] = (d0 + v_span * x[i, j, k] + c3 * x3[i, j, k] + c4 * x4[i, j, k]
+                                + c5 * x5[i, j, k])
+
+
+@njit(nb.float64(nb.float64, nb.float64), cache=True)
+def _nan_minimum(a: float, b: float) -> float:
+    """``np.minimum(a, b)``, NaN included: a NaN of either, else the second on a tie."""
+    if a != a:
+        return a
+    return a if a < b else b
+
+
+@njit(nb.float64(nb.float64, nb.float64), cache=True)
+def _nan_maximum(a: float, b: float) -> float:
+    """``np.maximum(a, b)``, NaN included: a NaN of either, else the second on a tie."""
+    if a != a:
+        return a
+    return a if a > b else b
+
+
+@njit((_in_f8_2, _in_f8_2, F8_IN, nb.float64, nb.float64, nb.float64[:, :], nb.float64[:, :]),
+      cache=True)
+def accelerated_motion(s_m: np.ndarray, speed_mps: np.ndarray, t_s: np.ndarray,
+                       acceleration_mps2: float, reaction_time_s: float, s_out: np.ndarray,
+                       speed_out: np.ndarray) -> None:
+    """planner.interaction.apply_acceleration of (m, N+1) motion into ``s_out`` /
+    ``speed_out``: its arithmetic in its order (squares as products, numpy's
+    ``tau ** 2``)."""
+    half_a = 0.5 * acceleration_mps2
+    braking = acceleration_mps2 < 0.0
+    for k in range(t_s.size):
+        tau = _nan_maximum(t_s[k] - reaction_time_s, 0.0)
+        for m in range(s_m.shape[0]):
+            v0 = speed_mps[m, k]
+            speed_out[m, k] = _nan_maximum(v0 + acceleration_mps2 * tau, 0.0)
+            if braking:
+                # after stopping the car stays put: the braking displacement capped
+                stop_tau = v0 / -acceleration_mps2 if v0 > 0 else 0.0
+                tc = _nan_minimum(tau, stop_tau)
+                ds = -v0 * (tau - tc) + half_a * (tc * tc)
+            else:
+                ds = half_a * (tau * tau)
+            s_out[m, k] = s_m[m, k] + ds
+
+
+@njit((_in_f8_2, _in_f8_2, _in_f8_2, F8_IN, _in_b1_1, F8_IN, F8_IN, F8_IN, F8_IN, nb.float64,
+       nb.float64, nb.float64, nb.float64, nb.float64, _in_f8_2, nb.boolean[:]), cache=True)
+def reach_screen(rel_s_m: np.ndarray, speed_mps: np.ndarray, sigma_s_m: np.ndarray,
+                 half_lengths_m: np.ndarray, ahead: np.ndarray, ego_s_lo_m: np.ndarray,
+                 ego_s_hi_m: np.ndarray, ego_speed_max_mps: np.ndarray, t_s: np.ndarray,
+                 min_gap_m: float, leader_headway_s: float, follower_headway_s: float,
+                 follower_acceleration_mps2: float, radius: float, follower_sigma_m: np.ndarray,
+                 out: np.ndarray) -> None:
+    """planner.risk.can_reach_ego (with its follower spreads) into (n,) ``out``: its
+    arithmetic in its order, element by element."""
+    half_a = 0.5 * follower_acceleration_mps2
+    for i in range(rel_s_m.shape[0]):
+        half = half_lengths_m[i]
+        hit = False
+        for k in range(t_s.size):
+            rel = rel_s_m[i, k]
+            if ahead[i]:
+                leader_room = rel - half - min_gap_m - radius * sigma_s_m[i, k]
+                hit = ego_s_hi_m[k] + leader_headway_s * ego_speed_max_mps[k] >= leader_room
+            else:
+                t = t_s[k]
+                need = (rel + half_a * (t * t) + half + min_gap_m + radius * follower_sigma_m[i, k]
+                        + follower_headway_s * (speed_mps[i, k] + follower_acceleration_mps2 * t))
+                hit = ego_s_lo_m[k] <= need
+            if hit:
+                break
+        out[i] = hit
+
+
+@njit((_in_f8_2, F8_IN, F8_IN, nb.float64, nb.float64, nb.float64, nb.float64, nb.boolean,
+       nb.float64[:, :]), cache=True, error_model="numpy")
+def lane_change_durations(centres_m: np.ndarray, d0_m: np.ndarray, speed_mps: np.ndarray,
+                          lane_width_m: float, full_duration_s: float, tan_heading: float,
+                          quintic_peak_factor: float, bounded: bool, out: np.ndarray) -> None:
+    """predict_modes' (n, m) durations of the moves from (n,) ``d0_m`` to ``centres_m``:
+    ``planner.motion.lane_change_duration`` and, when ``bounded``, at least
+    ``kinematic_lane_change_duration`` at (n,) ``speed_mps`` (``tan_heading`` numpy's
+    tan of the heading bound), numpy's maximum rules and division (x / 0 is inf)."""
+    for i in range(centres_m.shape[0]):
+        v = speed_mps[i]
+        reach = _nan_maximum(v, 0.0) * tan_heading
+        for j in range(centres_m.shape[1]):
+            distance = centres_m[i, j] - d0_m[i]
+            fraction = full_duration_s * (abs(distance) / lane_width_m)
+            duration = 1.0 if fraction < 1.0 else fraction  # np.maximum(1.0, .): NaN kept
+            if bounded:
+                need = quintic_peak_factor * abs(distance)
+                kinematic = need / reach if need > 0.0 else 0.0
+                # np.maximum(duration, kinematic): a NaN of either, the second on a tie
+                if duration == duration and (kinematic != kinematic
+                                             or not duration > kinematic):
+                    duration = kinematic
+            out[i, j] = duration
+
+
+@njit((_in_f8_2, _in_b1_2, F8_IN, F8_IN, _in_b1_1, _in_b1_1, nb.float64, nb.float64,
+       nb.float64, nb.int64[:], nb.int64[:]), cache=True)
+def begun_rows(probs: np.ndarray, possible: np.ndarray, lateral_speed_mps: np.ndarray,
+               offset_m: np.ndarray, off_road: np.ndarray, predicted: np.ndarray,
+               threshold_mps: float, floor: float, dead_band_m: float, rows: np.ndarray,
+               modes: np.ndarray) -> int:
+    """planner.intents.begun_moves' selection: into ``rows`` / ``modes`` the vehicles
+    moving sideways into a possible mode below ``floor`` (not settling back to their
+    lane centre within ``dead_band_m``), in order; returns how many. The same tests as
+    its numpy: ``offset * sign(speed)`` is offset or -offset for the speeds that can pass
+    (a speed of 0 or NaN fails ``abs(speed) > threshold`` anyway)."""
+    count = 0
+    for i in range(probs.shape[0]):
+        v = lateral_speed_mps[i]
+        mode = 0 if v < 0.0 else 2
+        signed = offset_m[i] if v > 0.0 else -offset_m[i]
+        settling = signed < -dead_band_m and not off_road[i]
+        if (predicted[i] and abs(v) > threshold_mps and not settling and possible[i, mode]
+                and probs[i, mode] < floor):
+            rows[count] = i
+            modes[count] = mode
+            count += 1
+    return count

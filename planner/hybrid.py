@@ -30,20 +30,22 @@ from planner.candidates import (
     plan_candidate,
     unplannable,
 )
+from planner.compiled import reach_screen
 from planner.factors import Neighbour, NeighbourSet, factor_table, find_neighbours
 from planner.fallback import minimal_risk_braking, recent_acceleration
 from planner.intents import IntentSource, begun_moves, mode_weights, reweight_prior
+from planner.interaction import clip_float
 from planner.lateral import LateralMPC, LateralSolution
 from planner.messages import MANEUVERS, Decision, EgoState, Observation, PlannedTrajectory
 from planner.motion import (
     ModePredictions,
-    lane_change_duration,
+    move_duration,
     predict_modes,
     quintic_profile,
 )
 from planner.mpc import LongitudinalMPC
 from planner.ranking import candidate_scores, choose
-from planner.risk import can_reach_ego
+from planner.risk import SCREEN_RADIUS
 from planner.settings import PlannerSettings
 from predictors.intent import IntentModel, KeepLaneIntentModel
 from predictors.messages import IntentDistribution, Track
@@ -56,6 +58,8 @@ EGO_TRACK_ID = -1
 """Track id of the ego in the scene handed to the intent model (tracks have ids >= 0)."""
 EGO_POSITION_STD_M = 0.1  # [m] the ego's own state is known; the Track needs a covariance
 EGO_SPEED_STD_MPS = 0.1  # [m/s]
+_EGO_COVARIANCE = np.diag(np.square(
+    (EGO_POSITION_STD_M, EGO_POSITION_STD_M, EGO_SPEED_STD_MPS, EGO_SPEED_STD_MPS)))
 GAP_WINDOW_M = 30.0  # [m] a target-lane car farther behind than this leaves no gap worth
 # waiting for behind it: the ego would drop back for seconds
 GAP_DELAYS_S = (1.5,)  # [s] lateral start tried for a gap behind a car alongside: each
@@ -165,11 +169,12 @@ class HybridPlanner(Planner):
             self._ego_history.clear()  # time went back: a new episode without reset()
         row = (observation.time_s, ego.s_m, ego.d_m, ego.speed_mps, ego.lateral_speed_mps)
         self._ego_history.append(row)
-        std = (EGO_POSITION_STD_M, EGO_POSITION_STD_M, EGO_SPEED_STD_MPS, EGO_SPEED_STD_MPS)
-        return Track(track_id=EGO_TRACK_ID, mean=np.array(row[1:]),
-                     covariance=np.diag(np.square(std)), history=np.array(self._ego_history),
-                     length_m=ego.length_m, width_m=ego.width_m,
-                     acceleration_mps2=ego.acceleration_mps2)
+        # finite (the observation's and the ego state's own checks) float64 arrays of the
+        # Track's shapes: its constructor's checks would find nothing
+        return Track.from_validated(
+            EGO_TRACK_ID, np.array(row[1:], dtype=float), _EGO_COVARIANCE.copy(),
+            np.array(self._ego_history, dtype=float), ego.length_m, ego.width_m,
+            ego.acceleration_mps2, None, None)
 
     # -- the planner's door ---------------------------------------------------
     def check_observation(self, observation: Observation) -> str:
@@ -212,9 +217,7 @@ class HybridPlanner(Planner):
         _validate(observation)
         # a canonical order (by position, then id): nothing downstream depends on the
         # order the tracks came in
-        tracks = tuple(sorted(
-            (t for t in observation.tracks if abs(t.s - ego.s_m) <= cfg.motion.sensing_range_m),
-            key=lambda t: (float(t.mean[0]), float(t.mean[1]), float(t.mean[2]), t.track_id)))
+        tracks, means, covariances = self._tracks_in_range(observation)
         ego_track = self.ego_track(observation)
 
         # predict
@@ -222,15 +225,17 @@ class HybridPlanner(Planner):
         preds = predict_modes(tracks, lanes, self._t, mo.lane_change_duration_s,
                               mo.acceleration_std_mps2, mo.lateral_noise_mps,
                               mo.max_lateral_std_m, mo.max_lane_change_heading_rad,
-                              follower_headway_s=cfg.mpc.follower_time_headway_s)
+                              follower_headway_s=cfg.mpc.follower_time_headway_s,
+                              states=(means, covariances))
         start = ego_start(ego.s_m, ego.speed_mps, ego.acceleration_mps2, ego.length_m,
                           ego.width_m, cfg)
         reachable = (self._reachable(start, preds) if cfg.intent.reachable_only
                      else np.ones(len(preds), dtype=bool))
         # weigh
-        intents, probs, alpha = self._weigh(observation, tracks, ego_track, preds, reachable)
-        modes = {tid: (float(p[0]), float(p[1]), float(p[2]))
-                 for tid, p in zip(preds.track_ids, probs, strict=True)}
+        intents, probs, alpha = self._weigh(observation, tracks, ego_track, preds, reachable,
+                                            means[:, 3])
+        modes = {tid: (p[0], p[1], p[2])  # tolist: the floats float() gives
+                 for tid, p in zip(preds.track_ids, probs.tolist(), strict=True)}
         in_lane = self._update_commitment(observation)
         lane_now = ego.lane_id
         neighbours, factors = self._neighbour_factors(ego.s_m, ego.speed_mps, ego, preds,
@@ -314,22 +319,40 @@ class HybridPlanner(Planner):
         )
 
     # -- stages ----------------------------------------------------------------
+    def _tracks_in_range(self, observation: Observation
+                         ) -> tuple[tuple[Track, ...], np.ndarray, np.ndarray]:
+        """The tracks within the sensing range in the canonical order (by s, d, speed,
+        then id), and their stacked means and covariances."""
+        tracks = observation.tracks
+        means, covariances = self.checked_states(observation)
+        if not tracks:
+            return (), means, covariances
+        near = np.flatnonzero(np.abs(means[:, 0] - observation.ego.s_m)
+                              <= self.settings.motion.sensing_range_m)
+        # the key (s, d, speed, id) of sorted(), finite floats and ints: the same order
+        # (lexsort is stable, as sorted is, for equal keys)
+        ids = np.array([tracks[i].track_id for i in near.tolist()], dtype=np.int64)
+        near_means = means[near]
+        order = near[np.lexsort((ids, near_means[:, 2], near_means[:, 1], near_means[:, 0]))]
+        return tuple(tracks[i] for i in order.tolist()), means[order], covariances[order]
+
     def _weigh(self, observation: Observation, tracks: tuple[Track, ...], ego_track: Track,
-               preds: ModePredictions, reachable: np.ndarray
+               preds: ModePredictions, reachable: np.ndarray, lateral_speed: np.ndarray
                ) -> tuple[dict[int, IntentDistribution], np.ndarray, np.ndarray]:
         """Intents per track, and the (n, 3) mode probabilities and (n,) styles in the
         predictions' order. The model was trained on vehicles in the lanes: one off the
         modelled road (an on-ramp) gets the prior, and the model's answer once it is in
-        a lane; a lane change already under way gets at least the begun probability."""
+        a lane; a lane change already under way gets at least the begun probability.
+        ``lateral_speed`` (n,): the tracks' lateral speeds, in the predictions' order."""
         cfg, lanes = self.settings, observation.lanes
         asked = reachable & ~preds.off_road
-        asked_ids = {tid for tid, a in zip(preds.track_ids, asked, strict=True) if a}
-        off_road = {tid for tid, o in zip(preds.track_ids, preds.off_road, strict=True) if o}
+        asked_ids = {tid for tid, a in zip(preds.track_ids, asked.tolist(), strict=True) if a}
+        off_road = {tid for tid, o in zip(preds.track_ids, preds.off_road.tolist(), strict=True)
+                    if o}
         given = observation.intents if self.use_observation_intents else None
         intents = self._intent_source.intents(lanes, given, tracks, ego_track, asked_ids,
                                               off_road)
         probs, alpha = mode_weights(preds, intents)
-        lateral_speed = np.array([t.mean[3] for t in tracks])  # preds' order
         predicted = np.array([given is None or tid not in given for tid in preds.track_ids],
                              dtype=bool)  # true intents (the oracle's) are kept as given
         offset = preds.d_m[:, 1, 0] - lanes.lane_center_m(preds.lane_id)
@@ -486,8 +509,8 @@ class HybridPlanner(Planner):
         ``car_id``, the lateral move starting after ``delay`` [s]."""
         ego, lanes = observation.ego, observation.lanes
         centre = float(lanes.lane_center_m(target))
-        duration = float(lane_change_duration(centre - ego.d_m, float(lanes.lane_width_m(target)),
-                                              self.settings.motion.lane_change_duration_s))
+        duration = move_duration(centre - ego.d_m, _lane_width(lanes, target),
+                                 self.settings.motion.lane_change_duration_s)
         if remembered and delay == 0.0 and self._lateral_end_s is not None:
             # the move has begun: keep its timing (re-timing it each step would creep)
             duration = max(self._lateral_end_s - observation.time_s, MIN_LATERAL_TIME_S)
@@ -496,13 +519,12 @@ class HybridPlanner(Planner):
                               duration, t)
         behind_id, ahead_id = (car_id, None) if side == "behind" else (None, car_id)
         # the game models the car the ego merges ahead of; behind a car, nobody's
-        plan = plan_candidate(maneuver, target, origin, start, d_e, delay + duration,
+        return plan_candidate(maneuver, target, origin, start, d_e, delay + duration,
                               self._outside(lanes, origin, d_e, ego.width_m), preds, probs,
                               alpha, reachable, ahead_id, self._gap_mpcs[(maneuver, side)],
                               self.settings, merge_behind_id=behind_id,
-                              merge_ahead_id=ahead_id, feasible_only=True)
-        return dataclasses.replace(plan, merge_behind_id=behind_id, merge_ahead_id=ahead_id,
-                                   lateral_delay_s=delay)
+                              merge_ahead_id=ahead_id, feasible_only=True,
+                              lateral_delay_s=delay)
 
     def _gap_factors(self, plan: CandidatePlan, start: EgoStart, preds: ModePredictions,
                      lanes: LaneLayout, ego: EgoState) -> dict[str, float]:
@@ -563,14 +585,14 @@ class HybridPlanner(Planner):
             if solution is not None:
                 arrival = solution.arrival_time_s
                 return solution.d_m, float(arrival if math.isfinite(arrival) else self._t[-1])
-        width = float(lanes.lane_width_m(target))
+        width = _lane_width(lanes, target)
         if target == self._committed_lane and self._lateral_end_s is not None:
             # continuing the committed move: keep its timing (re-timing it from the
             # remaining distance each step would make the profile overshoot)
             duration = max(self._lateral_end_s - time_s, MIN_LATERAL_TIME_S)
         else:
-            duration = float(lane_change_duration(centre - ego.d_m, width,
-                                                  self.settings.motion.lane_change_duration_s))
+            duration = move_duration(centre - ego.d_m, width,
+                                     self.settings.motion.lane_change_duration_s)
         return quintic_profile(ego.d_m, ego.lateral_speed_mps, centre, duration, self._t), duration
 
     def _lateral_mpc(self, maneuver: str, lateral: LateralMPC, ego: EgoState,
@@ -599,7 +621,7 @@ class HybridPlanner(Planner):
         speed[0] = max(ego.speed_mps, 0.0)
         edges = np.asarray(lanes.boundaries_m)
         half_w = 0.5 * ego.width_m
-        heading = float(np.clip(ego.heading_rad, -1.5, 1.5))
+        heading = clip_float(ego.heading_rad, -1.5, 1.5)
         solution = lateral.solve(ego.d_m, heading, curvature, centre, speed,
                                  d_range_m=(float(edges[0]) + half_w, float(edges[-1]) - half_w),
                                  elapsed_s=elapsed)
@@ -618,8 +640,8 @@ class HybridPlanner(Planner):
         if last is None or not 0.0 < elapsed <= MAX_WARM_START_AGE_S or ego.speed_mps < 1.0:
             return 0.0
         limit = self.settings.lateral.max_lateral_acceleration_mps2 / ego.speed_mps**2
-        return float(np.clip((ego.heading_rad - last[1]) / (ego.speed_mps * elapsed),
-                             -limit, limit))
+        return clip_float((ego.heading_rad - last[1]) / (ego.speed_mps * elapsed), -limit,
+                          limit)
 
     def _reachable(self, start: EgoStart, preds: ModePredictions) -> np.ndarray:
         """(n,) whether each predicted vehicle can reach the ego within the horizon
@@ -630,14 +652,16 @@ class HybridPlanner(Planner):
         m, ic = self.settings.mpc, self.settings.interaction
         keep = 1  # every mode has the same longitudinal motion
         rel_s = preds.s_m[:, keep, 1:] - start.s_m
-        return can_reach_ego(
-            rel_s, preds.speed_mps[:, keep, 1:], preds.sigma_s_m[:, keep, 1:],
-            0.5 * (preds.length_m + start.length_m), preds.s_m[:, keep, 0] > start.s_m,
-            (start.s_lo_m, start.s_hi_m), start.v_hi_mps, self._t[1:], min_gap_m=m.min_gap_m,
-            leader_headway_s=max(m.min_time_headway_s, m.comfort_time_headway_s),
-            follower_headway_s=m.follower_time_headway_s,
-            follower_acceleration_mps2=max(ic.aggressive_acceleration_mps2, 0.0),
-            follower_sigma_m=preds.sigma_follow_m[:, 1:])
+        # planner.risk.can_reach_ego (the reference) as a loop, the same bits
+        out = np.empty(len(preds), dtype=bool)
+        reach_screen(rel_s, preds.speed_mps[:, keep, 1:], preds.sigma_s_m[:, keep, 1:],
+                     0.5 * (preds.length_m + start.length_m), preds.s_m[:, keep, 0] > start.s_m,
+                     start.s_lo_m, start.s_hi_m, start.v_hi_mps, self._t[1:],
+                     float(m.min_gap_m), float(max(m.min_time_headway_s, m.comfort_time_headway_s)),
+                     float(m.follower_time_headway_s),
+                     float(max(ic.aggressive_acceleration_mps2, 0.0)), SCREEN_RADIUS,
+                     preds.sigma_follow_m[:, 1:], out)
+        return out
 
     def _fallback(self, ego: EgoState, tracks: tuple[Track, ...], lanes: LaneLayout,
                   costs: dict[str, float], factors: dict[str, dict[str, float]],
@@ -667,6 +691,13 @@ class HybridPlanner(Planner):
             solver_status={**status, "fallback": plan.diagnostics.reason}, fallback=True,
             aborted=aborted,
         )
+
+
+def _lane_width(lanes: LaneLayout, lane_id: int) -> float:
+    """``float(lanes.lane_width_m(lane_id))`` of a lane on the road (the same difference
+    of its edges), without the arrays."""
+    edges = lanes.boundaries_m
+    return float(edges[lane_id]) - float(edges[lane_id - 1])
 
 
 def _id_of(neighbour: Neighbour | None) -> int | None:

@@ -12,11 +12,15 @@ from typing import Any, cast
 
 import numpy as np
 
+from planner.compiled import begun_rows
 from planner.motion import ModePredictions
 from planner.settings import IntentSettings
 from predictors.intent import EgoAwareIntentModel, IntentModel
 from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
+
+MAX_PRIOR_INTENTS = 4096
+"""Prior intents kept by track id between steps before the store starts afresh."""
 
 
 class IntentSource:
@@ -38,6 +42,7 @@ class IntentSource:
         self.owner = owner
         self._model_takes_ego = _accepts_keyword(model, "ego")
         self._model_takes_targets = _accepts_keyword(model, "targets")
+        self._priors: dict[int, IntentDistribution] = {}  # by track id (settings are frozen)
         if not hasattr(model, "calibrated"):
             # a wrapper around a calibrated model that drops the attribute would get the
             # prior twice: say what is assumed
@@ -69,10 +74,8 @@ class IntentSource:
             found = {t.track_id: given[t.track_id] for t in tracks if t.track_id in given}
         else:
             missing, found = list(tracks), {}
-        prior = np.asarray(self.settings.prior)
-        unasked = [t.track_id for t in missing if t.track_id not in asked_ids]
-        found.update(IntentDistribution.batch(
-            unasked, np.broadcast_to(prior, (len(unasked), 3)), np.full(len(unasked), 0.5)))
+        found.update(self._prior_intents([t.track_id for t in missing
+                                          if t.track_id not in asked_ids]))
         asked = [t for t in missing if t.track_id in asked_ids]
         if asked:
             # Every track on the road (observation intents or not) is in the scene, so
@@ -99,6 +102,19 @@ class IntentSource:
                                  f"intent for track {t.track_id}")
         return found
 
+    def _prior_intents(self, track_ids: list[int]) -> dict[int, IntentDistribution]:
+        """The traffic prior (style unknown: 0.5) for each of ``track_ids``; a vehicle's is
+        the same message every step, so it is made once (most tracks are not asked)."""
+        made = self._priors
+        new = [i for i in track_ids if i not in made]
+        if new:
+            if len(made) + len(new) > MAX_PRIOR_INTENTS:
+                made.clear()  # ids come and go: keep the recent ones
+            prior = np.asarray(self.settings.prior)
+            made.update(IntentDistribution.batch(
+                new, np.broadcast_to(prior, (len(new), 3)), np.full(len(new), 0.5)))
+        return {i: made[i] for i in track_ids}
+
     def _calibrated(self, tracks: Sequence[Track], predicted: dict[int, IntentDistribution]
                     ) -> dict[int, IntentDistribution]:
         """The model's intents as per-step probabilities under the traffic prior. A model
@@ -112,12 +128,17 @@ class IntentSource:
         scored = [t for t in tracks if t.track_id in predicted]  # a gap is reported by _intents
         if not scored:
             return {}
-        if (self.model_is_calibrated
-                and all(t.history.shape[0] >= min_rows
-                        and type(predicted[t.track_id]) is IntentDistribution for t in scored)):
-            # nothing to change: the model's own (checked) distributions; a batch rebuilt
-            # from them would hold the same numbers
-            return {t.track_id: predicted[t.track_id] for t in scored}
+        if self.model_is_calibrated:
+            # nothing to change when every history is long enough: the model's own
+            # (checked) distributions; a batch rebuilt from them would hold the same numbers
+            kept = {}
+            for t in scored:
+                intent = predicted[t.track_id]
+                if t.history.shape[0] < min_rows or type(intent) is not IntentDistribution:
+                    break
+                kept[t.track_id] = intent
+            else:
+                return kept
         p = np.array([predicted[t.track_id].probabilities for t in scored])
         style = np.array([predicted[t.track_id].aggressiveness for t in scored])
         short = np.array([t.history.shape[0] < min_rows for t in scored])
@@ -174,6 +195,22 @@ def begun_moves(probs: np.ndarray, possible: np.ndarray, lateral_speed_mps: np.n
     which has the prior alone)."""
     if len(probs) == 0:
         return probs
+    # the selection of _begun_moves_numpy (the reference) as a loop
+    rows, mode = np.empty(len(probs), dtype=np.int64), np.empty(len(probs), dtype=np.int64)
+    count = begun_rows(np.asarray(probs, dtype=float), np.asarray(possible, dtype=bool),
+                       np.asarray(lateral_speed_mps, dtype=float),
+                       np.asarray(offset_m, dtype=float), np.asarray(off_road, dtype=bool),
+                       np.asarray(predicted, dtype=bool), float(threshold_mps), float(floor),
+                       SETTLING_DEAD_BAND_M, rows, mode)
+    return _with_mode_probability(probs, rows[:count], mode[:count], floor)
+
+
+def _begun_moves_numpy(probs: np.ndarray, possible: np.ndarray, lateral_speed_mps: np.ndarray,
+                       offset_m: np.ndarray, off_road: np.ndarray, predicted: np.ndarray, *,
+                       threshold_mps: float, floor: float) -> np.ndarray:
+    """begun_moves with numpy masks: the reference its tests hold it to."""
+    if len(probs) == 0:
+        return probs
     index = np.arange(len(probs))
     mode = np.where(lateral_speed_mps < 0.0, 0, 2)
     settling = (offset_m * np.sign(lateral_speed_mps) < -SETTLING_DEAD_BAND_M) & ~off_road
@@ -209,7 +246,9 @@ def mode_weights(preds: ModePredictions, intents: dict[int, IntentDistribution]
     chosen = [intents[tid] for tid in preds.track_ids]
     p = np.where(preds.possible, np.array([i.probabilities for i in chosen], dtype=float), 0.0)
     total = p.sum(axis=1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        probs = np.where(total > 0, p / total, np.array([0.0, 1.0, 0.0]))
+    some = total > 0
+    # p / total where it is a distribution (no errstate needed), keep elsewhere
+    probs = np.where(some, np.divide(p, total, out=np.zeros_like(p), where=some),
+                     np.array([0.0, 1.0, 0.0]))
     alpha = np.array([i.aggressiveness for i in chosen], dtype=float)
     return probs, alpha

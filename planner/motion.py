@@ -18,6 +18,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.compiled import (
+    lane_change_durations,
+    lateral_spread_into,
+    position_std_into,
+    quintic_sums,
+    quintic_times,
+)
 from predictors.messages import LEFT, RIGHT, Track
 from predictors.road import LaneLayout
 
@@ -97,6 +104,13 @@ def lane_change_duration(
     proportionally less, but at least 1 s so the profile stays comfortable."""
     fraction = np.abs(np.asarray(distance_m, dtype=float)) / lane_width_m
     return np.maximum(1.0, full_duration_s * fraction)
+
+
+def move_duration(distance_m: float, lane_width_m: float, full_duration_s: float) -> float:
+    """lane_change_duration of one move (the ego's candidates) in floats: the same
+    arithmetic and numpy's maximum rule (NaN kept), the same bits."""
+    duration = full_duration_s * (abs(float(distance_m)) / lane_width_m)
+    return 1.0 if duration < 1.0 else float(duration)
 
 
 def kinematic_lane_change_duration(
@@ -199,6 +213,8 @@ def predict_modes(
     max_lateral_std_m: float = np.inf,
     max_heading_rad: float | None = None,
     follower_headway_s: float = 0.0,
+    *,
+    states: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> ModePredictions:
     """Per-mode motion of every track over ``t_s`` (see :class:`ModePredictions`).
 
@@ -208,6 +224,8 @@ def predict_modes(
     (:func:`kinematic_lane_change_duration`; None: no bound), so a stopped car's
     lane-change modes do not move it within the horizon. ``follower_headway_s``: the
     headway of the follower constraint whose spread ``sigma_follow_m`` holds.
+    ``states``: the tracks' (n, 4) means and (n, 4, 4) covariances stacked (float64),
+    when the caller has them.
     """
     t = np.asarray(t_s, dtype=float)
     n = len(tracks)
@@ -217,15 +235,20 @@ def predict_modes(
                                np.zeros((0, 3), bool), np.zeros(0, int), np.zeros(0), np.zeros(0),
                                np.zeros(0, bool), np.zeros((0, 2, 2)), acceleration_std_mps2,
                                np.zeros((0, t.size)))
-    mean = np.array([tr.mean for tr in tracks], dtype=float)  # (n, 4)
-    cov = np.array([tr.covariance for tr in tracks], dtype=float)  # (n, 4, 4)
+    if states is not None:
+        mean, cov = states
+    else:
+        mean = np.array([tr.mean for tr in tracks], dtype=float)  # (n, 4)
+        cov = np.array([tr.covariance for tr in tracks], dtype=float)  # (n, 4, 4)
     lane = lanes.lane_at(mean[:, 1])
     s = mean[:, 0, None] + mean[:, 2, None] * t[None, :]  # (n, N)
     state_cov = np.ascontiguousarray(cov[:, ::2, ::2])  # (s, s_dot)
-    sigma_s = position_std(state_cov, t, acceleration_std_mps2)
-    sigma_follow = position_std(state_cov, t, acceleration_std_mps2,
-                                headway_s=follower_headway_s)
-    sigma_d = np.minimum(lateral_spread(cov, t, lateral_noise_mps), max_lateral_std_m)
+    # position_std and lateral_spread (the references) as loops, the same bits
+    sigma_s, sigma_follow, sigma_d = (np.empty((n, t.size)) for _ in range(3))
+    position_std_into(state_cov, t, float(acceleration_std_mps2), 0.0, sigma_s)
+    position_std_into(state_cov, t, float(acceleration_std_mps2), float(follower_headway_s),
+                      sigma_follow)
+    lateral_spread_into(cov, t, float(lateral_noise_mps**2), float(max_lateral_std_m), sigma_d)
 
     offsets = np.asarray(MODE_OFFSETS)
     target_lane = lane[:, None] + offsets[None, :]  # (n, 3)
@@ -237,20 +260,34 @@ def predict_modes(
     on_road = np.minimum(np.maximum(target_lane[:, ::2], 1), lanes.lane_count)  # left, right
     centres = lanes.lane_center_m(on_road, check=False)  # clipped onto the road just above
     width = _mean_lane_width(lanes)
-    d0 = mean[:, 1, None]
-    duration = lane_change_duration(centres - d0, width, lane_change_duration_s)
+    # lane_change_duration, at least kinematic_lane_change_duration (the references) of
+    # centres - d0, as a loop
+    tan_heading = math.nan
     if max_heading_rad is not None:
-        duration = np.maximum(duration, kinematic_lane_change_duration(
-            centres - d0, mean[:, 2, None], max_heading_rad))
+        if not 0.0 < max_heading_rad < np.pi / 2:
+            raise ValueError(f"max_heading_rad must lie in (0, pi/2), got {max_heading_rad}")
+        tan_heading = float(np.tan(max_heading_rad))  # numpy's tan, as the reference's
+    duration = np.empty((n, 2))
+    lane_change_durations(np.asarray(centres, dtype=float), mean[:, 1], mean[:, 2], float(width),
+                          float(lane_change_duration_s), tan_heading, QUINTIC_PEAK_SPEED_FACTOR,
+                          max_heading_rad is not None, duration)
     d = np.empty((n, 3, t.size))
-    d[:, ::2] = quintic_profile(d0, 0.0, centres, duration, t)  # the left and right modes
-    d[:, 1, :] = d0  # keep: stay where it is
+    # the left and right modes: quintic_profile(d0, 0.0, centres, duration, t), its
+    # arithmetic as loops around numpy's powers
+    span, never, x = np.empty((n, 2)), np.empty((n, 2), dtype=bool), np.empty((n, 2, t.size))
+    if not quintic_times(duration, t, span, never, x):
+        raise ValueError("quintic_profile: duration_s contains NaN")
+    quintic_sums(mean[:, 1], 0.0, np.asarray(centres, dtype=float), span, never, t, x, x**3,
+                 x**4, x**5, d[:, ::2])
+    d[:, 1, :] = mean[:, 1, None]  # keep: stay where it is
+    speed = np.empty((n, 3, t.size))
+    speed[...] = mean[:, 2, None, None]  # constant speed in every mode
     return ModePredictions(
         track_ids=tuple(tr.track_id for tr in tracks),
         t_s=t,
         s_m=np.repeat(s[:, None, :], 3, axis=1),
         d_m=d,
-        speed_mps=np.repeat(np.broadcast_to(mean[:, 2, None], s.shape)[:, None, :], 3, axis=1),
+        speed_mps=speed,
         sigma_s_m=np.repeat(sigma_s[:, None, :], 3, axis=1),
         sigma_d_m=np.repeat(sigma_d[:, None, :], 3, axis=1),
         possible=possible,
@@ -272,6 +309,7 @@ __all__ = [
     "kinematic_lane_change_duration",
     "lane_change_duration",
     "lateral_spread",
+    "move_duration",
     "position_std",
     "predict_modes",
     "quintic_profile",

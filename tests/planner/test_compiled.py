@@ -7,17 +7,33 @@ import numpy as np
 import pytest
 
 from planner.compiled import (
+    accelerated_motion,
     all_finite,
     allocate_risk_compiled,
+    lane_change_durations,
+    lateral_spread_into,
     np_maximum,
     np_minimum,
     pair_frame,
     pair_roles,
     pairwise_sum,
+    position_std_into,
+    quintic_sums,
+    quintic_times,
+    reach_screen,
     screen_pairs,
     tightened_bounds,
 )
-from planner.risk import allocate_risk
+from planner.interaction import apply_acceleration
+from planner.motion import (
+    QUINTIC_PEAK_SPEED_FACTOR,
+    kinematic_lane_change_duration,
+    lane_change_duration,
+    lateral_spread,
+    position_std,
+    quintic_profile,
+)
+from planner.risk import SCREEN_RADIUS, allocate_risk, can_reach_ego
 from tests.planner._bits import same_bits
 
 
@@ -206,3 +222,148 @@ def test_pair_frame_equals_the_numpy_arithmetic():
     for got, want in zip(floats + masks, expected + expected_masks, strict=True):
         np.testing.assert_array_equal(got, want)
     assert all(0 < mask.sum() < mask.size for mask in masks)
+
+
+def _covariances(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, 4, 4) covariances, some exactly zero and some not positive definite (the
+    variances go below zero: the references clip them at 0.0)."""
+    a = rng.normal(0.0, 1.0, (n, 4, 4)) * 10.0 ** rng.uniform(-4, 1, (n, 1, 1))
+    cov = a @ np.swapaxes(a, 1, 2)
+    cov[::7] = 0.0
+    cov[3::11, 1, 3] = cov[3::11, 3, 1] = -50.0  # a negative variance at some t
+    cov[5::11, 0, 2] = cov[5::11, 2, 0] = -50.0
+    return cov
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_spreads_equal_position_std_and_lateral_spread_bit_for_bit(seed):
+    rng = np.random.default_rng(40 + seed)
+    cov = _covariances(rng, 60)
+    state = np.ascontiguousarray(cov[:, ::2, ::2])
+    for t in (0.2 * np.arange(26), 0.1 * np.arange(41), np.array([0.0, 0.3, 7.0])):
+        for acc, headway in ((0.35, 0.0), (0.35, 0.4), (1.7, 1.3), (0.0, 0.0)):
+            out = np.empty((60, t.size))
+            position_std_into(state, t, acc, headway, out)
+            assert same_bits(out, position_std(state, t, acc, headway_s=headway))
+        for noise, cap in ((0.15, 0.5), (0.15, np.inf), (0.7, 0.0), (0.0, 0.25)):
+            out = np.empty((60, t.size))
+            lateral_spread_into(cov, t, noise**2, cap, out)
+            assert same_bits(out, np.minimum(lateral_spread(cov, t, noise), cap))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_quintic_loops_equal_quintic_profile_bit_for_bit(seed):
+    rng = np.random.default_rng(50 + seed)
+    n = 80
+    d0 = rng.normal(0.0, 5.0, n)
+    d0[::9] = -0.0
+    target = d0[:, None] + rng.choice([-4.0, 4.0, 0.0, -0.0], (n, 2)) + rng.normal(0, 0.3, (n, 2))
+    duration = rng.uniform(0.0, 8.0, (n, 2))
+    duration.flat[::5] = np.inf  # a stopped car: the move never happens
+    duration.flat[1::13] = 1e-5  # below the shortest duration
+    duration.flat[2::17] = 0.0
+    duration.flat[3::19] = -np.inf
+    for t in (0.2 * np.arange(26), np.linspace(0.0, 9.0, 37)):
+        for v0 in (0.0, 0.7, -1.3):
+            span, never = np.empty((n, 2)), np.empty((n, 2), dtype=bool)
+            x = np.empty((n, 2, t.size))
+            assert quintic_times(duration, t, span, never, x)
+            out = np.empty((n, 3, t.size))[:, ::2]  # the planner's strided output
+            quintic_sums(d0, v0, target, span, never, t, x, x**3, x**4, x**5, out)
+            assert same_bits(out, quintic_profile(d0[:, None], v0, target, duration, t))
+    bad = duration.copy()
+    bad[4, 1] = np.nan
+    x = np.empty((n, 2, 3))
+    assert not quintic_times(bad, np.zeros(3), np.empty((n, 2)), np.empty((n, 2), dtype=bool), x)
+
+
+def test_accelerated_motion_equals_apply_acceleration_bit_for_bit():
+    # the game's follower row: braking to a stop (and staying there), speeding up,
+    # cars already stopped or reversing, the reaction time on a grid point
+    rng = np.random.default_rng(60)
+    t = 0.2 * np.arange(26)
+    for k in range(400):
+        s = rng.normal(0.0, 30.0, (3, 1)) + rng.uniform(0.0, 30.0, (3, 1)) * t
+        speed = rng.uniform(-1.0, 30.0, (3, 26))
+        speed[:, ::4] = (0.0, -0.0, 2.0)[k % 3]
+        acc = (rng.uniform(-9.0, 3.0), -2.0, 1.0, 0.0, -0.0, -1e-9)[k % 6]
+        reaction = (0.8, 0.0, 0.6, 7.0)[k % 4]
+        s_out, v_out = np.empty((3, 26)), np.empty((3, 26))
+        accelerated_motion(s, speed, t, acc, reaction, s_out, v_out)
+        s_ref, v_ref = apply_acceleration(s, speed, t, acc, reaction)
+        assert same_bits(s_out, s_ref) and same_bits(v_out, v_ref), (k, acc, reaction)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_reach_screen_equals_can_reach_ego_bit_for_bit(seed):
+    # cars far and near, ahead and behind, spreads from none to wide; on a coarse grid
+    # many bounds touch exactly (>= and <= decide)
+    rng = np.random.default_rng(80 + seed)
+    n, steps = 200, 25
+    t = 0.2 * np.arange(1, steps + 1)
+    rel0 = rng.integers(-40, 41, n) * 2.5
+    speed = rng.integers(0, 9, (n, 1)) * 4.0 + np.zeros((n, steps))
+    rel = rel0[:, None] + (speed - 24.0) * t
+    sigma = rng.choice([0.0, 0.5, 2.0], (n, 1)) * t
+    sigma_follow = sigma + rng.choice([0.0, 0.25], (n, 1))
+    half = rng.choice([4.5, 5.0, 8.5], n)
+    ahead = rel0 > 0.0
+    s_lo, s_hi = 24.0 * t - 3.0 * t * t, 24.0 * t + t * t
+    v_hi = 24.0 + 2.0 * t
+    for radius, acc in ((SCREEN_RADIUS, 1.0), (2.0, 0.0), (0.0, 2.5)):
+        out = np.empty(n, dtype=bool)
+        reach_screen(rel, speed, sigma, half, ahead, s_lo, s_hi, v_hi, t, 2.0, 1.0, 0.4, acc,
+                     radius, sigma_follow, out)
+        ref = can_reach_ego(rel, speed, sigma, half, ahead, (s_lo, s_hi), v_hi, t,
+                            min_gap_m=2.0, leader_headway_s=1.0, follower_headway_s=0.4,
+                            follower_acceleration_mps2=acc, radius=radius,
+                            follower_sigma_m=sigma_follow)
+        assert np.array_equal(out, ref)
+        assert 0 < out.sum() < n  # both answers occur
+    # dyadic data, exact arithmetic: cars placed where a bound is met with equality (and
+    # a quarter metre either side), so that >= and <= decide
+    t = 0.25 * np.arange(1, 21)
+    s_lo, s_hi, v_hi = 10.0 * t - t * t, 24.0 * t + 0.5 * t * t, 24.0 + t
+    speed = np.full((n, 20), 24.0)
+    sigma = np.zeros((n, 20))
+    leader_tie = np.max(s_hi + 1.0 * v_hi) + half + 2.0
+    follower_tie = np.min(s_lo - (0.5 * t * t + 2.0 + 0.5 * (24.0 + t))) - half
+    ahead = rng.random(n) < 0.5
+    offset = rng.choice([-0.25, 0.0, 0.25], n)
+    rel = (np.where(ahead, leader_tie, follower_tie) + offset)[:, None] + np.zeros((n, 20))
+    out = np.empty(n, dtype=bool)
+    reach_screen(rel, speed, sigma, half, ahead, s_lo, s_hi, v_hi, t, 2.0, 1.0, 0.5, 1.0, 0.0,
+                 sigma, out)
+    ref = can_reach_ego(rel, speed, sigma, half, ahead, (s_lo, s_hi), v_hi, t, min_gap_m=2.0,
+                        leader_headway_s=1.0, follower_headway_s=0.5,
+                        follower_acceleration_mps2=1.0, radius=0.0, follower_sigma_m=sigma)
+    assert np.array_equal(out, ref)
+    lead_slack = np.max(s_hi + 1.0 * v_hi - (rel - half[:, None] - 2.0), axis=1)
+    follow_slack = np.min(s_lo - (rel + 0.5 * t * t + half[:, None] + 2.0 + 0.5 * (24.0 + t)),
+                          axis=1)
+    for tie in (ahead & (lead_slack == 0.0), ~ahead & (follow_slack == 0.0)):
+        assert tie.sum() > 10 and out[tie].all()  # a bound met exactly reaches the ego
+
+
+def test_lane_change_durations_equal_the_numpy_durations_bit_for_bit():
+    # moves of a lane, part of one, none (a car at the centre: 0 / 0 avoided), stopped
+    # and reversing cars (an endless move), with and without the heading bound
+    rng = np.random.default_rng(100)
+    n = 300
+    d0 = rng.normal(6.0, 3.0, n)
+    centres = np.stack([d0 - rng.choice([4.0, 2.0, 0.0], n), d0 + rng.choice([4.0, 0.3, 0.0], n)],
+                       axis=1)
+    centres[::11] = d0[::11, None]
+    speed = rng.choice([0.0, -0.0, -2.0, 0.4, 25.0], n) + np.where(rng.random(n) < 0.5, 0.0,
+                                                                   rng.uniform(0, 5, n))
+    for width, full, heading in ((4.0, 4.0, 0.785), (3.5, 6.0, 0.2), (4.0, 4.0, None)):
+        out = np.empty((n, 2))
+        tan = float(np.tan(heading)) if heading is not None else np.nan
+        lane_change_durations(centres, d0, speed, width, full, tan, QUINTIC_PEAK_SPEED_FACTOR,
+                              heading is not None, out)
+        ref = lane_change_duration(centres - d0[:, None], width, full)
+        if heading is not None:
+            ref = np.maximum(ref, kinematic_lane_change_duration(centres - d0[:, None],
+                                                                 speed[:, None], heading))
+            assert np.isinf(ref).any()
+        assert same_bits(out, ref)

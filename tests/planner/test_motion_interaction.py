@@ -4,10 +4,16 @@ import numpy as np
 import pytest
 
 from planner.intents import begun_moves
-from planner.interaction import apply_acceleration, best_response_acceleration, follower_response
+from planner.interaction import (
+    apply_acceleration,
+    best_response_acceleration,
+    clip_float,
+    follower_response,
+)
 from planner.motion import position_std, predict_modes, quintic_profile
 from planner.scene import track_from_state
 from predictors.road import LaneLayout
+from tests.planner._bits import same_bits
 
 LANES = LaneLayout.uniform(3, 4.0)
 T = 0.2 * np.arange(26)
@@ -206,3 +212,83 @@ def test_a_game_whose_responses_all_exceed_their_assumption_plans_for_the_most_a
                               lowest=-2.0, highest=1.0, tolerance=0.05, max_solves=2)
     assert out.assumed == 1.0 and solved[-1] == 1.0
     assert out.response <= out.assumed  # the plan is safe whatever the follower does
+
+
+def test_clip_float_is_numpys_clip_bit_for_bit():
+    # the game's scalars skip numpy's call: the same result for every number, signed
+    # zeros on the bounds (numpy keeps the number on a tie), NaN and infinities
+    rng = np.random.default_rng(3)
+    special = [0.0, -0.0, 1.0, -1.0, 0.5, np.inf, -np.inf, np.nan, 1e-300, -2.0]
+    values = list(rng.normal(0.0, 2.0, 3000)) + special
+    bounds = [(0.0, 1.0), (-0.0, 1.0), (-2.0, 0.0), (-2.0, -0.0), (-np.inf, np.inf),
+              (1.0, 1.0), (0.5, -0.5)]
+    for lo, hi in bounds:
+        for x in values:
+            got = clip_float(float(x), lo, hi)
+            assert type(got) is float
+            assert same_bits(got, float(np.clip(x, lo, hi))), (x, lo, hi)
+    # the other tie rule (the bound) would differ here
+    assert same_bits(clip_float(-0.0, 0.0, 1.0), -0.0)
+    assert same_bits(clip_float(0.0, -0.0, 1.0), 0.0)
+    assert same_bits(clip_float(0.0, 1.0, -0.0), -0.0)
+
+
+def test_move_duration_is_lane_change_duration_bit_for_bit():
+    from planner.motion import lane_change_duration, move_duration
+
+    rng = np.random.default_rng(4)
+    distances = list(rng.normal(0.0, 4.0, 2000)) + [0.0, -0.0, 3.5, -3.5, 0.875, np.nan]
+    for width, full in ((3.5, 4.0), (4.0, 4.0), (3.7, 5.5), (4.0, 1.0)):
+        for d in distances:
+            got = move_duration(float(d), width, full)
+            assert type(got) is float
+            assert same_bits(got, float(lane_change_duration(d, width, full))), (d, width)
+
+
+def test_lane_width_of_one_lane_is_the_layouts():
+    from planner.hybrid import _lane_width
+
+    lanes = LaneLayout((-1.7, 2.05, 5.9, 9.3, 13.13))
+    for lane in lanes.lane_ids:
+        assert same_bits(_lane_width(lanes, lane), float(lanes.lane_width_m(lane)))
+
+
+def test_mode_weights_renormalise_possible_modes_and_keep_when_none_is_left():
+    from planner.intents import mode_weights
+    from predictors.messages import IntentDistribution
+
+    tracks = [track_from_state(i, 50.0 + 10.0 * i, d, 25.0) for i, d in
+              enumerate((2.0, 6.0, 10.0, 2.0))]
+    preds = predict_modes(tracks, LANES, T, 4.0, 0.3, 0.15)
+    given = {0: (0.2, 0.5, 0.3), 1: (0.1, 0.6, 0.3), 2: (0.0, 0.0, 1.0), 3: (0.7, 0.3, 0.0)}
+    intents = {i: IntentDistribution(i, np.array(p), 0.25 * i) for i, p in given.items()}
+    probs, alpha = mode_weights(preds, intents)
+    order = list(preds.track_ids)
+    p = np.array([given[i] for i in order]) * preds.possible
+    with np.errstate(invalid="ignore", divide="ignore"):
+        expected = np.where(p.sum(axis=1, keepdims=True) > 0, p / p.sum(axis=1, keepdims=True),
+                            [0.0, 1.0, 0.0])
+    assert same_bits(probs, expected)
+    # the rightmost car's only mode (right) does not exist: it keeps its lane
+    assert probs[order.index(2)].tolist() == [0.0, 1.0, 0.0]
+    assert same_bits(alpha, [0.25 * i for i in order])
+
+
+def test_begun_moves_select_as_the_numpy_masks():
+    from planner.intents import _begun_moves_numpy
+
+    rng = np.random.default_rng(5)
+    for k in range(300):
+        n = int(rng.integers(0, 20))
+        probs = rng.dirichlet([1.0, 8.0, 1.0], n) * (rng.random((n, 1)) < 0.9)
+        possible = rng.random((n, 3)) < 0.85
+        speed = rng.choice([-0.9, -0.5, -0.2, 0.0, -0.0, 0.3, 0.5, 0.8, np.nan], n)
+        offset = rng.choice([-0.4, -0.15, -0.1, 0.0, 0.1, 0.15, 0.4, np.inf], n)
+        off_road = rng.random(n) < 0.1
+        predicted = rng.random(n) < 0.9
+        for threshold, floor in ((0.5, 0.5), (0.2, 0.3), (0.0, 1.0)):
+            got = begun_moves(probs, possible, speed, offset, off_road, predicted,
+                              threshold_mps=threshold, floor=floor)
+            ref = _begun_moves_numpy(probs, possible, speed, offset, off_road, predicted,
+                                     threshold_mps=threshold, floor=floor)
+            assert same_bits(got, ref), (k, threshold, floor)
