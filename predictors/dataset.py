@@ -111,8 +111,9 @@ class FeatureLayout:
     name: str
     groups: tuple[tuple[str, tuple[str, ...]], ...]
 
-    @property
+    @functools.cached_property
     def features(self) -> tuple[str, ...]:
+        # cached: the planner's intent model reads it every 0.1 s (frozen: it cannot move)
         return tuple(f for _, names in self.groups for f in names)
 
     def group(self, name: str) -> tuple[str, ...]:
@@ -532,11 +533,20 @@ def feature_matrix(
 
 
 def select_features(values: dict[str, np.ndarray], layout: FeatureLayout) -> np.ndarray:
-    """Stack the ``layout`` columns of a :func:`row_features` result, (n_rows, n_features)."""
-    missing = [f for f in layout.features if f not in values]
+    """Stack the ``layout`` columns of a :func:`row_features` result, (n_rows, n_features)
+    float32."""
+    names = layout.features
+    if not names:
+        raise ValueError(f"layout {layout.name!r} has no features")
+    missing = [f for f in names if f not in values]
     if missing:
         raise ValueError(f"layout {layout.name!r} asks for unknown feature(s) {missing}")
-    return np.stack([values[f] for f in layout.features], axis=1).astype(np.float32)
+    # each column cast into its place: the values of stack(...).astype(float32), without
+    # the float64 matrix in between
+    out = np.empty((np.shape(values[names[0]])[0], len(names)), dtype=np.float32)
+    for k, name in enumerate(names):
+        out[:, k] = values[name]
+    return out
 
 
 def style_targets(trajectories: Trajectories) -> np.ndarray:

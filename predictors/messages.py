@@ -166,9 +166,12 @@ class IntentDistribution:
         if p.shape != (len(ids), 3) or a.shape != (len(ids),):
             raise ValueError(f"intent batch: {len(ids)} ids need (n, 3) probabilities and (n,) "
                              f"aggressiveness, got {p.shape} and {a.shape}")
-        ok = (np.isfinite(p).all(axis=1) & (p.min(axis=1) >= -1e-9)
-              & (np.abs(p.sum(axis=1) - 1.0) <= 1e-6) & (a >= 0.0) & (a <= 1.0))
-        if not ok.all():
+        # the whole batch at once (a NaN or infinity fails the row sum too); on a failure
+        # the first failing row is found and built for the constructor's message
+        if not (len(ids) == 0 or (bool((np.abs(p.sum(axis=1) - 1.0) <= 1e-6).all())
+                                  and p.min() >= -1e-9 and a.min() >= 0.0 and a.max() <= 1.0)):
+            ok = (np.isfinite(p).all(axis=1) & (p.min(axis=1) >= -1e-9)
+                  & (np.abs(p.sum(axis=1) - 1.0) <= 1e-6) & (a >= 0.0) & (a <= 1.0))
             k = int(np.flatnonzero(~ok)[0])
             cls(ids[k], p[k], float(a[k]))  # raises, naming the vehicle and the problem
         out = {}

@@ -258,3 +258,24 @@ def test_neighbour_search_with_a_visibility_mask_finds_the_nearest_visible_vehic
         behind = np.flatnonzero(same & (s < s[i]))
         assert found[0, i] == (ahead[np.argmin(s[ahead])] if ahead.size else -1)
         assert found[1, i] == (behind[np.argmax(s[behind])] if behind.size else -1)
+
+
+def test_select_features_gives_the_float32_of_the_stacked_columns() -> None:
+    """Each column cast in place: the same float32 values as stacking the float64
+    columns and casting the matrix (round-off, NaN, infinities and flags alike)."""
+    from predictors.dataset import FeatureLayout, select_features
+
+    rng = np.random.default_rng(8)
+    values = {"a": rng.normal(0.0, 1e6, 50), "b": rng.random(50) < 0.5,
+              "c": np.array([np.nan, np.inf, -np.inf, 1e-40, 1e30] + [0.1] * 45),
+              "unused": np.zeros(50)}
+    layout = FeatureLayout("test", (("one", ("c", "a")), ("two", ("b",))))
+    got = select_features(values, layout)
+    expected = np.stack([values["c"], values["a"], values["b"]], axis=1).astype(np.float32)
+    assert got.dtype == np.float32 and got.shape == (50, 3)
+    np.testing.assert_array_equal(got, expected)
+    assert layout.features == ("c", "a", "b")
+    with pytest.raises(ValueError, match=r"layout 'test2' asks for unknown feature\(s\) \['d'\]"):
+        select_features(values, FeatureLayout("test2", (("one", ("a", "d")),)))
+    with pytest.raises(ValueError, match="layout 'empty' has no features"):
+        select_features(values, FeatureLayout("empty", ()))

@@ -61,6 +61,7 @@ def test_the_unchecked_constructor_builds_the_same_track() -> None:
     assert repr(fast) == repr(checked) and fast.speed_mps == 2.0
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered")  # inf - inf, on purpose
 def test_intent_batch_equals_one_by_one_and_names_a_bad_row() -> None:
     import numpy as np
     import pytest
@@ -81,6 +82,16 @@ def test_intent_batch_equals_one_by_one_and_names_a_bad_row() -> None:
         IntentDistribution.batch([4], [[np.nan, 0.5, 0.5]], [0.5])
     with pytest.raises(ValueError, match="aggressiveness must lie"):
         IntentDistribution.batch([4], [[0.0, 1.0, 0.0]], [1.5])
+    # the failing row is found behind good ones, whatever makes it fail
+    good = [[0.2, 0.6, 0.2]] * 3
+    for bad_row, style, message in (([np.inf, 0.0, 0.0], 0.5, "vehicle 7 contains NaN"),
+                                    ([np.inf, -np.inf, 1.0], 0.5, "vehicle 7 contains NaN"),
+                                    ([0.2, 0.6, 0.2], np.nan, "vehicle 7: aggressiveness"),
+                                    ([-0.1, 0.6, 0.5], 0.5, "vehicle 7: probabilities must be"),
+                                    ([0.3, 0.6, 0.2], 0.5, "vehicle 7: probabilities must be")):
+        with pytest.raises(ValueError, match=message):
+            IntentDistribution.batch([4, 5, 6, 7], [*good, bad_row], [0.5, 0.5, 0.5, style])
+    assert IntentDistribution.batch([], np.empty((0, 3)), []) == {}
 
 
 def test_lane_centre_of_a_plain_int_equals_the_array_path():
