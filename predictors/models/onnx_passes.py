@@ -86,10 +86,10 @@ class OnnxSALSTM:
     precision "int8": the LSTM as onnxruntime's DynamicQuantizeLSTM (com.microsoft),
     its input and recurrent weights quantised symmetrically per gate row to
     -WEIGHT_LEVELS..WEIGHT_LEVELS; onnxruntime quantises the inputs and the hidden state
-    of each call per tensor (a scale from the whole batch). About twice as fast at a scene's batch;
-    the logits move by up to some 0.1. The embedding stays float32: it reads the raw
-    features, whose ranges differ by orders of magnitude (quantised too, a tenth of the
-    decisions on real rows flip).
+    of each call per tensor (a scale from the whole batch). About twice as fast at a
+    scene's batch; on real rows the calibrated probabilities move by up to 0.02. The
+    embedding stays float32: it reads the raw features, whose ranges differ by orders of
+    magnitude (quantised too, the top class of 6-12 % of real windows flips).
     """
 
     def __init__(self, frozen: FrozenSALSTM, precision: str = "float32") -> None:
