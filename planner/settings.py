@@ -15,6 +15,7 @@ from typing import Any, TypeVar
 
 import yaml
 
+from predictors.intent import SA_LSTM_PRECISIONS
 from predictors.settings import reject_unknown_keys
 
 T = TypeVar("T")
@@ -290,8 +291,6 @@ class IntentSettings:
         if not 0.0 < self.keep_prior < 1.0:
             raise ValueError(f"IntentSettings.keep_prior must lie in (0, 1), got "
                              f"{self.keep_prior}")
-        from predictors.intent import SA_LSTM_PRECISIONS
-
         if self.model_precision not in SA_LSTM_PRECISIONS:
             raise ValueError(f"intent.model_precision: expected one of "
                              f"{', '.join(SA_LSTM_PRECISIONS)}, got {self.model_precision!r}")

@@ -165,13 +165,11 @@ def default_intent_model(precision: str = "float32") -> Any:
     episode at a time per process)."""
     import predictors.intent as intent
 
-    if precision not in intent.SA_LSTM_PRECISIONS:
-        raise ValueError(f"unknown intent model precision {precision!r}")
     try:
-        return intent.load_default_intent_model(precision)
+        return intent.load_default_intent_model(precision)  # refuses an unknown precision
     except (OSError, RuntimeError, ValueError, ImportError):
         if precision != "float32":
-            raise  # int8 asked for: its absence must not pass for keep-lane intents
+            raise  # int8 asked for (or an unknown precision): never keep-lane intents instead
         return intent.KeepLaneIntentModel()  # no shipped weights: keep-lane intents
 
 

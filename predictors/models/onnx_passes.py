@@ -17,6 +17,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from torch import nn
 
+from predictors.intent import SA_LSTM_PRECISIONS
+
 if TYPE_CHECKING:
     from predictors.models.dsa_dlc import DSADLC
     from predictors.models.sa_lstm import FrozenSALSTM
@@ -94,8 +96,6 @@ class OnnxSALSTM:
 
     def __init__(self, frozen: FrozenSALSTM, precision: str = "float32") -> None:
         from onnx import helper
-
-        from predictors.intent import SA_LSTM_PRECISIONS
 
         if precision not in SA_LSTM_PRECISIONS:
             raise ValueError(f"unknown SA-LSTM precision {precision!r}; choose one of "
