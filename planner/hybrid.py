@@ -52,6 +52,7 @@ from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
 
 LANE_OFFSET: dict[str, int] = {"left": -1, "keep": 0, "right": 1}
+DEFERRED_STATUS = "deferred: an alternative planned in turn (decision.alternatives_every)"
 MIN_LATERAL_TIME_S = 0.6  # [s] the last part of a lateral move is never squeezed shorter
 EGO_HISTORY_ROWS = 30  # 3 s at 10 Hz, as long as the perception's track histories
 EGO_TRACK_ID = -1
@@ -120,8 +121,9 @@ class HybridPlanner(Planner):
         # per manoeuvre: the target and time of its last lateral plan (its warm start)
         self._lateral_last: dict[str, tuple[int, float, LateralSolution]] = {}
         self._last_heading: tuple[float, float] | None = None  # (time, heading) of the ego
-        self._speed_plans: dict[str, np.ndarray] = {}
-        self._speed_plans_time_s = -math.inf  # when they were made
+        # per manoeuvre: when its last feasible speed plan was made, and the plan
+        self._speed_plans: dict[str, tuple[float, np.ndarray]] = {}
+        self._decision_count = 0  # plan() calls since reset: whose turn an alternative is
         mpc = self.settings.mpc
         self._t = mpc.dt_s * np.arange(mpc.horizon_steps + 1)
         self._committed_lane: int | None = None
@@ -151,7 +153,7 @@ class HybridPlanner(Planner):
         self._lateral_last = {}
         self._last_heading = None
         self._speed_plans = {}
-        self._speed_plans_time_s = -math.inf
+        self._decision_count = 0
         self._committed_lane = None
         self._origin_lane = None
         self._changing = False
@@ -213,6 +215,7 @@ class HybridPlanner(Planner):
     # -- one step ------------------------------------------------------------
     def _plan(self, observation: Observation) -> Decision:
         cfg = self.settings
+        self._decision_count += 1
         lanes, ego = observation.lanes, observation.ego
         _validate(observation)
         # a canonical order (by position, then id): nothing downstream depends on the
@@ -248,15 +251,26 @@ class HybridPlanner(Planner):
         entering = self._origin_lane is not None and self._origin_lane != lane_now
         followers = {"left": neighbours.FL, "keep": neighbours.F if entering else None,
                      "right": neighbours.FR}
-        plans = {m: self._candidate(m, observation, start, preds, probs, alpha, reachable,
-                                    in_lane, _id_of(followers[m])) for m in MANEUVERS}
+        def candidate(m: str) -> CandidatePlan:
+            return self._candidate(m, observation, start, preds, probs, alpha, reachable,
+                                   in_lane, _id_of(followers[m]))
+
+        deferred = self._deferred(lane_now, lanes.lane_count)
+        plans = {m: (unplannable(m, lane_now + LANE_OFFSET[m], ego.d_m, self._t.size,
+                                 DEFERRED_STATUS) if m in deferred else candidate(m))
+                 for m in MANEUVERS}
+        if deferred and not any(p.feasible for m, p in plans.items() if m not in deferred
+                                and p.target_lane_id == self._committed_lane):
+            plans.update({m: candidate(m) for m in deferred})  # the committed plan failed
+            deferred = frozenset()
         self.last_candidates = plans
         for m, p in plans.items():
             if p.feasible and (p.merge_behind_id is not None or p.merge_ahead_id is not None):
                 factors[m] = {**factors[m], **self._gap_factors(p, start, preds, lanes, ego)}
-        self._speed_plans_time_s = observation.time_s
-        self._speed_plans = {m: p.solution.speed_mps for m, p in plans.items()
-                             if p.solution is not None and p.feasible}
+        self._speed_plans = {
+            **{m: plan for m, plan in self._speed_plans.items() if m in deferred},
+            **{m: (observation.time_s, p.solution.speed_mps) for m, p in plans.items()
+               if p.solution is not None and p.feasible}}
         self._last_heading = (observation.time_s, ego.heading_rad)
 
         # rank
@@ -378,6 +392,19 @@ class HybridPlanner(Planner):
         if self._origin_lane is None or (in_lane and not self._changing):
             self._origin_lane = lane_now
         return in_lane
+
+    def _deferred(self, lane_now: int, lane_count: int) -> frozenset[str]:
+        """The alternatives (the manoeuvres other than the committed one, into lanes that
+        exist) whose turn this decision is not (``decision.alternatives_every``); none
+        while no manoeuvre is the committed one."""
+        every = self.settings.decision.alternatives_every
+        committed = [m for m in MANEUVERS if lane_now + LANE_OFFSET[m] == self._committed_lane]
+        if every == 1 or not committed:
+            return frozenset()
+        alternatives = [m for m in MANEUVERS if m != committed[0]
+                        and 1 <= lane_now + LANE_OFFSET[m] <= lane_count]
+        k = self._decision_count
+        return frozenset(m for j, m in enumerate(alternatives) if (k + j) % every != 0)
 
     def _when_nothing_is_feasible(self, plans: dict[str, CandidatePlan],
                                   scores: dict[str, float], fallback: Decision,
@@ -611,10 +638,11 @@ class HybridPlanner(Planner):
         # last step's speed plan moved on by the time since (a loop may call the planner
         # less often than its replan period), in whole periods: clock round-off must not
         # move the plan
-        age = time_s - self._speed_plans_time_s
+        made_s, speed_plan = self._speed_plans.get(maneuver, (-math.inf, None))
+        age = time_s - made_s
         age = period * round(age / period) if math.isfinite(age) else age
-        speed_plan = (self._speed_plans.get(maneuver) if 0.0 < age <= MAX_WARM_START_AGE_S
-                      else None)
+        if not 0.0 < age <= MAX_WARM_START_AGE_S:
+            speed_plan = None
         speed = (np.interp(self._t + age, self._t, speed_plan) if speed_plan is not None
                  else np.full(self._t.size, ego.speed_mps))
         speed = np.maximum(speed, 0.0)

@@ -249,10 +249,19 @@ class DecisionSettings:
     # slower car ahead (passing it first); false: only the gap where the ego is
     replan_period_s: float = 0.1  # [s] the loop's period (10 Hz): the command is the plan's
     # acceleration this far ahead, so the applied jerk is the plan's (its grid is 0.2 s)
+    alternatives_every: int = 1
+    """The committed manoeuvre is planned at every decision, each of the others (the
+    alternatives) at every ``alternatives_every``-th, taking turns: 2 plans one of two
+    alternatives a decision. Whenever the committed plan is infeasible every alternative
+    is planned at once. 1: every manoeuvre at every decision."""
 
     def __post_init__(self) -> None:
         check_numbers(self, positive=("cost_scale", "speed_scale_mps", "gap_scale_m",
-                                      "replan_period_s"))
+                                      "replan_period_s", "alternatives_every"))
+        if isinstance(self.alternatives_every, bool) or not isinstance(
+                self.alternatives_every, int):
+            raise ValueError(f"decision.alternatives_every: expected a whole number of "
+                             f"decisions, got {self.alternatives_every!r}")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> DecisionSettings:
