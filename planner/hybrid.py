@@ -245,36 +245,41 @@ class HybridPlanner(Planner):
                                                       lanes, step=0)
         d = cfg.decision
 
-        # constrain and solve, one candidate per manoeuvre
+        # constrain and solve, one candidate per manoeuvre, and rank
         # the follower whose response the game models: the target lane's nearest car
         # behind; for "keep" only while the ego is entering its lane (centre across)
         entering = self._origin_lane is not None and self._origin_lane != lane_now
         followers = {"left": neighbours.FL, "keep": neighbours.F if entering else None,
                      "right": neighbours.FR}
         def candidate(m: str) -> CandidatePlan:
-            return self._candidate(m, observation, start, preds, probs, alpha, reachable,
+            plan = self._candidate(m, observation, start, preds, probs, alpha, reachable,
                                    in_lane, _id_of(followers[m]))
+            if plan.feasible and (plan.merge_behind_id is not None
+                                  or plan.merge_ahead_id is not None):
+                factors[m] = {**factors[m], **self._gap_factors(plan, start, preds, lanes, ego)}
+            return plan
 
+        # rank; an alternative whose turn it is not is planned after all when the
+        # committed plan fails or another one beats it: a change of plan is chosen
+        # among every manoeuvre
         deferred = self._deferred(lane_now, lanes.lane_count)
         plans = {m: (unplannable(m, lane_now + LANE_OFFSET[m], ego.d_m, self._t.size,
                                  DEFERRED_STATUS) if m in deferred else candidate(m))
                  for m in MANEUVERS}
-        if deferred and not any(p.feasible for m, p in plans.items() if m not in deferred
-                                and p.target_lane_id == self._committed_lane):
-            plans.update({m: candidate(m) for m in deferred})  # the committed plan failed
+        while True:
+            scores = candidate_scores(plans, factors, lane_now, self._committed_lane, d)
+            chosen = choose(plans, scores, self._committed_lane, d.hysteresis)
+            if not deferred or (chosen is not None
+                                and plans[chosen].target_lane_id == self._committed_lane):
+                break
+            plans.update({m: candidate(m) for m in deferred})
             deferred = frozenset()
         self.last_candidates = plans
-        for m, p in plans.items():
-            if p.feasible and (p.merge_behind_id is not None or p.merge_ahead_id is not None):
-                factors[m] = {**factors[m], **self._gap_factors(p, start, preds, lanes, ego)}
         self._speed_plans = {
             **{m: plan for m, plan in self._speed_plans.items() if m in deferred},
             **{m: (observation.time_s, p.solution.speed_mps) for m, p in plans.items()
                if p.solution is not None and p.feasible}}
         self._last_heading = (observation.time_s, ego.heading_rad)
-
-        # rank
-        scores = candidate_scores(plans, factors, lane_now, self._committed_lane, d)
         for m in MANEUVERS:
             factors[m] = {**factors[m], "score": scores[m], "mpc_cost": plans[m].cost,
                           "follower_acceleration_mps2": plans[m].follower_acceleration_mps2,
@@ -286,7 +291,6 @@ class HybridPlanner(Planner):
         committed = next((m for m in MANEUVERS
                           if plans[m].target_lane_id == self._committed_lane), None)
         was_changing = self._changing or not in_lane
-        chosen = choose(plans, scores, self._committed_lane, d.hysteresis)
         best_effort = chosen is None
         if chosen is None:
             fallback = self._fallback(ego, observation.tracks, lanes, costs, factors,

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from planner import EgoState, HybridPlanner, Observation, PlannerSettings, track_from_state
+from planner.hybrid import DEFERRED_STATUS
 from planner.risk import monte_carlo_violation
 from predictors.road import LaneLayout
 from tests.planner.conftest import car, ego_in_lane, intent, plan_once, simulate
@@ -419,3 +420,57 @@ def test_tracks_in_range_come_in_the_canonical_order():
                                          float(t.mean[2]), t.track_id))
         assert [t.track_id for t in got] == [t.track_id for t in expected]
         assert np.array_equal(means, np.array([t.mean for t in expected]).reshape(-1, 4))
+
+
+def _taking_turns() -> HybridPlanner:
+    return HybridPlanner(PlannerSettings.from_dict({"decision": {"alternatives_every": 2}}))
+
+
+def test_alternatives_in_turn_plan_the_committed_manoeuvre_every_decision():
+    # The ego in the middle lane, every lane's leader as far ahead and as fast: keep is
+    # committed and feasible, so each decision plans keep and one of left / right, in turn.
+    planner = _taking_turns()
+    ego = ego_in_lane(THREE_LANES, 2, speed_mps=28.0)
+    tracks = [car(k, 60.0, k, 28.0, THREE_LANES) for k in (1, 2, 3)]
+    decisions, _ = simulate(planner, THREE_LANES, ego, tracks, steps=6)
+    deferred = [[m for m in ("left", "keep", "right")
+                 if d.solver_status[m] == DEFERRED_STATUS] for d in decisions]
+    assert deferred in ([["left"], ["right"]] * 3, [["right"], ["left"]] * 3)
+    assert all(d.action == "keep" and not d.fallback for d in decisions)
+    assert all(math.isinf(d.costs[m[0]]) for d, m in zip(decisions, deferred, strict=True))
+    # every manoeuvre at every decision by default (the test's scene has teeth)
+    every, _ = simulate(HybridPlanner(), THREE_LANES, ego, tracks, steps=6)
+    assert not any(DEFERRED_STATUS in d.solver_status.values() for d in every)
+
+
+def test_alternatives_in_turn_still_find_the_lane_change():
+    # A slow leader and a free left lane: the left lane change is taken at the first
+    # decision whose turn it is, and driven to the end as the committed manoeuvre.
+    ego = ego_in_lane(THREE_LANES, 2)
+    tracks = [car(1, 30.0, 2, 18.0, THREE_LANES), car(2, 40.0, 3, 18.0, THREE_LANES)]
+    decisions, egos = simulate(_taking_turns(), THREE_LANES, ego, tracks, steps=40)
+    targets = [d.target_lane_id for d in decisions]
+    assert targets[:2] in ([1, 1], [2, 1])
+    assert all(t == 1 for t in targets[2:])
+    assert egos[-1].lane_id == 1
+    assert not any(d.fallback for d in decisions)
+
+
+def test_alternatives_are_all_planned_when_the_committed_plan_fails():
+    # Keep committed, then a car cuts in 5 m ahead at a crawl: keep is infeasible, so
+    # both alternatives are planned in that same decision (none deferred).
+    planner = _taking_turns()
+    planner.reset(THREE_LANES)
+    ego = ego_in_lane(THREE_LANES, 2)
+    planner.plan(Observation(ego, (car(1, 80.0, 2, 25.0, THREE_LANES),), THREE_LANES, 0.0))
+    cut_in = (car(1, 80.0, 2, 25.0, THREE_LANES), car(2, 10.0, 2, 5.0, THREE_LANES))
+    decision = planner.plan(Observation(ego, cut_in, THREE_LANES, 0.2))
+    assert "infeasible" in decision.solver_status["keep"] or decision.fallback
+    assert DEFERRED_STATUS not in decision.solver_status.values()
+    assert decision.action in ("left", "right") or decision.fallback
+
+
+@pytest.mark.parametrize("value", [0, -1, 1.5, True])
+def test_alternatives_every_must_be_a_positive_whole_number(value):
+    with pytest.raises(ValueError, match="decision.alternatives_every"):
+        PlannerSettings.from_dict({"decision": {"alternatives_every": value}})
