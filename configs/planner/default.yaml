@@ -60,6 +60,12 @@ decision:
   # ahead of its nearest car ahead within 20 m, no faster than the ego (the ego passes it
   # and starts its lateral move after 2 s).
   gap_candidates: true
+  # The committed manoeuvre is planned at every decision, the others (the alternatives)
+  # at every alternatives_every-th, taking turns; they are all planned at once whenever
+  # the committed plan fails or another manoeuvre beats it, so a change of plan is always
+  # chosen among every manoeuvre. 2: one alternative a decision, each at the MPC's 5 Hz
+  # in the 10 Hz loop (BENCHMARKS.md, "Issue 15: alternatives in turn (session 12)").
+  alternatives_every: 1
 intent:
   # Traffic prior P(keep); the two lane changes share the rest. The shipped SA-LSTM was
   # trained on class-balanced segments, so its plain softmax is a posterior under a

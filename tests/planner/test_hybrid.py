@@ -443,31 +443,46 @@ def test_alternatives_in_turn_plan_the_committed_manoeuvre_every_decision():
     assert not any(DEFERRED_STATUS in d.solver_status.values() for d in every)
 
 
-def test_alternatives_in_turn_still_find_the_lane_change():
-    # A slow leader and a free left lane: the left lane change is taken at the first
-    # decision whose turn it is, and driven to the end as the committed manoeuvre.
+def test_alternatives_in_turn_change_lane_as_every_manoeuvre_at_once_does():
+    # A slow leader, a slow car in the right lane, a free left lane. At the first decision
+    # left is not in turn, but right beats keep, so left is planned too and the change
+    # is chosen among all three: left at once, driven to the end, as by default.
     ego = ego_in_lane(THREE_LANES, 2)
     tracks = [car(1, 30.0, 2, 18.0, THREE_LANES), car(2, 40.0, 3, 18.0, THREE_LANES)]
     decisions, egos = simulate(_taking_turns(), THREE_LANES, ego, tracks, steps=40)
-    targets = [d.target_lane_id for d in decisions]
-    assert targets[:2] in ([1, 1], [2, 1])
-    assert all(t == 1 for t in targets[2:])
+    every, every_egos = simulate(HybridPlanner(), THREE_LANES, ego, tracks, steps=40)
+    assert [d.target_lane_id for d in decisions] == [1] * 40
+    assert [d.target_lane_id for d in every] == [1] * 40
+    assert sum(DEFERRED_STATUS in d.solver_status.values() for d in decisions) >= 20
     assert egos[-1].lane_id == 1
+    assert egos[-1].d_m == pytest.approx(every_egos[-1].d_m, abs=0.05)
     assert not any(d.fallback for d in decisions)
 
 
-def test_alternatives_are_all_planned_when_the_committed_plan_fails():
-    # Keep committed, then a car cuts in 5 m ahead at a crawl: keep is infeasible, so
-    # both alternatives are planned in that same decision (none deferred).
-    planner = _taking_turns()
-    planner.reset(THREE_LANES)
-    ego = ego_in_lane(THREE_LANES, 2)
-    planner.plan(Observation(ego, (car(1, 80.0, 2, 25.0, THREE_LANES),), THREE_LANES, 0.0))
-    cut_in = (car(1, 80.0, 2, 25.0, THREE_LANES), car(2, 10.0, 2, 5.0, THREE_LANES))
-    decision = planner.plan(Observation(ego, cut_in, THREE_LANES, 0.2))
-    assert "infeasible" in decision.solver_status["keep"] or decision.fallback
-    assert DEFERRED_STATUS not in decision.solver_status.values()
-    assert decision.action in ("left", "right") or decision.fallback
+def test_an_alternative_is_left_out_only_while_the_committed_plan_stands():
+    # Random first decisions (keep committed): with nothing deferred the decision is the
+    # default's to the bit; with an alternative deferred keep was feasible and kept, and
+    # the default chose keep or the deferred alternative (what in turn can miss for a
+    # decision). Some scenes fail keep: there every alternative is planned.
+    rng = np.random.default_rng(5)
+    turns, every = _taking_turns(), HybridPlanner()
+    seen = {"deferred": 0, "planned after all": 0}
+    for _ in range(40):
+        scene = _random_scene(rng)
+        turns.reset(THREE_LANES)
+        every.reset(THREE_LANES)
+        ours, theirs = turns.plan(scene), every.plan(scene)
+        deferred = [m for m, status in ours.solver_status.items() if status == DEFERRED_STATUS]
+        if deferred:
+            seen["deferred"] += 1
+            assert ours.action == "keep" and math.isfinite(ours.costs["keep"])
+            assert theirs.action in ("keep", *deferred)
+        else:
+            seen["planned after all"] += scene.ego.lane_id == 2
+            assert ours.action == theirs.action and ours.fallback == theirs.fallback
+            assert ours.acceleration_mps2 == theirs.acceleration_mps2
+            assert ours.costs == theirs.costs
+    assert seen["deferred"] >= 10 and seen["planned after all"] >= 3
 
 
 @pytest.mark.parametrize("value", [0, -1, 1.5, True])
