@@ -124,6 +124,8 @@ class HybridPlanner(Planner):
         # per manoeuvre: when its last feasible speed plan was made, and the plan
         self._speed_plans: dict[str, tuple[float, np.ndarray]] = {}
         self._decision_count = 0  # plan() calls since reset: whose turn an alternative is
+        # per target lane: the score of its manoeuvre when last planned, and when
+        self._last_scores: dict[int, tuple[float, float]] = {}
         mpc = self.settings.mpc
         self._t = mpc.dt_s * np.arange(mpc.horizon_steps + 1)
         self._committed_lane: int | None = None
@@ -149,11 +151,12 @@ class HybridPlanner(Planner):
             mpc.reset()
         self._gap = None
         for lateral in self._laterals.values():
-            lateral.reset()
+            lateral.restart()
         self._lateral_last = {}
         self._last_heading = None
         self._speed_plans = {}
         self._decision_count = 0
+        self._last_scores = {}
         self._committed_lane = None
         self._origin_lane = None
         self._changing = False
@@ -262,7 +265,7 @@ class HybridPlanner(Planner):
         # rank; an alternative whose turn it is not is planned after all when the
         # committed plan fails or another one beats it: a change of plan is chosen
         # among every manoeuvre
-        deferred = self._deferred(lane_now, lanes.lane_count)
+        deferred = self._deferred(lane_now, lanes.lane_count, observation.time_s)
         plans = {m: (unplannable(m, lane_now + LANE_OFFSET[m], ego.d_m, self._t.size,
                                  DEFERRED_STATUS) if m in deferred else candidate(m))
                  for m in MANEUVERS}
@@ -275,6 +278,8 @@ class HybridPlanner(Planner):
             plans.update({m: candidate(m) for m in deferred})
             deferred = frozenset()
         self.last_candidates = plans
+        self._last_scores.update({plans[m].target_lane_id: (observation.time_s, scores[m])
+                                  for m in MANEUVERS if m not in deferred})
         self._speed_plans = {
             **{m: plan for m, plan in self._speed_plans.items() if m in deferred},
             **{m: (observation.time_s, p.solution.speed_mps) for m, p in plans.items()
@@ -397,18 +402,26 @@ class HybridPlanner(Planner):
             self._origin_lane = lane_now
         return in_lane
 
-    def _deferred(self, lane_now: int, lane_count: int) -> frozenset[str]:
+    def _deferred(self, lane_now: int, lane_count: int, time_s: float) -> frozenset[str]:
         """The alternatives (the manoeuvres other than the committed one, into lanes that
-        exist) whose turn this decision is not (``decision.alternatives_every``); none
-        while no manoeuvre is the committed one."""
-        every = self.settings.decision.alternatives_every
-        committed = [m for m in MANEUVERS if lane_now + LANE_OFFSET[m] == self._committed_lane]
-        if every == 1 or not committed:
+        exist) whose turn this decision is not (``decision.alternatives_every``) and that
+        were not in contention when last planned: a score within the price of a change of
+        plan (lane_change_penalty + hysteresis) of the committed manoeuvre's. None while no
+        manoeuvre is the committed one."""
+        d = self.settings.decision
+        lane = self._committed_lane
+        committed = [m for m in MANEUVERS if lane_now + LANE_OFFSET[m] == lane]
+        if d.alternatives_every == 1 or lane is None or not committed:
             return frozenset()
         alternatives = [m for m in MANEUVERS if m != committed[0]
                         and 1 <= lane_now + LANE_OFFSET[m] <= lane_count]
+        recent = {lane: score for lane, (made_s, score) in self._last_scores.items()
+                  if time_s - made_s <= MAX_WARM_START_AGE_S}
+        bar = recent.get(lane, -math.inf) + d.lane_change_penalty + d.hysteresis
         k = self._decision_count
-        return frozenset(m for j, m in enumerate(alternatives) if (k + j) % every != 0)
+        return frozenset(m for j, m in enumerate(alternatives)
+                         if (k + j) % d.alternatives_every != 0
+                         and not recent.get(lane_now + LANE_OFFSET[m], math.inf) < bar)
 
     def _when_nothing_is_feasible(self, plans: dict[str, CandidatePlan],
                                   scores: dict[str, float], fallback: Decision,

@@ -582,16 +582,9 @@ class LateralMPC:
         self._l[r:r + 2 * N] = 0.0  # slacks >= 0
         self._l[r + 2 * N:r + 3 * N] = -psi_max  # psi + s >= -psi_max
         self._u[r + 3 * N:r + 4 * N] = psi_max  # psi - s <= psi_max
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            P, q.copy(), A, self._l, self._u,
-            verbose=False, warm_starting=True, polishing=False,
-            eps_abs=settings.osqp_eps, eps_rel=settings.osqp_eps,
-            max_iter=settings.osqp_max_iter, check_termination=5,
-            # a fixed rho-update interval: OSQP's default times the setup to choose
-            # it, which makes iteration counts (and results) machine-dependent
-            adaptive_rho_interval=25,
-        )
+        # what OSQP is set up with (restart; solves write their bounds into _l and _u)
+        self._setup = (P, q.copy(), A, self._l.copy(), self._u.copy())
+        self._solver = self._new_solver()
         rows = np.arange(qp.n_rows)
         self._stride = np.where(rows < 3 * N, 3, 1)  # rows between a step and the next
         # rows in scaled curvature units (their duals rescale with the scale)
@@ -603,9 +596,30 @@ class LateralMPC:
         self._sin_psi = np.empty(N)  # a buffer for the reference's heading and its sine
         self._t_grid = self.t_s[1:]  # the states' times, for the shift's interpolation
 
+    def _new_solver(self) -> osqp.OSQP:
+        settings = self.settings
+        P, q, A, lower, upper = self._setup
+        solver = osqp.OSQP()
+        solver.setup(
+            P, q.copy(), A, lower, upper,
+            verbose=False, warm_starting=True, polishing=False,
+            eps_abs=settings.osqp_eps, eps_rel=settings.osqp_eps,
+            max_iter=settings.osqp_max_iter, check_termination=5,
+            # a fixed rho-update interval: OSQP's default times the setup to choose
+            # it, which makes iteration counts (and results) machine-dependent
+            adaptive_rho_interval=25,
+        )
+        return solver
+
     def reset(self) -> None:
-        """Forget the warm start (a new episode, or a new target)."""
+        """Forget the warm start (a new target)."""
         self._last = None
+
+    def restart(self) -> None:
+        """Forget the last episode: the warm start, and OSQP's own state (its duals and
+        adapted step size), so that an episode plans the same whatever came before."""
+        self._last = None
+        self._solver = self._new_solver()
 
     def solve(
         self,

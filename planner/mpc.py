@@ -565,21 +565,11 @@ class LongitudinalMPC:
         bounded = _bounded(N, qp.n_z)
         self._l = np.concatenate([np.zeros(3 * N), lo[bounded], np.full(3 * N + L.K, -INF)])
         self._u = np.concatenate([np.zeros(3 * N), hi[bounded], np.full(3 * N + L.K, INF)])
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            qp.P, qp.q_const.copy(), qp.A, self._l, self._u,
-            verbose=False, warm_starting=True, polishing=False,
-            eps_abs=settings.osqp_eps, eps_rel=settings.osqp_eps,
-            max_iter=settings.osqp_max_iter, check_termination=10,
-            # every QP here is feasible (all but the limits are soft, and x0 is projected):
-            # a looser certificate test fired on slow best-effort solves
-            eps_prim_inf=1e-5, eps_dual_inf=1e-3,
-        )
-        self._q_v_ref = math.nan  # the v_ref of the q OSQP holds (setup: none)
+        # what OSQP is set up with (reset; solves write their bounds into _l and _u)
+        self._setup_bounds = (self._l.copy(), self._u.copy())
         self._last_z: np.ndarray | None = None
         self._last_y: np.ndarray | None = None  # duals to restart from after a best effort
-        self._restore_y = False
-        self._max_iter = settings.osqp_max_iter
+        self.reset()
         self._limits = _limits(settings)
         # extreme_rollout's arguments after x0 (as it converts them)
         self._hardest_braking = (N, float(settings.dt_s), float(-settings.max_braking_mps2),
@@ -597,8 +587,23 @@ class LongitudinalMPC:
             + [[L.terminal]])
 
     def reset(self) -> None:
-        """Forget the warm start (a new episode)."""
+        """Forget the last episode: the warm start, and OSQP's own state (its duals and
+        adapted step size), so that an episode plans the same whatever came before."""
+        settings, qp = self.settings, self._qp
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            qp.P, qp.q_const.copy(), qp.A, *self._setup_bounds,
+            verbose=False, warm_starting=True, polishing=False,
+            eps_abs=settings.osqp_eps, eps_rel=settings.osqp_eps,
+            max_iter=settings.osqp_max_iter, check_termination=10,
+            # every QP here is feasible (all but the limits are soft, and x0 is projected):
+            # a looser certificate test fired on slow best-effort solves
+            eps_prim_inf=1e-5, eps_dual_inf=1e-3,
+        )
+        self._q_v_ref = math.nan  # the v_ref of the q OSQP holds (setup: none)
         self._last_z = self._last_y = None
+        self._restore_y = False
+        self._max_iter = settings.osqp_max_iter
 
     def solve(
         self,

@@ -427,11 +427,13 @@ def _taking_turns() -> HybridPlanner:
 
 
 def test_alternatives_in_turn_plan_the_committed_manoeuvre_every_decision():
-    # The ego in the middle lane, every lane's leader as far ahead and as fast: keep is
-    # committed and feasible, so each decision plans keep and one of left / right, in turn.
+    # The ego in the middle lane behind a leader at its speed, slower cars close ahead in
+    # the other lanes: keep is committed and feasible, the lane changes far from it, so
+    # each decision plans keep and one of left / right, in turn.
     planner = _taking_turns()
     ego = ego_in_lane(THREE_LANES, 2, speed_mps=28.0)
-    tracks = [car(k, 60.0, k, 28.0, THREE_LANES) for k in (1, 2, 3)]
+    tracks = [car(1, 35.0, 1, 22.0, THREE_LANES), car(2, 60.0, 2, 28.0, THREE_LANES),
+              car(3, 35.0, 3, 22.0, THREE_LANES)]
     decisions, _ = simulate(planner, THREE_LANES, ego, tracks, steps=6)
     deferred = [[m for m in ("left", "keep", "right")
                  if d.solver_status[m] == DEFERRED_STATUS] for d in decisions]
@@ -457,6 +459,26 @@ def test_alternatives_in_turn_change_lane_as_every_manoeuvre_at_once_does():
     assert egos[-1].lane_id == 1
     assert egos[-1].d_m == pytest.approx(every_egos[-1].d_m, abs=0.05)
     assert not any(d.fallback for d in decisions)
+
+
+def test_an_alternative_in_contention_is_planned_at_every_decision():
+    # Keep and left nearly tie (left's leader 0.3 m/s faster), right is far behind: once
+    # planned, left stays within the price of a change of plan of keep and is planned at
+    # every decision; right only in turn.
+    planner = _taking_turns()
+    planner.reset(THREE_LANES)
+    ego = ego_in_lane(THREE_LANES, 2)
+    tracks = (car(1, 40.0, 2, 24.0, THREE_LANES), car(2, 40.0, 1, 24.3, THREE_LANES),
+              car(3, 40.0, 3, 22.0, THREE_LANES))
+    deferred = []
+    for k in range(8):
+        decision = planner.plan(Observation(ego, tracks, THREE_LANES, 0.2 * k))
+        assert decision.action == "keep"
+        deferred.append({m for m, status in decision.solver_status.items()
+                         if status == DEFERRED_STATUS})
+    first_left = next(k for k, d in enumerate(deferred) if "left" not in d)
+    assert all("left" not in d for d in deferred[first_left:])
+    assert sum("right" in d for d in deferred) >= 3
 
 
 def test_an_alternative_is_left_out_only_while_the_committed_plan_stands():
@@ -489,3 +511,21 @@ def test_an_alternative_is_left_out_only_while_the_committed_plan_stands():
 def test_alternatives_every_must_be_a_positive_whole_number(value):
     with pytest.raises(ValueError, match="decision.alternatives_every"):
         PlannerSettings.from_dict({"decision": {"alternatives_every": value}})
+
+
+def test_a_reset_planner_plans_an_episode_as_a_fresh_one():
+    # OSQP keeps its duals and adapted step size between solves: a planner reset after
+    # other scenes must still plan the next episode to the bit as a new planner does.
+    def episode(planner: HybridPlanner) -> list:
+        ego = ego_in_lane(THREE_LANES, 2)
+        tracks = [car(1, 30.0, 2, 18.0, THREE_LANES), car(2, 40.0, 3, 18.0, THREE_LANES),
+                  car(3, -20.0, 1, 27.0, THREE_LANES)]
+        decisions, _ = simulate(planner, THREE_LANES, ego, tracks, steps=15)
+        return [(d.action, d.acceleration_mps2, d.target_d_m, d.costs) for d in decisions]
+
+    reused = HybridPlanner()
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        reused.reset(THREE_LANES)
+        reused.plan(_random_scene(rng))
+    assert episode(reused) == episode(HybridPlanner())
