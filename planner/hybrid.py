@@ -52,6 +52,7 @@ from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
 
 LANE_OFFSET: dict[str, int] = {"left": -1, "keep": 0, "right": 1}
+DEFERRED_STATUS = "deferred: an alternative planned in turn (decision.alternatives_every)"
 MIN_LATERAL_TIME_S = 0.6  # [s] the last part of a lateral move is never squeezed shorter
 EGO_HISTORY_ROWS = 30  # 3 s at 10 Hz, as long as the perception's track histories
 EGO_TRACK_ID = -1
@@ -120,8 +121,11 @@ class HybridPlanner(Planner):
         # per manoeuvre: the target and time of its last lateral plan (its warm start)
         self._lateral_last: dict[str, tuple[int, float, LateralSolution]] = {}
         self._last_heading: tuple[float, float] | None = None  # (time, heading) of the ego
-        self._speed_plans: dict[str, np.ndarray] = {}
-        self._speed_plans_time_s = -math.inf  # when they were made
+        # per manoeuvre: when its last feasible speed plan was made, and the plan
+        self._speed_plans: dict[str, tuple[float, np.ndarray]] = {}
+        self._decision_count = 0  # plan() calls since reset: whose turn an alternative is
+        # per target lane: the score of its manoeuvre when last planned, and when
+        self._last_scores: dict[int, tuple[float, float]] = {}
         mpc = self.settings.mpc
         self._t = mpc.dt_s * np.arange(mpc.horizon_steps + 1)
         self._committed_lane: int | None = None
@@ -147,11 +151,12 @@ class HybridPlanner(Planner):
             mpc.reset()
         self._gap = None
         for lateral in self._laterals.values():
-            lateral.reset()
+            lateral.restart()
         self._lateral_last = {}
         self._last_heading = None
         self._speed_plans = {}
-        self._speed_plans_time_s = -math.inf
+        self._decision_count = 0
+        self._last_scores = {}
         self._committed_lane = None
         self._origin_lane = None
         self._changing = False
@@ -213,6 +218,7 @@ class HybridPlanner(Planner):
     # -- one step ------------------------------------------------------------
     def _plan(self, observation: Observation) -> Decision:
         cfg = self.settings
+        self._decision_count += 1
         lanes, ego = observation.lanes, observation.ego
         _validate(observation)
         # a canonical order (by position, then id): nothing downstream depends on the
@@ -242,25 +248,43 @@ class HybridPlanner(Planner):
                                                       lanes, step=0)
         d = cfg.decision
 
-        # constrain and solve, one candidate per manoeuvre
+        # constrain and solve, one candidate per manoeuvre, and rank
         # the follower whose response the game models: the target lane's nearest car
         # behind; for "keep" only while the ego is entering its lane (centre across)
         entering = self._origin_lane is not None and self._origin_lane != lane_now
         followers = {"left": neighbours.FL, "keep": neighbours.F if entering else None,
                      "right": neighbours.FR}
-        plans = {m: self._candidate(m, observation, start, preds, probs, alpha, reachable,
-                                    in_lane, _id_of(followers[m])) for m in MANEUVERS}
-        self.last_candidates = plans
-        for m, p in plans.items():
-            if p.feasible and (p.merge_behind_id is not None or p.merge_ahead_id is not None):
-                factors[m] = {**factors[m], **self._gap_factors(p, start, preds, lanes, ego)}
-        self._speed_plans_time_s = observation.time_s
-        self._speed_plans = {m: p.solution.speed_mps for m, p in plans.items()
-                             if p.solution is not None and p.feasible}
-        self._last_heading = (observation.time_s, ego.heading_rad)
+        def candidate(m: str) -> CandidatePlan:
+            plan = self._candidate(m, observation, start, preds, probs, alpha, reachable,
+                                   in_lane, _id_of(followers[m]))
+            if plan.feasible and (plan.merge_behind_id is not None
+                                  or plan.merge_ahead_id is not None):
+                factors[m] = {**factors[m], **self._gap_factors(plan, start, preds, lanes, ego)}
+            return plan
 
-        # rank
-        scores = candidate_scores(plans, factors, lane_now, self._committed_lane, d)
+        # rank; an alternative whose turn it is not is planned after all when the
+        # committed plan fails or another one beats it: a change of plan is chosen
+        # among every manoeuvre
+        deferred = self._deferred(lane_now, lanes.lane_count, observation.time_s)
+        plans = {m: (unplannable(m, lane_now + LANE_OFFSET[m], ego.d_m, self._t.size,
+                                 DEFERRED_STATUS) if m in deferred else candidate(m))
+                 for m in MANEUVERS}
+        while True:
+            scores = candidate_scores(plans, factors, lane_now, self._committed_lane, d)
+            chosen = choose(plans, scores, self._committed_lane, d.hysteresis)
+            if not deferred or (chosen is not None
+                                and plans[chosen].target_lane_id == self._committed_lane):
+                break
+            plans.update({m: candidate(m) for m in deferred})
+            deferred = frozenset()
+        self.last_candidates = plans
+        self._last_scores.update({plans[m].target_lane_id: (observation.time_s, scores[m])
+                                  for m in MANEUVERS if m not in deferred})
+        self._speed_plans = {
+            **{m: plan for m, plan in self._speed_plans.items() if m in deferred},
+            **{m: (observation.time_s, p.solution.speed_mps) for m, p in plans.items()
+               if p.solution is not None and p.feasible}}
+        self._last_heading = (observation.time_s, ego.heading_rad)
         for m in MANEUVERS:
             factors[m] = {**factors[m], "score": scores[m], "mpc_cost": plans[m].cost,
                           "follower_acceleration_mps2": plans[m].follower_acceleration_mps2,
@@ -272,7 +296,6 @@ class HybridPlanner(Planner):
         committed = next((m for m in MANEUVERS
                           if plans[m].target_lane_id == self._committed_lane), None)
         was_changing = self._changing or not in_lane
-        chosen = choose(plans, scores, self._committed_lane, d.hysteresis)
         best_effort = chosen is None
         if chosen is None:
             fallback = self._fallback(ego, observation.tracks, lanes, costs, factors,
@@ -378,6 +401,27 @@ class HybridPlanner(Planner):
         if self._origin_lane is None or (in_lane and not self._changing):
             self._origin_lane = lane_now
         return in_lane
+
+    def _deferred(self, lane_now: int, lane_count: int, time_s: float) -> frozenset[str]:
+        """The alternatives (the manoeuvres other than the committed one, into lanes that
+        exist) whose turn this decision is not (``decision.alternatives_every``) and that
+        were not in contention when last planned: a score within the price of a change of
+        plan (lane_change_penalty + hysteresis) of the committed manoeuvre's. None while no
+        manoeuvre is the committed one."""
+        d = self.settings.decision
+        lane = self._committed_lane
+        committed = [m for m in MANEUVERS if lane_now + LANE_OFFSET[m] == lane]
+        if d.alternatives_every == 1 or lane is None or not committed:
+            return frozenset()
+        alternatives = [m for m in MANEUVERS if m != committed[0]
+                        and 1 <= lane_now + LANE_OFFSET[m] <= lane_count]
+        recent = {lane: score for lane, (made_s, score) in self._last_scores.items()
+                  if time_s - made_s <= MAX_WARM_START_AGE_S}
+        bar = recent.get(lane, -math.inf) + d.lane_change_penalty + d.hysteresis
+        k = self._decision_count
+        return frozenset(m for j, m in enumerate(alternatives)
+                         if (k + j) % d.alternatives_every != 0
+                         and not recent.get(lane_now + LANE_OFFSET[m], math.inf) < bar)
 
     def _when_nothing_is_feasible(self, plans: dict[str, CandidatePlan],
                                   scores: dict[str, float], fallback: Decision,
@@ -611,10 +655,11 @@ class HybridPlanner(Planner):
         # last step's speed plan moved on by the time since (a loop may call the planner
         # less often than its replan period), in whole periods: clock round-off must not
         # move the plan
-        age = time_s - self._speed_plans_time_s
+        made_s, speed_plan = self._speed_plans.get(maneuver, (-math.inf, None))
+        age = time_s - made_s
         age = period * round(age / period) if math.isfinite(age) else age
-        speed_plan = (self._speed_plans.get(maneuver) if 0.0 < age <= MAX_WARM_START_AGE_S
-                      else None)
+        if not 0.0 < age <= MAX_WARM_START_AGE_S:
+            speed_plan = None
         speed = (np.interp(self._t + age, self._t, speed_plan) if speed_plan is not None
                  else np.full(self._t.size, ego.speed_mps))
         speed = np.maximum(speed, 0.0)

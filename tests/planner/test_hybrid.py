@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from planner import EgoState, HybridPlanner, Observation, PlannerSettings, track_from_state
+from planner.hybrid import DEFERRED_STATUS
 from planner.risk import monte_carlo_violation
 from predictors.road import LaneLayout
 from tests.planner.conftest import car, ego_in_lane, intent, plan_once, simulate
@@ -419,3 +420,112 @@ def test_tracks_in_range_come_in_the_canonical_order():
                                          float(t.mean[2]), t.track_id))
         assert [t.track_id for t in got] == [t.track_id for t in expected]
         assert np.array_equal(means, np.array([t.mean for t in expected]).reshape(-1, 4))
+
+
+def _taking_turns() -> HybridPlanner:
+    return HybridPlanner(PlannerSettings.from_dict({"decision": {"alternatives_every": 2}}))
+
+
+def test_alternatives_in_turn_plan_the_committed_manoeuvre_every_decision():
+    # The ego in the middle lane behind a leader at its speed, slower cars close ahead in
+    # the other lanes: keep is committed and feasible, the lane changes far from it, so
+    # each decision plans keep and one of left / right, in turn.
+    planner = _taking_turns()
+    ego = ego_in_lane(THREE_LANES, 2, speed_mps=28.0)
+    tracks = [car(1, 35.0, 1, 22.0, THREE_LANES), car(2, 60.0, 2, 28.0, THREE_LANES),
+              car(3, 35.0, 3, 22.0, THREE_LANES)]
+    decisions, _ = simulate(planner, THREE_LANES, ego, tracks, steps=6)
+    deferred = [[m for m in ("left", "keep", "right")
+                 if d.solver_status[m] == DEFERRED_STATUS] for d in decisions]
+    assert deferred in ([["left"], ["right"]] * 3, [["right"], ["left"]] * 3)
+    assert all(d.action == "keep" and not d.fallback for d in decisions)
+    assert all(math.isinf(d.costs[m[0]]) for d, m in zip(decisions, deferred, strict=True))
+    # every manoeuvre at every decision by default (the test's scene has teeth)
+    every, _ = simulate(HybridPlanner(), THREE_LANES, ego, tracks, steps=6)
+    assert not any(DEFERRED_STATUS in d.solver_status.values() for d in every)
+
+
+def test_alternatives_in_turn_change_lane_as_every_manoeuvre_at_once_does():
+    # A slow leader, a slow car in the right lane, a free left lane. At the first decision
+    # left is not in turn, but right beats keep, so left is planned too and the change
+    # is chosen among all three: left at once, driven to the end, as by default.
+    ego = ego_in_lane(THREE_LANES, 2)
+    tracks = [car(1, 30.0, 2, 18.0, THREE_LANES), car(2, 40.0, 3, 18.0, THREE_LANES)]
+    decisions, egos = simulate(_taking_turns(), THREE_LANES, ego, tracks, steps=40)
+    every, every_egos = simulate(HybridPlanner(), THREE_LANES, ego, tracks, steps=40)
+    assert [d.target_lane_id for d in decisions] == [1] * 40
+    assert [d.target_lane_id for d in every] == [1] * 40
+    assert sum(DEFERRED_STATUS in d.solver_status.values() for d in decisions) >= 20
+    assert egos[-1].lane_id == 1
+    assert egos[-1].d_m == pytest.approx(every_egos[-1].d_m, abs=0.05)
+    assert not any(d.fallback for d in decisions)
+
+
+def test_an_alternative_in_contention_is_planned_at_every_decision():
+    # Keep and left nearly tie (left's leader 0.3 m/s faster), right is far behind: once
+    # planned, left stays within the price of a change of plan of keep and is planned at
+    # every decision; right only in turn.
+    planner = _taking_turns()
+    planner.reset(THREE_LANES)
+    ego = ego_in_lane(THREE_LANES, 2)
+    tracks = (car(1, 40.0, 2, 24.0, THREE_LANES), car(2, 40.0, 1, 24.3, THREE_LANES),
+              car(3, 40.0, 3, 22.0, THREE_LANES))
+    deferred = []
+    for k in range(8):
+        decision = planner.plan(Observation(ego, tracks, THREE_LANES, 0.2 * k))
+        assert decision.action == "keep"
+        deferred.append({m for m, status in decision.solver_status.items()
+                         if status == DEFERRED_STATUS})
+    first_left = next(k for k, d in enumerate(deferred) if "left" not in d)
+    assert all("left" not in d for d in deferred[first_left:])
+    assert sum("right" in d for d in deferred) >= 3
+
+
+def test_an_alternative_is_left_out_only_while_the_committed_plan_stands():
+    # Random first decisions (keep committed): with nothing deferred the decision is the
+    # default's to the bit; with an alternative deferred keep was feasible and kept, and
+    # the default chose keep or the deferred alternative (what in turn can miss for a
+    # decision). Some scenes fail keep: there every alternative is planned.
+    rng = np.random.default_rng(5)
+    turns, every = _taking_turns(), HybridPlanner()
+    seen = {"deferred": 0, "planned after all": 0}
+    for _ in range(40):
+        scene = _random_scene(rng)
+        turns.reset(THREE_LANES)
+        every.reset(THREE_LANES)
+        ours, theirs = turns.plan(scene), every.plan(scene)
+        deferred = [m for m, status in ours.solver_status.items() if status == DEFERRED_STATUS]
+        if deferred:
+            seen["deferred"] += 1
+            assert ours.action == "keep" and math.isfinite(ours.costs["keep"])
+            assert theirs.action in ("keep", *deferred)
+        else:
+            seen["planned after all"] += scene.ego.lane_id == 2
+            assert ours.action == theirs.action and ours.fallback == theirs.fallback
+            assert ours.acceleration_mps2 == theirs.acceleration_mps2
+            assert ours.costs == theirs.costs
+    assert seen["deferred"] >= 10 and seen["planned after all"] >= 3
+
+
+@pytest.mark.parametrize("value", [0, -1, 1.5, True])
+def test_alternatives_every_must_be_a_positive_whole_number(value):
+    with pytest.raises(ValueError, match="decision.alternatives_every"):
+        PlannerSettings.from_dict({"decision": {"alternatives_every": value}})
+
+
+def test_a_reset_planner_plans_an_episode_as_a_fresh_one():
+    # OSQP keeps its duals and adapted step size between solves: a planner reset after
+    # other scenes must still plan the next episode to the bit as a new planner does.
+    def episode(planner: HybridPlanner) -> list:
+        ego = ego_in_lane(THREE_LANES, 2)
+        tracks = [car(1, 30.0, 2, 18.0, THREE_LANES), car(2, 40.0, 3, 18.0, THREE_LANES),
+                  car(3, -20.0, 1, 27.0, THREE_LANES)]
+        decisions, _ = simulate(planner, THREE_LANES, ego, tracks, steps=15)
+        return [(d.action, d.acceleration_mps2, d.target_d_m, d.costs) for d in decisions]
+
+    reused = HybridPlanner()
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        reused.reset(THREE_LANES)
+        reused.plan(_random_scene(rng))
+    assert episode(reused) == episode(HybridPlanner())
