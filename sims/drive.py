@@ -66,14 +66,20 @@ def steering_angle(ego: EgoState, target_d_m: float, settings: LateralController
     reached ``preview_s`` from now (d grows to the right; so do heading and steering)."""
     preview = settings.preview_s if preview_s is None else preview_s
     speed = max(ego.speed_mps, 1.0)
-    lateral_speed = np.clip((target_d_m - ego.d_m) / preview,
-                            -settings.max_lateral_speed_mps, settings.max_lateral_speed_mps)
-    heading_ref = np.clip(np.arcsin(np.clip(lateral_speed / speed, -1.0, 1.0)),
-                          -settings.max_heading_rad, settings.max_heading_rad)
+    lateral_speed = _clip((target_d_m - ego.d_m) / preview,
+                          -settings.max_lateral_speed_mps, settings.max_lateral_speed_mps)
+    heading_ref = _clip(np.arcsin(_clip(lateral_speed / speed, -1.0, 1.0)),
+                        -settings.max_heading_rad, settings.max_heading_rad)
     yaw_rate = (heading_ref - ego.heading_rad) / settings.heading_time_constant_s
-    slip = np.arcsin(np.clip(0.5 * ego.length_m * yaw_rate / speed, -1.0, 1.0))
+    slip = np.arcsin(_clip(0.5 * ego.length_m * yaw_rate / speed, -1.0, 1.0))
     delta = np.arctan(2.0 * np.tan(slip))
-    return float(np.clip(delta, -settings.max_steering_rad, settings.max_steering_rad))
+    return float(_clip(delta, -settings.max_steering_rad, settings.max_steering_rad))
+
+
+def _clip(value: Any, low: float, high: float) -> Any:
+    """np.clip of one number (NaN stays NaN), without its array machinery: the loop
+    steers every step."""
+    return min(max(value, low), high)
 
 
 class ContinuousDriver:
@@ -107,7 +113,7 @@ class ContinuousDriver:
 
 def _normalise(value: float, bounds: tuple[float, float]) -> float:
     low, high = bounds
-    return float(np.clip(2.0 * (value - low) / (high - low) - 1.0, -1.0, 1.0))
+    return float(_clip(2.0 * (value - low) / (high - low) - 1.0, -1.0, 1.0))
 
 
 META_ACTIONS: dict[str, int] = {"LANE_LEFT": 0, "IDLE": 1, "LANE_RIGHT": 2, "FASTER": 3,

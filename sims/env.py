@@ -28,6 +28,7 @@ also draw their politeness and time headway, as in the data recorder.
 
 from __future__ import annotations
 
+import bisect
 import os
 from dataclasses import dataclass
 from typing import Any
@@ -291,14 +292,19 @@ class HighwayWorld:
 
     def ego_state(self) -> EgoState:
         v = self.ego_vehicle
-        d = float(v.position[1]) + 0.5 * self.lane_width_m
+        x, y = v.position.tolist()
+        d = y + 0.5 * self.lane_width_m
+        velocity = v.velocity  # a property that builds arrays: read once
+        # = self.lanes.lane_at(d) (searchsorted, clipped), without arrays for one number
+        lane = min(max(bisect.bisect_right(self.lanes.boundaries_m, d), 1),
+                   self.lanes.lane_count)
         return EgoState(
-            s_m=float(v.position[0]), d_m=d,
-            speed_mps=float(v.velocity[0]),
-            lane_id=int(self.lanes.lane_at(d)),
+            s_m=x, d_m=d,
+            speed_mps=float(velocity[0]),
+            lane_id=lane,
             acceleration_mps2=float(v.action.get("acceleration", 0.0)),
             heading_rad=float(v.heading),
-            lateral_speed_mps=float(v.velocity[1]),
+            lateral_speed_mps=float(velocity[1]),
             length_m=float(v.LENGTH), width_m=float(v.WIDTH),
         )
 

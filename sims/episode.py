@@ -123,14 +123,14 @@ def min_ttc(ego: EgoState, states: np.ndarray, lengths: np.ndarray, widths: np.n
     laterally and close in. states: (n, 4) in the TRACK_STATE layout."""
     if states.shape[0] == 0:
         return TTC_CAP_S
-    ahead = states[:, 0] > ego.s_m
-    overlap = np.abs(states[:, 1] - ego.d_m) < 0.5 * (widths + ego.width_m)
-    gap = states[:, 0] - ego.s_m - 0.5 * (lengths + ego.length_m)
     closing = ego.speed_mps - states[:, 2]
-    mask = ahead & overlap & (closing > 1e-6)
-    if not np.any(mask):
+    mask = ((states[:, 0] > ego.s_m) & (closing > 1e-6)
+            & (np.abs(states[:, 1] - ego.d_m) < 0.5 * (widths + ego.width_m)))
+    if not mask.any():
         return TTC_CAP_S
-    return float(min(TTC_CAP_S, np.min(np.maximum(gap[mask], 0.0) / closing[mask])))
+    # the gaps of the few vehicles that count only (every step scores the TTC)
+    gap = states[mask, 0] - ego.s_m - 0.5 * (lengths[mask] + ego.length_m)
+    return float(min(TTC_CAP_S, np.min(np.maximum(gap, 0.0) / closing[mask])))
 
 
 def _collision_partner(world: HighwayWorld, crashed_before: set[int]) -> Any:

@@ -16,14 +16,13 @@ section says otherwise.
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
 
-from predictors.messages import KEEP, LEFT, RIGHT, IntentDistribution, Track
+from predictors.messages import KEEP, LEFT, RIGHT, TRACK_HISTORY, IntentDistribution, Track
 from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M, LaneLayout
 from predictors.tracking.highway_truth import true_states_from_road
 from predictors.tracking.sensing import SensingSettings, TrueStates, sense
@@ -96,7 +95,7 @@ class Perception:
         self.last_truth: TrueStates | None = None
         """The true states of the last ``observe`` call (for scoring, never the planner)."""
         self._rng = np.random.default_rng(seed)
-        self._history: dict[int, deque[np.ndarray]] = {}
+        self._history = _TruthHistories(TRUTH_HISTORY_ROWS)
         self._track_to_truth: dict[int, int] = {}
         if self._tracker is not None:
             self._tracker.reset()
@@ -131,40 +130,34 @@ class Perception:
 
     def _truth_rows(self, truth: TrueStates, ego_s: float, time_s: float
                     ) -> tuple[np.ndarray, np.ndarray]:
-        """The visible vehicles' indices in ``truth`` and their rows now (time, state),
-        appended to their histories; the histories of the others are dropped."""
+        """The visible vehicles' indices in ``truth`` and their ids, their rows now
+        (time, state) appended to their histories; the histories of the others are
+        dropped."""
         visible = np.flatnonzero(np.abs(truth.s - ego_s) <= self.settings.sensing.range_m)
         rows_now = np.column_stack([np.full(visible.size, time_s), truth.states[visible]])
         if not np.isfinite(rows_now).all():
             bad = int(truth.ids[visible[~np.isfinite(rows_now).all(axis=1)][0]])
             raise ValueError(f"highway-env vehicle {bad} has a NaN or infinite state")
-        rows_now.flags.writeable = False  # the tracks' means and histories share these rows
-        alive = set()
-        for vid, row in zip(truth.ids[visible].tolist(), rows_now, strict=True):
-            vid = int(vid)
-            alive.add(vid)
-            rows = self._history.get(vid)
-            if rows is None:
-                rows = self._history[vid] = deque(maxlen=TRUTH_HISTORY_ROWS)
-            rows.append(row)
-        for vid in set(self._history) - alive:
-            del self._history[vid]
-        return visible, rows_now
+        ids = truth.ids[visible]
+        self._history.append(ids, rows_now)
+        return visible, ids
 
     def _truth_tracks(self, truth: TrueStates, ego_s: float, time_s: float
                       ) -> tuple[Track, ...]:
-        visible, rows_now = self._truth_rows(truth, ego_s, time_s)
+        visible, ids = self._truth_rows(truth, ego_s, time_s)
         covariance = _TRUTH_COVARIANCE  # read-only, shared: Tracks are never written to
-        tracks = []
-        for k, row in zip(visible.tolist(), rows_now, strict=True):
-            vid = int(truth.ids[k])
-            # Checked above in one pass (finite, float64, right shapes): skip the per-Track
-            # checks, which cost as much as the rest of a truth step.
-            tracks.append(Track.from_validated(
-                vid, row[1:], covariance, np.array(self._history[vid]),
-                float(truth.length_m[k]), float(truth.width_m[k]), 0.0, None, None))
-            self._track_to_truth[vid] = vid
-        return tuple(tracks)
+        vids = ids.tolist()
+        histories = self._history.histories(ids)
+        # Checked above in one pass (finite, float64, right shapes): skip the per-Track
+        # checks, which cost as much as the rest of a truth step.
+        tracks = tuple(
+            Track.from_validated(vid, history[-1, 1:], covariance, history, length, width,
+                                 0.0, None, None)
+            for vid, history, length, width in zip(
+                vids, histories, truth.length_m[visible].tolist(),
+                truth.width_m[visible].tolist(), strict=True))
+        self._track_to_truth.update(zip(vids, vids, strict=True))
+        return tracks
 
     def true_intents(self, road: Any, tracks: tuple[Track, ...],
                      styles: Mapping[int, str],
@@ -195,3 +188,54 @@ class Perception:
             intents[track.track_id] = IntentDistribution(track.track_id, probabilities,
                                                          aggressiveness)
         return intents
+
+
+class _TruthHistories:
+    """The true 10 Hz rows (time, state) of the vehicles in sensor range, each
+    vehicle's last ``rows`` since it came into range, as read-only views.
+
+    One buffer (vehicle id, step, row) written a step at a time: a history is a
+    slice of its vehicle's row, never copied. A cell is written once, after every
+    view that could hold it was made, so views handed out stay as they were; a full
+    buffer is replaced by a new one holding the last ``rows - 1`` steps (the old one
+    lives on in the views that still use it).
+    """
+
+    STEPS = 128  # steps one buffer holds before it is replaced
+
+    def __init__(self, rows: int) -> None:
+        self.rows = rows
+        self._buffer = np.zeros((0, self.STEPS, len(TRACK_HISTORY)))
+        self._buffer.flags.writeable = False
+        self._lengths = np.zeros(0, dtype=np.int64)
+        self._step = 0  # the buffer's next free step
+
+    def append(self, ids: np.ndarray, rows_now: np.ndarray) -> None:
+        """The rows now of the vehicles ``ids`` (int, >= 0); every other vehicle's
+        history ends."""
+        buffer = self._buffer
+        needed = int(ids.max()) + 1 if ids.size else 0
+        if self._step == self.STEPS or needed > buffer.shape[0]:
+            keep = min(self._step, self.rows - 1)
+            grown = np.zeros((max(needed, buffer.shape[0]), self.STEPS, buffer.shape[2]))
+            grown[:buffer.shape[0], :keep] = buffer[:, self._step - keep:self._step]
+            lengths = np.zeros(grown.shape[0], dtype=np.int64)
+            lengths[:self._lengths.size] = self._lengths
+            buffer, self._lengths, self._step = grown, lengths, keep
+        else:
+            buffer.flags.writeable = True  # the views made so far stay read-only
+        lengths = np.zeros_like(self._lengths)
+        lengths[ids] = np.minimum(self._lengths[ids] + 1, self.rows)
+        self._lengths = lengths
+        buffer[ids, self._step] = rows_now
+        buffer.flags.writeable = False
+        self._buffer = buffer
+        self._step += 1
+
+    def histories(self, ids: np.ndarray) -> list[np.ndarray]:
+        """The (n, 5) histories of ``ids`` (vehicles of the last :meth:`append`),
+        oldest row first, read-only."""
+        end = self._step
+        buffer = self._buffer
+        return [buffer[vid, end - length:end]
+                for vid, length in zip(ids.tolist(), self._lengths[ids].tolist(), strict=True)]

@@ -9,6 +9,8 @@ project lane id ``i + 1``.
 
 from __future__ import annotations
 
+import itertools
+import operator
 from typing import Any
 
 import numpy as np
@@ -35,20 +37,54 @@ def true_states_from_road(
     because highway-v0 never removes vehicles. Speeds are the components of
     highway-env's ``velocity`` (speed along the heading).
     """
-    others = [(i, v) for i, v in enumerate(road.vehicles) if v is not ego_vehicle]
-    if not others:
+    ids = [i for i, v in enumerate(road.vehicles) if v is not ego_vehicle]
+    if not ids:
         empty = np.zeros(0)
         return TrueStates(np.zeros(0, dtype=np.int64), empty, empty, empty, empty, empty, empty)
-    ids = np.array([i for i, _ in others], dtype=np.int64)
-    position = np.array([v.position for _, v in others], dtype=float)
-    velocity = np.array([v.velocity for _, v in others], dtype=float)
-    sd = road_coordinates(position, lane_width_m)
-    return TrueStates(
-        ids=ids,
-        s=sd[:, 0],
-        d=sd[:, 1],
-        s_dot=velocity[:, 0],
-        d_dot=velocity[:, 1],
-        length_m=np.array([float(v.LENGTH) for _, v in others]),
-        width_m=np.array([float(v.WIDTH) for _, v in others]),
+    others = [road.vehicles[i] for i in ids]
+    n = len(others)
+    position = np.array([v.position for v in others], dtype=float)
+    if all([_plain_velocity(cls) for cls in {type(v) for v in others}]):
+        # The closed loop reads ~50 vehicles twice a step: highway-env's velocity
+        # property builds two arrays per vehicle; the same products over all at once
+        # (np.cos/np.sin of an array equal their scalar calls bit for bit).
+        motion = np.fromiter(itertools.chain.from_iterable(map(_MOTION, others)), float,
+                             4 * n).reshape(n, 4)
+        s_dot = motion[:, 0] * np.cos(motion[:, 1])
+        d_dot = motion[:, 0] * np.sin(motion[:, 1])
+        length_m, width_m = motion[:, 2].copy(), motion[:, 3].copy()
+    else:
+        velocity = np.array([v.velocity for v in others], dtype=float)
+        s_dot, d_dot = velocity[:, 0].copy(), velocity[:, 1].copy()
+        length_m = np.array([float(v.LENGTH) for v in others])
+        width_m = np.array([float(v.WIDTH) for v in others])
+    return TrueStates.from_arrays(
+        ids=np.array(ids, dtype=np.int64),
+        s=position[:, 0].copy(),
+        d=position[:, 1] + 0.5 * lane_width_m,
+        s_dot=s_dot,
+        d_dot=d_dot,
+        length_m=length_m,
+        width_m=width_m,
     )
+
+
+_MOTION = operator.attrgetter("speed", "heading", "LENGTH", "WIDTH")
+"""What highway-env's vehicles give for their speeds and size."""
+
+
+def _plain_velocity(cls: type) -> bool:
+    """Whether ``cls`` has highway-env's own ``velocity`` (speed times (cos, sin) of the
+    heading), which :func:`true_states_from_road` computes for all vehicles at once."""
+    plain = _PLAIN_VELOCITY.get(cls)
+    if plain is None:
+        from highway_env.vehicle.kinematics import Vehicle
+        from highway_env.vehicle.objects import RoadObject
+
+        plain = _PLAIN_VELOCITY[cls] = (
+            getattr(cls, "velocity", None) in (Vehicle.velocity, RoadObject.velocity)
+            and getattr(cls, "direction", None) is RoadObject.direction)
+    return plain
+
+
+_PLAIN_VELOCITY: dict[type, bool] = {}

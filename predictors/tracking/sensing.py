@@ -12,6 +12,7 @@ Settings come from the ``sensing:`` section of a scenario YAML through
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -113,12 +114,44 @@ class TrueStates:
             object.__setattr__(self, name, _as_1d(f"TrueStates {name}", getattr(self, name),
                                                   ids.shape[0]))
 
+    @classmethod
+    def from_arrays(cls, ids: np.ndarray, s: np.ndarray, d: np.ndarray, s_dot: np.ndarray,
+                    d_dot: np.ndarray, length_m: np.ndarray, width_m: np.ndarray
+                    ) -> TrueStates:
+        """The same TrueStates as the constructor, for a producer that owns fresh int64 /
+        float64 (n,) arrays (the closed loop reads ~50 vehicles twice a step): one
+        finiteness pass instead of seven conversions and checks, and ``states`` built
+        once. The arrays are made read-only (``states`` is computed from them). Anything
+        the pass does not accept goes through the constructor, whose error names it."""
+        columns = (s, d, s_dot, d_dot, length_m, width_m)
+        n = ids.shape[0] if type(ids) is np.ndarray else -1
+        if (n > 0 and ids.dtype == np.int64 and ids.shape == (n,)
+                and all([type(a) is np.ndarray and a.dtype == np.float64 and a.shape == (n,)
+                         for a in columns])):
+            states = np.empty((n, 4))  # = np.stack(..., axis=1), a third of its time
+            states[:, 0], states[:, 1], states[:, 2], states[:, 3] = s, d, s_dot, d_dot
+            # A NaN or infinity makes a sum non-finite (so may an overflow: then the
+            # constructor checks, and accepts it).
+            if math.isfinite(states.sum() + length_m.sum() + width_m.sum()):
+                for array in (ids, *columns, states):
+                    array.flags.writeable = False
+                truth = object.__new__(cls)
+                object.__setattr__(truth, "__dict__", {
+                    "ids": ids, "s": s, "d": d, "s_dot": s_dot, "d_dot": d_dot,
+                    "length_m": length_m, "width_m": width_m, "_states": states})
+                return truth
+        return cls(ids, s, d, s_dot, d_dot, length_m, width_m)
+
     def __len__(self) -> int:
         return int(self.ids.shape[0])
 
     @property
     def states(self) -> np.ndarray:
-        """(n, 4) true states in the TRACK_STATE layout."""
+        """(n, 4) true states in the TRACK_STATE layout (read-only when built by
+        :meth:`from_arrays`)."""
+        states = self.__dict__.get("_states")
+        if states is not None:
+            return states
         return np.stack([self.s, self.d, self.s_dot, self.d_dot], axis=1)
 
 
