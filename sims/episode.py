@@ -133,6 +133,34 @@ def min_ttc(ego: EgoState, states: np.ndarray, lengths: np.ndarray, widths: np.n
     return float(min(TTC_CAP_S, np.min(np.maximum(gap, 0.0) / closing[mask])))
 
 
+TtcSample = tuple[EgoState, np.ndarray, np.ndarray, np.ndarray]
+"""min_ttc's arguments at one instant: the ego, the others' states, lengths, widths."""
+
+
+def min_ttc_over(samples: list[TtcSample]) -> float:
+    """The smallest :func:`min_ttc` over many instants, in one pass: equal to
+    ``min(min_ttc(*sample) for sample in samples)`` bit for bit (the same operations on
+    the same numbers, and a minimum does not depend on the order), TTC_CAP_S without
+    samples. The loop scores every step: a dozen numpy calls an episode, not a step."""
+    if not samples:
+        return TTC_CAP_S
+    states = np.concatenate([sample[1] for sample in samples])
+    if states.shape[0] == 0:
+        return TTC_CAP_S
+    lengths = np.concatenate([sample[2] for sample in samples])
+    widths = np.concatenate([sample[3] for sample in samples])
+    ego = np.repeat(np.array([(e.s_m, e.d_m, e.speed_mps, e.length_m, e.width_m)
+                              for e, *_ in samples]),
+                    [sample[1].shape[0] for sample in samples], axis=0)
+    closing = ego[:, 2] - states[:, 2]
+    mask = ((states[:, 0] > ego[:, 0]) & (closing > 1e-6)
+            & (np.abs(states[:, 1] - ego[:, 1]) < 0.5 * (widths + ego[:, 4])))
+    if not mask.any():
+        return TTC_CAP_S
+    gap = states[mask, 0] - ego[mask, 0] - 0.5 * (lengths[mask] + ego[mask, 3])
+    return float(min(TTC_CAP_S, np.min(np.maximum(gap, 0.0) / closing[mask])))
+
+
 def _collision_partner(world: HighwayWorld, crashed_before: set[int]) -> Any:
     ego = world.ego_vehicle
     partners = [v for i, v in enumerate(world.road.vehicles)
@@ -191,7 +219,8 @@ def run_episode(
     decision: Decision | None = None
     ego = world.ego_state()
     start_s = ego.s_m
-    speeds, lanes_seen, ttcs = [ego.speed_mps], [ego.lane_id], []
+    speeds, lanes_seen = [ego.speed_mps], [ego.lane_id]
+    ttc_samples: list[TtcSample] = []  # scored in one pass at the end (min_ttc_over)
     applied = [ego.acceleration_mps2]
     collided = at_fault = False
     crash_time = float("nan")
@@ -207,7 +236,7 @@ def run_episode(
             perception.advance(world.road, world.ego_vehicle, t)
         truth = perception.last_truth
         if truth is not None and steps:
-            ttcs.append(min_ttc(ego, truth.states, truth.length_m, truth.width_m))
+            ttc_samples.append((ego, truth.states, truth.length_m, truth.width_m))
         if age == 0 or decision is None:
             intents = (perception.true_intents(world.road, tracks, world.styles, world.lanes)
                        if oracle else None)
@@ -232,7 +261,7 @@ def run_episode(
         applied.append(ego.acceleration_mps2)
         lanes_seen.append(ego.lane_id)
         if crashed or done:
-            ttcs.append(min_ttc(ego, *_truth(world)))
+            ttc_samples.append((ego, *_truth(world)))
         if crashed:
             collided = True
             crash_time = steps * dt
@@ -243,6 +272,7 @@ def run_episode(
             break
         if done:
             break
+    episode_min_ttc = min_ttc_over(ttc_samples)
     wall = time.perf_counter() - wall_start
 
     speed = np.asarray(speeds)
@@ -256,7 +286,7 @@ def run_episode(
         duration_s=steps * dt, mean_speed_mps=float(speed.mean()),
         distance_m=float(ego.s_m - start_s),
         lane_changes=int(np.count_nonzero(np.diff(np.asarray(lanes_seen)))),
-        min_ttc_s=float(min(ttcs)) if ttcs else TTC_CAP_S,
+        min_ttc_s=episode_min_ttc,
         rms_jerk_mps3=float(np.sqrt(np.mean(jerk**2))) if jerk.size else 0.0,
         decision_ms_p50=float(np.percentile(times_ms, 50)) if times_ms else 0.0,
         decision_ms_p99=float(np.percentile(times_ms, 99)) if times_ms else 0.0,

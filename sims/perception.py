@@ -16,6 +16,7 @@ section says otherwise.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
@@ -133,13 +134,12 @@ class Perception:
         """The visible vehicles' indices in ``truth`` and their ids, their rows now
         (time, state) appended to their histories; the histories of the others are
         dropped."""
+        if not math.isfinite(time_s):
+            raise ValueError(f"perception time must be finite, got {time_s}")
+        # (the states are finite: TrueStates checks them)
         visible = np.flatnonzero(np.abs(truth.s - ego_s) <= self.settings.sensing.range_m)
-        rows_now = np.column_stack([np.full(visible.size, time_s), truth.states[visible]])
-        if not np.isfinite(rows_now).all():
-            bad = int(truth.ids[visible[~np.isfinite(rows_now).all(axis=1)][0]])
-            raise ValueError(f"highway-env vehicle {bad} has a NaN or infinite state")
         ids = truth.ids[visible]
-        self._history.append(ids, rows_now)
+        self._history.append(ids, time_s, truth.states[visible])
         return visible, ids
 
     def _truth_tracks(self, truth: TrueStates, ego_s: float, time_s: float
@@ -210,9 +210,9 @@ class _TruthHistories:
         self._lengths = np.zeros(0, dtype=np.int64)
         self._step = 0  # the buffer's next free step
 
-    def append(self, ids: np.ndarray, rows_now: np.ndarray) -> None:
-        """The rows now of the vehicles ``ids`` (int, >= 0); every other vehicle's
-        history ends."""
+    def append(self, ids: np.ndarray, time_s: float, states: np.ndarray) -> None:
+        """The rows now (time, state) of the vehicles ``ids`` (int, >= 0; ``states``
+        (n, 4)); every other vehicle's history ends."""
         buffer = self._buffer
         needed = int(ids.max()) + 1 if ids.size else 0
         if self._step == self.STEPS or needed > buffer.shape[0]:
@@ -227,7 +227,9 @@ class _TruthHistories:
         lengths = np.zeros_like(self._lengths)
         lengths[ids] = np.minimum(self._lengths[ids] + 1, self.rows)
         self._lengths = lengths
-        buffer[ids, self._step] = rows_now
+        now = buffer[:, self._step]
+        now[ids, 0] = time_s
+        now[ids, 1:] = states
         buffer.flags.writeable = False
         self._buffer = buffer
         self._step += 1

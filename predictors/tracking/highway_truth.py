@@ -44,29 +44,24 @@ def true_states_from_road(
     others = [road.vehicles[i] for i in ids]
     n = len(others)
     position = np.array([v.position for v in others], dtype=float)
+    columns = np.empty((6, n))  # s, d, s_dot, d_dot, length, width
+    columns[:2] = position.T
+    columns[1] += 0.5 * lane_width_m
     if all([_plain_velocity(cls) for cls in {type(v) for v in others}]):
-        # The closed loop reads ~50 vehicles twice a step: highway-env's velocity
-        # property builds two arrays per vehicle; the same products over all at once
-        # (np.cos/np.sin of an array equal their scalar calls bit for bit).
+        # The closed loop reads ~50 vehicles every step: highway-env's velocity property
+        # builds two arrays per vehicle; the same products over all at once (np.cos and
+        # np.sin of an array equal their scalar calls bit for bit).
         motion = np.fromiter(itertools.chain.from_iterable(map(_MOTION, others)), float,
                              4 * n).reshape(n, 4)
-        s_dot = motion[:, 0] * np.cos(motion[:, 1])
-        d_dot = motion[:, 0] * np.sin(motion[:, 1])
-        length_m, width_m = motion[:, 2].copy(), motion[:, 3].copy()
+        np.cos(motion[:, 1], out=columns[2])
+        np.sin(motion[:, 1], out=columns[3])
+        columns[2:4] *= motion[:, 0]
+        columns[4:] = motion[:, 2:].T
     else:
-        velocity = np.array([v.velocity for v in others], dtype=float)
-        s_dot, d_dot = velocity[:, 0].copy(), velocity[:, 1].copy()
-        length_m = np.array([float(v.LENGTH) for v in others])
-        width_m = np.array([float(v.WIDTH) for v in others])
-    return TrueStates.from_arrays(
-        ids=np.array(ids, dtype=np.int64),
-        s=position[:, 0].copy(),
-        d=position[:, 1] + 0.5 * lane_width_m,
-        s_dot=s_dot,
-        d_dot=d_dot,
-        length_m=length_m,
-        width_m=width_m,
-    )
+        columns[2:4] = np.array([v.velocity for v in others], dtype=float).T
+        columns[4] = [float(v.LENGTH) for v in others]
+        columns[5] = [float(v.WIDTH) for v in others]
+    return TrueStates.from_columns(np.array(ids, dtype=np.int64), columns)
 
 
 _MOTION = operator.attrgetter("speed", "heading", "LENGTH", "WIDTH")

@@ -115,32 +115,32 @@ class TrueStates:
                                                   ids.shape[0]))
 
     @classmethod
-    def from_arrays(cls, ids: np.ndarray, s: np.ndarray, d: np.ndarray, s_dot: np.ndarray,
-                    d_dot: np.ndarray, length_m: np.ndarray, width_m: np.ndarray
-                    ) -> TrueStates:
-        """The same TrueStates as the constructor, for a producer that owns fresh int64 /
-        float64 (n,) arrays (the closed loop reads ~50 vehicles twice a step): one
+    def from_columns(cls, ids: np.ndarray, columns: np.ndarray) -> TrueStates:
+        """The same TrueStates as the constructor from int64 ids (n,) and a float64
+        (6, n) array holding s, d, s_dot, d_dot, length_m, width_m in its rows, for a
+        producer that owns both (the closed loop reads ~50 vehicles every step): one
         finiteness pass instead of seven conversions and checks, and ``states`` built
-        once. The arrays are made read-only (``states`` is computed from them). Anything
-        the pass does not accept goes through the constructor, whose error names it."""
-        columns = (s, d, s_dot, d_dot, length_m, width_m)
+        once. The fields are views of ``columns``, made read-only (``states`` is
+        computed from them). Anything the pass does not accept goes through the
+        constructor, whose error names it."""
         n = ids.shape[0] if type(ids) is np.ndarray else -1
-        if (n > 0 and ids.dtype == np.int64 and ids.shape == (n,)
-                and all([type(a) is np.ndarray and a.dtype == np.float64 and a.shape == (n,)
-                         for a in columns])):
-            states = np.empty((n, 4))  # = np.stack(..., axis=1), a third of its time
-            states[:, 0], states[:, 1], states[:, 2], states[:, 3] = s, d, s_dot, d_dot
-            # A NaN or infinity makes a sum non-finite (so may an overflow: then the
-            # constructor checks, and accepts it).
-            if math.isfinite(states.sum() + length_m.sum() + width_m.sum()):
-                for array in (ids, *columns, states):
-                    array.flags.writeable = False
-                truth = object.__new__(cls)
-                object.__setattr__(truth, "__dict__", {
-                    "ids": ids, "s": s, "d": d, "s_dot": s_dot, "d_dot": d_dot,
-                    "length_m": length_m, "width_m": width_m, "_states": states})
-                return truth
-        return cls(ids, s, d, s_dot, d_dot, length_m, width_m)
+        if (n > 0 and ids.dtype == np.int64 and ids.shape == (n,) and type(columns) is np.ndarray
+                and columns.dtype == np.float64 and columns.shape == (6, n)
+                and columns.flags.c_contiguous
+                # A NaN or infinity makes the sum non-finite (so may an overflow: then the
+                # constructor checks, and accepts it).
+                and math.isfinite(columns.sum())):
+            ids.flags.writeable = columns.flags.writeable = False  # then the views are too
+            states = np.empty((n, 4))
+            states[...] = columns[:4].T  # = np.stack([s, d, s_dot, d_dot], axis=1)
+            states.flags.writeable = False
+            s, d, s_dot, d_dot, length_m, width_m = columns
+            truth = object.__new__(cls)
+            object.__setattr__(truth, "__dict__", {
+                "ids": ids, "s": s, "d": d, "s_dot": s_dot, "d_dot": d_dot,
+                "length_m": length_m, "width_m": width_m, "_states": states})
+            return truth
+        return cls(ids, *columns)
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])
@@ -148,7 +148,7 @@ class TrueStates:
     @property
     def states(self) -> np.ndarray:
         """(n, 4) true states in the TRACK_STATE layout (read-only when built by
-        :meth:`from_arrays`)."""
+        :meth:`from_columns`)."""
         states = self.__dict__.get("_states")
         if states is not None:
             return states

@@ -13,7 +13,7 @@ import pytest
 from planner.messages import EgoState
 from sims.drive import LateralControllerSettings, _clip, steering_angle
 from sims.env import HighwayWorld, SimSettings
-from sims.episode import TTC_CAP_S, min_ttc
+from sims.episode import TTC_CAP_S, min_ttc, min_ttc_over
 from sims.perception import _TruthHistories
 from sims.scenarios import load_scenario
 
@@ -28,7 +28,7 @@ def test_histories_are_the_last_rows_since_each_vehicle_came_into_range() -> Non
         vehicles = 12 if step < 200 else 20  # more vehicles: the buffer grows
         ids = np.flatnonzero(rng.random(vehicles) < 0.8)
         rows_now = np.column_stack([np.full(ids.size, 0.1 * step), rng.normal(size=(ids.size, 4))])
-        histories.append(ids, rows_now)
+        histories.append(ids, 0.1 * step, rows_now[:, 1:])
         for vid in set(reference) - set(ids.tolist()):
             del reference[vid]
         for vid, row in zip(ids.tolist(), rows_now, strict=True):
@@ -100,6 +100,23 @@ def test_min_ttc_is_the_full_array_form() -> None:
                        lane_id=1)
         assert min_ttc(ego, states, lengths, widths) == _old_min_ttc(ego, states, lengths,
                                                                      widths)
+
+
+def test_the_episode_s_min_ttc_is_the_smallest_of_every_instant_s() -> None:
+    rng = np.random.default_rng(4)
+    assert min_ttc_over([]) == TTC_CAP_S
+    for trial in range(200):
+        samples = []
+        for _ in range(int(rng.integers(1, 30))):
+            n = int(rng.integers(0, 12))
+            states = np.column_stack([rng.uniform(-60, 60, n), rng.uniform(0, 16, n),
+                                      rng.uniform(0, 35, n), rng.normal(0, 0.5, n)])
+            ego = EgoState(s_m=rng.uniform(-5, 5), d_m=rng.uniform(0, 16),
+                           speed_mps=rng.uniform(0, 35) if trial % 5 else 0.0, lane_id=1,
+                           length_m=rng.uniform(4, 6), width_m=rng.uniform(1.8, 2.2))
+            samples.append((ego, states, rng.uniform(4, 12, n), rng.uniform(1.8, 2.6, n)))
+        expected = min(min_ttc(*sample) for sample in samples)
+        assert min_ttc_over(samples) == expected
 
 
 def test_the_ego_s_lane_is_the_layout_s() -> None:

@@ -76,24 +76,23 @@ def test_bad_settings_and_detections_are_rejected() -> None:
         Detections.from_array([[1.0, 2.0, 3.0]])
 
 
-def test_from_arrays_is_the_constructor_with_states_built_once() -> None:
+def test_from_columns_is_the_constructor_with_states_built_once() -> None:
     scene = _scene(7)
-    columns = [np.array(getattr(scene, name)) for name in
-               ("s", "d", "s_dot", "d_dot", "length_m", "width_m")]
-    fast = TrueStates.from_arrays(np.arange(7), *columns)
+    columns = np.array([getattr(scene, name) for name in
+                        ("s", "d", "s_dot", "d_dot", "length_m", "width_m")])
+    fast = TrueStates.from_columns(np.arange(7), columns)
     for name in ("ids", "s", "d", "s_dot", "d_dot", "length_m", "width_m", "states"):
         np.testing.assert_array_equal(getattr(fast, name), getattr(scene, name))
     assert fast.states is fast.states and not fast.states.flags.writeable
+    assert fast.states.flags.c_contiguous
     assert not fast.s.flags.writeable  # states is built from the columns: they stay put
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
-def test_from_arrays_refuses_what_the_constructor_refuses(bad: float) -> None:
-    d = np.full(3, 6.0)
-    d[1] = bad
+def test_from_columns_refuses_what_the_constructor_refuses(bad: float) -> None:
+    columns = np.zeros((6, 3))
+    columns[1, 1] = bad
     with pytest.raises(ValueError, match="TrueStates d contains NaN or infinite"):
-        TrueStates.from_arrays(np.arange(3), np.zeros(3), d, np.zeros(3), np.zeros(3),
-                               np.ones(3), np.ones(3))
+        TrueStates.from_columns(np.arange(3), columns)
     with pytest.raises(ValueError, match=r"TrueStates width_m must have shape \(3,\)"):
-        TrueStates.from_arrays(np.arange(3), np.zeros(3), np.zeros(3), np.zeros(3),
-                               np.zeros(3), np.ones(3), np.ones(2))
+        TrueStates.from_columns(np.arange(3), [np.zeros(3)] * 5 + [np.zeros(2)])
