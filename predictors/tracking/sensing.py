@@ -235,10 +235,17 @@ def sense(
     ]).reshape(n_false, len(MEASUREMENT))
 
     order = rng.permutation(idx.size + n_false)
-    return Detections(
-        z=np.concatenate([z, z_false])[order],
-        length_m=np.concatenate([true_states.length_m[idx], np.full(n_false, 5.0)])[order],
-        width_m=np.concatenate([true_states.width_m[idx], np.full(n_false, 2.0)])[order],
-        truth_id=np.concatenate([true_states.ids[idx],
-                                 np.full(n_false, FALSE_ALARM_ID, dtype=np.int64)])[order],
-    )
+    z = np.concatenate([z, z_false])[order]
+    length_m = np.concatenate([true_states.length_m[idx], np.full(n_false, 5.0)])[order]
+    width_m = np.concatenate([true_states.width_m[idx], np.full(n_false, 2.0)])[order]
+    truth_id = np.concatenate([true_states.ids[idx],
+                               np.full(n_false, FALSE_ALARM_ID, dtype=np.int64)])[order]
+    # Every array has its type and shape by construction and the sizes come from a
+    # checked TrueStates: only z can hold a NaN or infinity (false alarms drawn between
+    # infinite bounds), and the sum finds it. Then the constructor names it.
+    if not math.isfinite(z.sum()):
+        return Detections(z=z, length_m=length_m, width_m=width_m, truth_id=truth_id)
+    scan = object.__new__(Detections)
+    object.__setattr__(scan, "__dict__", {"z": z, "length_m": length_m, "width_m": width_m,
+                                          "truth_id": truth_id})
+    return scan

@@ -96,3 +96,15 @@ def test_from_columns_refuses_what_the_constructor_refuses(bad: float) -> None:
         TrueStates.from_columns(np.arange(3), columns)
     with pytest.raises(ValueError, match=r"TrueStates width_m must have shape \(3,\)"):
         TrueStates.from_columns(np.arange(3), [np.zeros(3)] * 5 + [np.zeros(2)])
+
+
+@pytest.mark.parametrize("n", [0, 1, 40])
+def test_a_scan_is_what_the_checked_constructor_makes_of_it(n: int) -> None:
+    for seed in range(20):
+        scan = sense(_scene(n), 0.0, np.random.default_rng(seed), SensingSettings())
+        checked = Detections(scan.z, scan.length_m, scan.width_m, scan.truth_id)
+        for name in ("z", "length_m", "width_m", "truth_id"):
+            got, expected = getattr(scan, name), getattr(checked, name)
+            assert got.dtype == expected.dtype and got.shape == expected.shape
+            np.testing.assert_array_equal(got, expected)
+        assert scan.z.shape == (len(scan), 4)
