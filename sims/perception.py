@@ -148,8 +148,8 @@ class Perception:
         covariance = _TRUTH_COVARIANCE  # read-only, shared: Tracks are never written to
         vids = ids.tolist()
         histories = self._history.histories(ids)
-        # Checked above in one pass (finite, float64, right shapes): skip the per-Track
-        # checks, which cost as much as the rest of a truth step.
+        # Rows of a checked TrueStates (finite float64) in the buffer's shapes: skip the
+        # per-Track checks, which cost as much as the rest of a truth step.
         tracks = tuple(
             Track.from_validated(vid, history[-1, 1:], covariance, history, length, width,
                                  0.0, None, None)

@@ -14,7 +14,7 @@ from planner.messages import EgoState
 from sims.drive import LateralControllerSettings, _clip, steering_angle
 from sims.env import HighwayWorld, SimSettings
 from sims.episode import TTC_CAP_S, min_ttc, min_ttc_over
-from sims.perception import _TruthHistories
+from sims.perception import Perception, PerceptionSettings, _TruthHistories
 from sims.scenarios import load_scenario
 
 
@@ -128,3 +128,10 @@ def test_the_ego_s_lane_is_the_layout_s() -> None:
         ego = world.ego_state()
         assert ego.lane_id == int(world.lanes.lane_at(ego.d_m))
         assert ego.speed_mps == float(vehicle.velocity[0])
+
+
+def test_a_nan_time_is_refused_by_name() -> None:
+    world = HighwayWorld(load_scenario("nominal"), SimSettings())
+    world.reset(0)
+    with pytest.raises(ValueError, match="perception time must be finite, got nan"):
+        Perception(PerceptionSettings()).observe(world.road, world.ego_vehicle, math.nan)
