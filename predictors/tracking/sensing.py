@@ -12,6 +12,7 @@ Settings come from the ``sensing:`` section of a scenario YAML through
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -113,12 +114,44 @@ class TrueStates:
             object.__setattr__(self, name, _as_1d(f"TrueStates {name}", getattr(self, name),
                                                   ids.shape[0]))
 
+    @classmethod
+    def from_columns(cls, ids: np.ndarray, columns: np.ndarray) -> TrueStates:
+        """The same TrueStates as the constructor from int64 ids (n,) and a float64
+        (6, n) array holding s, d, s_dot, d_dot, length_m, width_m in its rows, for a
+        producer that owns both (the closed loop reads ~50 vehicles every step): one
+        finiteness pass instead of seven conversions and checks, and ``states`` built
+        once. The fields are views of ``columns``, made read-only (``states`` is
+        computed from them). Anything the pass does not accept goes through the
+        constructor, whose error names it."""
+        n = ids.shape[0] if type(ids) is np.ndarray else -1
+        if (n > 0 and ids.dtype == np.int64 and ids.shape == (n,) and type(columns) is np.ndarray
+                and columns.dtype == np.float64 and columns.shape == (6, n)
+                and columns.flags.c_contiguous
+                # A NaN or infinity makes the sum non-finite (so may an overflow: then the
+                # constructor checks, and accepts it).
+                and math.isfinite(columns.sum())):
+            ids.flags.writeable = columns.flags.writeable = False  # then the views are too
+            states = np.empty((n, 4))
+            states[...] = columns[:4].T  # = np.stack([s, d, s_dot, d_dot], axis=1)
+            states.flags.writeable = False
+            s, d, s_dot, d_dot, length_m, width_m = columns
+            truth = object.__new__(cls)
+            object.__setattr__(truth, "__dict__", {
+                "ids": ids, "s": s, "d": d, "s_dot": s_dot, "d_dot": d_dot,
+                "length_m": length_m, "width_m": width_m, "_states": states})
+            return truth
+        return cls(ids, *columns)
+
     def __len__(self) -> int:
         return int(self.ids.shape[0])
 
     @property
     def states(self) -> np.ndarray:
-        """(n, 4) true states in the TRACK_STATE layout."""
+        """(n, 4) true states in the TRACK_STATE layout (read-only when built by
+        :meth:`from_columns`)."""
+        states = self.__dict__.get("_states")
+        if states is not None:
+            return states
         return np.stack([self.s, self.d, self.s_dot, self.d_dot], axis=1)
 
 
@@ -202,10 +235,17 @@ def sense(
     ]).reshape(n_false, len(MEASUREMENT))
 
     order = rng.permutation(idx.size + n_false)
-    return Detections(
-        z=np.concatenate([z, z_false])[order],
-        length_m=np.concatenate([true_states.length_m[idx], np.full(n_false, 5.0)])[order],
-        width_m=np.concatenate([true_states.width_m[idx], np.full(n_false, 2.0)])[order],
-        truth_id=np.concatenate([true_states.ids[idx],
-                                 np.full(n_false, FALSE_ALARM_ID, dtype=np.int64)])[order],
-    )
+    z = np.concatenate([z, z_false])[order]
+    length_m = np.concatenate([true_states.length_m[idx], np.full(n_false, 5.0)])[order]
+    width_m = np.concatenate([true_states.width_m[idx], np.full(n_false, 2.0)])[order]
+    truth_id = np.concatenate([true_states.ids[idx],
+                               np.full(n_false, FALSE_ALARM_ID, dtype=np.int64)])[order]
+    # Every array has its type and shape by construction and the sizes come from a
+    # checked TrueStates: only z can hold a NaN or infinity (false alarms drawn between
+    # infinite bounds), and the sum finds it. Then the constructor names it.
+    if not math.isfinite(z.sum()):
+        return Detections(z=z, length_m=length_m, width_m=width_m, truth_id=truth_id)
+    scan = object.__new__(Detections)
+    object.__setattr__(scan, "__dict__", {"z": z, "length_m": length_m, "width_m": width_m,
+                                          "truth_id": truth_id})
+    return scan

@@ -74,3 +74,37 @@ def test_bad_settings_and_detections_are_rejected() -> None:
         Detections.from_array([[1.0, 2.0, np.nan, 0.0]])
     with pytest.raises(ValueError, match=r"shape \(m, 4\)"):
         Detections.from_array([[1.0, 2.0, 3.0]])
+
+
+def test_from_columns_is_the_constructor_with_states_built_once() -> None:
+    scene = _scene(7)
+    columns = np.array([getattr(scene, name) for name in
+                        ("s", "d", "s_dot", "d_dot", "length_m", "width_m")])
+    fast = TrueStates.from_columns(np.arange(7), columns)
+    for name in ("ids", "s", "d", "s_dot", "d_dot", "length_m", "width_m", "states"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(scene, name))
+    assert fast.states is fast.states and not fast.states.flags.writeable
+    assert fast.states.flags.c_contiguous
+    assert not fast.s.flags.writeable  # states is built from the columns: they stay put
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_from_columns_refuses_what_the_constructor_refuses(bad: float) -> None:
+    columns = np.zeros((6, 3))
+    columns[1, 1] = bad
+    with pytest.raises(ValueError, match="TrueStates d contains NaN or infinite"):
+        TrueStates.from_columns(np.arange(3), columns)
+    with pytest.raises(ValueError, match=r"TrueStates width_m must have shape \(3,\)"):
+        TrueStates.from_columns(np.arange(3), [np.zeros(3)] * 5 + [np.zeros(2)])
+
+
+@pytest.mark.parametrize("n", [0, 1, 40])
+def test_a_scan_is_what_the_checked_constructor_makes_of_it(n: int) -> None:
+    for seed in range(20):
+        scan = sense(_scene(n), 0.0, np.random.default_rng(seed), SensingSettings())
+        checked = Detections(scan.z, scan.length_m, scan.width_m, scan.truth_id)
+        for name in ("z", "length_m", "width_m", "truth_id"):
+            got, expected = getattr(scan, name), getattr(checked, name)
+            assert got.dtype == expected.dtype and got.shape == expected.shape
+            np.testing.assert_array_equal(got, expected)
+        assert scan.z.shape == (len(scan), 4)
