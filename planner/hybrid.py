@@ -265,7 +265,9 @@ class HybridPlanner(Planner):
         # rank; an alternative whose turn it is not is planned after all when the
         # committed plan fails or another one beats it: a change of plan is chosen
         # among every manoeuvre
-        deferred = self._deferred(lane_now, lanes.lane_count, observation.time_s)
+        changing = self._changing or not in_lane
+        deferred = (frozenset() if changing  # the way back is planned at every step
+                    else self._deferred(lane_now, lanes.lane_count, observation.time_s))
         plans = {m: (unplannable(m, lane_now + LANE_OFFSET[m], ego.d_m, self._t.size,
                                  DEFERRED_STATUS) if m in deferred else candidate(m))
                  for m in MANEUVERS}
@@ -295,7 +297,7 @@ class HybridPlanner(Planner):
         costs = {m: p.cost for m, p in plans.items()}
         committed = next((m for m in MANEUVERS
                           if plans[m].target_lane_id == self._committed_lane), None)
-        was_changing = self._changing or not in_lane
+        was_changing = changing
         best_effort = chosen is None
         if chosen is None:
             fallback = self._fallback(ego, observation.tracks, lanes, costs, factors,
@@ -407,7 +409,7 @@ class HybridPlanner(Planner):
         exist) whose turn this decision is not (``decision.alternatives_every``) and that
         were not in contention when last planned: a score within the price of a change of
         plan (lane_change_penalty + hysteresis) of the committed manoeuvre's. None while no
-        manoeuvre is the committed one."""
+        manoeuvre is the committed one (the caller defers none during a lane change)."""
         d = self.settings.decision
         lane = self._committed_lane
         committed = [m for m in MANEUVERS if lane_now + LANE_OFFSET[m] == lane]

@@ -448,14 +448,18 @@ def test_alternatives_in_turn_plan_the_committed_manoeuvre_every_decision():
 def test_alternatives_in_turn_change_lane_as_every_manoeuvre_at_once_does():
     # A slow leader, a slow car in the right lane, a free left lane. At the first decision
     # left is not in turn, but right beats keep, so left is planned too and the change
-    # is chosen among all three: left at once, driven to the end, as by default.
+    # is chosen among all three: left at once, driven to the end, as by default. During
+    # the change every manoeuvre is planned (the way back among them); in the new lane
+    # the alternatives take turns again.
     ego = ego_in_lane(THREE_LANES, 2)
     tracks = [car(1, 30.0, 2, 18.0, THREE_LANES), car(2, 40.0, 3, 18.0, THREE_LANES)]
     decisions, egos = simulate(_taking_turns(), THREE_LANES, ego, tracks, steps=40)
     every, every_egos = simulate(HybridPlanner(), THREE_LANES, ego, tracks, steps=40)
     assert [d.target_lane_id for d in decisions] == [1] * 40
     assert [d.target_lane_id for d in every] == [1] * 40
-    assert sum(DEFERRED_STATUS in d.solver_status.values() for d in decisions) >= 20
+    took_turns = [DEFERRED_STATUS in d.solver_status.values() for d in decisions]
+    arrived = next(k for k, e in enumerate(egos) if abs(e.d_m - 2.0) < 0.3)
+    assert not any(took_turns[1:arrived - 1]) and sum(took_turns[arrived:]) >= 3
     assert egos[-1].lane_id == 1
     assert egos[-1].d_m == pytest.approx(every_egos[-1].d_m, abs=0.05)
     assert not any(d.fallback for d in decisions)
