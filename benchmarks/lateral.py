@@ -94,7 +94,7 @@ def measure(seed: int, starts: int, steps: int, replan_s: float = 0.1,
             lateral = rng.uniform(-0.3, 1.5) * direction if v0 > 0.5 else 0.0
             psi0 = math.asin(float(np.clip(lateral / max(v0, 1e-3), -0.35, 0.35)))
             kappa0 = rng.normal(0.0, 0.3) / max(v0, 3.0) ** 2
-        mpc.reset()
+        mpc.forget_warm_start()
         state = (d0, psi0, kappa0)
         for step in range(steps + 1):
             start, cpu_start = time.perf_counter(), time.thread_time()

@@ -52,7 +52,7 @@ from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
 
 LANE_OFFSET: dict[str, int] = {"left": -1, "keep": 0, "right": 1}
-DEFERRED_STATUS = "deferred: an alternative planned in turn (decision.alternatives_every)"
+DEFERRED_STATUS = "deferred: not this decision's turn (decision.alternatives_every)"
 MIN_LATERAL_TIME_S = 0.6  # [s] the last part of a lateral move is never squeezed shorter
 EGO_HISTORY_ROWS = 30  # 3 s at 10 Hz, as long as the perception's track histories
 EGO_TRACK_ID = -1
@@ -85,6 +85,10 @@ class HybridPlanner(Planner):
         scene (default: KeepLaneIntentModel); see planner.intents.IntentSource for
         the ``ego=`` / ``targets=`` keywords and the ``calibrated`` attribute.
     use_observation_intents: use ``observation.intents`` when given (oracle).
+
+    ``reset(lanes)`` starts an episode: the planner's memory, its solvers' and the intent
+    model's (its ``reset()``, when it has one) are forgotten, so an episode is planned to
+    the bit as by a new planner.
 
     After each ``plan`` call, ``last_candidates`` holds every manoeuvre's candidate
     (its risk allocation and the predictive model it was checked against included:
@@ -123,9 +127,9 @@ class HybridPlanner(Planner):
         self._last_heading: tuple[float, float] | None = None  # (time, heading) of the ego
         # per manoeuvre: when its last feasible speed plan was made, and the plan
         self._speed_plans: dict[str, tuple[float, np.ndarray]] = {}
-        self._decision_count = 0  # plan() calls since reset: whose turn an alternative is
-        # per target lane: the score of its manoeuvre when last planned, and when
-        self._last_scores: dict[int, tuple[float, float]] = {}
+        self._decision_count = 0  # decisions since reset: whose turn an alternative is
+        # per target lane: the decision that last planned its manoeuvre, and its score
+        self._last_scores: dict[int, tuple[int, float]] = {}
         mpc = self.settings.mpc
         self._t = mpc.dt_s * np.arange(mpc.horizon_steps + 1)
         self._committed_lane: int | None = None
@@ -147,11 +151,16 @@ class HybridPlanner(Planner):
 
     # -- state ---------------------------------------------------------------
     def _reset(self, lanes: LaneLayout) -> None:
+        # the intent model's own memory of the episode too (a LearnedIntentModel's cached
+        # driving styles): a reset planner plans an episode as a new one does
+        model_reset = getattr(self.intent_model, "reset", None)
+        if callable(model_reset):
+            model_reset()
         for mpc in (*self._mpcs.values(), *self._gap_mpcs.values()):
             mpc.reset()
         self._gap = None
         for lateral in self._laterals.values():
-            lateral.restart()
+            lateral.reset()
         self._lateral_last = {}
         self._last_heading = None
         self._speed_plans = {}
@@ -267,7 +276,7 @@ class HybridPlanner(Planner):
         # among every manoeuvre
         changing = self._changing or not in_lane
         deferred = (frozenset() if changing  # the way back is planned at every step
-                    else self._deferred(lane_now, lanes.lane_count, observation.time_s))
+                    else self._deferred(lane_now, lanes.lane_count))
         plans = {m: (unplannable(m, lane_now + LANE_OFFSET[m], ego.d_m, self._t.size,
                                  DEFERRED_STATUS) if m in deferred else candidate(m))
                  for m in MANEUVERS}
@@ -280,7 +289,7 @@ class HybridPlanner(Planner):
             plans.update({m: candidate(m) for m in deferred})
             deferred = frozenset()
         self.last_candidates = plans
-        self._last_scores.update({plans[m].target_lane_id: (observation.time_s, scores[m])
+        self._last_scores.update({plans[m].target_lane_id: (self._decision_count, scores[m])
                                   for m in MANEUVERS if m not in deferred})
         self._speed_plans = {
             **{m: plan for m, plan in self._speed_plans.items() if m in deferred},
@@ -404,23 +413,27 @@ class HybridPlanner(Planner):
             self._origin_lane = lane_now
         return in_lane
 
-    def _deferred(self, lane_now: int, lane_count: int, time_s: float) -> frozenset[str]:
+    def _deferred(self, lane_now: int, lane_count: int) -> frozenset[str]:
         """The alternatives (the manoeuvres other than the committed one, into lanes that
         exist) whose turn this decision is not (``decision.alternatives_every``) and that
-        were not in contention when last planned: a score within the price of a change of
-        plan (lane_change_penalty + hysteresis) of the committed manoeuvre's. None while no
-        manoeuvre is the committed one (the caller defers none during a lane change)."""
+        were not in contention when last planned (within the last alternatives_every
+        decisions): a score within the price of a change of plan (lane_change_penalty +
+        hysteresis) of the committed manoeuvre's. Empty while no manoeuvre is the
+        committed one or the committed one had no feasible plan last decision (after an
+        emergency every escape is planned); the caller defers none during a lane change."""
         d = self.settings.decision
-        lane = self._committed_lane
+        lane, k = self._committed_lane, self._decision_count
         committed = [m for m in MANEUVERS if lane_now + LANE_OFFSET[m] == lane]
         if d.alternatives_every == 1 or lane is None or not committed:
             return frozenset()
+        recent = {target: score for target, (made, score) in self._last_scores.items()
+                  if 0 < k - made <= d.alternatives_every}
+        committed_score = recent.get(lane, math.inf)
+        if not math.isfinite(committed_score) or k - self._last_scores[lane][0] != 1:
+            return frozenset()
         alternatives = [m for m in MANEUVERS if m != committed[0]
                         and 1 <= lane_now + LANE_OFFSET[m] <= lane_count]
-        recent = {lane: score for lane, (made_s, score) in self._last_scores.items()
-                  if time_s - made_s <= MAX_WARM_START_AGE_S}
-        bar = recent.get(lane, -math.inf) + d.lane_change_penalty + d.hysteresis
-        k = self._decision_count
+        bar = committed_score + d.lane_change_penalty + d.hysteresis
         return frozenset(m for j, m in enumerate(alternatives)
                          if (k + j) % d.alternatives_every != 0
                          and not recent.get(lane_now + LANE_OFFSET[m], math.inf) < bar)
@@ -651,7 +664,7 @@ class HybridPlanner(Planner):
         last = self._lateral_last.get(maneuver)
         elapsed = time_s - last[1] if last is not None else math.inf
         if last is None or last[0] != target or not 0.0 < elapsed <= MAX_WARM_START_AGE_S:
-            lateral.reset()  # a new target, or no plan from the last step or so
+            lateral.forget_warm_start()  # a new target, or no plan from the last step or so
             elapsed = period
         curvature = self._ego_curvature(ego, time_s)
         # last step's speed plan moved on by the time since (a loop may call the planner

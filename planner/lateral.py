@@ -611,11 +611,11 @@ class LateralMPC:
         )
         return solver
 
-    def reset(self) -> None:
-        """Forget the warm start (a new target)."""
+    def forget_warm_start(self) -> None:
+        """Plan the next solve from a fresh guess (a new target)."""
         self._last = None
 
-    def restart(self) -> None:
+    def reset(self) -> None:
         """Forget the last episode: the warm start, and OSQP's own state (its duals and
         adapted step size), so that an episode plans the same whatever came before."""
         self._last = None

@@ -252,8 +252,12 @@ class DecisionSettings:
     alternatives_every: int = 1
     """The committed manoeuvre is planned at every decision, each of the others (the
     alternatives) at every ``alternatives_every``-th, taking turns: 2 plans one of two
-    alternatives a decision. Whenever the committed plan is infeasible every alternative
-    is planned at once. 1: every manoeuvre at every decision."""
+    alternatives a decision. An alternative in contention (its last score within
+    lane_change_penalty + hysteresis of the committed one's) is planned every time; none
+    is left out during a lane change or after a decision without a committed plan; and
+    when the committed plan fails or another beats it, the rest are planned at once (a
+    change of plan is chosen with every manoeuvre planned). 1: every manoeuvre at every
+    decision."""
 
     def __post_init__(self) -> None:
         check_numbers(self, positive=("cost_scale", "speed_scale_mps", "gap_scale_m",

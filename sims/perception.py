@@ -204,6 +204,8 @@ class _TruthHistories:
     STEPS = 128  # steps one buffer holds before it is replaced
 
     def __init__(self, rows: int) -> None:
+        if not 1 <= rows <= self.STEPS:  # a replaced buffer keeps rows - 1 steps
+            raise ValueError(f"_TruthHistories: rows must lie in [1, {self.STEPS}], got {rows}")
         self.rows = rows
         self._buffer = np.zeros((0, self.STEPS, len(TRACK_HISTORY)))
         self._buffer.flags.writeable = False

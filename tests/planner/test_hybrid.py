@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 from planner import EgoState, HybridPlanner, Observation, PlannerSettings, track_from_state
 from planner.hybrid import DEFERRED_STATUS
 from planner.risk import monte_carlo_violation
+from planner.settings import DecisionSettings
 from predictors.road import LaneLayout
 from tests.planner.conftest import car, ego_in_lane, intent, plan_once, simulate
 
@@ -429,17 +431,20 @@ def _taking_turns() -> HybridPlanner:
 def test_alternatives_in_turn_plan_the_committed_manoeuvre_every_decision():
     # The ego in the middle lane behind a leader at its speed, slower cars close ahead in
     # the other lanes: keep is committed and feasible, the lane changes far from it, so
-    # each decision plans keep and one of left / right, in turn.
+    # after the first decision (no committed plan before it: all planned) each decision
+    # plans keep and one of left / right, in turn.
     planner = _taking_turns()
     ego = ego_in_lane(THREE_LANES, 2, speed_mps=28.0)
     tracks = [car(1, 35.0, 1, 22.0, THREE_LANES), car(2, 60.0, 2, 28.0, THREE_LANES),
               car(3, 35.0, 3, 22.0, THREE_LANES)]
-    decisions, _ = simulate(planner, THREE_LANES, ego, tracks, steps=6)
+    decisions, _ = simulate(planner, THREE_LANES, ego, tracks, steps=7)
     deferred = [[m for m in ("left", "keep", "right")
                  if d.solver_status[m] == DEFERRED_STATUS] for d in decisions]
-    assert deferred in ([["left"], ["right"]] * 3, [["right"], ["left"]] * 3)
+    assert deferred[0] == []
+    assert deferred[1:] in ([["left"], ["right"]] * 3, [["right"], ["left"]] * 3)
     assert all(d.action == "keep" and not d.fallback for d in decisions)
-    assert all(math.isinf(d.costs[m[0]]) for d, m in zip(decisions, deferred, strict=True))
+    assert all(math.isinf(d.costs[m[0]]) for d, m in zip(decisions[1:], deferred[1:],
+                                                         strict=True))
     # every manoeuvre at every decision by default (the test's scene has teeth)
     every, _ = simulate(HybridPlanner(), THREE_LANES, ego, tracks, steps=6)
     assert not any(DEFERRED_STATUS in d.solver_status.values() for d in every)
@@ -459,7 +464,7 @@ def test_alternatives_in_turn_change_lane_as_every_manoeuvre_at_once_does():
     assert [d.target_lane_id for d in every] == [1] * 40
     took_turns = [DEFERRED_STATUS in d.solver_status.values() for d in decisions]
     arrived = next(k for k, e in enumerate(egos) if abs(e.d_m - 2.0) < 0.3)
-    assert not any(took_turns[1:arrived - 1]) and sum(took_turns[arrived:]) >= 3
+    assert not any(took_turns[:arrived - 1]) and sum(took_turns[arrived:]) >= 3
     assert egos[-1].lane_id == 1
     assert egos[-1].d_m == pytest.approx(every_egos[-1].d_m, abs=0.05)
     assert not any(d.fallback for d in decisions)
@@ -486,18 +491,22 @@ def test_an_alternative_in_contention_is_planned_at_every_decision():
 
 
 def test_an_alternative_is_left_out_only_while_the_committed_plan_stands():
-    # Random first decisions (keep committed): with nothing deferred the decision is the
+    # Random scenes, each planned twice (0.1 s apart; keep committed at the second
+    # decision when the first kept): with nothing deferred the second decision is the
     # default's to the bit; with an alternative deferred keep was feasible and kept, and
     # the default chose keep or the deferred alternative (what in turn can miss for a
     # decision). Some scenes fail keep: there every alternative is planned.
     rng = np.random.default_rng(5)
     turns, every = _taking_turns(), HybridPlanner()
     seen = {"deferred": 0, "planned after all": 0}
-    for _ in range(40):
+    for _ in range(120):
         scene = _random_scene(rng)
         turns.reset(THREE_LANES)
         every.reset(THREE_LANES)
-        ours, theirs = turns.plan(scene), every.plan(scene)
+        first = turns.plan(scene)  # no committed plan before it: every manoeuvre planned
+        assert first.costs == every.plan(scene).costs
+        later = dataclasses.replace(scene, time_s=0.1)
+        ours, theirs = turns.plan(later), every.plan(later)
         deferred = [m for m, status in ours.solver_status.items() if status == DEFERRED_STATUS]
         if deferred:
             seen["deferred"] += 1
@@ -508,13 +517,47 @@ def test_an_alternative_is_left_out_only_while_the_committed_plan_stands():
             assert ours.action == theirs.action and ours.fallback == theirs.fallback
             assert ours.acceleration_mps2 == theirs.acceleration_mps2
             assert ours.costs == theirs.costs
-    assert seen["deferred"] >= 10 and seen["planned after all"] >= 3
+    assert seen["deferred"] >= 8 and seen["planned after all"] >= 3, seen
 
 
 @pytest.mark.parametrize("value", [0, -1, 1.5, True])
 def test_alternatives_every_must_be_a_positive_whole_number(value):
     with pytest.raises(ValueError, match="decision.alternatives_every"):
         PlannerSettings.from_dict({"decision": {"alternatives_every": value}})
+    with pytest.raises(ValueError, match="decision.alternatives_every"):
+        DecisionSettings(alternatives_every=value)
+
+
+def test_after_an_emergency_every_escape_is_planned():
+    # A fallback decision (nothing feasible), then a calm scene: the first calm decision
+    # has no committed plan from the last one to hold the alternatives to, so it plans
+    # every manoeuvre; the next one takes turns again.
+    planner = _taking_turns()
+    planner.reset(THREE_LANES)
+    ego = ego_in_lane(THREE_LANES, 2)
+    trapped = (car(1, 9.0, 2, 0.0, THREE_LANES), car(2, 0.0, 1, 25.0, THREE_LANES),
+               car(3, 0.0, 3, 25.0, THREE_LANES))
+    assert planner.plan(Observation(ego, trapped, THREE_LANES, 0.0)).fallback
+    calm = (car(1, 35.0, 1, 22.0, THREE_LANES), car(2, 60.0, 2, 25.0, THREE_LANES),
+            car(3, 35.0, 3, 22.0, THREE_LANES))
+    statuses = [planner.plan(Observation(ego, calm, THREE_LANES, 0.1 * k)).solver_status
+                for k in (1, 2, 3)]
+    assert DEFERRED_STATUS not in statuses[0].values()
+    assert any(DEFERRED_STATUS in s.values() for s in statuses[1:])
+
+
+def test_reset_resets_the_intent_model():
+    class Model(_RecordingIntentModel):
+        resets = 0
+
+        def reset(self) -> None:
+            self.resets += 1
+
+    model = Model()
+    planner = HybridPlanner(intent_model=model)
+    planner.reset(THREE_LANES)
+    planner.reset(THREE_LANES)
+    assert model.resets == 2
 
 
 def test_a_reset_planner_plans_an_episode_as_a_fresh_one():
