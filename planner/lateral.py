@@ -582,9 +582,10 @@ class LateralMPC:
         self._l[r:r + 2 * N] = 0.0  # slacks >= 0
         self._l[r + 2 * N:r + 3 * N] = -psi_max  # psi + s >= -psi_max
         self._u[r + 3 * N:r + 4 * N] = psi_max  # psi - s <= psi_max
-        # what OSQP is set up with (restart; solves write their bounds into _l and _u)
+        # what OSQP is set up with (reset; solves write their bounds into _l and _u)
         self._setup = (P, q.copy(), A, self._l.copy(), self._u.copy())
         self._solver = self._new_solver()
+        self._unsolved = True  # set up and never solved: reset has nothing to forget
         rows = np.arange(qp.n_rows)
         self._stride = np.where(rows < 3 * N, 3, 1)  # rows between a step and the next
         # rows in scaled curvature units (their duals rescale with the scale)
@@ -619,7 +620,9 @@ class LateralMPC:
         """Forget the last episode: the warm start, and OSQP's own state (its duals and
         adapted step size), so that an episode plans the same whatever came before."""
         self._last = None
-        self._solver = self._new_solver()
+        if not self._unsolved:
+            self._solver = self._new_solver()
+            self._unsolved = True
 
     def solve(
         self,
@@ -671,6 +674,7 @@ class LateralMPC:
             else:
                 osqp_update(self._solver, lower=self._l, upper=self._u, A_x=A_x)
             self._solver.warm_start(x=z_bar, y=y)
+            self._unsolved = False
             res = osqp_solve(self._solver)
             rounds += 1
             if res.status_val == _INTERRUPTED:

@@ -569,6 +569,7 @@ class LongitudinalMPC:
         self._setup_bounds = (self._l.copy(), self._u.copy())
         self._last_z: np.ndarray | None = None
         self._last_y: np.ndarray | None = None  # duals to restart from after a best effort
+        self._unsolved = False  # (reset sets OSQP up)
         self.reset()
         self._limits = _limits(settings)
         # extreme_rollout's arguments after x0 (as it converts them)
@@ -589,7 +590,10 @@ class LongitudinalMPC:
     def reset(self) -> None:
         """Forget the last episode: the warm start, and OSQP's own state (its duals and
         adapted step size), so that an episode plans the same whatever came before."""
+        if self._unsolved:
+            return  # set up and never solved: nothing to forget (a new planner's reset)
         settings, qp = self.settings, self._qp
+        self._unsolved = True
         self._solver = osqp.OSQP()
         self._solver.setup(
             qp.P, qp.q_const.copy(), qp.A, *self._setup_bounds,
@@ -678,6 +682,7 @@ class LongitudinalMPC:
         else:
             self._solver.warm_start(x=x_start)
         self._restore_y = False
+        self._unsolved = False
         res = osqp_solve(self._solver)
         if res.status_val == _INTERRUPTED:
             # OSQP installs its own SIGINT handler during a solve: a Ctrl-C then only
