@@ -306,11 +306,10 @@ class HybridPlanner(Planner):
         costs = {m: p.cost for m, p in plans.items()}
         committed = next((m for m in MANEUVERS
                           if plans[m].target_lane_id == self._committed_lane), None)
-        was_changing = changing
         best_effort = chosen is None
         if chosen is None:
             fallback = self._fallback(ego, observation.tracks, lanes, costs, factors,
-                                      intents, modes, status, aborted=was_changing)
+                                      intents, modes, status, aborted=changing)
             chosen = self._when_nothing_is_feasible(
                 plans, scores, fallback,
                 lambda m: self._candidate(m, observation, start, preds, probs, alpha,
@@ -323,7 +322,7 @@ class HybridPlanner(Planner):
                 self._gap = None
                 return fallback
         plan = plans[chosen]
-        aborted = was_changing and plan.target_lane_id != self._committed_lane and (
+        aborted = changing and plan.target_lane_id != self._committed_lane and (
             committed is None or not plans[committed].feasible)
         assert plan.solution is not None
         if plan.target_lane_id != lane_now:
@@ -426,11 +425,11 @@ class HybridPlanner(Planner):
         committed = [m for m in MANEUVERS if lane_now + LANE_OFFSET[m] == lane]
         if d.alternatives_every == 1 or lane is None or not committed:
             return frozenset()
+        made, committed_score = self._last_scores.get(lane, (-1, math.inf))
+        if made != k - 1 or not math.isfinite(committed_score):
+            return frozenset()
         recent = {target: score for target, (made, score) in self._last_scores.items()
                   if 0 < k - made <= d.alternatives_every}
-        committed_score = recent.get(lane, math.inf)
-        if not math.isfinite(committed_score) or k - self._last_scores[lane][0] != 1:
-            return frozenset()
         alternatives = [m for m in MANEUVERS if m != committed[0]
                         and 1 <= lane_now + LANE_OFFSET[m] <= lane_count]
         bar = committed_score + d.lane_change_penalty + d.hysteresis
