@@ -249,7 +249,7 @@ class DecisionSettings:
     # slower car ahead (passing it first); false: only the gap where the ego is
     replan_period_s: float = 0.1  # [s] the loop's period (10 Hz): the command is the plan's
     # acceleration this far ahead, so the applied jerk is the plan's (its grid is 0.2 s)
-    alternatives_every: int = 1
+    alternatives_every: int = 2
     """The committed manoeuvre is planned at every decision, each of the others (the
     alternatives) at every ``alternatives_every``-th, taking turns: 2 plans one of two
     alternatives a decision. An alternative in contention (its last score within
@@ -293,7 +293,7 @@ class IntentSettings:
     begun_probability: float = 0.5  # [-] ...and its mode gets at least this probability
     # (the traffic prior, calibrated or re-weighted, and the ramp prior would otherwise
     # all but drop it)
-    model_precision: str = "float32"
+    model_precision: str = "int8"
     """The arithmetic of the shipped intent model when the loop builds it (sims,
     ``lanechange bench``): "float32", or "int8" (predictors.intent.SA_LSTM_PRECISIONS:
     the SA-LSTM's LSTM in 8-bit integers, faster, probabilities within a few

@@ -65,7 +65,7 @@ decision:
   # the committed plan fails or another manoeuvre beats it, so a change of plan is always
   # chosen among every manoeuvre. 2: one alternative a decision, each at the MPC's 5 Hz
   # in the 10 Hz loop (BENCHMARKS.md, "Issue 15: alternatives in turn (session 12)").
-  alternatives_every: 1
+  alternatives_every: 2
 intent:
   # Traffic prior P(keep); the two lane changes share the rest. The shipped SA-LSTM was
   # trained on class-balanced segments, so its plain softmax is a posterior under a
@@ -93,7 +93,7 @@ intent:
   # SA-LSTM's LSTM in 8-bit integers: 0.3 ms less per call for 50 vehicles; on the real
   # US-101 and Peachtree rows the same scores to the third digit; BENCHMARKS.md, "Issue
   # 15: an int8 LSTM (session 11)").
-  model_precision: float32
+  model_precision: int8
 lateral:
   # The ego's lane changes are planned by the lateral MPC (planner/lateral.py) along the
   # candidate's speed plan; false: a fixed-duration quintic (motion.lane_change_duration_s).

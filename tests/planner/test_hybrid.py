@@ -428,6 +428,11 @@ def _taking_turns() -> HybridPlanner:
     return HybridPlanner(PlannerSettings.from_dict({"decision": {"alternatives_every": 2}}))
 
 
+def _every_manoeuvre() -> HybridPlanner:
+    """Every manoeuvre planned at every decision (``alternatives_every: 1``)."""
+    return HybridPlanner(PlannerSettings.from_dict({"decision": {"alternatives_every": 1}}))
+
+
 def test_alternatives_in_turn_plan_the_committed_manoeuvre_every_decision():
     # The ego in the middle lane behind a leader at its speed, slower cars close ahead in
     # the other lanes: keep is committed and feasible, the lane changes far from it, so
@@ -445,21 +450,21 @@ def test_alternatives_in_turn_plan_the_committed_manoeuvre_every_decision():
     assert all(d.action == "keep" and not d.fallback for d in decisions)
     assert all(math.isinf(d.costs[m[0]]) for d, m in zip(decisions[1:], deferred[1:],
                                                          strict=True))
-    # every manoeuvre at every decision by default (the test's scene has teeth)
-    every, _ = simulate(HybridPlanner(), THREE_LANES, ego, tracks, steps=6)
+    # every manoeuvre at every decision at 1 (the test's scene has teeth)
+    every, _ = simulate(_every_manoeuvre(), THREE_LANES, ego, tracks, steps=6)
     assert not any(DEFERRED_STATUS in d.solver_status.values() for d in every)
 
 
 def test_alternatives_in_turn_change_lane_as_every_manoeuvre_at_once_does():
     # A slow leader, a slow car in the right lane, a free left lane. At the first decision
     # left is not in turn, but right beats keep, so left is planned too and the change
-    # is chosen among all three: left at once, driven to the end, as by default. During
-    # the change every manoeuvre is planned (the way back among them); in the new lane
-    # the alternatives take turns again.
+    # is chosen among all three: left at once, driven to the end, as when every manoeuvre
+    # is planned. During the change every manoeuvre is planned (the way back among them);
+    # in the new lane the alternatives take turns again.
     ego = ego_in_lane(THREE_LANES, 2)
     tracks = [car(1, 30.0, 2, 18.0, THREE_LANES), car(2, 40.0, 3, 18.0, THREE_LANES)]
     decisions, egos = simulate(_taking_turns(), THREE_LANES, ego, tracks, steps=40)
-    every, every_egos = simulate(HybridPlanner(), THREE_LANES, ego, tracks, steps=40)
+    every, every_egos = simulate(_every_manoeuvre(), THREE_LANES, ego, tracks, steps=40)
     assert [d.target_lane_id for d in decisions] == [1] * 40
     assert [d.target_lane_id for d in every] == [1] * 40
     took_turns = [DEFERRED_STATUS in d.solver_status.values() for d in decisions]
@@ -492,12 +497,12 @@ def test_an_alternative_in_contention_is_planned_at_every_decision():
 
 def test_an_alternative_is_left_out_only_while_the_committed_plan_stands():
     # Random scenes, each planned twice (0.1 s apart; keep committed at the second
-    # decision when the first kept): with nothing deferred the second decision is the
-    # default's to the bit; with an alternative deferred keep was feasible and kept, and
-    # the default chose keep or the deferred alternative (what in turn can miss for a
-    # decision). Some scenes fail keep: there every alternative is planned.
+    # decision when the first kept): with nothing deferred the second decision is that of
+    # every manoeuvre planned, to the bit; with an alternative deferred keep was feasible
+    # and kept, and planning every manoeuvre chose keep or the deferred alternative (what
+    # in turn can miss for a decision). Some scenes fail keep: there every alternative is planned.
     rng = np.random.default_rng(5)
-    turns, every = _taking_turns(), HybridPlanner()
+    turns, every = _taking_turns(), _every_manoeuvre()
     seen = {"deferred": 0, "planned after all": 0}
     for _ in range(120):
         scene = _random_scene(rng)
