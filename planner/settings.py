@@ -257,7 +257,7 @@ class DecisionSettings:
     is left out during a lane change or after a decision without a committed plan; and
     when the committed plan fails or another beats it, the rest are planned at once (a
     change of plan is chosen with every manoeuvre planned). 1: every manoeuvre at every
-    decision."""
+    decision (the default until session 13; BENCHMARKS.md compares the two)."""
 
     def __post_init__(self) -> None:
         check_numbers(self, positive=("cost_scale", "speed_scale_mps", "gap_scale_m",
@@ -295,9 +295,9 @@ class IntentSettings:
     # all but drop it)
     model_precision: str = "int8"
     """The arithmetic of the shipped intent model when the loop builds it (sims,
-    ``lanechange bench``): "float32", or "int8" (predictors.intent.SA_LSTM_PRECISIONS:
-    the SA-LSTM's LSTM in 8-bit integers, faster, probabilities within a few
-    hundredths). A model handed to HybridPlanner keeps its own."""
+    ``lanechange bench``): "int8" (predictors.intent.SA_LSTM_PRECISIONS: the SA-LSTM's
+    LSTM in 8-bit integers, faster, probabilities within a few hundredths of float32's),
+    or "float32". A model handed to HybridPlanner keeps its own."""
 
     def __post_init__(self) -> None:
         check_numbers(self)

@@ -50,6 +50,23 @@ def planned_d_at(decision: Decision, t_s: float) -> float:
     return float(np.interp(t_s, traj.t_s, traj.d_m))
 
 
+LANE_CHANGE_PREVIEW_S = 0.6  # [s] how far ahead a meta-action driver looks for the plan's
+# lateral move: a quintic or lateral-MPC move begun now has covered 5 cm of a lane within
+# it, one that starts a second or more later (a gap candidate dropping back first) has not
+LANE_CHANGE_START_M = 0.05  # [m] the planned sideways travel that counts as begun
+
+
+def lane_change_begun(decision: Decision, age_s: float, direction: int) -> bool:
+    """Whether the plan's lateral move towards ``direction`` (-1 left, +1 right) has begun
+    ``age_s`` after ``decision`` was made: it travels LANE_CHANGE_START_M that way within
+    LANE_CHANGE_PREVIEW_S. DiscreteMetaAction's LANE_LEFT / LANE_RIGHT steer at once, so a
+    meta-action driver sends them only then: a plan that first passes or drops back behind
+    a car in the target lane keeps its lane until its move starts."""
+    start = planned_d_at(decision, age_s)
+    ahead = planned_d_at(decision, age_s + LANE_CHANGE_PREVIEW_S)
+    return (ahead - start) * direction >= LANE_CHANGE_START_M
+
+
 def planned_acceleration_at(decision: Decision, t_s: float) -> float:
     """The decision's planned acceleration [m/s^2] ``t_s`` after it was made (its
     acceleration_mps2 when the trajectory is empty). The plan's jerk is piecewise
@@ -125,8 +142,9 @@ class MetaDriver:
     """Decision -> DiscreteMetaAction index.
 
     A target lane other than the vehicle's own target lane becomes LANE_LEFT /
-    LANE_RIGHT; otherwise the planned speed ``lookahead_s`` ahead against the
-    vehicle's speed set-point gives FASTER / SLOWER beyond ``speed_band_mps``.
+    LANE_RIGHT once the plan's lateral move has begun (:func:`lane_change_begun`);
+    otherwise the planned speed ``lookahead_s`` ahead against the vehicle's speed
+    set-point gives FASTER / SLOWER beyond ``speed_band_mps``.
     """
 
     def __init__(self, lookahead_s: float = 1.0, speed_band_mps: float = 2.5) -> None:
@@ -137,10 +155,9 @@ class MetaDriver:
         """The meta-action for the next loop step, ``age_s`` after ``decision`` was made."""
         target_index = int(getattr(vehicle, "target_lane_index", (0, 0, ego.lane_id - 1))[2])
         wanted = decision.target_lane_id - 1
-        if wanted < target_index:
-            return META_ACTIONS["LANE_LEFT"]
-        if wanted > target_index:
-            return META_ACTIONS["LANE_RIGHT"]
+        direction = (wanted > target_index) - (wanted < target_index)
+        if direction and lane_change_begun(decision, age_s, direction):
+            return META_ACTIONS["LANE_LEFT" if direction < 0 else "LANE_RIGHT"]
         traj = decision.trajectory
         planned = (float(np.interp(age_s + self.lookahead_s, traj.t_s, traj.speed_mps))
                    if traj.t_s.size >= 2 else ego.speed_mps + decision.acceleration_mps2)

@@ -64,7 +64,9 @@ decision:
   # at every alternatives_every-th, taking turns; they are all planned at once whenever
   # the committed plan fails or another manoeuvre beats it, so a change of plan is always
   # chosen among every manoeuvre. 2: one alternative a decision, each at the MPC's 5 Hz
-  # in the 10 Hz loop (BENCHMARKS.md, "Issue 15: alternatives in turn (session 12)").
+  # in the 10 Hz loop, 14-16 % off a decision with the same crashes in closed loop;
+  # 1: every manoeuvre at every decision (BENCHMARKS.md, "Issue 15: alternatives in turn
+  # (session 12)" and "... made the defaults (session 13)").
   alternatives_every: 2
 intent:
   # Traffic prior P(keep); the two lane changes share the rest. The shipped SA-LSTM was
@@ -89,10 +91,11 @@ intent:
   # begun_probability for that lane change, whatever the model and the prior say.
   begun_lateral_speed_mps: 0.5
   begun_probability: 0.5
-  # The shipped intent model's arithmetic when the loop builds it: float32, or int8 (the
-  # SA-LSTM's LSTM in 8-bit integers: 0.3 ms less per call for 50 vehicles; on the real
-  # US-101 and Peachtree rows the same scores to the third digit; BENCHMARKS.md, "Issue
-  # 15: an int8 LSTM (session 11)").
+  # The shipped intent model's arithmetic when the loop builds it: int8 (the SA-LSTM's
+  # LSTM in 8-bit integers: 0.3 ms less per call for 50 vehicles; on the real US-101 and
+  # Peachtree rows the same scores as float32 to the third digit; BENCHMARKS.md, "Issue
+  # 15: an int8 LSTM (session 11)"), or float32 (the trained model's own arithmetic, what
+  # eval-predictor scores by default).
   model_precision: int8
 lateral:
   # The ego's lane changes are planned by the lateral MPC (planner/lateral.py) along the
