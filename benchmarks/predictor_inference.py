@@ -21,6 +21,7 @@ import argparse
 import time
 from typing import Any
 
+from planner.settings import IntentSettings
 from predictors.intent import SA_LSTM_PRECISIONS
 
 
@@ -30,9 +31,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sa-lstm", default=None, help="checkpoint (default: shipped)")
     parser.add_argument("--dsa-dlc", default=None, help="checkpoint (default: shipped)")
-    parser.add_argument("--precision", default="float32", choices=SA_LSTM_PRECISIONS,
-                        help="the SA-LSTM online copy's arithmetic (probability_max_abs_diff: "
-                        "against the float32 torch modules)")
+    parser.add_argument("--precision", default=IntentSettings().model_precision,
+                        choices=SA_LSTM_PRECISIONS,
+                        help="the SA-LSTM online copy's arithmetic (default: the planner's, "
+                        "intent.model_precision; probability_max_abs_diff: against the "
+                        "float32 torch modules)")
     parser.add_argument("--planner-episodes", type=int, default=0,
                         help="also replay the intent calls of the hybrid planner over this "
                         "many dense `bench planner` episodes (0: skip)")
