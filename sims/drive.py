@@ -51,9 +51,11 @@ def planned_d_at(decision: Decision, t_s: float) -> float:
 
 
 LANE_CHANGE_PREVIEW_S = 0.6  # [s] how far ahead a meta-action driver looks for the plan's
-# lateral move: a quintic or lateral-MPC move begun now has covered 5 cm of a lane within
-# it, one that starts a second or more later (a gap candidate dropping back first) has not
-LANE_CHANGE_START_M = 0.05  # [m] the planned sideways travel that counts as begun
+# lateral move
+LANE_CHANGE_START_M = 1e-3  # [m] the planned sideways travel within it that counts as begun:
+# a gap candidate holds the ego's d exactly until its move starts (planner.hybrid
+# _delayed_gap), while a move begun now covers more even at walking pace (an 8 s quintic
+# lane change of 4 m: 17 mm)
 
 
 def lane_change_begun(decision: Decision, age_s: float, direction: int) -> bool:

@@ -37,11 +37,11 @@ def _ramp_decision() -> Decision:
                     acceleration_mps2=0.2, target_d_m=6.1)
 
 
-def _lane_change_decision(start_s: float) -> Decision:
+def _lane_change_decision(start_s: float, duration_s: float = 4.0) -> Decision:
     """A lane change into lane 3 (4 m lanes, from d = 6 to 10) whose quintic lateral move
-    starts ``start_s`` from now and takes 4 s, at a constant 25 m/s."""
+    starts ``start_s`` from now and takes ``duration_s``, at a constant 25 m/s."""
     t = np.linspace(0.0, 5.0, 26)
-    x = np.clip((t - start_s) / 4.0, 0.0, 1.0)
+    x = np.clip((t - start_s) / duration_s, 0.0, 1.0)
     d = 6.0 + 4.0 * (10 * x**3 - 15 * x**4 + 6 * x**5)
     trajectory = PlannedTrajectory(t_s=t, s_m=25.0 * t, d_m=d, speed_mps=np.full(t.size, 25.0),
                                    acceleration_mps2=np.zeros(t.size))
@@ -62,6 +62,7 @@ def test_a_meta_lane_change_waits_for_the_plan_s_lateral_move() -> None:
     assert lane_change_begun(now, 0.0, +1) and not lane_change_begun(now, 0.0, -1)
     assert not lane_change_begun(later, 0.0, +1)
     assert lane_change_begun(later, 2.0, +1)  # the same plan 2 s on: its move begins
+    assert lane_change_begun(_lane_change_decision(0.0, duration_s=8.0), 0.0, +1)  # slow
     assert meta.act(now, ego, Vehicle()) == 2  # LANE_RIGHT
     assert meta.act(later, ego, Vehicle()) == 1  # IDLE: keep the lane and the speed
     assert meta.act(later, ego, Vehicle(), age_s=2.0) == 2
