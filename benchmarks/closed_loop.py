@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--planner", default="hybrid")
     parser.add_argument("--planner-config", default=None, metavar="YAML",
                         help="planner settings (default: configs/planner/default.yaml), e.g. "
-                        "intent.model_precision: int8")
+                        "intent.model_precision: float32")
     parser.add_argument("--scenario", default="nominal")
     parser.add_argument("--episodes", type=int, default=4, help="episodes per measurement")
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per episode")

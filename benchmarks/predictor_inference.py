@@ -33,8 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dsa-dlc", default=None, help="checkpoint (default: shipped)")
     parser.add_argument("--precision", default=IntentSettings().model_precision,
                         choices=SA_LSTM_PRECISIONS,
-                        help="the SA-LSTM online copy's arithmetic (default: the planner's, "
-                        "intent.model_precision; probability_max_abs_diff: against the "
+                        help="the SA-LSTM online copy's arithmetic (default: the planner's "
+                        "default intent.model_precision; probability_max_abs_diff: against the "
                         "float32 torch modules)")
     parser.add_argument("--planner-episodes", type=int, default=0,
                         help="also replay the intent calls of the hybrid planner over this "

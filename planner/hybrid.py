@@ -349,6 +349,7 @@ class HybridPlanner(Planner):
             target_d_m=float(np.interp(period, self._t, plan.d_m)),
             costs=costs, factors=factors, intents=intents, mode_probabilities=modes,
             solver_status=status, fallback=False, aborted=aborted, best_effort=best_effort,
+            lateral_delay_s=plan.lateral_delay_s,
         )
 
     # -- stages ----------------------------------------------------------------

@@ -3,6 +3,7 @@ coordinates (see :mod:`predictors.road`)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -96,6 +97,10 @@ class Decision:
     error: why the planner could not plan ("" when it did): an observation it
         cannot act on or a failure inside it. The decision is then a fallback
         (``fallback`` True): keep the lane and brake.
+    lateral_delay_s: when the plan's lateral move towards ``target_lane_id`` starts [s
+        from now]: 0 but for a gap candidate that first drops back behind or passes a car
+        in the target lane (the trajectory holds the ego's d until then). A driver whose
+        lane change steers at once (a meta-action one) waits that long.
     """
 
     action: str
@@ -113,7 +118,11 @@ class Decision:
     aborted: bool = False
     best_effort: bool = False
     error: str = ""
+    lateral_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.action not in MANEUVERS:
             raise ValueError(f"unknown action {self.action!r}; expected one of {MANEUVERS}")
+        if not 0.0 <= self.lateral_delay_s < math.inf:
+            raise ValueError(f"Decision.lateral_delay_s must be finite and >= 0, got "
+                             f"{self.lateral_delay_s}")

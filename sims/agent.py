@@ -60,7 +60,7 @@ from planner.settings import PlannerSettings
 from predictors.messages import IntentDistribution, Track
 from predictors.road import HIGHWAY_ENV_LANE_WIDTH_M, LaneLayout
 from predictors.tracking.tracker import Tracker, TrackerSettings
-from sims.drive import ContinuousDriver, LateralControllerSettings, lane_change_begun
+from sims.drive import ContinuousDriver, LateralControllerSettings, lane_change_due
 
 OBSERVATION_TYPE = "Kinematics"
 ACTION_TYPES: tuple[str, str] = ("DiscreteMetaAction", "ContinuousAction")
@@ -319,8 +319,8 @@ class MetaActions:
     ``extra_s``: the set-point holds a whole period, and the env's speed controller
     lags by TAU_ACC = 0.6 s; ties go to the lower speed); a fallback plan is SLOWER.
     A target lane other than the set one is LANE_LEFT / LANE_RIGHT first, once the plan's
-    lateral move has begun (sims.drive.lane_change_begun: a plan that first passes or
-    drops back behind a car in the target lane keeps its lane until then), unless the
+    lateral move is due (sims.drive.lane_change_due: a plan that first passes or drops
+    back behind a car in the target lane keeps its lane until then), unless the
     speed must come down (SLOWER chosen), which then comes first.
     """
 
@@ -377,9 +377,9 @@ class MetaActions:
         slow_down = self.target_speeds_mps[options[label]] < \
             self.target_speeds_mps[self.speed_index]
         wanted = int(decision.target_lane_id)
-        step = -1 if wanted < self.target_lane_id else 1
         if self.lateral and wanted != self.target_lane_id and not (
-                self.longitudinal and slow_down) and lane_change_begun(decision, 0.0, step):
+                self.longitudinal and slow_down) and lane_change_due(decision, 0.0):
+            step = -1 if wanted < self.target_lane_id else 1
             self.target_lane_id = int(np.clip(self.target_lane_id + step, 1, self.lanes_count))
             return self.index["LANE_LEFT" if step < 0 else "LANE_RIGHT"]
         if not self.longitudinal:

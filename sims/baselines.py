@@ -159,8 +159,9 @@ def _idm(enable_lane_change: bool) -> Callable[[PlannerSettings | None], Planner
 
 @functools.cache
 def default_intent_model(precision: str = "float32") -> Any:
-    """The shipped learned intent model at ``precision`` (IntentSettings.model_precision),
-    else KeepLaneIntentModel (everyone keeps their lane) when the weights are missing.
+    """The shipped learned intent model at ``precision`` (IntentSettings.model_precision).
+    At float32 a missing weight file gives KeepLaneIntentModel (everyone keeps their lane)
+    instead; at int8, the planner's default, it is an error.
     Loaded once per process and precision, and reset for every new hybrid planner (one
     episode at a time per process)."""
     import predictors.intent as intent

@@ -50,23 +50,13 @@ def planned_d_at(decision: Decision, t_s: float) -> float:
     return float(np.interp(t_s, traj.t_s, traj.d_m))
 
 
-LANE_CHANGE_PREVIEW_S = 0.6  # [s] how far ahead a meta-action driver looks for the plan's
-# lateral move
-LANE_CHANGE_START_M = 1e-3  # [m] the planned sideways travel within it that counts as begun:
-# a gap candidate holds the ego's d exactly until its move starts (planner.hybrid
-# _delayed_gap), while a move begun now covers more even at walking pace (an 8 s quintic
-# lane change of 4 m: 17 mm)
-
-
-def lane_change_begun(decision: Decision, age_s: float, direction: int) -> bool:
-    """Whether the plan's lateral move towards ``direction`` (-1 left, +1 right) has begun
-    ``age_s`` after ``decision`` was made: it travels LANE_CHANGE_START_M that way within
-    LANE_CHANGE_PREVIEW_S. DiscreteMetaAction's LANE_LEFT / LANE_RIGHT steer at once, so a
-    meta-action driver sends them only then: a plan that first passes or drops back behind
-    a car in the target lane keeps its lane until its move starts."""
-    start = planned_d_at(decision, age_s)
-    ahead = planned_d_at(decision, age_s + LANE_CHANGE_PREVIEW_S)
-    return (ahead - start) * direction >= LANE_CHANGE_START_M
+def lane_change_due(decision: Decision, age_s: float) -> bool:
+    """Whether the plan's lateral move has started ``age_s`` after ``decision`` was made
+    (``Decision.lateral_delay_s``, 0 but for a gap candidate that first drops back or
+    passes a car in the target lane). DiscreteMetaAction's LANE_LEFT / LANE_RIGHT steer at
+    once, so a meta-action driver sends them only then; a lane change begun, an abort and
+    any other planner's move are due at once."""
+    return age_s >= decision.lateral_delay_s
 
 
 def planned_acceleration_at(decision: Decision, t_s: float) -> float:
@@ -144,7 +134,7 @@ class MetaDriver:
     """Decision -> DiscreteMetaAction index.
 
     A target lane other than the vehicle's own target lane becomes LANE_LEFT /
-    LANE_RIGHT once the plan's lateral move has begun (:func:`lane_change_begun`);
+    LANE_RIGHT once the plan's lateral move is due (:func:`lane_change_due`);
     otherwise the planned speed ``lookahead_s`` ahead against the vehicle's speed
     set-point gives FASTER / SLOWER beyond ``speed_band_mps``.
     """
@@ -158,7 +148,7 @@ class MetaDriver:
         target_index = int(getattr(vehicle, "target_lane_index", (0, 0, ego.lane_id - 1))[2])
         wanted = decision.target_lane_id - 1
         direction = (wanted > target_index) - (wanted < target_index)
-        if direction and lane_change_begun(decision, age_s, direction):
+        if direction and lane_change_due(decision, age_s):
             return META_ACTIONS["LANE_LEFT" if direction < 0 else "LANE_RIGHT"]
         traj = decision.trajectory
         planned = (float(np.interp(age_s + self.lookahead_s, traj.t_s, traj.speed_mps))

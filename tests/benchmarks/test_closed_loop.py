@@ -33,8 +33,8 @@ def test_the_second_planner_rate_must_divide_the_loop_s() -> None:
 
 
 def test_a_bad_planner_config_is_refused_before_the_run(tmp_path) -> None:
-    good = tmp_path / "int8.yaml"
-    good.write_text("intent:\n  model_precision: int8\n")
+    good = tmp_path / "float32.yaml"
+    good.write_text("intent:\n  model_precision: float32\n")
     check_arguments(_args("--planner-config", str(good)))
     bad = tmp_path / "bad.yaml"
     bad.write_text("intent:\n  model_precison: int8\n")

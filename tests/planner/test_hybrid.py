@@ -362,6 +362,7 @@ def test_a_gap_ahead_of_a_slower_car_in_the_target_lane_is_a_candidate():
     left = planner.last_candidates["left"]
     assert decision.action == "left" and left.merge_ahead_id == 2 and left.feasible
     assert left.lateral_delay_s > 0.0
+    assert decision.lateral_delay_s == left.lateral_delay_s  # what a meta driver waits for
     model = left.risk_model
     assert model is not None
     k = model.track_ids.index(2)

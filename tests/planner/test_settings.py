@@ -23,8 +23,9 @@ def test_wrong_type_is_an_error():
 
 
 def test_the_intent_model_precision_is_a_known_name():
+    assert PlannerSettings().intent.model_precision == "int8"  # the default
     assert PlannerSettings.from_dict(
-        {"intent": {"model_precision": "int8"}}).intent.model_precision == "int8"
+        {"intent": {"model_precision": "float32"}}).intent.model_precision == "float32"
     with pytest.raises(ValueError, match="intent.model_precision: expected one of float32, "
                                          "int8, got 'fp16'"):
         PlannerSettings.from_dict({"intent": {"model_precision": "fp16"}})

@@ -219,7 +219,8 @@ def test_meta_actions_change_lane_when_the_plan_s_lateral_move_begins():
                                        speed_mps=np.full(t.size, 25.0),
                                        acceleration_mps2=np.zeros(t.size))
         return Decision(action="right", target_lane_id=3, trajectory=trajectory,
-                        acceleration_mps2=0.0, target_d_m=float(d[1]))
+                        acceleration_mps2=0.0, target_d_m=float(d[1]),
+                        lateral_delay_s=start_s)
 
     ego = EgoState(s_m=0.0, d_m=6.0, speed_mps=25.0, lane_id=2)
     actions = MetaActions({"type": "DiscreteMetaAction"}, lanes_count=3, period_s=1.0)

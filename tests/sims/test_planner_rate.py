@@ -3,6 +3,7 @@ two planner calls follow the last plan at its age, and perception keeps its 10 H
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import pytest
 
 from planner.messages import Decision, EgoState, Observation, PlannedTrajectory
 from sims.baselines import make_planner
-from sims.drive import ContinuousDriver, MetaDriver, lane_change_begun, planned_acceleration_at
+from sims.drive import ContinuousDriver, MetaDriver, lane_change_due, planned_acceleration_at
 from sims.env import HighwayWorld, SimSettings
 from sims.episode import run_episode
 from sims.perception import Perception
@@ -37,16 +38,17 @@ def _ramp_decision() -> Decision:
                     acceleration_mps2=0.2, target_d_m=6.1)
 
 
-def _lane_change_decision(start_s: float, duration_s: float = 4.0) -> Decision:
+def _lane_change_decision(start_s: float) -> Decision:
     """A lane change into lane 3 (4 m lanes, from d = 6 to 10) whose quintic lateral move
-    starts ``start_s`` from now and takes ``duration_s``, at a constant 25 m/s."""
+    starts ``start_s`` from now (the ego's d held until then, as a gap candidate's) and
+    takes 4 s, at a constant 25 m/s."""
     t = np.linspace(0.0, 5.0, 26)
-    x = np.clip((t - start_s) / duration_s, 0.0, 1.0)
+    x = np.clip((t - start_s) / 4.0, 0.0, 1.0)
     d = 6.0 + 4.0 * (10 * x**3 - 15 * x**4 + 6 * x**5)
     trajectory = PlannedTrajectory(t_s=t, s_m=25.0 * t, d_m=d, speed_mps=np.full(t.size, 25.0),
                                    acceleration_mps2=np.zeros(t.size))
     return Decision(action="right", target_lane_id=3, trajectory=trajectory,
-                    acceleration_mps2=0.0, target_d_m=float(d[1]))
+                    acceleration_mps2=0.0, target_d_m=float(d[1]), lateral_delay_s=start_s)
 
 
 def test_a_meta_lane_change_waits_for_the_plan_s_lateral_move() -> None:
@@ -59,13 +61,21 @@ def test_a_meta_lane_change_waits_for_the_plan_s_lateral_move() -> None:
     ego = EgoState(s_m=0.0, d_m=6.0, speed_mps=25.0, lane_id=2)
     meta = MetaDriver()
     now, later = _lane_change_decision(0.0), _lane_change_decision(2.0)
-    assert lane_change_begun(now, 0.0, +1) and not lane_change_begun(now, 0.0, -1)
-    assert not lane_change_begun(later, 0.0, +1)
-    assert lane_change_begun(later, 2.0, +1)  # the same plan 2 s on: its move begins
-    assert lane_change_begun(_lane_change_decision(0.0, duration_s=8.0), 0.0, +1)  # slow
+    assert lane_change_due(now, 0.0) and not lane_change_due(later, 0.0)
+    assert not lane_change_due(later, 1.9) and lane_change_due(later, 2.0)
     assert meta.act(now, ego, Vehicle()) == 2  # LANE_RIGHT
     assert meta.act(later, ego, Vehicle()) == 1  # IDLE: keep the lane and the speed
     assert meta.act(later, ego, Vehicle(), age_s=2.0) == 2
+    # a plan with no delay is due at once whatever its path: IDM/MOBIL's holds d on the
+    # target lane's centre, an abort first carries on with the ego's lateral speed
+    flat = replace(now, trajectory=replace(now.trajectory, d_m=np.full(26, 10.0)))
+    assert meta.act(flat, ego, Vehicle()) == 2
+
+
+def test_a_decision_s_lateral_delay_is_finite_and_not_negative() -> None:
+    for bad in (-0.1, math.inf, math.nan):
+        with pytest.raises(ValueError, match="lateral_delay_s must be finite and >= 0"):
+            _lane_change_decision(bad)
 
 
 @pytest.mark.parametrize("bad", [0, 3, 4, 20, -5, 2.5, True])
