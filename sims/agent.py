@@ -320,7 +320,8 @@ class MetaActions:
     lags by TAU_ACC = 0.6 s; ties go to the lower speed); a fallback plan is SLOWER.
     A target lane other than the set one is LANE_LEFT / LANE_RIGHT first, once the plan's
     lateral move is due (sims.drive.lane_change_due: a plan that first passes or drops
-    back behind a car in the target lane keeps its lane until then), unless the
+    back behind a car in the target lane keeps its lane until then; at 1 Hz that is the
+    first decision at or after the planned start, up to a period late, never early), unless the
     speed must come down (SLOWER chosen), which then comes first.
     """
 

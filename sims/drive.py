@@ -55,8 +55,9 @@ def lane_change_due(decision: Decision, age_s: float) -> bool:
     (``Decision.lateral_delay_s``, 0 but for a gap candidate that first drops back or
     passes a car in the target lane). DiscreteMetaAction's LANE_LEFT / LANE_RIGHT steer at
     once, so a meta-action driver sends them only then; a lane change begun, an abort and
-    any other planner's move are due at once."""
-    return age_s >= decision.lateral_delay_s
+    any other planner's move are due at once. (1e-9 s of slack: a delay counted down on a
+    clock of summed steps can end at 1e-15 s where it means 0.)"""
+    return age_s + 1e-9 >= decision.lateral_delay_s
 
 
 def planned_acceleration_at(decision: Decision, t_s: float) -> float:

@@ -397,6 +397,25 @@ def test_a_gap_behind_the_car_alongside_lets_the_lane_change_start_sooner():
             assert other_s - ego.s_m > 5.0 + 2.0  # bumper gap above the minimum
 
 
+def test_a_gap_candidate_s_lateral_delay_counts_down_to_its_move():
+    # The gap behind the car alongside: the decision's lateral_delay_s (what a meta-action
+    # driver waits for) falls by the step from decision to decision, reaches 0, and the
+    # ego's d is held until then.
+    lanes = TWO_LANES
+    tracks = [car(1, 30.0, 2, 15.0, lanes), car(2, -2.0, 1, 25.0, lanes)]
+    dt = 0.1
+    decisions, egos = simulate(HybridPlanner(), lanes, ego_in_lane(lanes, 2), tracks,
+                               steps=40, dt_s=dt)
+    first = next(k for k, d in enumerate(decisions) if d.lateral_delay_s > 0.0)
+    delays = [d.lateral_delay_s for d in decisions[first:]]
+    due = next(j for j, delay in enumerate(delays) if delay < 1e-9)
+    assert due >= 2 and all(d.target_lane_id == 1 for d in decisions[first:first + due + 1])
+    assert np.allclose(np.diff(delays[:due]), -dt, atol=1e-9)
+    start_d = egos[first].d_m
+    assert all(abs(e.d_m - start_d) < 1e-9 for e in egos[first:first + due])
+    assert abs(egos[first + due + 1].d_m - start_d) > 1e-6  # the move starts when due
+
+
 def test_tracks_in_range_come_in_the_canonical_order():
     # the planner's order (s, d, speed, then id) whatever order they arrive in: equal
     # positions, equal states with other ids, -0.0 against 0.0, cars out of range dropped

@@ -3,6 +3,7 @@ returns, what it refuses, and a short seeded episode."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from types import SimpleNamespace
 from typing import Any
 
@@ -228,3 +229,9 @@ def test_meta_actions_change_lane_when_the_plan_s_lateral_move_begins():
     assert actions.target_lane_id == 2
     assert actions.act(lane_change(0.0), ego) == actions.index["LANE_RIGHT"]
     assert actions.target_lane_id == 3
+    # no delay: sent at once whatever the path (IDM/MOBIL's plan holds d on the target
+    # lane's centre from the start)
+    actions.reset()
+    flat = lane_change(0.0)
+    flat = replace(flat, trajectory=replace(flat.trajectory, d_m=np.full(26, 10.0)))
+    assert actions.act(flat, ego) == actions.index["LANE_RIGHT"]

@@ -73,9 +73,10 @@ def test_a_meta_lane_change_waits_for_the_plan_s_lateral_move() -> None:
 
 
 def test_a_decision_s_lateral_delay_is_finite_and_not_negative() -> None:
+    good = _lane_change_decision(0.0)
     for bad in (-0.1, math.inf, math.nan):
         with pytest.raises(ValueError, match="lateral_delay_s must be finite and >= 0"):
-            _lane_change_decision(bad)
+            replace(good, lateral_delay_s=bad)
 
 
 @pytest.mark.parametrize("bad", [0, 3, 4, 20, -5, 2.5, True])
