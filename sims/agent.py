@@ -321,8 +321,8 @@ class MetaActions:
     A target lane other than the set one is LANE_LEFT / LANE_RIGHT first, once the plan's
     lateral move is due (sims.drive.lane_change_due: a plan that first passes or drops
     back behind a car in the target lane keeps its lane until then; at 1 Hz that is the
-    first decision at or after the planned start, up to a period late, never early), unless the
-    speed must come down (SLOWER chosen), which then comes first.
+    first decision at or after the planned start, up to a period late, never early),
+    unless the speed must come down (SLOWER chosen), which then comes first.
     """
 
     def __init__(self, config: Mapping[str, Any], lanes_count: int, period_s: float,
