@@ -520,7 +520,8 @@ def test_an_alternative_is_left_out_only_while_the_committed_plan_stands():
     # decision when the first kept): with nothing deferred the second decision is that of
     # every manoeuvre planned, to the bit; with an alternative deferred keep was feasible
     # and kept, and planning every manoeuvre chose keep or the deferred alternative (what
-    # in turn can miss for a decision). Some scenes fail keep: there every alternative is planned.
+    # in turn can miss for a decision). Some scenes fail keep: there every alternative is
+    # planned.
     rng = np.random.default_rng(5)
     turns, every = _taking_turns(), _every_manoeuvre()
     seen = {"deferred": 0, "planned after all": 0}

@@ -209,29 +209,19 @@ def test_a_short_seeded_episode_repeats_and_tracks_the_truth():
 def test_meta_actions_change_lane_when_the_plan_s_lateral_move_begins():
     """A plan that passes a car in the target lane for 2 s before it moves over keeps its
     lane until then (seed 9 of `bench agent`: LANE_RIGHT sent at once cut in beside it)."""
-    from planner.messages import Decision, EgoState, PlannedTrajectory
+    from planner.messages import EgoState
     from sims.agent import MetaActions
-
-    def lane_change(start_s: float) -> Decision:
-        t = np.linspace(0.0, 5.0, 26)
-        x = np.clip((t - start_s) / 4.0, 0.0, 1.0)
-        d = 6.0 + 4.0 * (10 * x**3 - 15 * x**4 + 6 * x**5)
-        trajectory = PlannedTrajectory(t_s=t, s_m=25.0 * t, d_m=d,
-                                       speed_mps=np.full(t.size, 25.0),
-                                       acceleration_mps2=np.zeros(t.size))
-        return Decision(action="right", target_lane_id=3, trajectory=trajectory,
-                        acceleration_mps2=0.0, target_d_m=float(d[1]),
-                        lateral_delay_s=start_s)
+    from tests.sims._decisions import lane_change_decision
 
     ego = EgoState(s_m=0.0, d_m=6.0, speed_mps=25.0, lane_id=2)
     actions = MetaActions({"type": "DiscreteMetaAction"}, lanes_count=3, period_s=1.0)
-    assert actions.act(lane_change(2.0), ego) == actions.index["IDLE"]
+    assert actions.act(lane_change_decision(2.0), ego) == actions.index["IDLE"]
     assert actions.target_lane_id == 2
-    assert actions.act(lane_change(0.0), ego) == actions.index["LANE_RIGHT"]
+    assert actions.act(lane_change_decision(0.0), ego) == actions.index["LANE_RIGHT"]
     assert actions.target_lane_id == 3
     # no delay: sent at once whatever the path (IDM/MOBIL's plan holds d on the target
     # lane's centre from the start)
     actions.reset()
-    flat = lane_change(0.0)
+    flat = lane_change_decision(0.0)
     flat = replace(flat, trajectory=replace(flat.trajectory, d_m=np.full(26, 10.0)))
     assert actions.act(flat, ego) == actions.index["LANE_RIGHT"]

@@ -17,6 +17,7 @@ from sims.env import HighwayWorld, SimSettings
 from sims.episode import run_episode
 from sims.perception import Perception
 from sims.scenarios import Scenario, load_scenario
+from tests.sims._decisions import lane_change_decision
 
 
 @pytest.fixture(scope="module")
@@ -38,19 +39,6 @@ def _ramp_decision() -> Decision:
                     acceleration_mps2=0.2, target_d_m=6.1)
 
 
-def _lane_change_decision(start_s: float) -> Decision:
-    """A lane change into lane 3 (4 m lanes, from d = 6 to 10) whose quintic lateral move
-    starts ``start_s`` from now (the ego's d held until then, as a gap candidate's) and
-    takes 4 s, at a constant 25 m/s."""
-    t = np.linspace(0.0, 5.0, 26)
-    x = np.clip((t - start_s) / 4.0, 0.0, 1.0)
-    d = 6.0 + 4.0 * (10 * x**3 - 15 * x**4 + 6 * x**5)
-    trajectory = PlannedTrajectory(t_s=t, s_m=25.0 * t, d_m=d, speed_mps=np.full(t.size, 25.0),
-                                   acceleration_mps2=np.zeros(t.size))
-    return Decision(action="right", target_lane_id=3, trajectory=trajectory,
-                    acceleration_mps2=0.0, target_d_m=float(d[1]), lateral_delay_s=start_s)
-
-
 def test_a_meta_lane_change_waits_for_the_plan_s_lateral_move() -> None:
     """LANE_RIGHT steers at once: sent for a move that starts now, not for one that first
     passes a car for 2 s (the plan kept its lane then; sent early, it cut in beside it)."""
@@ -60,7 +48,7 @@ def test_a_meta_lane_change_waits_for_the_plan_s_lateral_move() -> None:
 
     ego = EgoState(s_m=0.0, d_m=6.0, speed_mps=25.0, lane_id=2)
     meta = MetaDriver()
-    now, later = _lane_change_decision(0.0), _lane_change_decision(2.0)
+    now, later = lane_change_decision(0.0), lane_change_decision(2.0)
     assert lane_change_due(now, 0.0) and not lane_change_due(later, 0.0)
     assert not lane_change_due(later, 1.9) and lane_change_due(later, 2.0)
     assert meta.act(now, ego, Vehicle()) == 2  # LANE_RIGHT
@@ -73,7 +61,7 @@ def test_a_meta_lane_change_waits_for_the_plan_s_lateral_move() -> None:
 
 
 def test_a_decision_s_lateral_delay_is_finite_and_not_negative() -> None:
-    good = _lane_change_decision(0.0)
+    good = lane_change_decision(0.0)
     for bad in (-0.1, math.inf, math.nan):
         with pytest.raises(ValueError, match="lateral_delay_s must be finite and >= 0"):
             replace(good, lateral_delay_s=bad)
