@@ -156,6 +156,7 @@ class HybridPlanner(Planner):
         model_reset = getattr(self.intent_model, "reset", None)
         if callable(model_reset):
             model_reset()
+        self._intent_source.reset()
         for mpc in (*self._mpcs.values(), *self._gap_mpcs.values()):
             mpc.reset()
         self._gap = None
@@ -385,7 +386,7 @@ class HybridPlanner(Planner):
                     if o}
         given = observation.intents if self.use_observation_intents else None
         intents = self._intent_source.intents(lanes, given, tracks, ego_track, asked_ids,
-                                              off_road)
+                                              off_road, observation.time_s)
         probs, alpha = mode_weights(preds, intents)
         predicted = np.array([given is None or tid not in given for tid in preds.track_ids],
                              dtype=bool)  # true intents (the oracle's) are kept as given

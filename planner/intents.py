@@ -6,6 +6,7 @@ motion modes in the chance constraints.
 from __future__ import annotations
 
 import inspect
+import math
 import warnings
 from collections.abc import Sequence
 from typing import Any, cast
@@ -43,6 +44,10 @@ class IntentSource:
         self._model_takes_ego = _accepts_keyword(model, "ego")
         self._model_takes_targets = _accepts_keyword(model, "targets")
         self._priors: dict[int, IntentDistribution] = {}  # by track id (settings are frozen)
+        self._held: dict[int, IntentDistribution] = {}
+        """The model's last intent of each asked track, kept until the next refresh
+        (settings.refresh_period_s)."""
+        self._refreshed_s = -math.inf  # when the model last predicted every asked track
         if not hasattr(model, "calibrated"):
             # a wrapper around a calibrated model that drops the attribute would get the
             # prior twice: say what is assumed
@@ -59,13 +64,24 @@ class IntentSource:
         (then no prior is applied on top: the calibration holds it)."""
         return bool(getattr(self.intent_model, "calibrated", False))
 
+    def reset(self) -> None:
+        """Forget the held intents (a new episode)."""
+        self._held.clear()
+        self._refreshed_s = -math.inf
+
     def intents(self, lanes: LaneLayout, given: dict[int, IntentDistribution] | None,
                 tracks: Sequence[Track], ego_track: Track, asked_ids: set[int],
-                off_road_ids: set[int]) -> dict[int, IntentDistribution]:
+                off_road_ids: set[int], time_s: float = math.nan
+                ) -> dict[int, IntentDistribution]:
         """Intent per track: ``given`` (observation.intents, when the planner uses them)
         where it has one, else the model's for the ``asked_ids`` and the prior for the
         others. The model sees the tracks on the road as neighbours (not
-        ``off_road_ids``: in training no vehicle drove beside the road)."""
+        ``off_road_ids``: in training no vehicle drove beside the road).
+
+        ``time_s``: the observation's time. The model's intents are recomputed all
+        together every settings.refresh_period_s; between refreshes an asked track keeps
+        the model's last intent and only the asked tracks without one are predicted. NaN
+        (or a time before the last refresh: a new episode) refreshes every one."""
         if given is None and self.require_observation_intents:
             raise ValueError(f"{self.owner} needs observation.intents "
                              "(the true intents) but the observation has none")
@@ -77,6 +93,15 @@ class IntentSource:
         found.update(self._prior_intents([t.track_id for t in missing
                                           if t.track_id not in asked_ids]))
         asked = [t for t in missing if t.track_id in asked_ids]
+        held = self._held
+        # a small tolerance: the times of a 10 Hz loop are sums of 0.1 with their round-off
+        age = time_s - self._refreshed_s
+        if not 0.0 <= age < self.settings.refresh_period_s - 1e-6:
+            held.clear()
+            self._refreshed_s = time_s
+        else:
+            found.update((t.track_id, held[t.track_id]) for t in asked if t.track_id in held)
+            asked = [t for t in asked if t.track_id not in held]
         if asked:
             # Every track on the road (observation intents or not) is in the scene, so
             # the asked ones see all their neighbours; the ego too (without it the
@@ -95,7 +120,13 @@ class IntentSource:
             # a model that answers for more vehicles than asked: only the asked count
             predicted = {t.track_id: predicted[t.track_id] for t in asked
                          if t.track_id in predicted}
-            found.update(self._calibrated(asked, predicted))
+            calibrated = self._calibrated(asked, predicted)
+            found.update(calibrated)
+            # held while the history is long enough for the model (a shorter one has the
+            # prior, and is asked again next time: its window may be full then)
+            min_rows = int(getattr(self.intent_model, "history_rows", 1))
+            held.update((t.track_id, calibrated[t.track_id]) for t in asked
+                        if t.track_id in calibrated and t.history.shape[0] >= min_rows)
         for t in asked:
             if t.track_id not in found:
                 raise ValueError(f"intent model {type(self.intent_model).__name__} returned no "

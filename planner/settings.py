@@ -293,6 +293,14 @@ class IntentSettings:
     begun_probability: float = 0.5  # [-] ...and its mode gets at least this probability
     # (the traffic prior, calibrated or re-weighted, and the ramp prior would otherwise
     # all but drop it)
+    refresh_period_s: float = 0.2
+    """[s] how often the model's intents of the tracks already predicted are recomputed:
+    all of them together once this long has passed (at least every decision: 0). Between
+    refreshes a track keeps the model's last intent, a track new to the asked set (or whose
+    history has just grown long enough) is predicted at once, and a lane change under way
+    gets its begun probability from the current state (begun_probability). 0.2 s is the
+    MPC's own grid: at the loop's 10 Hz the model runs every other decision, at 5 Hz every
+    decision. BENCHMARKS.md, "Issue 15: intents at the MPC's 5 Hz (session 14)"."""
     model_precision: str = "int8"
     """The arithmetic of the shipped intent model when the loop builds it (sims,
     ``lanechange bench``): "int8" (predictors.intent.SA_LSTM_PRECISIONS: the SA-LSTM's

@@ -179,6 +179,10 @@ def test_lane_change_in_progress_is_aborted_when_it_becomes_unsafe(planner):
     assert d.min() > 4.0 + 0.5 * moving.width_m - 0.5  # stops short of entering lane 1
 
 
+_EVERY_DECISION = PlannerSettings.from_dict({"intent": {"refresh_period_s": 0.0}})
+"""The model's intents recomputed at every decision (none held between refreshes)."""
+
+
 class _RecordingIntentModel:
     """Keep-lane intents; remembers the ego Track of every predict() call."""
 
@@ -201,7 +205,7 @@ class _OldIntentModel:
 
 def test_planner_hands_the_ego_with_its_history_to_the_intent_model():
     model = _RecordingIntentModel()
-    hybrid = HybridPlanner(intent_model=model)
+    hybrid = HybridPlanner(_EVERY_DECISION, intent_model=model)  # the model asked each step
     egos = simulate(hybrid, TWO_LANES, ego_in_lane(TWO_LANES, 2),
                     [car(1, 60.0, 2, 25.0, TWO_LANES)], steps=4, dt_s=0.1)[1]
     first, last = model.egos[0], model.egos[-1]
