@@ -297,3 +297,72 @@ def test_the_models_cut_in_probability_decides_not_a_simulators_rule():
     assert keep_cost(0.95) > 10 * free
     assert keep_cost(0.01) < free
     assert keep_cost(0.01, lateral_speed_mps=0.8) > 10 * free  # the move has begun
+
+
+class _CountingModel:
+    """Calibrated intents that differ from call to call (left = 0.01 x the call's number,
+    from 1); remembers the targets of every call."""
+
+    calibrated = True
+    history_rows = 1
+
+    def __init__(self) -> None:
+        self.calls: list[frozenset[int]] = []
+
+    def predict(self, tracks, lanes, ego=None, targets=None):
+        self.calls.append(frozenset(targets))
+        left = 0.01 * len(self.calls)
+        return {t.track_id: IntentDistribution(t.track_id, np.array([left, 1.0 - left, 0.0]))
+                for t in tracks if t.track_id in targets}
+
+
+def _drive(planner: HybridPlanner, times_s: list[float], joining_at_s: float = np.inf
+           ) -> list[dict[int, IntentDistribution]]:
+    """The steady scene at ``times_s``; a car joins beside the ego from ``joining_at_s``."""
+    planner.reset(THREE_LANES)
+    out = []
+    for k, time_s in enumerate(times_s):
+        tracks = _steady_tracks(k, THREE_LANES)
+        if time_s >= joining_at_s:
+            history = np.array([[time_s, 0.0, float(THREE_LANES.lane_center_m(1)), SPEED_MPS,
+                                 0.0]])
+            tracks = (*tracks, Track(99, history[-1, 1:].copy(), np.eye(4) * 0.01, history))
+        ego = EgoState(SPEED_MPS * time_s, float(THREE_LANES.lane_center_m(2)), SPEED_MPS, 2)
+        out.append(planner.plan(Observation(ego, tracks, THREE_LANES, time_s)).intents)
+    return out
+
+
+def test_the_models_intents_are_held_between_refreshes_and_a_new_track_is_asked_at_once():
+    model = _CountingModel()
+    intents = _drive(HybridPlanner(intent_model=model), [0.1 * k for k in range(6)],
+                     joining_at_s=0.25)
+    asked = model.calls[0]
+    assert 1 in asked and 99 not in asked
+    # refreshed at 0, 0.2 and 0.4 s (the MPC's grid); in between only the newcomer, at 0.3 s
+    assert model.calls == [asked, asked, frozenset({99}), asked | {99}]
+    for held, made in ((1, 0), (3, 2), (5, 4)):  # the decision after a refresh: its intents
+        assert intents[held][1].probabilities[0] == intents[made][1].probabilities[0]
+    assert intents[2][1].probabilities[0] == pytest.approx(0.02)
+    assert intents[3][99].probabilities[0] == pytest.approx(0.03)
+    assert intents[5][99].probabilities[0] == pytest.approx(0.04)
+
+
+def test_intents_are_recomputed_every_decision_at_5_hz_or_with_refresh_period_0():
+    five_hz = _CountingModel()
+    _drive(HybridPlanner(intent_model=five_hz), [0.2 * k for k in range(4)])
+    assert len(five_hz.calls) == 4
+    every = _CountingModel()
+    settings = PlannerSettings.from_dict({"intent": {"refresh_period_s": 0.0}})
+    _drive(HybridPlanner(settings, intent_model=every), [0.1 * k for k in range(4)])
+    assert len(every.calls) == 4
+    # a reset (a new episode) forgets the held intents: its first decision asks again
+    model = _CountingModel()
+    planner = HybridPlanner(intent_model=model)
+    _drive(planner, [0.0])
+    _drive(planner, [0.1])
+    assert len(model.calls) == 2
+
+
+def test_a_negative_refresh_period_is_rejected_by_name():
+    with pytest.raises(ValueError, match="intent.refresh_period_s"):
+        PlannerSettings.from_dict({"intent": {"refresh_period_s": -0.1}})
