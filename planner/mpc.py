@@ -83,6 +83,18 @@ SLACK_UNIT_M = 0.1  # [m] unit of the hard constraints' slack variables: in deci
 # not scale invariant) needs half the iterations (planner bench: p90 130 -> 60)
 
 _INTERRUPTED = osqp.SolverStatus.OSQP_SIGINT
+# what OSQP says of an iterate stopped by max_iter (within 10x the tolerances: inaccurate)
+_STOPPED_AT_CAP = {osqp.SolverStatus.OSQP_MAX_ITER_REACHED,
+                   osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
+GIVE_UP_CHECK_ITER = 50  # [-] when a solve nobody needs the best effort of is looked at:
+# OSQP's step-size interval here (its default, 5 x check_termination 10; reset() checks)
+GIVE_UP_VIOLATION_M = 1.0  # [m] ...and given up on when its plan still breaks a hard
+# constraint by more than this. On the planner bench's 1028 scenes 72 solves (11 of them
+# cold starts) would be given up on and none of them ends feasible when carried on (the
+# first that does broke its constraints by 0.5-1 m at 50 iterations); the decisions are
+# the same to the bit.
+# BENCHMARKS.md, "Issue 15: intents at the MPC's 5 Hz and hopeless solves given up
+# (session 14)".
 _INFEASIBLE = {
     osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
     osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
@@ -604,6 +616,10 @@ class LongitudinalMPC:
             # a looser certificate test fired on slow best-effort solves
             eps_prim_inf=1e-5, eps_dual_inf=1e-3,
         )
+        if self._solver.settings.adaptive_rho_interval != GIVE_UP_CHECK_ITER:
+            raise RuntimeError(f"OSQP's step-size interval is "
+                               f"{self._solver.settings.adaptive_rho_interval}, "
+                               f"GIVE_UP_CHECK_ITER {GIVE_UP_CHECK_ITER}: they must agree")
         self._q_v_ref = math.nan  # the v_ref of the q OSQP holds (setup: none)
         self._last_z = self._last_y = None
         self._restore_y = False
@@ -628,7 +644,9 @@ class LongitudinalMPC:
         proves the hard problem infeasible, return at once without a plan
         (``has_plan`` False, the max-braking profile) instead of the least-violation
         plan; for a caller that only ranks feasible candidates (it saves the ~0.3 ms
-        of a best-effort solve)."""
+        of a best-effort solve). Such a solve is also given up once it is plainly
+        hopeless (GIVE_UP_VIOLATION_M after GIVE_UP_CHECK_ITER iterations: the plan of
+        that iterate, infeasible)."""
         N, qp, L = self.N, self._qp, self._layout
         s0, v0, a0 = np.asarray(x0, dtype=float).tolist()
         s0, v0, a0 = _projected(s0, v0, a0, self.settings)  # = project_initial_state
@@ -683,7 +701,8 @@ class LongitudinalMPC:
             self._solver.warm_start(x=x_start)
         self._restore_y = False
         self._unsolved = False
-        res = osqp_solve(self._solver)
+        res = self._solve_or_give_up(cap, x0, leader_hard, follower, stop,
+                                     give_up=not best_effort and not surely_infeasible)
         if res.status_val == _INTERRUPTED:
             # OSQP installs its own SIGINT handler during a solve: a Ctrl-C then only
             # ends the solve ("interrupted") and never reaches Python. Hand it on.
@@ -711,6 +730,35 @@ class LongitudinalMPC:
         else:
             self._restore_y = True
         return sol
+
+    def _solve_or_give_up(self, cap: int, x0: np.ndarray, leader_hard: np.ndarray,
+                          follower: np.ndarray, stop: float, give_up: bool) -> OSQPResult:
+        """OSQP's solve within ``cap`` iterations. With ``give_up`` (a solve whose best
+        effort nobody asked for) the iterate is looked at after
+        GIVE_UP_CHECK_ITER iterations: unconverged, with its rolled-out plan still
+        breaking a hard constraint by more than GIVE_UP_VIOLATION_M, it is the answer
+        (infeasible); otherwise OSQP carries on from its own iterate, duals and step
+        size. The check falls on a step-size update, so the second part sees the step
+        sizes the uninterrupted solve would."""
+        if not give_up or cap <= GIVE_UP_CHECK_ITER:
+            return osqp_solve(self._solver)
+        self._solver.update_settings(max_iter=GIVE_UP_CHECK_ITER)
+        first = osqp_solve(self._solver)
+        self._max_iter = cap - GIVE_UP_CHECK_ITER
+        self._solver.update_settings(max_iter=self._max_iter)
+        if (first.iterations < GIVE_UP_CHECK_ITER or first.status_val not in _STOPPED_AT_CAP
+                or first.x is None or not all_finite(first.x)):
+            return first
+        N, cfg, qp = self.N, self.settings, self._qp
+        jerk = np.minimum(np.maximum(first.x[3 * N:4 * N], -cfg.max_jerk_mps3),
+                          cfg.max_jerk_mps3)
+        states = qp.rollout_x0 @ x0 + qp.rollout_j @ jerk  # x_1..N as (s, v, a) triples
+        if self._violation(states[0::3], states[1::3], leader_hard, follower,
+                           stop) > GIVE_UP_VIOLATION_M:
+            return first
+        rest = osqp_solve(self._solver)
+        return OSQPResult(rest.status_val, rest.status, first.iterations + rest.iterations,
+                          rest.x, rest.y)
 
     def _plan(self, x0: np.ndarray, jerk: np.ndarray, v_ref: float, leader_hard: np.ndarray,
               leader_comfort: np.ndarray, follower: np.ndarray, stop: float, status: str,

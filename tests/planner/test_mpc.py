@@ -3,6 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import planner.mpc as mpc_module
 from planner.mpc import LongitudinalMPC
 from planner.settings import MPCSettings
 from tests.planner._bits import same_bits
@@ -329,6 +330,41 @@ def test_without_best_effort_a_surely_infeasible_problem_returns_at_once(mpc):
     # a feasible problem is solved as ever
     sol = mpc.solve(np.array([0.0, 20.0, 0.0]), 30.0, FREE, FREE, -FREE, best_effort=False)
     assert sol.feasible and sol.has_plan
+
+
+def _squeeze() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A slow ego between a braking leader ahead and a fast follower closing from
+    behind (the shape of the planner bench's hopeless lane changes): no plan keeps both
+    gaps, but neither the hardest braking nor the hardest acceleration alone shows it."""
+    t = 0.2 * np.arange(1, 26)
+    leader = np.where(t <= 3.0, 10.6 + 5.9 * t - 0.62 * t**2, np.inf)
+    follower = np.where(t >= 1.4, -59.5 + 21.9 * t, -np.inf)
+    return np.array([0.0, 8.0, 0.0]), leader, follower
+
+
+def test_without_best_effort_a_hopeless_solve_is_given_up_after_one_step_size_interval():
+    x0, leader, follower = _squeeze()
+    given_up = LongitudinalMPC(MPCSettings()).solve(x0, 30.0, leader, leader + 0.05, follower,
+                                                    best_effort=False)
+    assert not given_up.feasible and given_up.has_plan
+    assert given_up.iterations == mpc_module.GIVE_UP_CHECK_ITER
+    assert given_up.constraint_violation_m > mpc_module.GIVE_UP_VIOLATION_M
+    # asked for its best effort, the same problem runs to the cap (a cold start: 2 x 200)
+    best = LongitudinalMPC(MPCSettings()).solve(x0, 30.0, leader, leader + 0.05, follower)
+    assert not best.feasible and best.iterations == 2 * MPCSettings().osqp_max_iter
+
+
+def test_a_solve_carried_on_past_the_check_is_the_uninterrupted_solve(monkeypatch):
+    # not given up (the threshold out of reach): 50 iterations, then the rest from OSQP's
+    # own iterate, duals and step size, give the plan of one uninterrupted solve
+    monkeypatch.setattr(mpc_module, "GIVE_UP_VIOLATION_M", np.inf)
+    x0, leader, follower = _squeeze()
+    split = LongitudinalMPC(MPCSettings()).solve(x0, 30.0, leader, leader + 0.05, follower,
+                                                 best_effort=False)
+    whole = LongitudinalMPC(MPCSettings()).solve(x0, 30.0, leader, leader + 0.05, follower)
+    assert split.iterations == whole.iterations > mpc_module.GIVE_UP_CHECK_ITER
+    for name in ("s_m", "speed_mps", "acceleration_mps2", "jerk_mps3"):
+        assert same_bits(getattr(split, name), getattr(whole, name)), name
 
 
 def test_direct_osqp_calls_equal_the_python_wrapper():
