@@ -88,13 +88,12 @@ _STOPPED_AT_CAP = {osqp.SolverStatus.OSQP_MAX_ITER_REACHED,
                    osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
 GIVE_UP_CHECK_ITER = 50  # [-] when a solve nobody needs the best effort of is looked at:
 # OSQP's step-size interval here (its default, 5 x check_termination 10; reset() checks)
-GIVE_UP_VIOLATION_M = 1.0  # [m] ...and given up on when its plan still breaks a hard
-# constraint by more than this. On the planner bench's 1028 scenes 72 solves (11 of them
-# cold starts) would be given up on and none of them ends feasible when carried on (the
-# first that does broke its constraints by 0.5-1 m at 50 iterations); the decisions are
-# the same to the bit.
-# BENCHMARKS.md, "Issue 15: intents at the MPC's 5 Hz and hopeless solves given up
-# (session 14)".
+GIVE_UP_VIOLATION_M = 2.0  # [m] ...and given up on when its plan still breaks a hard
+# constraint by more than this. Carried on instead, none of 420 such solves ended feasible
+# (20 closed-loop episodes on each of five settings, and the planner bench; the closest
+# ended 0.43 m short), while at 1 m 18 of 650 did. A give-up in error drops a lane change
+# for one decision: the ego keeps its lane. BENCHMARKS.md, "Issue 15: intents at the MPC's
+# 5 Hz and hopeless solves given up (session 14)".
 _INFEASIBLE = {
     osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
     osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
