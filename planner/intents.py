@@ -20,6 +20,11 @@ from predictors.intent import EgoAwareIntentModel, IntentModel
 from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
 
+REFRESH_EARLY_FRACTION = 0.25
+"""[-] a refresh of the held intents comes due this share of intent.refresh_period_s early,
+so that a loop's clock jitter does not skip one: with 0.2 s, at 0.15 s (a 5 Hz loop's
+decisions each refresh even when one comes a little early; at 10 Hz every other one)."""
+
 MAX_PRIOR_INTENTS = 4096
 """Prior intents kept by track id between steps before the store starts afresh."""
 
@@ -64,6 +69,12 @@ class IntentSource:
         (then no prior is applied on top: the calibration holds it)."""
         return bool(getattr(self.intent_model, "calibrated", False))
 
+    @property
+    def _min_history_rows(self) -> int:
+        """Rows a track's history needs for the model's own answer (its ``history_rows``,
+        when it has one); a shorter one gets the prior."""
+        return int(getattr(self.intent_model, "history_rows", 1))
+
     def reset(self) -> None:
         """Forget the held intents (a new episode)."""
         self._held.clear()
@@ -79,9 +90,10 @@ class IntentSource:
         ``off_road_ids``: in training no vehicle drove beside the road).
 
         ``time_s``: the observation's time. The model's intents are recomputed all
-        together every settings.refresh_period_s; between refreshes an asked track keeps
-        the model's last intent and only the asked tracks without one are predicted. NaN
-        (or a time before the last refresh: a new episode) refreshes every one."""
+        together every settings.refresh_period_s (REFRESH_EARLY_FRACTION early); between
+        refreshes an asked track keeps the model's last intent and only the asked tracks
+        without one are predicted (those with a history too short for the model get the
+        prior). NaN, or a time not after the last refresh (a new episode), refreshes."""
         if given is None and self.require_observation_intents:
             raise ValueError(f"{self.owner} needs observation.intents "
                              "(the true intents) but the observation has none")
@@ -93,15 +105,21 @@ class IntentSource:
         found.update(self._prior_intents([t.track_id for t in missing
                                           if t.track_id not in asked_ids]))
         asked = [t for t in missing if t.track_id in asked_ids]
-        held = self._held
-        # a small tolerance: the times of a 10 Hz loop are sums of 0.1 with their round-off
-        age = time_s - self._refreshed_s
-        if not 0.0 <= age < self.settings.refresh_period_s - 1e-6:
+        held, min_rows = self._held, self._min_history_rows
+        period = self.settings.refresh_period_s
+        age = time_s - self._refreshed_s  # NaN, or <= 0 (time did not advance): a new episode
+        if not 0.0 < age < (1.0 - REFRESH_EARLY_FRACTION) * period:
             held.clear()
             self._refreshed_s = time_s
         else:
             found.update((t.track_id, held[t.track_id]) for t in asked if t.track_id in held)
-            asked = [t for t in asked if t.track_id not in held]
+            # between refreshes the model is asked only about the newcomers it has a window
+            # for; the others have the prior, as at a refresh (_calibrated)
+            short = [t.track_id for t in asked
+                     if t.track_id not in held and t.history.shape[0] < min_rows]
+            found.update(self._prior_intents(short))
+            asked = [t for t in asked
+                     if t.track_id not in held and t.history.shape[0] >= min_rows]
         if asked:
             # Every track on the road (observation intents or not) is in the scene, so
             # the asked ones see all their neighbours; the ego too (without it the
@@ -123,8 +141,7 @@ class IntentSource:
             calibrated = self._calibrated(asked, predicted)
             found.update(calibrated)
             # held while the history is long enough for the model (a shorter one has the
-            # prior, and is asked again next time: its window may be full then)
-            min_rows = int(getattr(self.intent_model, "history_rows", 1))
+            # prior, and is looked at again next time: its window may be full then)
             held.update((t.track_id, calibrated[t.track_id]) for t in asked
                         if t.track_id in calibrated and t.history.shape[0] >= min_rows)
         for t in asked:
@@ -155,7 +172,7 @@ class IntentSource:
         re-weighted to the traffic prior (settings.intent). A track with a shorter history
         than the model's window (its ``history_rows``, when it has one) gets the prior."""
         prior = np.asarray(self.settings.prior)
-        min_rows = int(getattr(self.intent_model, "history_rows", 1))
+        min_rows = self._min_history_rows
         scored = [t for t in tracks if t.track_id in predicted]  # a gap is reported by _intents
         if not scored:
             return {}

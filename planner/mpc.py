@@ -83,17 +83,16 @@ SLACK_UNIT_M = 0.1  # [m] unit of the hard constraints' slack variables: in deci
 # not scale invariant) needs half the iterations (planner bench: p90 130 -> 60)
 
 _INTERRUPTED = osqp.SolverStatus.OSQP_SIGINT
-# what OSQP says of an iterate stopped by max_iter (within 10x the tolerances: inaccurate)
-_STOPPED_AT_CAP = {osqp.SolverStatus.OSQP_MAX_ITER_REACHED,
-                   osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
-GIVE_UP_CHECK_ITER = 50  # [-] when a solve nobody needs the best effort of is looked at:
-# OSQP's step-size interval here (its default, 5 x check_termination 10; reset() checks)
-GIVE_UP_VIOLATION_M = 2.0  # [m] ...and given up on when its plan still breaks a hard
-# constraint by more than this. Carried on instead, none of 420 such solves ended feasible
-# (20 closed-loop episodes on each of five settings, and the planner bench; the closest
-# ended 0.43 m short), while at 1 m 18 of 650 did. A give-up in error drops a lane change
-# for one decision: the ego keeps its lane. BENCHMARKS.md, "Issue 15: intents at the MPC's
-# 5 Hz and hopeless solves given up (session 14)".
+# what OSQP says of an iterate stopped by max_iter: unconverged, or within 10x the
+# tolerances ("inaccurate"), infeasibility certificates included; a solve looked at after
+# GIVE_UP_CHECK_ITER carries on from any of them, as one uninterrupted solve would
+_CARRY_ON = {osqp.SolverStatus.OSQP_MAX_ITER_REACHED,
+             osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+             osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
+             osqp.SolverStatus.OSQP_DUAL_INFEASIBLE_INACCURATE}
+GIVE_UP_CHECK_ITER = 50  # [-] when a solve nobody needs the best effort of is looked at
+# (MPCSettings.give_up_violation_m): OSQP's step-size interval here (its default, 5 x
+# check_termination 10; reset() checks that they agree)
 _INFEASIBLE = {
     osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
     osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
@@ -644,8 +643,8 @@ class LongitudinalMPC:
         (``has_plan`` False, the max-braking profile) instead of the least-violation
         plan; for a caller that only ranks feasible candidates (it saves the ~0.3 ms
         of a best-effort solve). Such a solve is also given up once it is plainly
-        hopeless (GIVE_UP_VIOLATION_M after GIVE_UP_CHECK_ITER iterations: the plan of
-        that iterate, infeasible)."""
+        hopeless (``mpc.give_up_violation_m`` after GIVE_UP_CHECK_ITER iterations: the plan
+        of that iterate, infeasible)."""
         N, qp, L = self.N, self._qp, self._layout
         s0, v0, a0 = np.asarray(x0, dtype=float).tolist()
         s0, v0, a0 = _projected(s0, v0, a0, self.settings)  # = project_initial_state
@@ -686,9 +685,7 @@ class LongitudinalMPC:
         # A cold start (first solve of an episode) has no warm start: twice the cap.
         cap = (min(BEST_EFFORT_MAX_ITER, self.settings.osqp_max_iter) if surely_infeasible
                else self.settings.osqp_max_iter * (2 if self._last_z is None else 1))
-        if cap != self._max_iter:
-            self._solver.update_settings(max_iter=cap)
-            self._max_iter = cap
+        self._set_max_iter(cap)
         # Warm start from the last plan that kept the hard constraints: a best-effort
         # solve leaves duals of the size of the penalty in OSQP, which would slow the
         # next, usually feasible, solve down.
@@ -700,8 +697,8 @@ class LongitudinalMPC:
             self._solver.warm_start(x=x_start)
         self._restore_y = False
         self._unsolved = False
-        res = self._solve_or_give_up(cap, x0, leader_hard, follower, stop,
-                                     give_up=not best_effort and not surely_infeasible)
+        res = self._solve_or_give_up(cap, x0, v_ref, leader_hard, leader_comfort, follower,
+                                     stop, give_up=not best_effort and not surely_infeasible)
         if res.status_val == _INTERRUPTED:
             # OSQP installs its own SIGINT handler during a solve: a Ctrl-C then only
             # ends the solve ("interrupted") and never reaches Python. Hand it on.
@@ -730,34 +727,45 @@ class LongitudinalMPC:
             self._restore_y = True
         return sol
 
-    def _solve_or_give_up(self, cap: int, x0: np.ndarray, leader_hard: np.ndarray,
+    def _solve_or_give_up(self, cap: int, x0: np.ndarray, v_ref: float,
+                          leader_hard: np.ndarray, leader_comfort: np.ndarray,
                           follower: np.ndarray, stop: float, give_up: bool) -> OSQPResult:
         """OSQP's solve within ``cap`` iterations. With ``give_up`` (a solve whose best
-        effort nobody asked for) the iterate is looked at after
-        GIVE_UP_CHECK_ITER iterations: unconverged, with its rolled-out plan still
-        breaking a hard constraint by more than GIVE_UP_VIOLATION_M, it is the answer
+        effort nobody asked for) the iterate is looked at after GIVE_UP_CHECK_ITER
+        iterations: unconverged, with its jerks' rollout breaking a hard constraint by
+        more than ``mpc.give_up_violation_m``, it is the answer
         (infeasible); otherwise OSQP carries on from its own iterate, duals and step
-        size. The check falls on a step-size update, so the second part sees the step
-        sizes the uninterrupted solve would."""
+        size. The check falls on a step-size update, so a solve carried on gives the plan
+        and iteration count of one uninterrupted solve. One given up leaves OSQP the step
+        size of its 50 iterations, so this MPC's next solves may differ from what they
+        would have been by centimetres, until the next reset."""
         if not give_up or cap <= GIVE_UP_CHECK_ITER:
             return osqp_solve(self._solver)
-        self._solver.update_settings(max_iter=GIVE_UP_CHECK_ITER)
+        self._set_max_iter(GIVE_UP_CHECK_ITER)
         first = osqp_solve(self._solver)
-        self._max_iter = cap - GIVE_UP_CHECK_ITER
-        self._solver.update_settings(max_iter=self._max_iter)
-        if (first.iterations < GIVE_UP_CHECK_ITER or first.status_val not in _STOPPED_AT_CAP
-                or first.x is None or not all_finite(first.x)):
+        if first.iterations < GIVE_UP_CHECK_ITER or first.status_val not in _CARRY_ON:
             return first
-        N, cfg, qp = self.N, self.settings, self._qp
-        jerk = np.minimum(np.maximum(first.x[3 * N:4 * N], -cfg.max_jerk_mps3),
-                          cfg.max_jerk_mps3)
-        states = qp.rollout_x0 @ x0 + qp.rollout_j @ jerk  # x_1..N as (s, v, a) triples
-        if self._violation(states[0::3], states[1::3], leader_hard, follower,
-                           stop) > GIVE_UP_VIOLATION_M:
-            return first
+        if first.x is not None and all_finite(first.x):
+            # judged on the iterate's jerks rolled out as they are (the threshold's evidence
+            # is of this test; the answer's own plan also saturates speed and acceleration,
+            # which on a gap behind a car made a solve that ends feasible look 2.2 m off)
+            N, cfg, qp = self.N, self.settings, self._qp
+            jerk = np.minimum(np.maximum(first.x[3 * N:4 * N], -cfg.max_jerk_mps3),
+                              cfg.max_jerk_mps3)
+            states = qp.rollout_x0 @ x0 + qp.rollout_j @ jerk  # x_1..N as (s, v, a) triples
+            if self._violation(states[0::3], states[1::3], leader_hard, follower,
+                               stop) > cfg.give_up_violation_m:
+                return first
+        self._set_max_iter(cap - GIVE_UP_CHECK_ITER)
         rest = osqp_solve(self._solver)
         return OSQPResult(rest.status_val, rest.status, first.iterations + rest.iterations,
                           rest.x, rest.y)
+
+    def _set_max_iter(self, max_iter: int) -> None:
+        """OSQP's iteration cap for the next solve (set only when it changes)."""
+        if max_iter != self._max_iter:
+            self._solver.update_settings(max_iter=max_iter)
+            self._max_iter = max_iter
 
     def _plan(self, x0: np.ndarray, jerk: np.ndarray, v_ref: float, leader_hard: np.ndarray,
               leader_comfort: np.ndarray, follower: np.ndarray, stop: float, status: str,

@@ -109,11 +109,21 @@ class MPCSettings:
     # that plan is judged (cold starts get twice this); planner-bench feasible solves converge
     # in 40 (median) to 60 (p90) iterations, 0.1 % run to the cap
     osqp_eps: float = 1e-4
+    give_up_violation_m: float = 2.0
+    """[m] a solve whose best effort nobody asked for (a lane change or gap ranked only if
+    feasible) is given up after 50 iterations (planner.mpc.GIVE_UP_CHECK_ITER) when its plan
+    still breaks a hard constraint by more than this. Carried on instead, none of 420 such
+    solves ended feasible (the planner bench and 20 closed-loop episodes on each of five
+    settings; the closest ended 0.43 m short), while at 1 m 18 of 650 did. One given up in
+    error drops a lane change for a decision: the ego keeps its lane. A large value (1e9)
+    never gives up. BENCHMARKS.md, "Issue 15: intents at the MPC's 5 Hz and hopeless solves
+    given up (session 14)"."""
 
     def __post_init__(self) -> None:
         check_numbers(self, positive=("dt_s", "horizon_steps", "desired_speed_mps",
                                       "max_speed_mps", "osqp_max_iter", "osqp_eps",
-                                      "weight_violation", "feasibility_tolerance_m"))
+                                      "weight_violation", "feasibility_tolerance_m",
+                                      "give_up_violation_m"))
         if self.horizon_steps > MAX_HORIZON_STEPS or (
                 self.dt_s * self.horizon_steps > MAX_HORIZON_S + 1e-9):
             raise ValueError(

@@ -21,6 +21,7 @@ mpc:
   weight_violation: 3000.0  # exact (L1) penalty per m of hard-constraint slack: > any multiplier
   weight_violation_quadratic: 100.0
   feasibility_tolerance_m: 0.05  # slack beyond this: a best-effort plan, not a feasible one
+  give_up_violation_m: 2.0  # a lane change's solve still this far off after 50 iterations is infeasible
 motion:
   lane_change_duration_s: 4.0
   max_lane_change_heading_rad: 0.785  # lateral speed <= speed * tan(this): stopped cars stay

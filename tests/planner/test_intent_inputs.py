@@ -318,14 +318,17 @@ class _CountingModel:
 
 def _drive(planner: HybridPlanner, times_s: list[float], joining_at_s: float = np.inf
            ) -> list[dict[int, IntentDistribution]]:
-    """The steady scene at ``times_s``; a car joins beside the ego from ``joining_at_s``."""
+    """The steady scene at ``times_s``; a car joins beside the ego from ``joining_at_s``
+    (its history: one row a decision since)."""
     planner.reset(THREE_LANES)
     out = []
     for k, time_s in enumerate(times_s):
         tracks = _steady_tracks(k, THREE_LANES)
         if time_s >= joining_at_s:
-            history = np.array([[time_s, 0.0, float(THREE_LANES.lane_center_m(1)), SPEED_MPS,
-                                 0.0]])
+            seen = np.array([t for t in times_s[:k + 1] if t >= joining_at_s])
+            history = np.column_stack([seen, SPEED_MPS * (seen - time_s),
+                                       np.full(seen.size, float(THREE_LANES.lane_center_m(1))),
+                                       np.full(seen.size, SPEED_MPS), np.zeros(seen.size)])
             tracks = (*tracks, Track(99, history[-1, 1:].copy(), np.eye(4) * 0.01, history))
         ego = EgoState(SPEED_MPS * time_s, float(THREE_LANES.lane_center_m(2)), SPEED_MPS, 2)
         out.append(planner.plan(Observation(ego, tracks, THREE_LANES, time_s)).intents)
@@ -366,3 +369,30 @@ def test_intents_are_recomputed_every_decision_at_5_hz_or_with_refresh_period_0(
 def test_a_negative_refresh_period_is_rejected_by_name():
     with pytest.raises(ValueError, match="intent.refresh_period_s"):
         PlannerSettings.from_dict({"intent": {"refresh_period_s": -0.1}})
+
+
+def test_between_refreshes_a_newcomer_too_short_for_the_window_gets_the_prior_unasked():
+    class ThreeRows(_CountingModel):
+        history_rows = 3
+
+    model = ThreeRows()
+    intents = _drive(HybridPlanner(intent_model=model), [0.1 * k for k in range(8)],
+                     joining_at_s=0.05)
+    # 99 joins at 0.1 s (1 row), 0.2 s refresh (2 rows: asked, the prior), 0.3 s (3 rows:
+    # its window is full between refreshes: asked alone), then held
+    assert [99 in c for c in model.calls] == [False, True, True, True, True]
+    assert model.calls[2] == frozenset({99})
+    prior = np.asarray(HybridPlanner().settings.intent.prior)
+    np.testing.assert_allclose(intents[1][99].probabilities, prior)  # asked about at no call
+    np.testing.assert_allclose(intents[2][99].probabilities, prior)
+    assert intents[3][99].probabilities[0] == pytest.approx(0.03)  # the model's, held at 0.4
+    assert intents[4][99].probabilities[0] == pytest.approx(0.04)
+
+
+def test_a_refresh_comes_due_a_little_early_and_a_repeated_time_refreshes():
+    jittery = _CountingModel()  # 5 Hz with a decision 5 ms early: still every decision
+    _drive(HybridPlanner(intent_model=jittery), [0.0, 0.2, 0.395, 0.6])
+    assert len(jittery.calls) == 4
+    repeated = _CountingModel()  # the same time again: a new episode, asked again
+    _drive(HybridPlanner(intent_model=repeated), [0.0, 0.0])
+    assert len(repeated.calls) == 2

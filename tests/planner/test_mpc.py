@@ -348,23 +348,43 @@ def test_without_best_effort_a_hopeless_solve_is_given_up_after_one_step_size_in
                                                     best_effort=False)
     assert not given_up.feasible and given_up.has_plan
     assert given_up.iterations == mpc_module.GIVE_UP_CHECK_ITER
-    assert given_up.constraint_violation_m > mpc_module.GIVE_UP_VIOLATION_M
+    assert given_up.constraint_violation_m > MPCSettings().give_up_violation_m
     # asked for its best effort, the same problem runs to the cap (a cold start: 2 x 200)
     best = LongitudinalMPC(MPCSettings()).solve(x0, 30.0, leader, leader + 0.05, follower)
     assert not best.feasible and best.iterations == 2 * MPCSettings().osqp_max_iter
 
 
-def test_a_solve_carried_on_past_the_check_is_the_uninterrupted_solve(monkeypatch):
+def test_a_solve_carried_on_past_the_check_is_the_uninterrupted_solve():
     # not given up (the threshold out of reach): 50 iterations, then the rest from OSQP's
     # own iterate, duals and step size, give the plan of one uninterrupted solve
-    monkeypatch.setattr(mpc_module, "GIVE_UP_VIOLATION_M", np.inf)
+    never = MPCSettings(give_up_violation_m=1e9)
     x0, leader, follower = _squeeze()
-    split = LongitudinalMPC(MPCSettings()).solve(x0, 30.0, leader, leader + 0.05, follower,
-                                                 best_effort=False)
-    whole = LongitudinalMPC(MPCSettings()).solve(x0, 30.0, leader, leader + 0.05, follower)
+    split = LongitudinalMPC(never).solve(x0, 30.0, leader, leader + 0.05, follower,
+                                         best_effort=False)
+    whole = LongitudinalMPC(never).solve(x0, 30.0, leader, leader + 0.05, follower)
     assert split.iterations == whole.iterations > mpc_module.GIVE_UP_CHECK_ITER
     for name in ("s_m", "speed_mps", "acceleration_mps2", "jerk_mps3"):
         assert same_bits(getattr(split, name), getattr(whole, name)), name
+
+
+def test_a_feasible_solve_past_the_check_converges_as_one_solve_and_leaves_the_full_cap():
+    # a leader 12 m ahead at 15 m/s behind which the 20 m/s ego settles: feasible, and
+    # converged only after the check (170 iterations cold)
+    t = 0.2 * np.arange(1, 26)
+    leader = 12.0 + 15.0 * t
+    x0, settings = np.array([0.0, 20.0, 0.0]), MPCSettings()
+    split_mpc, whole_mpc = LongitudinalMPC(settings), LongitudinalMPC(settings)
+    split = split_mpc.solve(x0, 30.0, leader, leader + 5.0, -FREE, best_effort=False)
+    whole = whole_mpc.solve(x0, 30.0, leader, leader + 5.0, -FREE)
+    assert split.feasible and split.iterations == whole.iterations > 50
+    assert same_bits(split.s_m, whole.s_m) and same_bits(split.jerk_mps3, whole.jerk_mps3)
+    # the next (warm) solve of each runs under the same cap and plans the same
+    x1 = np.array([0.0, float(split.speed_mps[1]), float(split.acceleration_mps2[1])])
+    after_split = split_mpc.solve(x1, 30.0, leader, leader + 5.0, -FREE)
+    after_whole = whole_mpc.solve(x1, 30.0, leader, leader + 5.0, -FREE)
+    assert split_mpc._solver.settings.max_iter == settings.osqp_max_iter  # warm: 1 x
+    assert after_split.feasible and after_split.iterations == after_whole.iterations
+    assert same_bits(after_split.s_m, after_whole.s_m)
 
 
 def test_direct_osqp_calls_equal_the_python_wrapper():
