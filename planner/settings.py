@@ -311,8 +311,8 @@ class IntentSettings:
     gets its begun probability from the current state (begun_probability). 0.2 s is the
     MPC's own grid: at the loop's 10 Hz the model runs every other decision, at 5 Hz every
     decision (planner.intents.REFRESH_EARLY_FRACTION). A LearnedIntentModel refreshes the
-    driving styles every fifth call, so at 10 Hz about every second. BENCHMARKS.md, "Issue 15: intents at the MPC's 5 Hz and hopeless solves given
-    up (session 14)"."""
+    driving styles every fifth call, so at 10 Hz about every second. BENCHMARKS.md, "Issue
+    15: intents at the MPC's 5 Hz and hopeless solves given up (session 14)"."""
     model_precision: str = "int8"
     """The arithmetic of the shipped intent model when the loop builds it (sims,
     ``lanechange bench``): "int8" (predictors.intent.SA_LSTM_PRECISIONS: the SA-LSTM's
