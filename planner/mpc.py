@@ -697,8 +697,8 @@ class LongitudinalMPC:
             self._solver.warm_start(x=x_start)
         self._restore_y = False
         self._unsolved = False
-        res = self._solve_or_give_up(cap, x0, v_ref, leader_hard, leader_comfort, follower,
-                                     stop, give_up=not best_effort and not surely_infeasible)
+        res = self._solve_or_give_up(cap, x0, leader_hard, follower, stop,
+                                     give_up=not best_effort and not surely_infeasible)
         if res.status_val == _INTERRUPTED:
             # OSQP installs its own SIGINT handler during a solve: a Ctrl-C then only
             # ends the solve ("interrupted") and never reaches Python. Hand it on.
@@ -727,18 +727,17 @@ class LongitudinalMPC:
             self._restore_y = True
         return sol
 
-    def _solve_or_give_up(self, cap: int, x0: np.ndarray, v_ref: float,
-                          leader_hard: np.ndarray, leader_comfort: np.ndarray,
+    def _solve_or_give_up(self, cap: int, x0: np.ndarray, leader_hard: np.ndarray,
                           follower: np.ndarray, stop: float, give_up: bool) -> OSQPResult:
         """OSQP's solve within ``cap`` iterations. With ``give_up`` (a solve whose best
         effort nobody asked for) the iterate is looked at after GIVE_UP_CHECK_ITER
         iterations: unconverged, with its jerks' rollout breaking a hard constraint by
-        more than ``mpc.give_up_violation_m``, it is the answer
-        (infeasible); otherwise OSQP carries on from its own iterate, duals and step
-        size. The check falls on a step-size update, so a solve carried on gives the plan
-        and iteration count of one uninterrupted solve. One given up leaves OSQP the step
-        size of its 50 iterations, so this MPC's next solves may differ from what they
-        would have been by centimetres, until the next reset."""
+        more than ``mpc.give_up_violation_m``, it is the answer (infeasible); otherwise
+        OSQP carries on from its own iterate, duals and step size. The check falls on a
+        step-size update, so a solve carried on gives the plan and iteration count of one
+        uninterrupted solve. One given up leaves OSQP the step size of its 50 iterations,
+        so this MPC's next solves may differ from what they would have been by
+        centimetres, until the next reset."""
         if not give_up or cap <= GIVE_UP_CHECK_ITER:
             return osqp_solve(self._solver)
         self._set_max_iter(GIVE_UP_CHECK_ITER)
