@@ -112,14 +112,18 @@ class IntentSource:
             held.clear()
             self._refreshed_s = time_s
         else:
-            found.update((t.track_id, held[t.track_id]) for t in asked if t.track_id in held)
             # between refreshes the model is asked only about the newcomers it has a window
             # for; the others have the prior, as at a refresh (_calibrated)
-            short = [t.track_id for t in asked
-                     if t.track_id not in held and t.history.shape[0] < min_rows]
+            newcomers, short = [], []
+            for t in asked:
+                if t.track_id in held:
+                    found[t.track_id] = held[t.track_id]
+                elif t.history.shape[0] < min_rows:
+                    short.append(t.track_id)
+                else:
+                    newcomers.append(t)
             found.update(self._prior_intents(short))
-            asked = [t for t in asked
-                     if t.track_id not in held and t.history.shape[0] >= min_rows]
+            asked = newcomers
         if asked:
             # Every track on the road (observation intents or not) is in the scene, so
             # the asked ones see all their neighbours; the ego too (without it the

@@ -748,17 +748,22 @@ class LongitudinalMPC:
             # judged on the iterate's jerks rolled out as they are (the threshold's evidence
             # is of this test; the answer's own plan also saturates speed and acceleration,
             # which on a gap behind a car made a solve that ends feasible look 2.2 m off)
-            N, cfg, qp = self.N, self.settings, self._qp
-            jerk = np.minimum(np.maximum(first.x[3 * N:4 * N], -cfg.max_jerk_mps3),
-                              cfg.max_jerk_mps3)
-            states = qp.rollout_x0 @ x0 + qp.rollout_j @ jerk  # x_1..N as (s, v, a) triples
+            N = self.N
+            _, states = self._rollout(x0, first.x[3 * N:4 * N])
             if self._violation(states[0::3], states[1::3], leader_hard, follower,
-                               stop) > cfg.give_up_violation_m:
+                               stop) > self.settings.give_up_violation_m:
                 return first
         self._set_max_iter(cap - GIVE_UP_CHECK_ITER)
         rest = osqp_solve(self._solver)
         return OSQPResult(rest.status_val, rest.status, first.iterations + rest.iterations,
                           rest.x, rest.y)
+
+    def _rollout(self, x0: np.ndarray, jerk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The jerks clipped to the limit, and the states x_1..N they give from ``x0``
+        through the exact dynamics, (3N,) as (s, v, a) triples (not saturated)."""
+        cfg, qp = self.settings, self._qp
+        jerk = np.minimum(np.maximum(jerk, -cfg.max_jerk_mps3), cfg.max_jerk_mps3)
+        return jerk, qp.rollout_x0 @ x0 + qp.rollout_j @ jerk
 
     def _set_max_iter(self, max_iter: int) -> None:
         """OSQP's iteration cap for the next solve (set only when it changes)."""
@@ -777,8 +782,7 @@ class LongitudinalMPC:
         if alternatives:
             return self._plan_numpy(x0, jerk, v_ref, leader_hard, leader_comfort, follower,
                                     stop, status, iterations, alternatives)
-        jerk = np.minimum(np.maximum(jerk, -cfg.max_jerk_mps3), cfg.max_jerk_mps3)
-        X = qp.rollout_x0 @ x0 + qp.rollout_j @ jerk
+        jerk, X = self._rollout(x0, jerk)
         states = np.empty((3, N + 1))
         if not _states_within_limits(X, x0, self._limits, states):
             return self._plan_numpy(x0, jerk, v_ref, leader_hard, leader_comfort, follower,
@@ -815,9 +819,9 @@ class LongitudinalMPC:
         reached. ``alternatives``: other plans (s, v, a, jerk) (the hardest braking and
         acceleration when the hard problem is surely infeasible); the least violation
         of all is the plan."""
-        cfg, qp = self.settings, self._qp
-        jerk = np.minimum(np.maximum(jerk, -cfg.max_jerk_mps3), cfg.max_jerk_mps3)
-        X = (qp.rollout_x0 @ x0 + qp.rollout_j @ jerk).reshape(self.N, 3)
+        cfg = self.settings
+        jerk, X = self._rollout(x0, jerk)
+        X = X.reshape(self.N, 3)
         s, v, a = X[:, 0], X[:, 1], X[:, 2]
         slack = 0.02  # [m/s, m/s^2] about what OSQP keeps bounds to: not worth the slow path
         if (a.min() < -cfg.max_braking_mps2 - slack
