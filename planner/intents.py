@@ -22,8 +22,8 @@ from predictors.road import LaneLayout
 
 REFRESH_EARLY_FRACTION = 0.25
 """[-] a refresh of the held intents comes due this share of intent.refresh_period_s early,
-so that a loop's clock jitter does not skip one: with 0.2 s, at 0.15 s (a 5 Hz loop's
-decisions each refresh even when one comes a little early; at 10 Hz every other one)."""
+so that a loop's clock jitter does not skip one: with 0.4 s, at 0.3 s (a 2.5 Hz loop's
+decisions each refresh even when one comes a little early)."""
 
 MAX_PRIOR_INTENTS = 4096
 """Prior intents kept by track id between steps before the store starts afresh."""
@@ -51,8 +51,9 @@ class IntentSource:
         self._priors: dict[int, IntentDistribution] = {}  # by track id (settings are frozen)
         self._held: dict[int, IntentDistribution] = {}
         """The model's last intent of each asked track, kept until the next refresh
-        (settings.refresh_period_s)."""
+        (settings.refresh_decisions, refresh_period_s)."""
         self._refreshed_s = -math.inf  # when the model last predicted every asked track
+        self._since_refresh = 0  # decisions since then
         if not hasattr(model, "calibrated"):
             # a wrapper around a calibrated model that drops the attribute would get the
             # prior twice: say what is assumed
@@ -79,6 +80,7 @@ class IntentSource:
         """Forget the held intents (a new episode)."""
         self._held.clear()
         self._refreshed_s = -math.inf
+        self._since_refresh = 0
 
     def intents(self, lanes: LaneLayout, given: dict[int, IntentDistribution] | None,
                 tracks: Sequence[Track], ego_track: Track, asked_ids: set[int],
@@ -90,7 +92,8 @@ class IntentSource:
         ``off_road_ids``: in training no vehicle drove beside the road).
 
         ``time_s``: the observation's time. The model's intents are recomputed all
-        together every settings.refresh_period_s (REFRESH_EARLY_FRACTION early); between
+        together at every settings.refresh_decisions-th call (one a decision), or sooner
+        once they are settings.refresh_period_s old (REFRESH_EARLY_FRACTION early); between
         refreshes an asked track keeps the model's last intent and only the asked tracks
         without one are predicted (those with a history too short for the model get the
         prior). NaN, or a time not after the last refresh (a new episode), refreshes."""
@@ -108,9 +111,12 @@ class IntentSource:
         held, min_rows = self._held, self._min_history_rows
         period = self.settings.refresh_period_s
         age = time_s - self._refreshed_s  # NaN, or <= 0 (time did not advance): a new episode
-        if not 0.0 < age < (1.0 - REFRESH_EARLY_FRACTION) * period:
+        self._since_refresh += 1
+        if (self._since_refresh >= self.settings.refresh_decisions
+                or not 0.0 < age < (1.0 - REFRESH_EARLY_FRACTION) * period):
             held.clear()
             self._refreshed_s = time_s
+            self._since_refresh = 0
         else:
             # between refreshes the model is asked only about the newcomers it has a window
             # for; the others have the prior, as at a refresh (_calibrated)

@@ -303,16 +303,21 @@ class IntentSettings:
     begun_probability: float = 0.5  # [-] ...and its mode gets at least this probability
     # (the traffic prior, calibrated or re-weighted, and the ramp prior would otherwise
     # all but drop it)
-    refresh_period_s: float = 0.2
-    """[s] how often the model's intents of the tracks already predicted are recomputed:
-    all of them together once this long has passed (at least every decision: 0). Between
-    refreshes a track keeps the model's last intent, a track new to the asked set (or whose
-    history has just grown long enough) is predicted at once, and a lane change under way
-    gets its begun probability from the current state (begun_probability). 0.2 s is the
-    MPC's own grid: at the loop's 10 Hz the model runs every other decision, at 5 Hz every
-    decision (planner.intents.REFRESH_EARLY_FRACTION). A LearnedIntentModel refreshes the
-    driving styles every fifth call, so at 10 Hz about every second. BENCHMARKS.md, "Issue
-    15: intents at the MPC's 5 Hz and hopeless solves given up (session 14)"."""
+    refresh_decisions: int = 2
+    """[-] the model's intents of the tracks already predicted are recomputed, all together,
+    at every refresh_decisions-th decision, or sooner once they are refresh_period_s old
+    (1: at every decision). Between refreshes a track keeps the model's last intent, a
+    track new to the asked set (or whose history has just grown long enough) is predicted
+    at once, and a lane change under way gets its begun probability from the current state
+    (begun_probability). With 2 and 0.4 s the model runs every other decision at the loop's
+    10 Hz (every 0.2 s) and at 5 Hz (every 0.4 s: the rate the alternatives are planned at,
+    decision.alternatives_every), at every decision from 2.5 Hz down. A LearnedIntentModel
+    refreshes the driving styles every fifth call. BENCHMARKS.md, "Issue 15: the intents at
+    every other decision (session 15)"."""
+    refresh_period_s: float = 0.4
+    """[s] the longest the model's intents are held: a refresh comes due once they are this
+    old (planner.intents.REFRESH_EARLY_FRACTION early), whatever refresh_decisions says;
+    0: at every decision."""
     model_precision: str = "int8"
     """The arithmetic of the shipped intent model when the loop builds it (sims,
     ``lanechange bench``): "int8" (predictors.intent.SA_LSTM_PRECISIONS: the SA-LSTM's
@@ -333,6 +338,10 @@ class IntentSettings:
         if not self.begun_lateral_speed_mps > 0.0:
             raise ValueError("IntentSettings.begun_lateral_speed_mps must be positive, got "
                              f"{self.begun_lateral_speed_mps}")
+        if (isinstance(self.refresh_decisions, bool) or not isinstance(self.refresh_decisions, int)
+                or self.refresh_decisions < 1):
+            raise ValueError(f"intent.refresh_decisions: expected a whole number of decisions "
+                             f">= 1, got {self.refresh_decisions!r}")
 
     @property
     def prior(self) -> tuple[float, float, float]:

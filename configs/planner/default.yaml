@@ -92,11 +92,14 @@ intent:
   # begun_probability for that lane change, whatever the model and the prior say.
   begun_lateral_speed_mps: 0.5
   begun_probability: 0.5
-  # The model's intents are recomputed every this many seconds, all together; between
-  # refreshes a track keeps its last one (a newly asked track is predicted at once, and
-  # begun_probability follows the current state). 0.2 s is the MPC's grid: the model runs
-  # every other decision at the loop's 10 Hz, every decision at 5 Hz; 0: every decision.
-  refresh_period_s: 0.2
+  # The model's intents are recomputed, all together, at every refresh_decisions-th
+  # decision, or sooner once they are refresh_period_s old; between refreshes a track keeps
+  # its last one (a newly asked track is predicted at once, and begun_probability follows
+  # the current state). 2 and 0.4 s: the model runs every other decision at the loop's
+  # 10 Hz (0.2 s) and at 5 Hz (0.4 s, the alternatives' turn), every decision from 2.5 Hz
+  # down; refresh_decisions 1 (or refresh_period_s 0): every decision.
+  refresh_decisions: 2
+  refresh_period_s: 0.4
   # The shipped intent model's arithmetic when the loop builds it: int8 (the SA-LSTM's
   # LSTM in 8-bit integers: 0.3 ms less per call for 50 vehicles; on the real US-101 and
   # Peachtree rows the same scores as float32 to the third digit; BENCHMARKS.md, "Issue

@@ -341,7 +341,7 @@ def test_the_models_intents_are_held_between_refreshes_and_a_new_track_is_asked_
                      joining_at_s=0.25)
     asked = model.calls[0]
     assert 1 in asked and 99 not in asked
-    # refreshed at 0, 0.2 and 0.4 s (the MPC's grid); in between only the newcomer, at 0.3 s
+    # refreshed every other decision (0, 0.2, 0.4 s); in between only the newcomer, at 0.3 s
     assert model.calls == [asked, asked, frozenset({99}), asked | {99}]
     for held, made in ((1, 0), (3, 2), (5, 4)):  # the decision after a refresh: its intents
         assert intents[held][1].probabilities[0] == intents[made][1].probabilities[0]
@@ -350,14 +350,20 @@ def test_the_models_intents_are_held_between_refreshes_and_a_new_track_is_asked_
     assert intents[5][99].probabilities[0] == pytest.approx(0.04)
 
 
-def test_intents_are_recomputed_every_decision_at_5_hz_or_with_refresh_period_0():
+def test_intents_are_recomputed_every_other_decision_at_5_hz_and_every_one_at_2_5_hz():
     five_hz = _CountingModel()
-    _drive(HybridPlanner(intent_model=five_hz), [0.2 * k for k in range(4)])
-    assert len(five_hz.calls) == 4
-    every = _CountingModel()
-    settings = PlannerSettings.from_dict({"intent": {"refresh_period_s": 0.0}})
-    _drive(HybridPlanner(settings, intent_model=every), [0.1 * k for k in range(4)])
-    assert len(every.calls) == 4
+    intents = _drive(HybridPlanner(intent_model=five_hz), [0.2 * k for k in range(5)])
+    assert len(five_hz.calls) == 3  # at 0, 0.4 and 0.8 s
+    assert intents[1][1].probabilities[0] == intents[0][1].probabilities[0]
+    assert intents[2][1].probabilities[0] == pytest.approx(0.02)
+    slow = _CountingModel()  # 2.5 Hz: the intents would be 0.8 s old at a second decision
+    _drive(HybridPlanner(intent_model=slow), [0.4 * k for k in range(4)])
+    assert len(slow.calls) == 4
+    for every_decision in ({"refresh_decisions": 1}, {"refresh_period_s": 0.0}):
+        every = _CountingModel()
+        settings = PlannerSettings.from_dict({"intent": every_decision})
+        _drive(HybridPlanner(settings, intent_model=every), [0.1 * k for k in range(4)])
+        assert len(every.calls) == 4, every_decision
     # a reset (a new episode) forgets the held intents: its first decision asks again
     model = _CountingModel()
     planner = HybridPlanner(intent_model=model)
@@ -366,9 +372,12 @@ def test_intents_are_recomputed_every_decision_at_5_hz_or_with_refresh_period_0(
     assert len(model.calls) == 2
 
 
-def test_a_negative_refresh_period_is_rejected_by_name():
+def test_a_negative_refresh_period_or_a_refresh_count_below_one_is_rejected_by_name():
     with pytest.raises(ValueError, match="intent.refresh_period_s"):
         PlannerSettings.from_dict({"intent": {"refresh_period_s": -0.1}})
+    for count in (0, 1.5, True):
+        with pytest.raises(ValueError, match="intent.refresh_decisions"):
+            PlannerSettings.from_dict({"intent": {"refresh_decisions": count}})
 
 
 def test_between_refreshes_a_newcomer_too_short_for_the_window_gets_the_prior_unasked():
@@ -390,9 +399,12 @@ def test_between_refreshes_a_newcomer_too_short_for_the_window_gets_the_prior_un
 
 
 def test_a_refresh_comes_due_a_little_early_and_a_repeated_time_refreshes():
-    jittery = _CountingModel()  # 5 Hz with a decision 5 ms early: still every decision
-    _drive(HybridPlanner(intent_model=jittery), [0.0, 0.2, 0.395, 0.6])
+    jittery = _CountingModel()  # 2.5 Hz with a decision 5 ms early: still every decision
+    _drive(HybridPlanner(intent_model=jittery), [0.0, 0.4, 0.795, 1.2])
     assert len(jittery.calls) == 4
+    five_hz = _CountingModel()  # 5 Hz, the same: every other decision
+    _drive(HybridPlanner(intent_model=five_hz), [0.0, 0.2, 0.395, 0.6])
+    assert len(five_hz.calls) == 2
     repeated = _CountingModel()  # the same time again: a new episode, asked again
     _drive(HybridPlanner(intent_model=repeated), [0.0, 0.0])
     assert len(repeated.calls) == 2
