@@ -385,8 +385,11 @@ class HybridPlanner(Planner):
         off_road = {tid for tid, o in zip(preds.track_ids, preds.off_road.tolist(), strict=True)
                     if o}
         given = observation.intents if self.use_observation_intents else None
+        # the decision's number counts every plan() call since reset, the ones that failed
+        # before this stage too: the refreshes keep their turn
         intents = self._intent_source.intents(lanes, given, tracks, ego_track, asked_ids,
-                                              off_road, observation.time_s)
+                                              off_road, observation.time_s,
+                                              decision=len(self.decision_times_s))
         probs, alpha = mode_weights(preds, intents)
         predicted = np.array([given is None or tid not in given for tid in preds.track_ids],
                              dtype=bool)  # true intents (the oracle's) are kept as given

@@ -22,8 +22,9 @@ from predictors.road import LaneLayout
 
 REFRESH_EARLY_FRACTION = 0.25
 """[-] a refresh of the held intents comes due this share of intent.refresh_period_s early,
-so that a loop's clock jitter does not skip one: with 0.4 s, at 0.3 s (a 2.5 Hz loop's
-decisions each refresh even when one comes a little early)."""
+so that a loop's clock jitter does not skip one: with 0.4 s, held intents are never used
+0.3 s old or older (a 2.5 Hz loop's decisions each refresh even when one comes a little
+early)."""
 
 MAX_PRIOR_INTENTS = 4096
 """Prior intents kept by track id between steps before the store starts afresh."""
@@ -53,7 +54,8 @@ class IntentSource:
         """The model's last intent of each asked track, kept until the next refresh
         (settings.refresh_decisions, refresh_period_s)."""
         self._refreshed_s = -math.inf  # when the model last predicted every asked track
-        self._since_refresh = 0  # decisions since then
+        self._refreshed_at: int | None = None  # at which decision
+        self._calls = 0  # the decisions' numbers when the caller gives none
         if not hasattr(model, "calibrated"):
             # a wrapper around a calibrated model that drops the attribute would get the
             # prior twice: say what is assumed
@@ -80,23 +82,26 @@ class IntentSource:
         """Forget the held intents (a new episode)."""
         self._held.clear()
         self._refreshed_s = -math.inf
-        self._since_refresh = 0
+        self._refreshed_at = None
+        self._calls = 0
 
     def intents(self, lanes: LaneLayout, given: dict[int, IntentDistribution] | None,
                 tracks: Sequence[Track], ego_track: Track, asked_ids: set[int],
-                off_road_ids: set[int], time_s: float = math.nan
+                off_road_ids: set[int], time_s: float = math.nan, decision: int | None = None
                 ) -> dict[int, IntentDistribution]:
         """Intent per track: ``given`` (observation.intents, when the planner uses them)
         where it has one, else the model's for the ``asked_ids`` and the prior for the
         others. The model sees the tracks on the road as neighbours (not
         ``off_road_ids``: in training no vehicle drove beside the road).
 
-        ``time_s``: the observation's time. The model's intents are recomputed all
-        together at every settings.refresh_decisions-th call (one a decision), or sooner
-        once they are settings.refresh_period_s old (REFRESH_EARLY_FRACTION early); between
-        refreshes an asked track keeps the model's last intent and only the asked tracks
-        without one are predicted (those with a history too short for the model get the
-        prior). NaN, or a time not after the last refresh (a new episode), refreshes."""
+        ``time_s``: the observation's time; ``decision``: the decision's number since the
+        planner's reset (default: this source's calls since its reset). The model's intents
+        are recomputed all together at every settings.refresh_decisions-th decision, and at
+        any decision at which they would be settings.refresh_period_s old
+        (REFRESH_EARLY_FRACTION early); between refreshes an asked track keeps the model's
+        last intent and only the asked tracks without one are predicted (those with a
+        history too short for the model get the prior). NaN, or a time not after the last
+        refresh (a new episode), refreshes."""
         if given is None and self.require_observation_intents:
             raise ValueError(f"{self.owner} needs observation.intents "
                              "(the true intents) but the observation has none")
@@ -111,12 +116,14 @@ class IntentSource:
         held, min_rows = self._held, self._min_history_rows
         period = self.settings.refresh_period_s
         age = time_s - self._refreshed_s  # NaN, or <= 0 (time did not advance): a new episode
-        self._since_refresh += 1
-        if (self._since_refresh >= self.settings.refresh_decisions
+        index = self._calls if decision is None else decision
+        self._calls += 1
+        if (self._refreshed_at is None
+                or index - self._refreshed_at >= self.settings.refresh_decisions
                 or not 0.0 < age < (1.0 - REFRESH_EARLY_FRACTION) * period):
             held.clear()
             self._refreshed_s = time_s
-            self._since_refresh = 0
+            self._refreshed_at = index
         else:
             # between refreshes the model is asked only about the newcomers it has a window
             # for; the others have the prior, as at a refresh (_calibrated)

@@ -305,19 +305,20 @@ class IntentSettings:
     # all but drop it)
     refresh_decisions: int = 2
     """[-] the model's intents of the tracks already predicted are recomputed, all together,
-    at every refresh_decisions-th decision, or sooner once they are refresh_period_s old
-    (1: at every decision). Between refreshes a track keeps the model's last intent, a
-    track new to the asked set (or whose history has just grown long enough) is predicted
-    at once, and a lane change under way gets its begun probability from the current state
-    (begun_probability). With 2 and 0.4 s the model runs every other decision at the loop's
-    10 Hz (every 0.2 s) and at 5 Hz (every 0.4 s: the rate the alternatives are planned at,
-    decision.alternatives_every), at every decision from 2.5 Hz down. A LearnedIntentModel
-    refreshes the driving styles every fifth call. BENCHMARKS.md, "Issue 15: the intents at
-    every other decision (session 15)"."""
+    at every refresh_decisions-th decision (every plan() call counts), and at any decision
+    at which they would be refresh_period_s old (1: at every decision). Between refreshes a
+    track keeps the model's last intent, a track new to the asked set (or whose history has
+    just grown long enough) is predicted at once, and a lane change under way gets its begun
+    probability from the current state (begun_probability). With 2 and 0.4 s the model runs
+    every other decision at the loop's 10 Hz (every 0.2 s) and at 5 Hz (every 0.4 s: the
+    rate the alternatives are planned at, decision.alternatives_every), at every decision
+    from 2.5 Hz down; in between (e.g. 4 Hz) every other one, never used 0.3 s old. A
+    LearnedIntentModel refreshes the driving styles every fifth call. BENCHMARKS.md, "Issue
+    15: the intents at every other decision (session 15)"."""
     refresh_period_s: float = 0.4
-    """[s] the longest the model's intents are held: a refresh comes due once they are this
-    old (planner.intents.REFRESH_EARLY_FRACTION early), whatever refresh_decisions says;
-    0: at every decision."""
+    """[s] the held intents' age limit: a decision at which they would be this old
+    (planner.intents.REFRESH_EARLY_FRACTION early: 0.3 s with 0.4) refreshes them, whatever
+    refresh_decisions says; 0: every decision."""
     model_precision: str = "int8"
     """The arithmetic of the shipped intent model when the loop builds it (sims,
     ``lanechange bench``): "int8" (predictors.intent.SA_LSTM_PRECISIONS: the SA-LSTM's

@@ -93,11 +93,12 @@ intent:
   begun_lateral_speed_mps: 0.5
   begun_probability: 0.5
   # The model's intents are recomputed, all together, at every refresh_decisions-th
-  # decision, or sooner once they are refresh_period_s old; between refreshes a track keeps
-  # its last one (a newly asked track is predicted at once, and begun_probability follows
-  # the current state). 2 and 0.4 s: the model runs every other decision at the loop's
-  # 10 Hz (0.2 s) and at 5 Hz (0.4 s, the alternatives' turn), every decision from 2.5 Hz
-  # down; refresh_decisions 1 (or refresh_period_s 0): every decision.
+  # decision, and at any decision at which they would be refresh_period_s old (a quarter
+  # early: never used 0.3 s old); between refreshes a track keeps its last one (a newly
+  # asked track is predicted at once, and begun_probability follows the current state).
+  # 2 and 0.4 s: the model runs every other decision at the loop's 10 Hz (0.2 s) and at
+  # 5 Hz (0.4 s, the alternatives' turn), every decision from 2.5 Hz down; refresh_decisions
+  # 1 (or refresh_period_s 0): every decision.
   refresh_decisions: 2
   refresh_period_s: 0.4
   # The shipped intent model's arithmetic when the loop builds it: int8 (the SA-LSTM's

@@ -7,6 +7,7 @@ import pytest
 
 from planner import EgoState, HybridPlanner, Observation, PlannerSettings
 from planner.intents import reweight_prior
+from planner.settings import IntentSettings
 from predictors.intent import DEFAULT_DSA_DLC, DEFAULT_SA_LSTM
 from predictors.messages import IntentDistribution, Track
 from predictors.road import LaneLayout
@@ -356,7 +357,7 @@ def test_intents_are_recomputed_every_other_decision_at_5_hz_and_every_one_at_2_
     assert len(five_hz.calls) == 3  # at 0, 0.4 and 0.8 s
     assert intents[1][1].probabilities[0] == intents[0][1].probabilities[0]
     assert intents[2][1].probabilities[0] == pytest.approx(0.02)
-    slow = _CountingModel()  # 2.5 Hz: the intents would be 0.8 s old at a second decision
+    slow = _CountingModel()  # 2.5 Hz: held for a second decision they would be 0.4 s old
     _drive(HybridPlanner(intent_model=slow), [0.4 * k for k in range(4)])
     assert len(slow.calls) == 4
     for every_decision in ({"refresh_decisions": 1}, {"refresh_period_s": 0.0}):
@@ -378,6 +379,24 @@ def test_a_negative_refresh_period_or_a_refresh_count_below_one_is_rejected_by_n
     for count in (0, 1.5, True):
         with pytest.raises(ValueError, match="intent.refresh_decisions"):
             PlannerSettings.from_dict({"intent": {"refresh_decisions": count}})
+    with pytest.raises(ValueError, match="intent.refresh_decisions"):
+        IntentSettings(refresh_decisions=True)  # built in code, past from_dict's type check
+
+
+def test_a_decision_that_fails_before_the_intents_still_counts_for_the_refreshes_turn():
+    model = _CountingModel()
+    planner = HybridPlanner(intent_model=model)
+    planner.reset(THREE_LANES)
+    made = []
+    for k in range(5):  # 10 Hz; the observation at 0.1 s is invalid (a repeated track id)
+        tracks = _steady_tracks(k, THREE_LANES)
+        if k == 1:
+            tracks = (*tracks, tracks[0])
+        ego = EgoState(SPEED_MPS * 0.1 * k, float(THREE_LANES.lane_center_m(2)), SPEED_MPS, 2)
+        decision = planner.plan(Observation(ego, tracks, THREE_LANES, 0.1 * k))
+        assert bool(decision.error) == (k == 1)
+        made.append(len(model.calls))
+    assert made == [1, 1, 2, 2, 3]  # refreshed at 0, 0.2 and 0.4 s, as without the failure
 
 
 def test_between_refreshes_a_newcomer_too_short_for_the_window_gets_the_prior_unasked():
