@@ -685,7 +685,6 @@ class LongitudinalMPC:
         # A cold start (first solve of an episode) has no warm start: twice the cap.
         cap = (min(BEST_EFFORT_MAX_ITER, self.settings.osqp_max_iter) if surely_infeasible
                else self.settings.osqp_max_iter * (2 if self._last_z is None else 1))
-        self._set_max_iter(cap)
         # Warm start from the last plan that kept the hard constraints: a best-effort
         # solve leaves duals of the size of the penalty in OSQP, which would slow the
         # next, usually feasible, solve down.
@@ -739,6 +738,7 @@ class LongitudinalMPC:
         so this MPC's next solves may differ from what they would have been by
         centimetres, until the next reset."""
         if not give_up or cap <= GIVE_UP_CHECK_ITER:
+            self._set_max_iter(cap)
             return osqp_solve(self._solver)
         self._set_max_iter(GIVE_UP_CHECK_ITER)
         first = osqp_solve(self._solver)

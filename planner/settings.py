@@ -32,11 +32,17 @@ SECTIONS: dict[str, str] = {
 """YAML section of each settings class, for error messages."""
 
 
-def check_numbers(settings: object, positive: tuple[str, ...] = ()) -> None:
+def check_numbers(settings: object, positive: tuple[str, ...] = (),
+                  whole: tuple[str, ...] = ()) -> None:
     """Every number of a settings dataclass is finite and non-negative (they are all
     magnitudes: speeds, gaps, times, weights, probabilities), the ``positive`` ones
-    above 0; ValueError naming the key, e.g. ``mpc.min_gap_m``, and the value."""
+    above 0, the ``whole`` ones ints (counts; a bool is not one); ValueError naming the
+    key, e.g. ``mpc.min_gap_m``, and the value."""
     where = SECTIONS.get(type(settings).__name__, type(settings).__name__)
+    for name in whole:
+        value = getattr(settings, name)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{where}.{name}: expected a whole number, got {value!r}")
     for f in dataclasses.fields(settings):  # type: ignore[arg-type]
         value = getattr(settings, f.name)
         if isinstance(value, bool) or not isinstance(value, int | float):
@@ -271,11 +277,8 @@ class DecisionSettings:
 
     def __post_init__(self) -> None:
         check_numbers(self, positive=("cost_scale", "speed_scale_mps", "gap_scale_m",
-                                      "replan_period_s", "alternatives_every"))
-        if isinstance(self.alternatives_every, bool) or not isinstance(
-                self.alternatives_every, int):
-            raise ValueError(f"decision.alternatives_every: expected a whole number of "
-                             f"decisions, got {self.alternatives_every!r}")
+                                      "replan_period_s", "alternatives_every"),
+                      whole=("alternatives_every",))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> DecisionSettings:
@@ -326,7 +329,7 @@ class IntentSettings:
     or "float32". A model handed to HybridPlanner keeps its own."""
 
     def __post_init__(self) -> None:
-        check_numbers(self)
+        check_numbers(self, positive=("refresh_decisions",), whole=("refresh_decisions",))
         if not 0.0 < self.keep_prior < 1.0:
             raise ValueError(f"IntentSettings.keep_prior must lie in (0, 1), got "
                              f"{self.keep_prior}")
@@ -339,10 +342,6 @@ class IntentSettings:
         if not self.begun_lateral_speed_mps > 0.0:
             raise ValueError("IntentSettings.begun_lateral_speed_mps must be positive, got "
                              f"{self.begun_lateral_speed_mps}")
-        if (isinstance(self.refresh_decisions, bool) or not isinstance(self.refresh_decisions, int)
-                or self.refresh_decisions < 1):
-            raise ValueError(f"intent.refresh_decisions: expected a whole number of decisions "
-                             f">= 1, got {self.refresh_decisions!r}")
 
     @property
     def prior(self) -> tuple[float, float, float]:
